@@ -1,0 +1,35 @@
+"""The benchmark problems: ``make(name, **params)`` builds a rs_ocp.Problem; ``names()`` lists them."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from rs_ocp import Problem
+
+from . import pendulum
+
+_REGISTRY: dict[str, Callable[..., Problem]] = {
+    "pendulum": pendulum.make,
+}
+
+
+def names() -> list[str]:
+    """The registered problem names."""
+    return sorted(_REGISTRY)
+
+
+def describe(name: str) -> str:
+    """The first line of a problem's documentation."""
+    return (_factory(name).__module__ and __import__(_factory(name).__module__, fromlist=["_"]).__doc__
+            or "").strip().splitlines()[0]
+
+
+def _factory(name: str) -> Callable[..., Problem]:
+    if name not in _REGISTRY:
+        raise ValueError(f"problem: unknown problem name {name!r}; known: {', '.join(names())}")
+    return _REGISTRY[name]
+
+
+def make(name: str, **params) -> Problem:
+    """Build the problem ``name`` with its parameters (see each module's ``make``)."""
+    return _factory(name)(**params)

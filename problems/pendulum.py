@@ -1,0 +1,54 @@
+"""Pendulum swing-up (the paper's first experiment, eq. cost_pendulum).
+
+A point mass m on a massless rod of length l, one revolute joint about the y axis, torque-actuated.
+x = (theta, theta_dot); theta = 0 hangs down, theta = pi is upright.
+J = w_p ||p(theta_N) - p*||^2 + sum_t w_u ||u_t||^2 with p the tip position and p* = (0, 0, l).
+Success: |theta_N - pi| < 0.05 rad after wrapping to (-pi, pi].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from rs_ocp import ControlCost, FramePositionCost, PinocchioDynamics, Problem, SolverDefaults
+
+
+def build_model(mass: float = 1.0, length: float = 1.0) -> pin.Model:
+    """A Pinocchio pendulum: joint 'pivot' (revolute about y), frame 'tip' at the point mass."""
+    if mass <= 0 or length <= 0:
+        raise ValueError(f"mass and length must be > 0, got mass={mass}, length={length}")
+    model = pin.Model()
+    model.name = "pendulum"
+    joint = model.addJoint(0, pin.JointModelRY(), pin.SE3.Identity(), "pivot")
+    tip = np.array([0.0, 0.0, -length])
+    model.appendBodyToJoint(joint, pin.Inertia(mass, tip, 1e-6 * mass * length**2 * np.eye(3)), pin.SE3.Identity())
+    model.addFrame(pin.Frame("tip", joint, 0, pin.SE3(np.eye(3), tip), pin.FrameType.OP_FRAME))
+    return model
+
+
+def wrap_angle(theta):
+    """Angle(s) wrapped to (-pi, pi]."""
+    return -((-np.asarray(theta) + np.pi) % (2 * np.pi) - np.pi)
+
+
+def swing_up_success(xs: np.ndarray, us: np.ndarray, tol: float = 0.05) -> bool:
+    """|theta_N - pi| < tol after wrapping."""
+    return bool(abs(wrap_angle(xs[-1, 0] - np.pi)) < tol)
+
+
+def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float = 5e-3, w_p: float = 2.0,
+         w_u: float = 2e-5) -> Problem:
+    """The smooth pendulum swing-up from rest, hanging, with zero initial controls."""
+    model = build_model(mass, length)
+    dynamics = PinocchioDynamics(model, dt)
+    running = ControlCost(dynamics.ndx, dynamics.nu, w_u)
+    terminal = FramePositionCost(model, "tip", np.array([0.0, 0.0, length]), w_p, dynamics.nu)
+    return Problem(
+        name="pendulum", dynamics=dynamics, running_cost=running, terminal_cost=terminal,
+        x0=np.zeros(2), horizon=horizon, dt=dt, success_fn=swing_up_success,
+        success_description="|theta_N - pi| < 0.05 rad after wrapping",
+        defaults=SolverDefaults(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7, samples=4, max_iter=200,
+                                max_iter_per_level=40),
+        params=dict(mass=mass, length=length, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u),
+    )

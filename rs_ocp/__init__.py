@@ -1,0 +1,19 @@
+"""rs_ocp: optimal control of non-smooth dynamics by randomized smoothing (randomized DDP, Ipopt)."""
+
+from .costs import ControlCost, Cost, CostDerivatives, FramePositionCost, StateCost, SumCost
+from .dynamics import Dynamics, MultibodyStateSpace, PinocchioDynamics, StateSpace, actuation_matrix
+from .problem import Problem, SolverDefaults
+from .result import Result, IterationRecord
+from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
+from .smoothing import Smoothing, SmoothedEstimate
+from .solvers import METHODS, make_schedule, solve
+from .solvers.ddp import DDPOptions
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AdaptiveSchedule", "ControlCost", "Cost", "CostDerivatives", "DDPOptions", "Dynamics", "FixedSchedule",
+    "FramePositionCost", "IterationRecord", "METHODS", "MultibodyStateSpace", "NoSmoothing",
+    "PinocchioDynamics", "Problem", "Result", "Schedule", "SmoothedEstimate", "Smoothing", "SolverDefaults",
+    "StateCost", "StateSpace", "SumCost", "actuation_matrix", "make_schedule", "solve",
+]

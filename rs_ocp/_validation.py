@@ -1,0 +1,47 @@
+"""Argument checks shared by the public entry points: each error names the argument it is about."""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+
+def as_finite_array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    """Return ``value`` as a float array of exactly ``shape``, or raise naming ``name``.
+
+    Raises TypeError when the value is not numeric, ValueError on a wrong shape or a NaN / inf entry.
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a numeric array of shape {shape}, got {type(value).__name__}") from exc
+    if arr.shape != tuple(shape):
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} contains NaN or inf entries")
+    return arr
+
+
+def positive_int(name: str, value, minimum: int = 1) -> int:
+    """Return ``value`` as an int >= ``minimum``, or raise naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}")
+    if value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return int(value)
+
+
+def real_number(name: str, value, *, minimum: float | None = None, strict: bool = False) -> float:
+    """Return ``value`` as a finite float (>= or > ``minimum``), or raise naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__}")
+    value = float(value)
+    if not np.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    if minimum is not None:
+        if strict and value <= minimum:
+            raise ValueError(f"{name} must be > {minimum}, got {value}")
+        if not strict and value < minimum:
+            raise ValueError(f"{name} must be >= {minimum}, got {value}")
+    return value

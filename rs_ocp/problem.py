@@ -1,0 +1,97 @@
+"""Problem: an optimal control problem  min_u  l_N(x_N) + sum_t l_t(x_t, u_t)  s.t.  x_{t+1} = f(x_t, u_t).
+
+Shapes: x0 (nx,), xs (N+1, nx), us (N, nu).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ._validation import as_finite_array, positive_int, real_number
+from .costs import Cost
+from .dynamics.base import Dynamics
+
+
+@dataclass(frozen=True)
+class SolverDefaults:
+    """A problem's recommended solver settings, used whenever the caller does not say otherwise.
+
+    eps0 is the initial noise in the units of the problem's controls; alpha0 the initial precision on
+    ||Q_u||_inf; the adaptive schedule stops once eps < eps_min and alpha < alpha_min.
+    """
+
+    eps0: float
+    alpha0: float
+    eps_min: float
+    alpha_min: float
+    samples: int = 4
+    max_iter: int = 200
+    max_iter_per_level: int = 50
+
+
+@dataclass
+class Problem:
+    """A discrete-time optimal control problem over N steps of length dt.
+
+    ``success(xs, us)`` says whether the task was achieved; ``success_description`` says how, in words.
+    ``u_lower`` / ``u_upper`` (nu,) are optional control bounds (used by the backends that support them).
+    """
+
+    name: str
+    dynamics: Dynamics
+    running_cost: Cost
+    terminal_cost: Cost
+    x0: np.ndarray
+    horizon: int
+    dt: float
+    success_fn: Callable[[np.ndarray, np.ndarray], bool]
+    success_description: str
+    defaults: SolverDefaults
+    u_lower: np.ndarray | None = None
+    u_upper: np.ndarray | None = None
+    params: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.horizon = positive_int("horizon", self.horizon)
+        self.dt = real_number("dt", self.dt, minimum=0.0, strict=True)
+        self.x0 = as_finite_array("x0", self.x0, (self.nx,))
+        self.dynamics.state.check("x0", self.x0)
+        for name in ("u_lower", "u_upper"):
+            if getattr(self, name) is not None:
+                setattr(self, name, as_finite_array(name, getattr(self, name), (self.nu,)))
+
+    @property
+    def nx(self) -> int:
+        return self.dynamics.nx
+
+    @property
+    def nu(self) -> int:
+        return self.dynamics.nu
+
+    def initial_controls(self) -> np.ndarray:
+        """The default initial guess: zero controls (N, nu)."""
+        return np.zeros((self.horizon, self.nu))
+
+    def check_controls(self, us, name: str = "us") -> np.ndarray:
+        """Return us as a finite (N, nu) array, or raise naming ``name``."""
+        return as_finite_array(name, us, (self.horizon, self.nu))
+
+    def rollout(self, us: np.ndarray) -> np.ndarray:
+        """States (N+1, nx) of the true dynamics from x0 under controls us (N, nu)."""
+        xs = np.empty((self.horizon + 1, self.nx))
+        xs[0] = self.x0
+        for t in range(self.horizon):
+            xs[t + 1] = self.dynamics.step(xs[t], us[t])
+        return xs
+
+    def cost(self, xs: np.ndarray, us: np.ndarray) -> float:
+        """J(xs, us) = l_N(x_N) + sum_t l_t(x_t, u_t)."""
+        running = sum(self.running_cost.value(x, u) for x, u in zip(xs[:-1], us))
+        return float(running + self.terminal_cost.value(xs[-1], None))
+
+    def success(self, xs: np.ndarray, us: np.ndarray) -> bool:
+        """Whether the trajectory achieves the task (see ``success_description``)."""
+        return bool(np.all(np.isfinite(xs))) and bool(self.success_fn(xs, us))

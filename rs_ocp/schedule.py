@@ -1,0 +1,88 @@
+"""Noise schedules: the sequence of sub-problems (eps_k, alpha_k) that the outer loop solves.
+
+A sub-problem is the smoothed problem with noise eps_k, solved until the stopping measure (||Q_u||_inf for DDP)
+drops below the precision alpha_k. Every schedule is a plain iterable of (eps, alpha) pairs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterator
+
+from ._validation import real_number
+
+
+class Schedule:
+    """Base class: iterate to get the (eps, alpha) of each sub-problem in order."""
+
+    name = "schedule"
+
+    def __iter__(self) -> Iterator[tuple[float, float]]:
+        raise NotImplementedError
+
+    @property
+    def smoothed(self) -> bool:
+        return any(eps > 0 for eps, _ in self)
+
+
+@dataclass(frozen=True)
+class AdaptiveSchedule(Schedule):
+    """Algorithm 1 of the paper: after each solved sub-problem, eps <- eps / rho and alpha <- alpha / gamma,
+    until eps < eps_min and alpha < alpha_min.
+
+    eps is in the units of the controls (the standard deviation of the noise on u).
+    """
+
+    eps0: float
+    alpha0: float
+    eps_min: float
+    alpha_min: float
+    rho: float = 2.0
+    gamma: float = 2.0
+    name = "adaptive"
+
+    def __post_init__(self):
+        real_number("eps0", self.eps0, minimum=0.0, strict=True)
+        real_number("alpha0", self.alpha0, minimum=0.0, strict=True)
+        real_number("eps_min", self.eps_min, minimum=0.0, strict=True)
+        real_number("alpha_min", self.alpha_min, minimum=0.0, strict=True)
+        real_number("rho", self.rho, minimum=1.0, strict=True)
+        real_number("gamma", self.gamma, minimum=1.0, strict=True)
+
+    def __iter__(self):
+        eps, alpha = float(self.eps0), float(self.alpha0)
+        while True:
+            yield eps, alpha
+            eps, alpha = eps / self.rho, alpha / self.gamma
+            if eps < self.eps_min and alpha < self.alpha_min:
+                return
+
+
+@dataclass(frozen=True)
+class FixedSchedule(Schedule):
+    """One sub-problem with constant noise eps, solved to precision alpha."""
+
+    eps: float
+    alpha: float
+    name = "fixed"
+
+    def __post_init__(self):
+        real_number("eps", self.eps, minimum=0.0, strict=True)
+        real_number("alpha", self.alpha, minimum=0.0, strict=True)
+
+    def __iter__(self):
+        yield float(self.eps), float(self.alpha)
+
+
+@dataclass(frozen=True)
+class NoSmoothing(Schedule):
+    """The true problem (eps = 0), solved to precision alpha: classical DDP / multiple shooting."""
+
+    alpha: float
+    name = "none"
+
+    def __post_init__(self):
+        real_number("alpha", self.alpha, minimum=0.0, strict=True)
+
+    def __iter__(self):
+        yield 0.0, float(self.alpha)

@@ -1,0 +1,79 @@
+"""One entry point for every backend: ``solve(problem, method=...)``."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from .._validation import positive_int
+from ..problem import Problem
+from ..result import Result
+from ..schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
+from ..smoothing import Smoothing
+from ._continuation import run_continuation
+from .ddp import DDPOptions, DDPSolver
+
+METHODS = ("ddp",)
+SCHEDULES = ("none", "fixed", "adaptive")
+
+
+def make_schedule(problem: Problem, kind: str) -> Schedule:
+    """The problem's default schedule of a kind: 'none', 'fixed' (eps0, alpha_min) or 'adaptive'."""
+    d = problem.defaults
+    if kind == "none":
+        return NoSmoothing(d.alpha_min)
+    if kind == "fixed":
+        return FixedSchedule(d.eps0, d.alpha_min)
+    if kind == "adaptive":
+        return AdaptiveSchedule(d.eps0, d.alpha0, d.eps_min, d.alpha_min)
+    raise ValueError(f"schedule must be one of {SCHEDULES} or a Schedule, got {kind!r}")
+
+
+def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = None,
+          schedule: Schedule | str | None = None, *, seed: int | None = 0, us_init=None,
+          max_iter: int | None = None, max_iter_per_level: int | None = None,
+          callback: Callable | None = None, verbose: bool = False, options=None) -> Result:
+    """Solve ``problem`` with a backend under a noise schedule.
+
+    Parameters
+    ----------
+    method : "ddp".
+    smoothing : samples and estimator; None means no smoothing (classical solver) unless ``schedule``
+        smooths, in which case the problem's default sample count and the first-order estimator are used.
+    schedule : a Schedule, or "none" / "fixed" / "adaptive" built from ``problem.defaults``; default
+        "adaptive" when smoothing is given, else "none".
+    seed : seeds the numpy Generator that draws every sample; same seed, same result.
+    us_init : initial controls (N, nu); zeros when None.
+    callback : called with each IterationRecord; returning True stops the solve (status "stopped").
+    options : backend options (DDPOptions for "ddp").
+
+    Returns a Result; a solve that fails returns a Result whose status says why. Bad input raises
+    ValueError / TypeError naming the argument.
+    """
+    if not isinstance(problem, Problem):
+        raise TypeError(f"problem must be a rs_ocp.Problem, got {type(problem).__name__}")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if smoothing is not None and not isinstance(smoothing, Smoothing):
+        raise TypeError(f"smoothing must be a rs_ocp.Smoothing or None, got {type(smoothing).__name__}")
+    if schedule is None:
+        schedule = "adaptive" if smoothing is not None else "none"
+    if isinstance(schedule, str):
+        schedule = make_schedule(problem, schedule)
+    if not isinstance(schedule, Schedule):
+        raise TypeError(f"schedule must be a Schedule or a string, got {type(schedule).__name__}")
+    if smoothing is None:
+        smoothing = Smoothing(samples=problem.defaults.samples) if schedule.smoothed else Smoothing(samples=1)
+    us = problem.initial_controls() if us_init is None else problem.check_controls(us_init, "us_init")
+    max_iter = positive_int("max_iter", problem.defaults.max_iter if max_iter is None else max_iter)
+    max_iter_per_level = positive_int("max_iter_per_level", problem.defaults.max_iter_per_level
+                                      if max_iter_per_level is None else max_iter_per_level)
+    if seed is not None:
+        seed = positive_int("seed", seed, minimum=0)
+    rng = np.random.default_rng(seed)
+    solver = DDPSolver(problem, smoothing, rng, options if options is not None else DDPOptions())
+    return run_continuation(problem, schedule, solver, us, method=method, smoothing_name=schedule.name,
+                            samples=smoothing.samples if schedule.smoothed else 0,
+                            estimator=smoothing.estimator, seed=seed, max_iter=max_iter,
+                            max_iter_per_level=max_iter_per_level, callback=callback, verbose=verbose)

@@ -1,0 +1,92 @@
+"""The outer loop shared by every backend: walk the noise schedule, warm-start each sub-problem from the
+previous solution, keep the per-iteration history, and build the Result.
+
+A backend provides a LevelSolver: ``solve_level(level, eps, alpha, us, budget, log) -> LevelOutcome``, which
+solves the smoothed sub-problem (noise eps) to precision alpha within ``budget`` iterations, calling
+``log(record)`` after each iteration (log returns True when the user's callback asks to stop).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+
+from ..problem import Problem
+from ..result import STATUSES, IterationRecord, Result
+from ..schedule import Schedule
+
+
+@dataclass
+class LevelOutcome:
+    """us (N, nu): the sub-problem's last accepted controls; status: 'converged' (solved to alpha),
+    'max_iter' (budget spent), 'stalled', 'diverged', 'stopped' or 'solver_error'."""
+
+    us: np.ndarray
+    status: str
+    message: str = ""
+
+
+class LevelSolver(Protocol):
+    dynamics_evals: int
+    jacobian_evals: int
+
+    def solve_level(self, level: int, eps: float, alpha: float, us: np.ndarray, budget: int,
+                    log: Callable[[dict], bool]) -> LevelOutcome: ...
+
+
+_TABLE_HEADER = f"{'iter':>5} {'level':>5} {'eps':>9} {'alpha':>9} {'cost':>12} {'true cost':>12} " \
+                f"{'||Qu||inf':>10} {'step':>8} {'reg':>8} {'evals':>9}"
+
+
+def _format_row(r: IterationRecord) -> str:
+    return (f"{r.iteration:5d} {r.level:5d} {r.eps:9.3e} {r.alpha:9.3e} {r.smoothed_cost:12.6e} "
+            f"{r.true_cost:12.6e} {r.qu_inf:10.3e} {r.step:8.4f} {r.reg:8.1e} {r.dynamics_evals:9d}")
+
+
+def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, us: np.ndarray, *,
+                     method: str, smoothing_name: str, samples: int, estimator: str, seed: int | None,
+                     max_iter: int, max_iter_per_level: int, callback: Callable | None = None,
+                     verbose: bool = False, printer: Callable[[str], None] = print) -> Result:
+    """Solve the schedule's sub-problems in order and return the Result of the last iterate."""
+    history: list[IterationRecord] = []
+    start = time.perf_counter()
+
+    def log(fields: dict) -> bool:
+        record = IterationRecord(iteration=len(history), dynamics_evals=solver.dynamics_evals,
+                                 time=time.perf_counter() - start, **fields)
+        history.append(record)
+        if verbose:
+            if record.iteration % 20 == 0:
+                printer(_TABLE_HEADER)
+            printer(_format_row(record))
+        return bool(callback(record)) if callback is not None else False
+
+    outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
+    for level, (eps, alpha) in enumerate(schedule):
+        budget = min(max_iter_per_level, max_iter - len(history))
+        if budget <= 0:
+            outcome = LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent "
+                                                           f"before sub-problem {level} (eps={eps:.3g})")
+            break
+        outcome = solver.solve_level(level, eps, alpha, outcome.us, budget, log)
+        if outcome.status in ("diverged", "stopped", "solver_error"):
+            break
+    wall = time.perf_counter() - start
+
+    us = outcome.us
+    xs = problem.rollout(us)
+    cost = problem.cost(xs, us) if np.all(np.isfinite(xs)) else float("nan")
+    status = outcome.status
+    if status == "converged" and not np.isfinite(cost):
+        status = "diverged"
+    message = outcome.message or f"{status}: {STATUSES.get(status, status)}"
+    if verbose:
+        printer(f"{method} / smoothing={smoothing_name}: {message}; true cost {cost:.6e}; "
+                f"{len(history)} iterations; {solver.dynamics_evals} dynamics evaluations; {wall:.2f} s")
+    return Result(problem=problem.name, method=method, smoothing=smoothing_name, samples=samples, seed=seed,
+                  status=status, success=problem.success(xs, us), message=message, cost=cost, xs=xs, us=us,
+                  iterations=len(history), dynamics_evals=solver.dynamics_evals,
+                  jacobian_evals=solver.jacobian_evals, wall_time=wall, history=history, estimator=estimator)

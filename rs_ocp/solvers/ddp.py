@@ -1,0 +1,209 @@
+"""DDP backend: Gauss-Newton DDP on the smoothed dynamics (randomized DDP, Algorithm 1 of the paper).
+
+One iteration: draw the samples Z (N, M, nu) for this iteration, roll the current controls out on the smoothed
+dynamics with its Jacobians (first- or zero-order estimator), run the backward pass
+
+    Q_x = l_x + Fx^T V'_x           Q_u = l_u + Fu^T V'_x
+    Q_xx = l_xx + Fx^T V'_xx Fx     Q_ux = l_ux + Fu^T V'_xx Fx     Q_uu = l_uu + Fu^T V'_xx Fu
+
+(second-order dynamics terms dropped) with Levenberg-Marquardt regularisation Q_uu + reg I, stop the
+sub-problem when ||Q_u||_inf < alpha (tested from the second iteration of a sub-problem on: Algorithm 1's
+repeat-until takes one step at least), otherwise line-search u = u_bar + a k + K (x - x_bar) on the smoothed
+dynamics with the same samples (common random numbers), accepting the first step length a in 1, 1/2, ... with
+an Armijo decrease. With eps = 0 it is classical DDP on the true dynamics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..problem import Problem
+from ..smoothing import Smoothing
+from ._continuation import LevelOutcome
+
+
+@dataclass(frozen=True)
+class DDPOptions:
+    """reg_* bound and scale the regularisation of Q_uu; armijo is the fraction of the predicted decrease a
+    step must achieve; steps are the line-search step lengths tried in order."""
+
+    reg_init: float = 1e-9
+    reg_min: float = 1e-9
+    reg_max: float = 1e9
+    reg_factor: float = 10.0
+    armijo: float = 1e-4
+    steps: tuple[float, ...] = tuple(2.0 ** -i for i in range(11))
+
+
+@dataclass
+class _Linearization:
+    xs: np.ndarray        # (N+1, nx)
+    cost: float
+    fx: np.ndarray        # (N, ndx, ndx)
+    fu: np.ndarray        # (N, ndx, nu)
+    lx: np.ndarray        # (N+1, ndx)
+    lu: np.ndarray        # (N, nu)
+    lxx: np.ndarray       # (N+1, ndx, ndx)
+    luu: np.ndarray       # (N, nu, nu)
+    lux: np.ndarray       # (N, nu, ndx)
+
+
+@dataclass
+class _Policy:
+    k: np.ndarray         # (N, nu)
+    K: np.ndarray         # (N, nu, ndx)
+    dv1: float            # sum_t k^T Q_u   (predicted change is a dv1 + a^2 dv2)
+    dv2: float            # sum_t k^T Q_uu k / 2
+    qu_inf: float
+
+
+class DDPSolver:
+    """Solves the sub-problems of a schedule by (randomized) DDP; see the module docstring."""
+
+    def __init__(self, problem: Problem, smoothing: Smoothing, rng: np.random.Generator,
+                 options: DDPOptions | None = None):
+        self.problem, self.smoothing, self.rng = problem, smoothing, rng
+        self.options = options or DDPOptions()
+        self.dynamics_evals = 0
+        self.jacobian_evals = 0
+
+    # -- dynamics under the frozen samples ------------------------------------------------------------------
+    def _step(self, x, u, eps, z):
+        if eps == 0.0:
+            self.dynamics_evals += 1
+            return self.problem.dynamics.step(x, u)
+        self.dynamics_evals += self.smoothing.evaluations(False)[0]
+        return self.smoothing.step(self.problem.dynamics, x, u, eps, z)
+
+    def _linearize_step(self, x, u, eps, z):
+        if eps == 0.0:
+            self.dynamics_evals += 1
+            self.jacobian_evals += 1
+            return self.problem.dynamics.linearize(x, u)
+        n_f, n_j = self.smoothing.evaluations(True)
+        self.dynamics_evals += n_f
+        self.jacobian_evals += n_j
+        return self.smoothing.linearize(self.problem.dynamics, x, u, eps, z)
+
+    def _draw(self, eps):
+        p = self.problem
+        if eps == 0.0:
+            return np.zeros((p.horizon, 1, p.nu))
+        return self.smoothing.draw(self.rng, p.horizon, p.nu)
+
+    # -- passes ---------------------------------------------------------------------------------------------
+    def linearize(self, us, eps, z) -> _Linearization | None:
+        """Roll us out on the smoothed dynamics with Jacobians and cost derivatives; None if non-finite."""
+        p = self.problem
+        n, ndx, nu = p.horizon, p.dynamics.ndx, p.nu
+        xs = np.empty((n + 1, p.nx))
+        lin = _Linearization(xs, 0.0, np.empty((n, ndx, ndx)), np.empty((n, ndx, nu)), np.empty((n + 1, ndx)),
+                             np.empty((n, nu)), np.empty((n + 1, ndx, ndx)), np.empty((n, nu, nu)),
+                             np.empty((n, nu, ndx)))
+        xs[0] = p.x0
+        cost = 0.0
+        for t in range(n):
+            d = p.running_cost.derivatives(xs[t], us[t])
+            cost += d.l
+            lin.lx[t], lin.lu[t], lin.lxx[t], lin.luu[t], lin.lux[t] = d.lx, d.lu, d.lxx, d.luu, d.lux
+            xs[t + 1], lin.fx[t], lin.fu[t] = self._linearize_step(xs[t], us[t], eps, z[t])
+            if not np.all(np.isfinite(xs[t + 1])):
+                return None
+        d = p.terminal_cost.derivatives(xs[n], None)
+        lin.lx[n], lin.lxx[n] = d.lx, d.lxx
+        lin.cost = cost + d.l
+        return lin if np.isfinite(lin.cost) else None
+
+    def backward(self, lin: _Linearization, reg: float) -> _Policy | None:
+        """Gauss-Newton backward pass; None when Q_uu + reg I is not positive definite at some node."""
+        n, nu = self.problem.horizon, self.problem.nu
+        k, K = np.empty((n, nu)), np.empty((n, nu, lin.fx.shape[1]))
+        vx, vxx = lin.lx[n].copy(), lin.lxx[n].copy()
+        dv1 = dv2 = 0.0
+        qu_inf = 0.0
+        eye = reg * np.eye(nu)
+        for t in range(n - 1, -1, -1):
+            fx, fu = lin.fx[t], lin.fu[t]
+            qx = lin.lx[t] + fx.T @ vx
+            qu = lin.lu[t] + fu.T @ vx
+            vxx_fx, vxx_fu = vxx @ fx, vxx @ fu
+            qxx = lin.lxx[t] + fx.T @ vxx_fx
+            qux = lin.lux[t] + fu.T @ vxx_fx
+            quu = lin.luu[t] + fu.T @ vxx_fu
+            try:
+                np.linalg.cholesky(quu + eye)
+            except np.linalg.LinAlgError:
+                return None
+            sol = np.linalg.solve(quu + eye, np.column_stack([qu, qux]))
+            k[t], K[t] = -sol[:, 0], -sol[:, 1:]
+            quu_k = quu @ k[t]
+            vx = qx + K[t].T @ (quu_k + qu) + qux.T @ k[t]
+            vxx = qxx + K[t].T @ (quu @ K[t] + qux) + qux.T @ K[t]
+            vxx = 0.5 * (vxx + vxx.T)
+            dv1 += k[t] @ qu
+            dv2 += 0.5 * k[t] @ quu_k
+            qu_inf = max(qu_inf, float(np.max(np.abs(qu))))
+        return _Policy(k, K, float(dv1), float(dv2), qu_inf)
+
+    def forward(self, lin: _Linearization, us, policy: _Policy, step: float, eps, z):
+        """Roll out u = u_bar + step k + K (x - x_bar) on the smoothed dynamics: (xs, us, cost)."""
+        p = self.problem
+        state = p.dynamics.state
+        xs, us_new = np.empty_like(lin.xs), np.empty_like(us)
+        xs[0] = p.x0
+        cost = 0.0
+        for t in range(p.horizon):
+            us_new[t] = us[t] + step * policy.k[t] + policy.K[t] @ state.difference(lin.xs[t], xs[t])
+            cost += p.running_cost.value(xs[t], us_new[t])
+            xs[t + 1] = self._step(xs[t], us_new[t], eps, z[t])
+            if not (np.isfinite(cost) and np.all(np.isfinite(xs[t + 1]))):
+                return xs, us_new, float("inf")
+        cost += p.terminal_cost.value(xs[-1], None)
+        return xs, us_new, float(cost) if np.isfinite(cost) else float("inf")
+
+    # -- one sub-problem ------------------------------------------------------------------------------------
+    def solve_level(self, level, eps, alpha, us, budget, log) -> LevelOutcome:
+        opt = self.options
+        reg = opt.reg_init
+        lin = None
+        for done in range(budget):
+            if lin is None or eps > 0.0:
+                z = self._draw(eps)
+                lin = self.linearize(us, eps, z)
+                if lin is None:
+                    return LevelOutcome(us, "diverged", f"sub-problem {level}: the rollout of the current "
+                                                        f"controls is not finite (eps={eps:.3g})")
+            policy = self.backward(lin, reg)
+            while policy is None and reg < opt.reg_max:
+                reg = min(reg * opt.reg_factor, opt.reg_max)
+                policy = self.backward(lin, reg)
+            if policy is None:
+                return LevelOutcome(us, "stalled", f"sub-problem {level}: Q_uu not positive definite at "
+                                                   f"reg={reg:.1e}")
+            if done > 0 and policy.qu_inf < alpha:  # Algorithm 1's repeat-until: one step at least
+                return LevelOutcome(us, "converged")
+            accepted = None
+            for a in opt.steps:
+                xs_new, us_new, cost_new = self.forward(lin, us, policy, a, eps, z)
+                predicted = -(a * policy.dv1 + a * a * policy.dv2)
+                if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:
+                    accepted = (a, xs_new, us_new, cost_new)
+                    break
+            if accepted is None:
+                record_cost, step = lin.cost, 0.0
+                reg = reg * opt.reg_factor
+            else:
+                step, _, us, record_cost = accepted
+                lin = None
+                reg = max(reg / opt.reg_factor, opt.reg_min)
+            true_cost = record_cost if eps == 0.0 else self.problem.cost(self.problem.rollout(us), us)
+            stop = log(dict(level=level, eps=eps, alpha=alpha, smoothed_cost=record_cost, true_cost=true_cost,
+                            qu_inf=policy.qu_inf, step=step, reg=reg))
+            if stop:
+                return LevelOutcome(us, "stopped")
+            if reg > opt.reg_max:
+                return LevelOutcome(us, "stalled", f"sub-problem {level}: no descent step at reg={opt.reg_max:.0e}")
+        return LevelOutcome(us, "max_iter", f"sub-problem {level} (eps={eps:.3g}) not solved to alpha={alpha:.3g} "
+                                            f"within {budget} iterations")
