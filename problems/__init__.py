@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from typing import Callable
 
 from rs_ocp import Problem
@@ -20,8 +21,8 @@ def names() -> list[str]:
 
 def describe(name: str) -> str:
     """The first line of a problem's documentation."""
-    return (_factory(name).__module__ and __import__(_factory(name).__module__, fromlist=["_"]).__doc__
-            or "").strip().splitlines()[0]
+    doc = sys.modules[_factory(name).__module__].__doc__ or name
+    return doc.strip().splitlines()[0]
 
 
 def _factory(name: str) -> Callable[..., Problem]:

@@ -1,7 +1,8 @@
 """rs_ocp: optimal control of non-smooth dynamics by randomized smoothing (randomized DDP, Ipopt)."""
 
 from .costs import ControlCost, Cost, CostDerivatives, FramePositionCost, StateCost, SumCost
-from .dynamics import Dynamics, MultibodyStateSpace, PinocchioDynamics, StateSpace, actuation_matrix
+from .dynamics import (Dynamics, LinearDynamics, MultibodyStateSpace, PinocchioDynamics, StateSpace,
+                       actuation_matrix, finite_difference_jacobians)
 from .problem import Problem, SolverDefaults
 from .result import Result, IterationRecord
 from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
@@ -13,7 +14,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AdaptiveSchedule", "ControlCost", "Cost", "CostDerivatives", "DDPOptions", "Dynamics", "FixedSchedule",
-    "FramePositionCost", "IterationRecord", "METHODS", "MultibodyStateSpace", "NoSmoothing",
+    "FramePositionCost", "IterationRecord", "LinearDynamics", "METHODS", "MultibodyStateSpace", "NoSmoothing",
     "PinocchioDynamics", "Problem", "Result", "Schedule", "SmoothedEstimate", "Smoothing", "SolverDefaults",
-    "StateCost", "StateSpace", "SumCost", "actuation_matrix", "make_schedule", "solve",
+    "StateCost", "StateSpace", "SumCost", "actuation_matrix", "finite_difference_jacobians", "make_schedule",
+    "solve",
 ]

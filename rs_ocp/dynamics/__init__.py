@@ -1,6 +1,9 @@
 """Dynamics x+ = f(x, u): the protocol and its implementations."""
 
 from .base import Dynamics, StateSpace
+from .linear import LinearDynamics
+from .numdiff import finite_difference_jacobians
 from .pinocchio_smooth import MultibodyStateSpace, PinocchioDynamics, actuation_matrix
 
-__all__ = ["Dynamics", "StateSpace", "MultibodyStateSpace", "PinocchioDynamics", "actuation_matrix"]
+__all__ = ["Dynamics", "LinearDynamics", "StateSpace", "MultibodyStateSpace", "PinocchioDynamics", "actuation_matrix",
+           "finite_difference_jacobians"]

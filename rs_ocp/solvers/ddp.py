@@ -163,6 +163,9 @@ class DDPSolver:
         cost += p.terminal_cost.value(xs[-1], None)
         return xs, us_new, float(cost) if np.isfinite(cost) else float("inf")
 
+    def _increase(self, reg: float) -> float:
+        return min(max(reg * self.options.reg_factor, 1e-9), self.options.reg_max)
+
     # -- one sub-problem ------------------------------------------------------------------------------------
     def solve_level(self, level, eps, alpha, us, budget, log) -> LevelOutcome:
         opt = self.options
@@ -177,7 +180,7 @@ class DDPSolver:
                                                         f"controls is not finite (eps={eps:.3g})")
             policy = self.backward(lin, reg)
             while policy is None and reg < opt.reg_max:
-                reg = min(reg * opt.reg_factor, opt.reg_max)
+                reg = self._increase(reg)
                 policy = self.backward(lin, reg)
             if policy is None:
                 return LevelOutcome(us, "stalled", f"sub-problem {level}: Q_uu not positive definite at "
@@ -193,7 +196,7 @@ class DDPSolver:
                     break
             if accepted is None:
                 record_cost, step = lin.cost, 0.0
-                reg = reg * opt.reg_factor
+                reg = self._increase(reg)
             else:
                 step, _, us, record_cost = accepted
                 lin = None
@@ -203,7 +206,7 @@ class DDPSolver:
                             qu_inf=policy.qu_inf, step=step, reg=reg))
             if stop:
                 return LevelOutcome(us, "stopped")
-            if reg > opt.reg_max:
+            if accepted is None and reg >= opt.reg_max:
                 return LevelOutcome(us, "stalled", f"sub-problem {level}: no descent step at reg={opt.reg_max:.0e}")
         return LevelOutcome(us, "max_iter", f"sub-problem {level} (eps={eps:.3g}) not solved to alpha={alpha:.3g} "
                                             f"within {budget} iterations")

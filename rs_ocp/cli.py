@@ -1,0 +1,197 @@
+"""The ``rs-ocp`` command: list problems, solve one, compare solvers, benchmark iterations.
+
+    rs-ocp list
+    rs-ocp solve PROBLEM [--method ddp] [--smoothing adaptive] [--samples M] [--seed S] [--out DIR]
+    rs-ocp compare PROBLEM [--seeds K] [--out DIR]
+    rs-ocp benchmark PROBLEM [--samples 1,4,8,16]
+
+Bad input is reported as ``rs-ocp: error: ...`` on stderr with exit code 2, without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import problems
+
+from . import plotting
+from .result import Result
+from .smoothing import ESTIMATORS, Smoothing
+from .solvers import METHODS, SCHEDULES, solve
+
+DEFAULT_OUT = Path("rs_ocp_out")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise ValueError(message)
+
+
+def _params(pairs: list[str]) -> dict:
+    out = {}
+    for pair in pairs or []:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--param must be KEY=VALUE, got {pair!r}")
+        try:
+            out[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[key] = value
+    return out
+
+
+def format_table(headers: list[str], rows: list[list]) -> str:
+    """A plain-text table with right-aligned columns."""
+    def cell(v):
+        if isinstance(v, float):
+            return f"{v:.6g}"
+        return str(v)
+
+    cells = [[cell(v) for v in row] for row in rows]
+    widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h) for i, h in enumerate(headers)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths))]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in cells]
+    return "\n".join(lines)
+
+
+def _cmd_list(args) -> int:
+    for name in problems.names():
+        print(f"{name:28s} {problems.describe(name)}")
+    return 0
+
+
+def _smoothing_args(args, problem):
+    samples = args.samples if args.samples is not None else problem.defaults.samples
+    return Smoothing(samples=samples, estimator=args.estimator) if args.smoothing != "none" else None
+
+
+def _cmd_solve(args) -> int:
+    problem = problems.make(args.problem, **_params(args.param))
+    smoothing = _smoothing_args(args, problem)
+    result = solve(problem, method=args.method, smoothing=smoothing, schedule=args.smoothing, seed=args.seed,
+                   max_iter=args.max_iter, verbose=not args.quiet)
+    out = Path(args.out) if args.out else DEFAULT_OUT / args.problem / f"{args.method}-{args.smoothing}"
+    result.save(out)
+    plotting.convergence([result], path=out / "convergence.png")
+    plotting.trajectories([result], problem.dt, path=out / "trajectories.png")
+    print(f"success={result.success} ({problem.success_description}); status={result.status}; "
+          f"true cost={result.cost:.6g}; iterations={result.iterations}; wall time={result.wall_time:.2f} s")
+    print(f"wrote {out}/result.json, trajectory.npz, convergence.png, trajectories.png")
+    return 0
+
+
+def compare(problem_name: str, out: Path, seeds: int, samples: int | None, method: str = "ddp",
+            params: dict | None = None, log=print) -> list[dict]:
+    """Classical solver vs smoothing with fixed and with adaptive noise, over ``seeds`` seeds.
+
+    Writes every Result under out/<variant>/seed<k>/, summary.md, summary.json, convergence.png (seed 0 of
+    each variant) and trajectories.png; returns the summary rows."""
+    problem = problems.make(problem_name, **(params or {}))
+    samples = samples if samples is not None else problem.defaults.samples
+    variants = [("none", 1), ("fixed", seeds), ("adaptive", seeds)]
+    runs: dict[str, list[Result]] = {}
+    for kind, n_seeds in variants:
+        runs[kind] = []
+        for seed in range(n_seeds):
+            smoothing = Smoothing(samples=samples) if kind != "none" else None
+            res = solve(problem, method=method, smoothing=smoothing, schedule=kind, seed=seed)
+            res.save(out / kind / f"seed{seed}")
+            runs[kind].append(res)
+            log(f"  {method} smoothing={kind:8s} seed={seed}: success={res.success!s:5s} "
+                f"cost={res.cost:.6g} iterations={res.iterations} status={res.status} "
+                f"time={res.wall_time:.2f}s")
+    rows = []
+    for kind, results in runs.items():
+        rows.append(dict(
+            variant=plotting.label_of(results[0]), smoothing=kind, seeds=len(results),
+            success_rate=float(np.mean([r.success for r in results])),
+            median_cost=float(np.median([r.cost for r in results])),
+            median_iterations=float(np.median([r.iterations for r in results])),
+            median_dynamics_evals=float(np.median([r.dynamics_evals for r in results])),
+            median_wall_time=float(np.median([r.wall_time for r in results])),
+            first_qu_inf=results[0].history[0].qu_inf if results[0].history else float("nan"),
+        ))
+    headers = list(rows[0])
+    table = format_table(headers, [[row[h] for h in headers] for row in rows])
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.md").write_text(f"# {problem_name}: {method}, success = {problem.success_description}\n\n"
+                                    f"```\n{table}\n```\n")
+    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    first = [results[0] for results in runs.values()]
+    plotting.convergence(first, path=out / "convergence.png", title=f"{problem_name} (seed 0)")
+    plotting.trajectories(first, problem.dt, path=out / "trajectories.png")
+    log(table)
+    return rows
+
+
+def _cmd_compare(args) -> int:
+    out = Path(args.out) if args.out else DEFAULT_OUT / args.problem
+    compare(args.problem, out, args.seeds, args.samples, args.method, _params(args.param))
+    print(f"wrote {out}/summary.md, summary.json, convergence.png, trajectories.png and the results")
+    return 0
+
+
+def _cmd_benchmark(args) -> int:
+    from .bench import iteration_times
+
+    problem = problems.make(args.problem, **_params(args.param))
+    samples = [int(s) for s in args.samples.split(",")]
+    rows = iteration_times(problem, samples=samples, iterations=args.iterations, rounds=args.rounds)
+    print(f"{args.problem}: time per iteration (min over {args.rounds} interleaved rounds of "
+          f"{args.iterations} iterations)")
+    print(format_table(["variant", "ms per iteration", "ratio to DDP"],
+                       [[r["variant"], 1e3 * r["seconds_per_iteration"], r["ratio_to_ddp"]] for r in rows]))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="rs-ocp", description="Randomized smoothing for optimal control of non-smooth dynamics")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    sub.add_parser("list", help="list the problems")
+
+    def common(p):
+        p.add_argument("problem")
+        p.add_argument("--method", default="ddp", choices=METHODS)
+        p.add_argument("--samples", type=int, default=None, help="Monte-Carlo samples M (problem default)")
+        p.add_argument("--param", action="append", metavar="KEY=VALUE", help="problem parameter (repeatable)")
+        p.add_argument("--out", default=None, help="output folder")
+
+    p = sub.add_parser("solve", help="solve one problem and write its Result")
+    common(p)
+    p.add_argument("--smoothing", default="adaptive", choices=SCHEDULES)
+    p.add_argument("--estimator", default="first-order", choices=ESTIMATORS)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-iter", type=int, default=None)
+    p.add_argument("--quiet", action="store_true", help="no per-iteration table")
+
+    p = sub.add_parser("compare", help="classical vs fixed-noise vs adaptive-noise smoothing")
+    common(p)
+    p.add_argument("--seeds", type=int, default=10, help="seeds for the smoothed variants")
+
+    p = sub.add_parser("benchmark", help="time per iteration: DDP vs RDDP with several M")
+    p.add_argument("problem")
+    p.add_argument("--samples", default="1,4,8,16")
+    p.add_argument("--iterations", type=int, default=5)
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--param", action="append", metavar="KEY=VALUE")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        return {"list": _cmd_list, "solve": _cmd_solve, "compare": _cmd_compare,
+                "benchmark": _cmd_benchmark}[args.command](args)
+    except (ValueError, TypeError) as exc:
+        print(f"rs-ocp: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,82 @@
+"""Figures of results (matplotlib, PNG, no display needed). Never imported by the solvers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .result import Result  # noqa: E402
+
+
+def label_of(result: Result) -> str:
+    """A short legend label: method, smoothing, samples."""
+    if result.smoothing == "none":
+        return f"{result.method.upper()} (no smoothing)"
+    return f"R{result.method.upper()} {result.smoothing} (M={result.samples})"
+
+
+def _save(fig, path):
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=120, bbox_inches="tight")
+    return fig
+
+
+def convergence(results: Sequence[Result], labels: Sequence[str] | None = None, path: str | Path | None = None,
+                x_axis: str = "iteration", title: str | None = None):
+    """True cost J and ||Q_u||_inf against iterations (or wall time: x_axis="time") for several results, log
+    scale, with dotted vertical lines where a result's noise was reduced. Returns the Figure; writes a PNG to
+    ``path`` if given."""
+    if x_axis not in ("iteration", "time"):
+        raise ValueError(f"x_axis must be 'iteration' or 'time', got {x_axis!r}")
+    labels = list(labels) if labels is not None else [label_of(r) for r in results]
+    fig, (ax_cost, ax_grad) = plt.subplots(1, 2, figsize=(11, 4))
+    for color, result, label in zip(plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4, results, labels):
+        hist = result.history
+        if not hist:
+            ax_cost.axhline(result.cost, color=color, label=f"{label} (0 iterations)")
+            continue
+        xs = np.array([getattr(r, x_axis) for r in hist])
+        ax_cost.plot(xs, [r.true_cost for r in hist], color=color, label=label)
+        ax_grad.plot(xs, [max(r.qu_inf, 1e-300) for r in hist], color=color, label=label)
+        for it in result.noise_reductions():
+            for ax in (ax_cost, ax_grad):
+                ax.axvline(xs[it], color=color, linestyle=":", linewidth=0.8, alpha=0.7)
+    for ax, name in ((ax_cost, "true cost J"), (ax_grad, r"$\|Q_u\|_\infty$")):
+        ax.set_yscale("log")
+        ax.set_xlabel("iteration" if x_axis == "iteration" else "wall time [s]")
+        ax.set_ylabel(name)
+        ax.grid(True, which="both", alpha=0.3)
+    ax_cost.legend(fontsize=8)
+    fig.suptitle(title or (results[0].problem if results else ""))
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def trajectories(results: Sequence[Result], dt: float, labels: Sequence[str] | None = None,
+                 path: str | Path | None = None, state_names: Sequence[str] | None = None):
+    """State and control trajectories against time for one or more results of the same problem."""
+    labels = list(labels) if labels is not None else [label_of(r) for r in results]
+    nx, nu = results[0].xs.shape[1], results[0].us.shape[1]
+    fig, axes = plt.subplots(nx + nu, 1, figsize=(8, 1.8 * (nx + nu)), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for result, label in zip(results, labels):
+        t = dt * np.arange(len(result.xs))
+        for i in range(nx):
+            axes[i].plot(t, result.xs[:, i], label=label)
+        for j in range(nu):
+            axes[nx + j].step(t[:-1], result.us[:, j], where="post", label=label)
+    names = list(state_names) if state_names is not None else [f"x[{i}]" for i in range(nx)]
+    for i, ax in enumerate(axes):
+        ax.set_ylabel(names[i] if i < nx else f"u[{i - nx}]")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return _save(fig, path)

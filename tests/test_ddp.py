@@ -1,0 +1,162 @@
+"""DDP / RDDP: against the LQ optimum, on the pendulum, determinism, bad input, non-finite rollouts."""
+
+import numpy as np
+import pytest
+
+import problems
+import rs_ocp
+from rs_ocp import Smoothing, solve
+from rs_ocp.dynamics.base import Dynamics, StateSpace
+from tests.conftest import lq_problem
+
+
+def lq_optimum(problem):
+    """The LQ optimum by one dense least-squares solve over all controls (independent of any recursion)."""
+    dyn, n = problem.dynamics, problem.horizon
+    nx, nu = dyn.nx, dyn.nu
+    A, B = dyn.A, dyn.B
+    # x_t = Phi_t x0 + sum_{s<t} Gamma_{t,s} u_s
+    phi = [np.linalg.matrix_power(A, t) for t in range(n + 1)]
+    gamma = np.zeros((n + 1, nx, n * nu))
+    for t in range(1, n + 1):
+        for s in range(t):
+            gamma[t, :, s * nu:(s + 1) * nu] = phi[t - 1 - s] @ B
+    run_state = problem.running_cost.terms[1]
+    w_u = problem.running_cost.terms[0].weight
+    rows, rhs = [], []
+    for t in range(n + 1):
+        w = problem.terminal_cost.weights if t == n else run_state.weights
+        target = problem.terminal_cost.reference if t == n else run_state.reference
+        rows.append(np.sqrt(w)[:, None] * gamma[t])
+        rhs.append(np.sqrt(w) * (target - phi[t] @ problem.x0))
+    rows.append(np.sqrt(w_u) * np.eye(n * nu))
+    rhs.append(np.zeros(n * nu))
+    u = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=None)[0]
+    return u.reshape(n, nu)
+
+
+def test_ddp_solves_linear_quadratic_problem_in_one_iteration():
+    problem = lq_problem()
+    res = solve(problem, schedule=rs_ocp.NoSmoothing(1e-7), options=rs_ocp.DDPOptions(reg_init=0.0, reg_min=0.0))
+    u_star = lq_optimum(problem)
+    assert res.status == "converged"
+    assert res.iterations == 1          # one Newton step, then the next backward pass finds Q_u ~ 0
+    assert res.history[0].step == 1.0
+    np.testing.assert_allclose(res.us, u_star, rtol=0, atol=1e-10 * np.abs(u_star).max())
+    assert res.cost == pytest.approx(problem.cost(problem.rollout(u_star), u_star), rel=1e-10)
+
+
+def test_classical_ddp_stays_hanging_on_the_pendulum():
+    problem = problems.make("pendulum")
+    res = solve(problem)
+    assert res.history[0].qu_inf == 0.0       # the gradient is exactly zero at the hanging position
+    assert res.status == "converged" and not res.success
+    np.testing.assert_array_equal(res.us, 0.0)
+    assert res.cost == pytest.approx(2.0 * 4.0)  # w_p ||(0,0,-l) - (0,0,l)||^2 = 2 * 4
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rddp_swings_the_pendulum_up(seed):
+    problem = problems.make("pendulum")
+    res = solve(problem, smoothing=Smoothing(samples=4), seed=seed)
+    assert res.success, res.message
+    assert res.status == "converged"
+    assert res.cost < 0.2                        # from 8.0 at the hanging position
+    eps = [r.eps for r in res.history]
+    assert eps == sorted(eps, reverse=True) and eps[-1] < eps[0]
+
+
+def test_zero_order_estimator_escapes_the_hanging_position():
+    problem = problems.make("pendulum")
+    # the zero-order estimate of Fu keeps a variance that does not vanish with eps, so ||Q_u|| stalls near
+    # 1e-3 and convergence is slow (see the estimator study); the escape itself takes a few iterations
+    res = solve(problem, smoothing=Smoothing(samples=4, estimator="zero-order"), seed=0, max_iter=20)
+    assert res.cost < 0.5 and res.estimator == "zero-order"
+    assert res.dynamics_evals > res.jacobian_evals      # the extra nominal evaluation per node
+
+
+def test_same_seed_same_result_bit_for_bit():
+    problem = problems.make("pendulum", horizon=100, dt=0.02)
+    a = solve(problem, smoothing=Smoothing(samples=4), seed=7, max_iter=8)
+    b = solve(problem, smoothing=Smoothing(samples=4), seed=7, max_iter=8)
+    c = solve(problem, smoothing=Smoothing(samples=4), seed=8, max_iter=8)
+    np.testing.assert_array_equal(a.us, b.us)
+    assert [r.smoothed_cost for r in a.history] == [r.smoothed_cost for r in b.history]
+    assert not np.array_equal(a.us, c.us)
+
+
+class NaNAboveLimit(Dynamics):
+    """x+ = x + u, but NaN when u > 1: a simulator that blows up for large controls."""
+
+    def __init__(self):
+        self.state, self.nu = StateSpace(1), 1
+
+    def step(self, x, u):
+        return x + u if u[0] <= 1.0 else np.full(1, np.nan)
+
+    def linearize(self, x, u):
+        return self.step(x, u), np.eye(1), np.eye(1)
+
+
+def test_line_search_rejects_non_finite_rollouts():
+    dyn = NaNAboveLimit()
+    problem = rs_ocp.Problem(
+        name="nan", dynamics=dyn, running_cost=rs_ocp.ControlCost(1, 1, 1e-3),
+        terminal_cost=rs_ocp.StateCost(dyn.state, 1, np.array([1.0]), np.array([8.0])), x0=np.zeros(1),
+        horizon=2, dt=1.0, success_fn=lambda xs, us: True, success_description="-",
+        defaults=rs_ocp.SolverDefaults(eps0=0.1, alpha0=1e-3, eps_min=1e-3, alpha_min=1e-6))
+    res = solve(problem, max_iter=30)
+    assert np.all(np.isfinite(res.xs)) and np.isfinite(res.cost)
+    assert res.history[0].step < 1.0          # the full Newton step (u = 4) was rejected
+    assert np.all(res.us <= 1.0)
+    assert all(np.isfinite(r.smoothed_cost) for r in res.history)
+
+
+class TestBadInput:
+    problem = problems.make("pendulum", horizon=10)
+
+    def test_wrong_initial_control_shape(self):
+        with pytest.raises(ValueError, match="us_init"):
+            solve(self.problem, us_init=np.zeros((9, 1)))
+
+    def test_nan_initial_controls(self):
+        us = np.zeros((10, 1))
+        us[3] = np.nan
+        with pytest.raises(ValueError, match="us_init"):
+            solve(self.problem, us_init=us)
+
+    def test_inf_initial_controls(self):
+        with pytest.raises(ValueError, match="us_init"):
+            solve(self.problem, us_init=np.full((10, 1), np.inf))
+
+    def test_unknown_method(self):
+        with pytest.raises(ValueError, match="method"):
+            solve(self.problem, method="sqp")
+
+    def test_unknown_schedule(self):
+        with pytest.raises(ValueError, match="schedule"):
+            solve(self.problem, schedule="cosine")
+
+    def test_bad_iteration_budget(self):
+        with pytest.raises(ValueError, match="max_iter"):
+            solve(self.problem, max_iter=0)
+
+    def test_smoothing_of_wrong_type(self):
+        with pytest.raises(TypeError, match="smoothing"):
+            solve(self.problem, smoothing=4)
+
+    @pytest.mark.parametrize("x0", [np.zeros(3), np.array([0.0, np.nan])])
+    def test_bad_initial_state(self, x0):
+        p = self.problem
+        with pytest.raises(ValueError, match="x0"):
+            rs_ocp.Problem(name="p", dynamics=p.dynamics, running_cost=p.running_cost,
+                           terminal_cost=p.terminal_cost, x0=x0, horizon=10, dt=p.dt, success_fn=p.success_fn,
+                           success_description="", defaults=p.defaults)
+
+    def test_unknown_problem_name(self):
+        with pytest.raises(ValueError, match="unknown problem name 'pendulm'"):
+            problems.make("pendulm")
+
+    def test_bad_problem_parameter(self):
+        with pytest.raises(ValueError, match="mass"):
+            problems.make("pendulum", mass=-1.0)
