@@ -1,7 +1,7 @@
 """rs_ocp: optimal control of non-smooth dynamics by randomized smoothing (randomized DDP, Ipopt)."""
 
 from .costs import ControlCost, Cost, CostDerivatives, FramePositionCost, StateCost, SumCost
-from .dynamics import (Dynamics, LinearDynamics, MultibodyStateSpace, PinocchioDynamics, StateSpace,
+from .dynamics import (ContactPoint, Dynamics, NCPDynamics, LinearDynamics, MultibodyStateSpace, PinocchioDynamics, StateSpace,
                        actuation_matrix, finite_difference_jacobians)
 from .problem import Problem, SolverDefaults
 from .result import Result, IterationRecord
@@ -13,8 +13,8 @@ from .solvers.ddp import DDPOptions
 __version__ = "0.1.0"
 
 __all__ = [
-    "AdaptiveSchedule", "ControlCost", "Cost", "CostDerivatives", "DDPOptions", "Dynamics", "FixedSchedule",
-    "FramePositionCost", "IterationRecord", "LinearDynamics", "METHODS", "MultibodyStateSpace", "NoSmoothing",
+    "AdaptiveSchedule", "ContactPoint", "ControlCost", "Cost", "CostDerivatives", "DDPOptions", "Dynamics", "FixedSchedule",
+    "FramePositionCost", "IterationRecord", "LinearDynamics", "METHODS", "MultibodyStateSpace", "NCPDynamics", "NoSmoothing",
     "PinocchioDynamics", "Problem", "Result", "Schedule", "SmoothedEstimate", "Smoothing", "SolverDefaults",
     "StateCost", "StateSpace", "SumCost", "actuation_matrix", "finite_difference_jacobians", "make_schedule",
     "solve",

@@ -3,7 +3,8 @@
 from .base import Dynamics, StateSpace
 from .linear import LinearDynamics
 from .numdiff import finite_difference_jacobians
+from .pinocchio_step import ContactPoint, NCPDynamics
 from .pinocchio_smooth import MultibodyStateSpace, PinocchioDynamics, actuation_matrix
 
-__all__ = ["Dynamics", "LinearDynamics", "StateSpace", "MultibodyStateSpace", "PinocchioDynamics", "actuation_matrix",
+__all__ = ["ContactPoint", "NCPDynamics", "Dynamics", "LinearDynamics", "StateSpace", "MultibodyStateSpace", "PinocchioDynamics", "actuation_matrix",
            "finite_difference_jacobians"]
