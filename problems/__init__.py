@@ -11,6 +11,7 @@ from . import pendulum
 
 _REGISTRY: dict[str, Callable[..., Problem]] = {
     "pendulum": pendulum.make,
+    "pendulum-friction": pendulum.make_friction,
 }
 
 

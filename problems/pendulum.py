@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from rs_ocp import ControlCost, FramePositionCost, PinocchioDynamics, Problem, SolverDefaults
+from rs_ocp import ControlCost, FramePositionCost, NCPDynamics, PinocchioDynamics, Problem, SolverDefaults
 
 
 def build_model(mass: float = 1.0, length: float = 1.0) -> pin.Model:
@@ -38,17 +38,31 @@ def swing_up_success(xs: np.ndarray, us: np.ndarray, tol: float = 0.05) -> bool:
 
 
 def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float = 5e-3, w_p: float = 2.0,
-         w_u: float = 2e-5) -> Problem:
-    """The smooth pendulum swing-up from rest, hanging, with zero initial controls."""
+         w_u: float = 2e-5, friction: float = 0.0, defaults: SolverDefaults | None = None) -> Problem:
+    """The pendulum swing-up from rest, hanging, with zero initial controls; with joint dry friction of level
+    ``friction`` [N m] (the NCP step) when it is > 0, smooth dynamics (ABA) otherwise."""
+    if friction < 0:
+        raise ValueError(f"friction must be >= 0, got {friction}")
     model = build_model(mass, length)
-    dynamics = PinocchioDynamics(model, dt)
+    if friction > 0:
+        dynamics = NCPDynamics(model, dt, joint_friction={"pivot": friction})
+    else:
+        dynamics = PinocchioDynamics(model, dt)
     running = ControlCost(dynamics.ndx, dynamics.nu, w_u)
     terminal = FramePositionCost(model, "tip", np.array([0.0, 0.0, length]), w_p, dynamics.nu)
     return Problem(
-        name="pendulum", dynamics=dynamics, running_cost=running, terminal_cost=terminal,
+        name="pendulum-friction" if friction > 0 else "pendulum", dynamics=dynamics, running_cost=running, terminal_cost=terminal,
         x0=np.zeros(2), horizon=horizon, dt=dt, success_fn=swing_up_success,
         success_description="|theta_N - pi| < 0.05 rad after wrapping",
-        defaults=SolverDefaults(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7, samples=4, max_iter=200,
-                                max_iter_per_level=40),
-        params=dict(mass=mass, length=length, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u),
+        defaults=defaults or SolverDefaults(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7, samples=4,
+                                            max_iter=200, max_iter_per_level=40),
+        params=dict(mass=mass, length=length, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, friction=friction),
     )
+
+
+def make_friction(friction: float = 1.0, horizon: int = 200, dt: float = 1e-2, **params) -> Problem:
+    """The swing-up with joint dry friction (default 1 N m: torques below it do not move the hanging
+    pendulum, so classical DDP sees Fu = 0); the noise starts at 12x the friction level."""
+    defaults = SolverDefaults(eps0=12.0 * friction, alpha0=6e-3, eps_min=1e-2 * friction, alpha_min=5e-6,
+                              samples=4, max_iter=150, max_iter_per_level=10, warmup_iters=12)
+    return make(friction=friction, horizon=horizon, dt=dt, defaults=defaults, **params)

@@ -20,7 +20,8 @@ class SolverDefaults:
     """A problem's recommended solver settings, used whenever the caller does not say otherwise.
 
     eps0 is the initial noise in the units of the problem's controls; alpha0 the initial precision on
-    ||Q_u||_inf; the adaptive schedule stops once eps < eps_min and alpha < alpha_min.
+    ||Q_u||_inf; the adaptive schedule stops once eps < eps_min and alpha < alpha_min; warmup_iters is the
+    least number of iterations of its first sub-problem (see AdaptiveSchedule).
     """
 
     eps0: float
@@ -30,6 +31,7 @@ class SolverDefaults:
     samples: int = 4
     max_iter: int = 200
     max_iter_per_level: int = 50
+    warmup_iters: int = 1
 
 
 @dataclass

@@ -9,13 +9,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterator
 
-from ._validation import real_number
+from ._validation import positive_int, real_number
 
 
 class Schedule:
     """Base class: iterate to get the (eps, alpha) of each sub-problem in order."""
 
     name = "schedule"
+    warmup_iters = 1
 
     def __iter__(self) -> Iterator[tuple[float, float]]:
         raise NotImplementedError
@@ -30,7 +31,11 @@ class AdaptiveSchedule(Schedule):
     """Algorithm 1 of the paper: after each solved sub-problem, eps <- eps / rho and alpha <- alpha / gamma,
     until eps < eps_min and alpha < alpha_min.
 
-    eps is in the units of the controls (the standard deviation of the noise on u).
+    eps is in the units of the controls (the standard deviation of the noise on u). ``warmup_iters`` is the
+    least number of iterations of the first sub-problem (Algorithm 1's repeat-until takes one): from a start
+    that is stationary in expectation (zero controls under dry friction or on a contact), ||Q_u|| is tiny
+    before the Monte-Carlo noise has moved the iterate, and one iteration per level would shrink the noise
+    before it has acted.
     """
 
     eps0: float
@@ -39,6 +44,7 @@ class AdaptiveSchedule(Schedule):
     alpha_min: float
     rho: float = 2.0
     gamma: float = 2.0
+    warmup_iters: int = 1
     name = "adaptive"
 
     def __post_init__(self):
@@ -48,6 +54,7 @@ class AdaptiveSchedule(Schedule):
         real_number("alpha_min", self.alpha_min, minimum=0.0, strict=True)
         real_number("rho", self.rho, minimum=1.0, strict=True)
         real_number("gamma", self.gamma, minimum=1.0, strict=True)
+        positive_int("warmup_iters", self.warmup_iters)
 
     def __iter__(self):
         eps, alpha = float(self.eps0), float(self.alpha0)

@@ -51,8 +51,8 @@ class ScriptedSolver:
         self.iters, self.statuses, self.calls = iters, statuses, []
         self.dynamics_evals = self.jacobian_evals = 0
 
-    def solve_level(self, level, eps, alpha, us, budget, log):
-        self.calls.append((level, eps, alpha, budget))
+    def solve_level(self, level, eps, alpha, us, budget, min_iter, log):
+        self.calls.append((level, eps, alpha, budget, min_iter))
         n = min(self.iters[level], budget)
         for _ in range(n):
             log(dict(level=level, eps=eps, alpha=alpha, smoothed_cost=1.0, true_cost=1.0, qu_inf=alpha,

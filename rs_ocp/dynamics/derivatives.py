@@ -166,6 +166,7 @@ def _impulse_derivatives(dyn, cfg, sol, C) -> np.ndarray:
     H = np.zeros((nc, nc))
     R = np.zeros((nc, C.shape[1]))
     lam, c = sol.impulses, sol.velocities
+    n_velocity_rows = 0
     for kind, ident, row, modes in block_modes(dyn, sol):
         if kind == "contact":
             rows = slice(row, row + 3)
@@ -173,7 +174,9 @@ def _impulse_derivatives(dyn, cfg, sol, C) -> np.ndarray:
                 H[rows, rows] = np.eye(3)
             elif modes[0] == "sticking":
                 H[rows], R[rows] = cfg.G[rows], C[rows]
+                n_velocity_rows += 3
             else:
+                n_velocity_rows += 1
                 mu = dyn.contacts[ident].mu
                 n, tang = row + 2, slice(row, row + 2)
                 H[n], R[n] = cfg.G[n], C[n]
@@ -189,6 +192,9 @@ def _impulse_derivatives(dyn, cfg, sol, C) -> np.ndarray:
             for r, mode in zip(range(row, row + len(modes)), modes):
                 if mode in ("stuck", "active"):
                     H[r], R[r] = cfg.G[r], C[r]
+                    n_velocity_rows += 1
                 else:
                     H[r, r] = 1.0
-    return -np.linalg.lstsq(H, R, rcond=None)[0]
+    if n_velocity_rows > dyn.model.nv:   # redundant constraints: lambda is not unique, v+ is
+        return -np.linalg.lstsq(H, R, rcond=None)[0]
+    return -np.linalg.solve(H, R)

@@ -117,6 +117,8 @@ class NCPDynamics(Dynamics):
         self._solver_name = solver
         self._set_solver(tol, max_iter)
         self._last_impulses = np.zeros(self.nc)
+        self._lower = np.tril_indices(self.model.nv, -1)
+        self._has_gaps = any(kind in ("contact", "limit") for kind, _, _ in self.blocks)
 
     # -- construction ---------------------------------------------------------------------------------------
     def _add_contact_frames(self):
@@ -224,20 +226,20 @@ class NCPDynamics(Dynamics):
         model, data = self.model, self.data
         nq, nv = model.nq, model.nv
         q, v = x[:nq], x[nq:]
-        mass = pin.crba(model, data, q, pin.Convention.WORLD)
-        mass = np.triu(mass) + np.triu(mass, 1).T
+        mass = pin.crba(model, data, q, pin.Convention.WORLD).copy()
+        mass[self._lower] = mass.T[self._lower]          # crba fills the upper triangle
         minv = np.linalg.inv(mass)
-        minv = 0.5 * (minv + minv.T)
         nle = pin.nonLinearEffects(model, data, q, v)
         if self.nc == 0:
             empty = np.zeros((0, nv))
             return _Configuration(q, v, minv, nle, empty, np.zeros((0, 0)), np.zeros(0), None)
         data.q_in = q
-        pin.framesForwardKinematics(model, data, q)
+        if self.contacts:
+            pin.framesForwardKinematics(model, data, q)
         for cm, cd in zip(self._cmodel_list, self._cdata_list):
             cm.calc(model, data, cd)
         jac = np.asarray(pin.getConstraintsJacobian(model, data, self._cmodels, self._cdatas)).reshape(self.nc, nv)
-        gap = self._gaps(q)
+        gap = self._gaps(q) if self._has_gaps else np.zeros(self.nc)
         G = jac @ minv @ jac.T
         G = 0.5 * (G + G.T)
         return _Configuration(q, v, minv, nle, jac, G, (self.baumgarte / self.dt) * gap,

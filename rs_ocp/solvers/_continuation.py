@@ -1,8 +1,9 @@
 """The outer loop shared by every backend: walk the noise schedule, warm-start each sub-problem from the
 previous solution, keep the per-iteration history, and build the Result.
 
-A backend provides a LevelSolver: ``solve_level(level, eps, alpha, us, budget, log) -> LevelOutcome``, which
-solves the smoothed sub-problem (noise eps) to precision alpha within ``budget`` iterations, calling
+A backend provides a LevelSolver: ``solve_level(level, eps, alpha, us, budget, min_iter, log) -> LevelOutcome``,
+which solves the smoothed sub-problem (noise eps) to precision alpha within ``budget`` iterations, taking at
+least ``min_iter`` (the schedule's warm-up on the first sub-problem, else 1) before it tests alpha, calling
 ``log(record)`` after each iteration (log returns True when the user's callback asks to stop).
 """
 
@@ -33,7 +34,7 @@ class LevelSolver(Protocol):
     dynamics_evals: int
     jacobian_evals: int
 
-    def solve_level(self, level: int, eps: float, alpha: float, us: np.ndarray, budget: int,
+    def solve_level(self, level: int, eps: float, alpha: float, us: np.ndarray, budget: int, min_iter: int,
                     log: Callable[[dict], bool]) -> LevelOutcome: ...
 
 
@@ -66,12 +67,13 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
 
     outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
     for level, (eps, alpha) in enumerate(schedule):
-        budget = min(max_iter_per_level, max_iter - len(history))
+        min_iter = schedule.warmup_iters if level == 0 else 1
+        budget = min(max(max_iter_per_level, min_iter), max_iter - len(history))
         if budget <= 0:
             outcome = LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent "
                                                            f"before sub-problem {level} (eps={eps:.3g})")
             break
-        outcome = solver.solve_level(level, eps, alpha, outcome.us, budget, log)
+        outcome = solver.solve_level(level, eps, alpha, outcome.us, budget, min_iter, log)
         if outcome.status in ("diverged", "stopped", "solver_error"):
             break
     wall = time.perf_counter() - start

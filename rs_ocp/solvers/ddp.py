@@ -167,7 +167,7 @@ class DDPSolver:
         return min(max(reg * self.options.reg_factor, 1e-9), self.options.reg_max)
 
     # -- one sub-problem ------------------------------------------------------------------------------------
-    def solve_level(self, level, eps, alpha, us, budget, log) -> LevelOutcome:
+    def solve_level(self, level, eps, alpha, us, budget, min_iter, log) -> LevelOutcome:
         opt = self.options
         reg = opt.reg_init
         lin = None
@@ -185,7 +185,7 @@ class DDPSolver:
             if policy is None:
                 return LevelOutcome(us, "stalled", f"sub-problem {level}: Q_uu not positive definite at "
                                                    f"reg={reg:.1e}")
-            if done > 0 and policy.qu_inf < alpha:  # Algorithm 1's repeat-until: one step at least
+            if done >= min_iter and policy.qu_inf < alpha:  # Algorithm 1's repeat-until: one step at least
                 return LevelOutcome(us, "converged")
             accepted = None
             for a in opt.steps:
