@@ -7,11 +7,15 @@ from typing import Callable
 
 from rs_ocp import Problem
 
-from . import pendulum
+from . import cartpole, cube, double_pendulum, pendulum
 
 _REGISTRY: dict[str, Callable[..., Problem]] = {
     "pendulum": pendulum.make,
     "pendulum-friction": pendulum.make_friction,
+    "cartpole-friction": cartpole.make,
+    "double-pendulum-friction": double_pendulum.make,
+    "cube-lift": cube.make_lift,
+    "cube-slide": cube.make_slide,
 }
 
 

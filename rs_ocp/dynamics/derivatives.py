@@ -195,6 +195,10 @@ def _impulse_derivatives(dyn, cfg, sol, C) -> np.ndarray:
                     n_velocity_rows += 1
                 else:
                     H[r, r] = 1.0
-    if n_velocity_rows > dyn.model.nv:   # redundant constraints: lambda is not unique, v+ is
-        return -np.linalg.lstsq(H, R, rcond=None)[0]
-    return -np.linalg.solve(H, R)
+    if n_velocity_rows <= dyn.model.nv:
+        try:
+            return -np.linalg.solve(H, R)
+        except np.linalg.LinAlgError:
+            pass
+    # redundant constraints: lambda is not unique, v+ is; take the least-squares (minimum-norm) derivative
+    return -np.linalg.lstsq(H, R, rcond=None)[0]

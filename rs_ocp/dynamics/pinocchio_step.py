@@ -76,6 +76,7 @@ class NCPDynamics(Dynamics):
     joint_friction : {joint name: dry friction torque/force >= 0 (float, or one value per joint dof)}.
     joint_limits : {joint name: (lower, upper)} for one-dof joints.
     actuated_joints : joint names whose dofs receive the controls (all dofs when None).
+    actuation : B (nv, nu), controls to generalised forces; overrides actuated_joints when given.
     baumgarte : gain of the gap law in (0, 1].
     solver : "pgs" or "admm"; tol, max_iter: its settings.
     warm_start : "previous" (start from the last impulses when the problem size matches) or "zero".
@@ -83,6 +84,7 @@ class NCPDynamics(Dynamics):
 
     def __init__(self, model: pin.Model, dt: float, contacts=(), joint_friction: dict | None = None,
                  joint_limits: dict | None = None, actuated_joints: list[str] | None = None,
+                 actuation: np.ndarray | None = None,
                  baumgarte: float = 1.0, solver: str = "pgs", tol: float = 1e-10, max_iter: int = 2000,
                  ground_height: float = 0.0, warm_start: str = "previous"):
         self.model = pin.Model(model)
@@ -96,7 +98,9 @@ class NCPDynamics(Dynamics):
         if warm_start not in ("previous", "zero"):
             raise ValueError(f"warm_start must be 'previous' or 'zero', got {warm_start!r}")
         self.warm_start = warm_start
-        self.B = actuation_matrix(self.model, actuated_joints)
+        self.B = actuation_matrix(self.model, actuated_joints) if actuation is None else np.asarray(actuation, float)
+        if self.B.ndim != 2 or self.B.shape[0] != self.model.nv:
+            raise ValueError(f"actuation must have shape (nv={self.model.nv}, nu), got {self.B.shape}")
         self.nu = self.B.shape[1]
         self.contacts = list(contacts)
         self._add_contact_frames()
@@ -202,6 +206,17 @@ class NCPDynamics(Dynamics):
         cm = pin.JointLimitConstraintModel(self.model, ids)
         self.constraint_models.append(cm)
         self.blocks.append(("limit", names, cm.lowerResidualSize() + cm.upperResidualSize()))
+
+    def configure_solver(self, tol: float | None = None, max_iter: int | None = None,
+                         warm_start: str | None = None) -> None:
+        """Change the NCP solver's tolerance, iteration cap or warm start (e.g. tight and frozen for finite
+        differences)."""
+        if warm_start is not None:
+            if warm_start not in ("previous", "zero"):
+                raise ValueError(f"warm_start must be 'previous' or 'zero', got {warm_start!r}")
+            self.warm_start = warm_start
+        self._set_solver(self.tol if tol is None else real_number("tol", tol, minimum=0.0, strict=True),
+                         self._settings.max_iterations if max_iter is None else max_iter)
 
     def _set_solver(self, tol: float, max_iter: int):
         if self._solver_name == "pgs":

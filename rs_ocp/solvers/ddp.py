@@ -154,7 +154,7 @@ class DDPSolver:
         xs, us_new = np.empty_like(lin.xs), np.empty_like(us)
         xs[0] = p.x0
         cost = 0.0
-        for t in range(p.horizon):
+        for t in range(p.horizon):  # overflow on a diverging trial step is expected: it is rejected below
             us_new[t] = us[t] + step * policy.k[t] + policy.K[t] @ state.difference(lin.xs[t], xs[t])
             cost += p.running_cost.value(xs[t], us_new[t])
             xs[t + 1] = self._step(xs[t], us_new[t], eps, z[t])
@@ -189,7 +189,8 @@ class DDPSolver:
                 return LevelOutcome(us, "converged")
             accepted = None
             for a in opt.steps:
-                xs_new, us_new, cost_new = self.forward(lin, us, policy, a, eps, z)
+                with np.errstate(over="ignore", invalid="ignore"):
+                    xs_new, us_new, cost_new = self.forward(lin, us, policy, a, eps, z)
                 predicted = -(a * policy.dv1 + a * a * policy.dv2)
                 if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:
                     accepted = (a, xs_new, us_new, cost_new)
