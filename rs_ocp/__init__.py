@@ -9,12 +9,13 @@ from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
 from .smoothing import Smoothing, SmoothedEstimate
 from .solvers import METHODS, make_schedule, solve
 from .solvers.ddp import DDPOptions
+from .solvers.multiple_shooting import IpoptOptions
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AdaptiveSchedule", "ContactPoint", "ControlCost", "Cost", "CostDerivatives", "DDPOptions", "Dynamics", "FixedSchedule",
-    "FramePositionCost", "IterationRecord", "LinearDynamics", "METHODS", "MultibodyStateSpace", "NCPDynamics", "NoSmoothing",
+    "FramePositionCost", "IpoptOptions", "IterationRecord", "LinearDynamics", "METHODS", "MultibodyStateSpace", "NCPDynamics", "NoSmoothing",
     "PinocchioDynamics", "Problem", "Result", "Schedule", "SmoothedEstimate", "Smoothing", "SolverDefaults",
     "StateCost", "StateSpace", "SumCost", "actuation_matrix", "finite_difference_jacobians", "make_schedule",
     "solve",

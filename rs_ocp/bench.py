@@ -40,3 +40,74 @@ def iteration_times(problem: Problem, samples: Sequence[int] = (1, 4, 8, 16), it
     base = best[("ddp", 0)]
     return [dict(variant="DDP" if n == "ddp" else f"RDDP M={m}", samples=m, seconds_per_iteration=best[(n, m)],
                  ratio_to_ddp=best[(n, m)] / base) for n, m in variants]
+
+
+def _best_time(fn, number: int, rounds: int) -> float:
+    best = np.inf
+    for _ in range(rounds):
+        start = time.perf_counter()
+        for _ in range(number):
+            fn()
+        best = min(best, (time.perf_counter() - start) / number)
+    return best
+
+
+def dynamics_times(problem: Problem, number: int = 200, rounds: int = 5, seed: int = 0) -> dict:
+    """Seconds per call of the problem's step and Jacobian at a state of its initial rollout under random
+    controls, next to the bare Pinocchio kernels they call and to a forward finite-difference Jacobian, all
+    measured in this run. Returns {"step", "jacobian", "fd_jacobian", "kernels_step", "kernels_jacobian"}."""
+    import pinocchio as pin
+
+    from .dynamics.numdiff import finite_difference_jacobians
+    from .dynamics.pinocchio_step import NCPDynamics
+
+    dyn = problem.dynamics
+    rng = np.random.default_rng(seed)
+    u = problem.defaults.eps0 * rng.standard_normal(problem.nu)
+    x = problem.x0
+    for _ in range(5):
+        x = dyn.step(x, u)
+    out = {"step": _best_time(lambda: dyn.step(x, u), number, rounds),
+           "jacobian": _best_time(lambda: dyn.linearize(x, u), number, rounds),
+           "fd_jacobian": _best_time(lambda: finite_difference_jacobians(dyn, x, u, central=False),
+                                     max(number // 10, 5), rounds)}
+    model = dyn.model
+    data = model.createData()
+    q, v = x[:model.nq], x[model.nq:]
+    tau = dyn.B @ u
+    if isinstance(dyn, NCPDynamics) and dyn.nc:
+        cfg = dyn.configuration(x)
+        dyn.solve_step(cfg, u)
+        sol = dyn.solve_step(cfg, u)   # the second solve is warm-started from the first
+        g = cfg.J @ (v + dyn.dt * cfg.minv @ (tau - cfg.nle)) + cfg.b
+
+        def kernels_step():
+            pin.crba(model, data, q, pin.Convention.WORLD)
+            pin.nonLinearEffects(model, data, q, v)
+            for cm, cd in zip(dyn._cmodel_list, dyn._cdata_list):
+                cm.calc(model, data, cd)
+            pin.getConstraintsJacobian(model, data, dyn._cmodels, dyn._cdatas)
+            dyn._result.setConstraintImpulseGuess(sol.impulses)  # warm, as the step is along a rollout
+            dyn._solver.solve(cfg.delassus, g, dyn._cmodels, dyn._cdatas, dyn._settings, dyn._result)
+            pin.integrate(model, q, dyn.dt * sol.v_next)
+
+        def kernels_jacobian():
+            kernels_step()
+            pin.computeABADerivatives(model, data, q, v, tau)
+            if dyn.contacts:
+                pin.computeJointJacobians(model, data, q)
+                pin.computeForwardKinematicsDerivatives(model, data, q, sol.v_next, np.zeros(model.nv))
+            pin.dIntegrate(model, q, dyn.dt * sol.v_next, pin.ARG0)
+            pin.dIntegrate(model, q, dyn.dt * sol.v_next, pin.ARG1)
+    else:
+        def kernels_step():
+            pin.aba(model, data, q, v, tau)
+            pin.integrate(model, q, v)
+
+        def kernels_jacobian():
+            pin.computeABADerivatives(model, data, q, v, tau)
+            pin.dIntegrate(model, q, v, pin.ARG0)
+            pin.dIntegrate(model, q, v, pin.ARG1)
+    out["kernels_step"] = _best_time(kernels_step, number, rounds)
+    out["kernels_jacobian"] = _best_time(kernels_jacobian, number, rounds)
+    return out

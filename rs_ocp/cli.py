@@ -138,9 +138,22 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_benchmark(args) -> int:
-    from .bench import iteration_times
+    from .bench import dynamics_times, iteration_times
 
     problem = problems.make(args.problem, **_params(args.param))
+    t = dynamics_times(problem)
+    print(f"{args.problem}: one step and one Jacobian (best of 5 rounds), against the bare Pinocchio kernels "
+          f"they call and a forward finite-difference Jacobian, same run")
+    print(format_table(["what", "us per call", "ratio to kernels", "ratio to forward FD"], [
+        ["step", 1e6 * t["step"], t["step"] / t["kernels_step"], ""],
+        ["Jacobian (exact)", 1e6 * t["jacobian"], t["jacobian"] / t["kernels_jacobian"],
+         t["jacobian"] / t["fd_jacobian"]],
+        ["Jacobian (forward FD)", 1e6 * t["fd_jacobian"], t["fd_jacobian"] / t["kernels_jacobian"], 1.0],
+        ["kernels of the step", 1e6 * t["kernels_step"], 1.0, ""],
+        ["kernels of the Jacobian", 1e6 * t["kernels_jacobian"], 1.0, ""],
+    ]))
+    if args.iterations == 0:
+        return 0
     samples = [int(s) for s in args.samples.split(",")]
     rows = iteration_times(problem, samples=samples, iterations=args.iterations, rounds=args.rounds)
     print(f"{args.problem}: time per iteration (min over {args.rounds} interleaved rounds of "
@@ -177,7 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("benchmark", help="time per iteration: DDP vs RDDP with several M")
     p.add_argument("problem")
     p.add_argument("--samples", default="1,4,8,16")
-    p.add_argument("--iterations", type=int, default=5)
+    p.add_argument("--iterations", type=int, default=5, help="iterations per variant (0: dynamics only)")
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--param", action="append", metavar="KEY=VALUE")
     return parser

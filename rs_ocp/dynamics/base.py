@@ -35,6 +35,10 @@ class StateSpace:
         """d difference(x0, x1) / d x1 in tangent coordinates: (ndx, ndx)."""
         return np.eye(self.ndx)
 
+    def integrate_jacobian(self, x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+        """d integrate(x, dx) / d dx in tangent coordinates at the result: (ndx, ndx)."""
+        return np.eye(self.ndx)
+
     def mean(self, xs: np.ndarray) -> np.ndarray:
         """Mean of states xs (M, nx), taken in the tangent space at xs[0]: (nx,)."""
         return xs.mean(axis=0)

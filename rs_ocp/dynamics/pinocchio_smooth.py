@@ -44,6 +44,12 @@ class MultibodyStateSpace(StateSpace):
             jac[: self.nv, : self.nv] = pin.dDifference(self.model, x0[: self.nq], x1[: self.nq], pin.ARG1)
         return jac
 
+    def integrate_jacobian(self, x, dx):
+        jac = np.eye(self.ndx)
+        if not self._euclidean:
+            jac[: self.nv, : self.nv] = pin.dIntegrate(self.model, x[: self.nq], dx[: self.nv], pin.ARG1)
+        return jac
+
     def mean(self, xs):
         if self._euclidean or len(xs) == 1:
             return xs.mean(axis=0)

@@ -13,8 +13,9 @@ from ..schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
 from ..smoothing import Smoothing
 from ._continuation import run_continuation
 from .ddp import DDPOptions, DDPSolver
+from .multiple_shooting import IpoptOptions, IpoptSolver
 
-METHODS = ("ddp",)
+METHODS = ("ddp", "ipopt")
 SCHEDULES = ("none", "fixed", "adaptive")
 
 
@@ -38,15 +39,17 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
 
     Parameters
     ----------
-    method : "ddp".
+    method : "ddp" (randomized DDP) or "ipopt" (multiple shooting, CasADi / Ipopt).
     smoothing : samples and estimator; None means no smoothing (classical solver) unless ``schedule``
         smooths, in which case the problem's default sample count and the first-order estimator are used.
     schedule : a Schedule, or "none" / "fixed" / "adaptive" built from ``problem.defaults``; default
         "adaptive" when smoothing is given, else "none".
     seed : seeds the numpy Generator that draws every sample; same seed, same result.
     us_init : initial controls (N, nu); zeros when None.
+    max_iter, max_iter_per_level : the iteration budgets of the whole solve and of one sub-problem (problem
+        defaults; a schedule of a single sub-problem gets all of max_iter).
     callback : called with each IterationRecord; returning True stops the solve (status "stopped").
-    options : backend options (DDPOptions for "ddp").
+    options : backend options (DDPOptions for "ddp", IpoptOptions for "ipopt").
 
     Returns a Result; a solve that fails returns a Result whose status says why. Bad input raises
     ValueError / TypeError naming the argument.
@@ -67,12 +70,19 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         smoothing = Smoothing(samples=problem.defaults.samples) if schedule.smoothed else Smoothing(samples=1)
     us = problem.initial_controls() if us_init is None else problem.check_controls(us_init, "us_init")
     max_iter = positive_int("max_iter", problem.defaults.max_iter if max_iter is None else max_iter)
-    max_iter_per_level = positive_int("max_iter_per_level", problem.defaults.max_iter_per_level
-                                      if max_iter_per_level is None else max_iter_per_level)
+    if max_iter_per_level is None:  # a single sub-problem (fixed noise, none) gets the whole budget
+        max_iter_per_level = problem.defaults.max_iter_per_level if len(list(schedule)) > 1 else max_iter
+    max_iter_per_level = positive_int("max_iter_per_level", max_iter_per_level)
     if seed is not None:
         seed = positive_int("seed", seed, minimum=0)
-    rng = np.random.default_rng(seed)
-    solver = DDPSolver(problem, smoothing, rng, options if options is not None else DDPOptions())
+    if method == "ddp":
+        if options is not None and not isinstance(options, DDPOptions):
+            raise TypeError(f"options for method 'ddp' must be DDPOptions, got {type(options).__name__}")
+        solver = DDPSolver(problem, smoothing, seed, options or DDPOptions())
+    else:
+        if options is not None and not isinstance(options, IpoptOptions):
+            raise TypeError(f"options for method 'ipopt' must be IpoptOptions, got {type(options).__name__}")
+        solver = IpoptSolver(problem, smoothing, seed, options)
     return run_continuation(problem, schedule, solver, us, method=method, smoothing_name=schedule.name,
                             samples=smoothing.samples if schedule.smoothed else 0,
                             estimator=smoothing.estimator, seed=seed, max_iter=max_iter,

@@ -56,8 +56,12 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
     start = time.perf_counter()
 
     def log(fields: dict) -> bool:
-        record = IterationRecord(iteration=len(history), dynamics_evals=solver.dynamics_evals,
-                                 time=time.perf_counter() - start, **fields)
+        """Record one iteration; fields may carry 'at' (its perf_counter time) and 'dynamics_evals' when a
+        backend reports its iterations after the fact."""
+        fields = dict(fields)
+        at = fields.pop("at", time.perf_counter())
+        fields.setdefault("dynamics_evals", solver.dynamics_evals)
+        record = IterationRecord(iteration=len(history), time=at - start, **fields)
         history.append(record)
         if verbose:
             if record.iteration % 20 == 0:
@@ -91,4 +95,5 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
     return Result(problem=problem.name, method=method, smoothing=smoothing_name, samples=samples, seed=seed,
                   status=status, success=problem.success(xs, us), message=message, cost=cost, xs=xs, us=us,
                   iterations=len(history), dynamics_evals=solver.dynamics_evals,
-                  jacobian_evals=solver.jacobian_evals, wall_time=wall, history=history, estimator=estimator)
+                  jacobian_evals=solver.jacobian_evals, wall_time=wall, history=history, estimator=estimator,
+                  max_gap=float(getattr(solver, "max_gap", 0.0)))

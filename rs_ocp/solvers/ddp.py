@@ -27,7 +27,9 @@ from ._continuation import LevelOutcome
 @dataclass(frozen=True)
 class DDPOptions:
     """reg_* bound and scale the regularisation of Q_uu; armijo is the fraction of the predicted decrease a
-    step must achieve; steps are the line-search step lengths tried in order."""
+    step must achieve; steps are the line-search step lengths tried in order; resample: "iteration" (new
+    samples every iteration, the paper's RDDP) or "sub-problem" (one frozen sample set per sub-problem, drawn
+    from default_rng((seed, k)) exactly as the Ipopt backend does, so both solve the same smoothed problem)."""
 
     reg_init: float = 1e-9
     reg_min: float = 1e-9
@@ -35,6 +37,11 @@ class DDPOptions:
     reg_factor: float = 10.0
     armijo: float = 1e-4
     steps: tuple[float, ...] = tuple(2.0 ** -i for i in range(11))
+    resample: str = "iteration"
+
+    def __post_init__(self):
+        if self.resample not in ("iteration", "sub-problem"):
+            raise ValueError(f"resample must be 'iteration' or 'sub-problem', got {self.resample!r}")
 
 
 @dataclass
@@ -62,9 +69,9 @@ class _Policy:
 class DDPSolver:
     """Solves the sub-problems of a schedule by (randomized) DDP; see the module docstring."""
 
-    def __init__(self, problem: Problem, smoothing: Smoothing, rng: np.random.Generator,
-                 options: DDPOptions | None = None):
-        self.problem, self.smoothing, self.rng = problem, smoothing, rng
+    def __init__(self, problem: Problem, smoothing: Smoothing, seed: int | None, options: DDPOptions | None = None):
+        self.problem, self.smoothing, self.seed = problem, smoothing, seed
+        self.rng = np.random.default_rng(seed)
         self.options = options or DDPOptions()
         self.dynamics_evals = 0
         self.jacobian_evals = 0
@@ -87,10 +94,13 @@ class DDPSolver:
         self.jacobian_evals += n_j
         return self.smoothing.linearize(self.problem.dynamics, x, u, eps, z)
 
-    def _draw(self, eps):
+    def _draw(self, eps, level):
         p = self.problem
         if eps == 0.0:
             return np.zeros((p.horizon, 1, p.nu))
+        if self.options.resample == "sub-problem":
+            rng = np.random.default_rng(None if self.seed is None else (self.seed, level))
+            return self.smoothing.draw(rng, p.horizon, p.nu)
         return self.smoothing.draw(self.rng, p.horizon, p.nu)
 
     # -- passes ---------------------------------------------------------------------------------------------
@@ -171,9 +181,12 @@ class DDPSolver:
         opt = self.options
         reg = opt.reg_init
         lin = None
+        frozen = eps == 0.0 or self.options.resample == "sub-problem"
+        z = self._draw(eps, level) if frozen else None
         for done in range(budget):
-            if lin is None or eps > 0.0:
-                z = self._draw(eps)
+            if lin is None or not frozen:
+                if not frozen:
+                    z = self._draw(eps, level)
                 lin = self.linearize(us, eps, z)
                 if lin is None:
                     return LevelOutcome(us, "diverged", f"sub-problem {level}: the rollout of the current "

@@ -1,0 +1,322 @@
+"""Direct backend: multiple shooting in CasADi, solved by Ipopt, on the smoothed dynamics.
+
+Sub-problem k of the schedule freezes one sample set Z (N, M, nu) drawn from numpy.random.default_rng((seed, k)),
+so Ipopt sees a deterministic NLP:
+
+    min_w  sum_t l_t(x_t, u_t) + l_N(x_N)   s.t.  difference(xbar_{t+1}, f_eps^Z(x_t, u_t)) - dx_{t+1} = 0
+
+with x_t = integrate(xbar_t, dx_t) (states in the tangent chart around the warm-start trajectory xbar, so
+free-flyer quaternions stay on their manifold), x_0 fixed, and w = (u_0, dx_1, u_1, ..., u_{N-1}, dx_N).
+The defects of all nodes are ONE batched casadi.Callback whose block-sparse Jacobian is computed by the
+Pinocchio step and the smoothing estimator, cached per iterate; the Hessian is the Gauss-Newton Hessian of
+the cost (default) or Ipopt's limited-memory BFGS. The next sub-problem is warm-started from this one's
+solution. Per-iteration records come from Ipopt's statistics: smoothed_cost is Ipopt's objective, qu_inf its
+dual infeasibility, step its primal step length, reg its Hessian regularisation.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..problem import Problem
+from ..smoothing import Smoothing
+from ._casadi_bridge import HessianCallback, VectorCallback, csc_pattern
+from ._continuation import LevelOutcome
+
+HESSIANS = ("gauss-newton", "limited-memory")
+
+_STATUS = {
+    "Solve_Succeeded": "converged",
+    "Solved_To_Acceptable_Level": "converged",
+    "Maximum_Iterations_Exceeded": "max_iter",
+    "Maximum_CpuTime_Exceeded": "max_iter",
+    "Maximum_WallTime_Exceeded": "max_iter",
+    "Restoration_Failed": "stalled",
+    "Search_Direction_Becomes_Too_Small": "stalled",
+    "Infeasible_Problem_Detected": "stalled",
+    "Invalid_Number_Detected": "diverged",
+    "Diverging_Iterates": "diverged",
+    "User_Requested_Stop": "stopped",
+}
+
+
+@dataclass(frozen=True)
+class IpoptOptions:
+    """hessian: "gauss-newton" (of the cost) or "limited-memory"; ipopt: extra Ipopt options by name
+    (e.g. {"mu_strategy": "adaptive"}), applied last."""
+
+    hessian: str = "gauss-newton"
+    ipopt: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.hessian not in HESSIANS:
+            raise ValueError(f"hessian must be one of {HESSIANS}, got {self.hessian!r}")
+        if not isinstance(self.ipopt, dict):
+            raise TypeError(f"ipopt must be a dict of Ipopt options, got {type(self.ipopt).__name__}")
+
+
+class ShootingEvaluator:
+    """The NLP's functions at w, computed by numpy / Pinocchio and cached per iterate (see module docstring)."""
+
+    def __init__(self, problem: Problem, smoothing: Smoothing, eps: float, samples: np.ndarray, xbar: np.ndarray):
+        self.problem, self.smoothing, self.eps, self.samples, self.xbar = problem, smoothing, eps, samples, xbar
+        dyn = problem.dynamics
+        self.N, self.ndx, self.nu = problem.horizon, dyn.ndx, dyn.nu
+        self.block = self.nu + self.ndx
+        self.n = self.N * self.block
+        self.m = self.N * self.ndx
+        self.calls = {"constraints": 0, "jacobian": 0, "cost": 0, "gradient": 0, "hessian": 0}
+        self.dynamics_evals = self.jacobian_evals = 0
+        self.jacobian_log: list[tuple[float, np.ndarray, int]] = []  # (time, us, evals) per Jacobian evaluation
+        self._key = self._values = self._jac = None
+        self._build_patterns()
+
+    # -- layout ---------------------------------------------------------------------------------------------
+    def u_index(self, t: int) -> int:
+        return t * self.block
+
+    def dx_index(self, t: int) -> int:
+        return (t - 1) * self.block + self.nu
+
+    def unpack(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(us (N, nu), dxs (N+1, ndx)) with dxs[0] = 0."""
+        blocks = np.asarray(w).reshape(self.N, self.block)
+        dxs = np.zeros((self.N + 1, self.ndx))
+        dxs[1:] = blocks[:, self.nu:]
+        return blocks[:, :self.nu].copy(), dxs
+
+    def pack(self, us: np.ndarray, dxs: np.ndarray) -> np.ndarray:
+        return np.hstack([us, dxs[1:]]).ravel()
+
+    def states(self, w: np.ndarray) -> np.ndarray:
+        """x_t = integrate(xbar_t, dx_t): (N+1, nx)."""
+        _, dxs = self.unpack(w)
+        state = self.problem.dynamics.state
+        return np.array([self.problem.x0] + [state.integrate(self.xbar[t], dxs[t]) for t in range(1, self.N + 1)])
+
+    def _build_patterns(self):
+        rows, cols = [], []
+        ndx, nu = self.ndx, self.nu
+        for t in range(self.N):
+            r0 = t * ndx
+            blocks = [(self.u_index(t), nu)] + ([(self.dx_index(t), ndx)] if t > 0 else [])
+            for c0, width in blocks:
+                rr, cc = np.meshgrid(np.arange(r0, r0 + ndx), np.arange(c0, c0 + width), indexing="ij")
+                rows.append(rr.ravel())
+                cols.append(cc.ravel())
+            rows.append(np.arange(r0, r0 + ndx))
+            cols.append(self.dx_index(t + 1) + np.arange(ndx))
+        self.jac_sparsity, self._jac_order = csc_pattern(np.concatenate(rows), np.concatenate(cols),
+                                                         (self.m, self.n))
+        hrows, hcols = [], []
+        for start, size in self._hessian_blocks():
+            i, j = np.triu_indices(size)
+            hrows.append(start + i)
+            hcols.append(start + j)
+        self.hess_sparsity, self._hess_order = csc_pattern(np.concatenate(hrows), np.concatenate(hcols),
+                                                           (self.n, self.n))
+
+    def _hessian_blocks(self):
+        yield self.u_index(0), self.nu
+        for t in range(1, self.N):
+            yield self.dx_index(t), self.ndx + self.nu
+        yield self.dx_index(self.N), self.ndx
+
+    # -- dynamics -------------------------------------------------------------------------------------------
+    def _evaluate(self, w: np.ndarray, derivatives: bool):
+        key = w.tobytes()
+        if key == self._key and (self._jac is not None or not derivatives):
+            return
+        p, dyn, state = self.problem, self.problem.dynamics, self.problem.dynamics.state
+        us, dxs = self.unpack(w)
+        xs = self.states(w)
+        defects = np.empty((self.N, self.ndx))
+        blocks = [] if derivatives else None
+        n_f, n_j = self.smoothing.evaluations(derivatives) if self.eps > 0 else (1, int(derivatives))
+        for t in range(self.N):
+            if derivatives:
+                if self.eps > 0:
+                    f, fx, fu = self.smoothing.linearize(dyn, xs[t], us[t], self.eps, self.samples[t])
+                else:
+                    f, fx, fu = dyn.linearize(xs[t], us[t])
+                dd = state.difference_jacobian(self.xbar[t + 1], f)
+                jx = dd @ fx @ state.integrate_jacobian(self.xbar[t], dxs[t]) if t > 0 else None
+                blocks.append((dd @ fu, jx))
+            elif self.eps > 0:
+                f = self.smoothing.step(dyn, xs[t], us[t], self.eps, self.samples[t])
+            else:
+                f = dyn.step(xs[t], us[t])
+            defects[t] = state.difference(self.xbar[t + 1], f) - dxs[t + 1]
+        self.dynamics_evals += n_f * self.N
+        self.jacobian_evals += n_j * self.N
+        self._key, self._values = key, defects.ravel()
+        self._jac = None
+        if derivatives:
+            values = []
+            for t, (ju, jx) in enumerate(blocks):
+                values.append(ju.ravel())
+                if jx is not None:
+                    values.append(jx.ravel())
+                values.append(-np.ones(self.ndx))
+            self._jac = np.concatenate(values)[self._jac_order]
+            self.jacobian_log.append((time.perf_counter(), us, self.dynamics_evals))
+
+    def constraints(self, w):
+        self.calls["constraints"] += 1
+        self._evaluate(w, derivatives=False)
+        return self._values
+
+    def constraints_jacobian(self, w):
+        self.calls["jacobian"] += 1
+        self._evaluate(w, derivatives=True)
+        return self._jac
+
+    # -- cost -----------------------------------------------------------------------------------------------
+    def _cost_terms(self, w):
+        us, dxs = self.unpack(w)
+        xs = self.states(w)
+        state = self.problem.dynamics.state
+        jint = [None] + [state.integrate_jacobian(self.xbar[t], dxs[t]) for t in range(1, self.N + 1)]
+        return us, xs, jint
+
+    def cost(self, w):
+        self.calls["cost"] += 1
+        us, _, _ = self._cost_terms(w)
+        return np.array([self.problem.cost(self.states(w), us)])
+
+    def cost_gradient(self, w):
+        self.calls["gradient"] += 1
+        us, xs, jint = self._cost_terms(w)
+        p = self.problem
+        grad = np.zeros(self.n)
+        for t in range(self.N):
+            d = p.running_cost.derivatives(xs[t], us[t])
+            grad[self.u_index(t):self.u_index(t) + self.nu] = d.lu
+            if t > 0:
+                grad[self.dx_index(t):self.dx_index(t) + self.ndx] += jint[t].T @ d.lx
+        d = p.terminal_cost.derivatives(xs[self.N], None)
+        grad[self.dx_index(self.N):self.dx_index(self.N) + self.ndx] += jint[self.N].T @ d.lx
+        return grad
+
+    def cost_hessian(self, w):
+        """Nonzeros of the upper-triangular Gauss-Newton Hessian of the cost, CasADi order."""
+        self.calls["hessian"] += 1
+        us, xs, jint = self._cost_terms(w)
+        p = self.problem
+        values = []
+        d = p.running_cost.derivatives(xs[0], us[0])
+        values.append(d.luu[np.triu_indices(self.nu)])
+        for t in range(1, self.N):
+            d = p.running_cost.derivatives(xs[t], us[t])
+            j = jint[t]
+            h = np.block([[j.T @ d.lxx @ j, j.T @ d.lux.T], [d.lux @ j, d.luu]])
+            values.append(h[np.triu_indices(self.ndx + self.nu)])
+        d = p.terminal_cost.derivatives(xs[self.N], None)
+        h = jint[self.N].T @ d.lxx @ jint[self.N]
+        values.append(h[np.triu_indices(self.ndx)])
+        return np.concatenate(values)[self._hess_order]
+
+
+class IpoptSolver:
+    """Solves the sub-problems of a schedule by multiple shooting and Ipopt; see the module docstring."""
+
+    def __init__(self, problem: Problem, smoothing: Smoothing, seed: int | None, options: IpoptOptions | None = None):
+        self.problem, self.smoothing, self.seed = problem, smoothing, seed
+        self.options = options or IpoptOptions()
+        self.dynamics_evals = self.jacobian_evals = 0
+        self.start_time = time.perf_counter()
+        self.xbar: np.ndarray | None = None
+        self.max_gap = float("nan")
+        self.last_evaluator: ShootingEvaluator | None = None
+
+    def _samples(self, level: int, eps: float) -> np.ndarray:
+        p = self.problem
+        if eps == 0.0:
+            return np.zeros((p.horizon, 1, p.nu))
+        rng = np.random.default_rng(None if self.seed is None else (self.seed, level))
+        return self.smoothing.draw(rng, p.horizon, p.nu)
+
+    def _warm_start(self, us, eps, samples) -> np.ndarray:
+        p = self.problem
+        xs = np.empty((p.horizon + 1, p.nx))
+        xs[0] = p.x0
+        for t in range(p.horizon):
+            xs[t + 1] = (self.smoothing.step(p.dynamics, xs[t], us[t], eps, samples[t]) if eps > 0
+                         else p.dynamics.step(xs[t], us[t]))
+        return xs if np.all(np.isfinite(xs)) else np.repeat(p.x0[None], p.horizon + 1, axis=0)
+
+    def build(self, evaluator: ShootingEvaluator, alpha: float, budget: int):
+        """The casadi nlpsol for one sub-problem and the callbacks it holds."""
+        ev = evaluator
+        g = VectorCallback("defects", ev, ev.m, ev.constraints, ev.constraints_jacobian, ev.jac_sparsity)
+        dense_grad = ca.Sparsity.dense(1, ev.n)
+        f = VectorCallback("cost", ev, 1, ev.cost, ev.cost_gradient, dense_grad)
+        w = ca.MX.sym("w", ev.n)
+        opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_iter": int(budget),
+                "ipopt.tol": float(alpha), "ipopt.acceptable_tol": 10.0 * float(alpha), "ipopt.acceptable_iter": 5}
+        callbacks = [g, f]
+        if self.options.hessian == "gauss-newton":
+            hess = HessianCallback("hess_gn", ev, ev.m)
+            callbacks.append(hess)
+            opts["hess_lag"] = hess
+        else:
+            opts["ipopt.hessian_approximation"] = "limited-memory"
+        opts.update({f"ipopt.{k}": v for k, v in self.options.ipopt.items()})
+        solver = ca.nlpsol("rs_ocp_shooting", "ipopt", {"x": w, "f": f(w), "g": g(w)}, opts)
+        return solver, callbacks
+
+    def solve_level(self, level, eps, alpha, us, budget, min_iter, log) -> LevelOutcome:
+        p = self.problem
+        samples = self._samples(level, eps)
+        xbar = self.xbar if self.xbar is not None else self._warm_start(us, eps, samples)
+        ev = ShootingEvaluator(p, self.smoothing, eps, samples, xbar)
+        self.last_evaluator = ev
+        solver, _callbacks = self.build(ev, alpha, budget)
+        lbx, ubx = -np.inf * np.ones(ev.n), np.inf * np.ones(ev.n)
+        if p.u_lower is not None or p.u_upper is not None:
+            for t in range(p.horizon):
+                i = ev.u_index(t)
+                if p.u_lower is not None:
+                    lbx[i:i + p.nu] = p.u_lower
+                if p.u_upper is not None:
+                    ubx[i:i + p.nu] = p.u_upper
+        w0 = ev.pack(np.clip(us, lbx[:p.nu], ubx[:p.nu]), np.zeros((p.horizon + 1, ev.ndx)))
+        before = (ev.dynamics_evals, ev.jacobian_evals)
+        sol = solver(x0=w0, lbg=0.0, ubg=0.0, lbx=lbx, ubx=ubx)
+        stats = solver.stats()
+        w = np.asarray(sol["x"]).ravel()
+        self.dynamics_evals += ev.dynamics_evals - before[0]
+        self.jacobian_evals += ev.jacobian_evals - before[1]
+        status = _STATUS.get(stats.get("return_status", ""), "solver_error")
+        finite = np.all(np.isfinite(w))
+        us_new = ev.unpack(w)[0] if finite else us
+        if finite:
+            self.xbar = ev.states(w)
+            self.max_gap = float(np.max(np.abs(ev.constraints(w)))) if ev.m else 0.0
+        else:
+            status = "diverged"
+        stop = self._log_iterations(stats, ev, level, eps, alpha, log)
+        message = f"sub-problem {level} (eps={eps:.3g}): Ipopt {stats.get('return_status', '?')}"
+        if stop:
+            return LevelOutcome(us_new, "stopped", message)
+        return LevelOutcome(us_new, status, message)
+
+    def _log_iterations(self, stats, ev: ShootingEvaluator, level, eps, alpha, log) -> bool:
+        it = stats.get("iterations", {})
+        objs = list(it.get("obj", []))
+        p = self.problem
+        stop = False
+        evals_before = self.dynamics_evals - ev.dynamics_evals
+        for k in range(1, len(objs)):
+            fields = dict(level=level, eps=eps, alpha=alpha, smoothed_cost=float(objs[k]), true_cost=float("nan"),
+                          qu_inf=float(it["inf_du"][k]), step=float(it["alpha_pr"][k]),
+                          reg=float(it["regularization_size"][k]))
+            if ev.jacobian_log:   # the k-th Jacobian evaluation is at iterate k
+                at, us_k, evals = ev.jacobian_log[min(k, len(ev.jacobian_log) - 1)]
+                fields.update(true_cost=p.cost(p.rollout(us_k), us_k), at=at, dynamics_evals=evals_before + evals)
+            stop = log(fields) or stop
+        return stop
