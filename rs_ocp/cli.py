@@ -2,7 +2,7 @@
 
     rs-ocp list
     rs-ocp solve PROBLEM [--method ddp] [--smoothing adaptive] [--samples M] [--seed S] [--out DIR]
-    rs-ocp compare PROBLEM [--seeds K] [--out DIR]
+    rs-ocp compare PROBLEM [--methods ddp,ipopt] [--seeds K] [--out DIR]
     rs-ocp benchmark PROBLEM [--samples 1,4,8,16]
 
 Bad input is reported as ``rs-ocp: error: ...`` on stderr with exit code 2, without a traceback.
@@ -86,28 +86,30 @@ def _cmd_solve(args) -> int:
     return 0
 
 
-def compare(problem_name: str, out: Path, seeds: int, samples: int | None, method: str = "ddp",
+def compare(problem_name: str, out: Path, seeds: int, samples: int | None, methods=("ddp",),
             params: dict | None = None, log=print) -> list[dict]:
-    """Classical solver vs smoothing with fixed and with adaptive noise, over ``seeds`` seeds.
+    """For each method: the classical solver vs smoothing with fixed and with adaptive noise, all from the
+    problem's initial guess under its default schedules, the smoothed variants over ``seeds`` seeds.
 
-    Writes every Result under out/<variant>/seed<k>/, summary.md, summary.json, convergence.png (seed 0 of
-    each variant) and trajectories.png; returns the summary rows."""
+    Writes every Result under out/<method>-<smoothing>/seed<k>/, summary.md, summary.json, convergence.png and
+    convergence_time.png (seed 0 of each variant: true cost and ||Q_u|| against iterations and against wall
+    time) and trajectories.png; returns the summary rows."""
     problem = problems.make(problem_name, **(params or {}))
     samples = samples if samples is not None else problem.defaults.samples
-    variants = [("none", 1), ("fixed", seeds), ("adaptive", seeds)]
-    runs: dict[str, list[Result]] = {}
-    for kind, n_seeds in variants:
-        runs[kind] = []
-        for seed in range(n_seeds):
-            smoothing = Smoothing(samples=samples) if kind != "none" else None
-            res = solve(problem, method=method, smoothing=smoothing, schedule=kind, seed=seed)
-            res.save(out / kind / f"seed{seed}")
-            runs[kind].append(res)
-            log(f"  {method} smoothing={kind:8s} seed={seed}: success={res.success!s:5s} "
-                f"cost={res.cost:.6g} iterations={res.iterations} status={res.status} "
-                f"time={res.wall_time:.2f}s")
+    runs: dict[tuple[str, str], list[Result]] = {}
+    for method in methods:
+        for kind, n_seeds in (("none", 1), ("fixed", seeds), ("adaptive", seeds)):
+            runs[method, kind] = []
+            for seed in range(n_seeds):
+                smoothing = Smoothing(samples=samples) if kind != "none" else None
+                res = solve(problem, method=method, smoothing=smoothing, schedule=kind, seed=seed)
+                res.save(out / f"{method}-{kind}" / f"seed{seed}")
+                runs[method, kind].append(res)
+                log(f"  {method:5s} smoothing={kind:8s} seed={seed}: success={res.success!s:5s} "
+                    f"cost={res.cost:.6g} iterations={res.iterations} status={res.status} "
+                    f"time={res.wall_time:.2f}s")
     rows = []
-    for kind, results in runs.items():
+    for (method, kind), results in runs.items():
         rows.append(dict(
             variant=plotting.label_of(results[0]), smoothing=kind, seeds=len(results),
             success_rate=float(np.mean([r.success for r in results])),
@@ -115,16 +117,19 @@ def compare(problem_name: str, out: Path, seeds: int, samples: int | None, metho
             median_iterations=float(np.median([r.iterations for r in results])),
             median_dynamics_evals=float(np.median([r.dynamics_evals for r in results])),
             median_wall_time=float(np.median([r.wall_time for r in results])),
+            max_gap=float(np.max([r.max_gap for r in results])),
             first_qu_inf=results[0].history[0].qu_inf if results[0].history else float("nan"),
         ))
     headers = list(rows[0])
     table = format_table(headers, [[row[h] for h in headers] for row in rows])
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.md").write_text(f"# {problem_name}: {method}, success = {problem.success_description}\n\n"
+    (out / "summary.md").write_text(f"# {problem_name}: success = {problem.success_description}\n\n"
                                     f"```\n{table}\n```\n")
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
     first = [results[0] for results in runs.values()]
     plotting.convergence(first, path=out / "convergence.png", title=f"{problem_name} (seed 0)")
+    plotting.convergence(first, path=out / "convergence_time.png", x_axis="time",
+                         title=f"{problem_name} (seed 0)")
     plotting.trajectories(first, problem.dt, path=out / "trajectories.png")
     log(table)
     return rows
@@ -132,7 +137,11 @@ def compare(problem_name: str, out: Path, seeds: int, samples: int | None, metho
 
 def _cmd_compare(args) -> int:
     out = Path(args.out) if args.out else DEFAULT_OUT / args.problem
-    compare(args.problem, out, args.seeds, args.samples, args.method, _params(args.param))
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    for m in methods:
+        if m not in METHODS:
+            raise ValueError(f"--methods: unknown method {m!r}; known: {', '.join(METHODS)}")
+    compare(args.problem, out, args.seeds, args.samples, methods, _params(args.param))
     print(f"wrote {out}/summary.md, summary.json, convergence.png, trajectories.png and the results")
     return 0
 
@@ -170,13 +179,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     def common(p):
         p.add_argument("problem")
-        p.add_argument("--method", default="ddp", choices=METHODS)
         p.add_argument("--samples", type=int, default=None, help="Monte-Carlo samples M (problem default)")
         p.add_argument("--param", action="append", metavar="KEY=VALUE", help="problem parameter (repeatable)")
         p.add_argument("--out", default=None, help="output folder")
 
     p = sub.add_parser("solve", help="solve one problem and write its Result")
     common(p)
+    p.add_argument("--method", default="ddp", choices=METHODS)
     p.add_argument("--smoothing", default="adaptive", choices=SCHEDULES)
     p.add_argument("--estimator", default="first-order", choices=ESTIMATORS)
     p.add_argument("--seed", type=int, default=0)
@@ -185,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("compare", help="classical vs fixed-noise vs adaptive-noise smoothing")
     common(p)
+    p.add_argument("--methods", default="ddp", help="comma-separated backends, e.g. ddp,ipopt")
     p.add_argument("--seeds", type=int, default=10, help="seeds for the smoothed variants")
 
     p = sub.add_parser("benchmark", help="time per iteration: DDP vs RDDP with several M")

@@ -16,9 +16,11 @@ from .result import Result  # noqa: E402
 
 def label_of(result: Result) -> str:
     """A short legend label: method, smoothing, samples."""
+    plain, smoothed = {"ddp": ("DDP", "RDDP"), "ipopt": ("Ipopt", "R-Ipopt")}.get(
+        result.method, (result.method, f"smoothed {result.method}"))
     if result.smoothing == "none":
-        return f"{result.method.upper()} (no smoothing)"
-    return f"R{result.method.upper()} {result.smoothing} (M={result.samples})"
+        return f"{plain} (no smoothing)"
+    return f"{smoothed} {result.smoothing} (M={result.samples})"
 
 
 def _save(fig, path):
@@ -39,12 +41,18 @@ def convergence(results: Sequence[Result], labels: Sequence[str] | None = None, 
     fig, (ax_cost, ax_grad) = plt.subplots(1, 2, figsize=(11, 4))
     for color, result, label in zip(plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4, results, labels):
         hist = result.history
-        if not hist:
-            ax_cost.axhline(result.cost, color=color, label=f"{label} (0 iterations)")
+        grads = np.array([r.qu_inf for r in hist])
+        if len(hist) <= 1:   # a solver that stopped at once: draw its level across the plot
+            ax_cost.axhline(result.cost, color=color, linestyle="--",
+                            label=f"{label}: {len(hist)} iteration(s)")
+            if len(hist) and grads[0] > 0:
+                ax_grad.axhline(grads[0], color=color, linestyle="--", label=label)
+            elif len(hist):
+                ax_grad.plot([], [], color=color, linestyle="--", label=f"{label}: ||Q_u|| = 0 exactly")
             continue
         xs = np.array([getattr(r, x_axis) for r in hist])
         ax_cost.plot(xs, [r.true_cost for r in hist], color=color, label=label)
-        ax_grad.plot(xs, [max(r.qu_inf, 1e-300) for r in hist], color=color, label=label)
+        ax_grad.plot(xs, np.where(grads > 0, grads, np.nan), color=color, label=label)
         for it in result.noise_reductions():
             for ax in (ax_cost, ax_grad):
                 ax.axvline(xs[it], color=color, linestyle=":", linewidth=0.8, alpha=0.7)
@@ -54,6 +62,8 @@ def convergence(results: Sequence[Result], labels: Sequence[str] | None = None, 
         ax.set_ylabel(name)
         ax.grid(True, which="both", alpha=0.3)
     ax_cost.legend(fontsize=8)
+    if ax_grad.get_legend_handles_labels()[0]:
+        ax_grad.legend(fontsize=8)
     fig.suptitle(title or (results[0].problem if results else ""))
     fig.tight_layout()
     return _save(fig, path)

@@ -37,6 +37,7 @@ _STATUS = {
     "Maximum_WallTime_Exceeded": "max_iter",
     "Restoration_Failed": "stalled",
     "Search_Direction_Becomes_Too_Small": "stalled",
+    "Error_In_Step_Computation": "stalled",
     "Infeasible_Problem_Detected": "stalled",
     "Invalid_Number_Detected": "diverged",
     "Diverging_Iterates": "diverged",

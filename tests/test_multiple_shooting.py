@@ -1,0 +1,116 @@
+"""The CasADi/Ipopt multiple-shooting backend: against DDP, its callbacks, statuses and options."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import problems
+import rs_ocp
+from rs_ocp import IpoptOptions, Smoothing, solve
+from rs_ocp.solvers.multiple_shooting import IpoptSolver, ShootingEvaluator
+from tests.conftest import lq_problem
+
+
+@pytest.mark.parametrize("hessian,tol", [("gauss-newton", 1e-10), ("limited-memory", 1e-8)])
+def test_linear_quadratic_optimum_matches_ddp(hessian, tol):
+    problem = lq_problem()
+    ddp = solve(problem, schedule=rs_ocp.NoSmoothing(1e-7), options=rs_ocp.DDPOptions(reg_init=0.0, reg_min=0.0))
+    # (limited-memory BFGS stops with a step-computation error when asked for 1e-10)
+    ipopt = solve(problem, method="ipopt", schedule=rs_ocp.NoSmoothing(tol), options=IpoptOptions(hessian=hessian),
+                  max_iter=200)
+    assert ipopt.status == "converged"
+    assert ipopt.cost == pytest.approx(ddp.cost, rel=1e-8)
+    np.testing.assert_allclose(ipopt.us, ddp.us, atol=1e-5 * np.abs(ddp.us).max())
+    assert ipopt.max_gap < 1e-8
+
+
+def test_same_frozen_smoothing_same_true_cost_on_the_pendulum():
+    problem = problems.make("pendulum")
+    schedule = rs_ocp.FixedSchedule(0.3, 1e-8)
+    ipopt = solve(problem, method="ipopt", smoothing=Smoothing(4), schedule=schedule, seed=0)
+    ddp = solve(problem, smoothing=Smoothing(4), schedule=schedule, seed=0,
+                options=rs_ocp.DDPOptions(resample="sub-problem"))
+    assert ipopt.success and ddp.success
+    assert ipopt.cost == pytest.approx(ddp.cost, rel=1e-2)
+
+
+def test_classical_ipopt_stays_at_the_hanging_position():
+    res = solve(problems.make("pendulum"), method="ipopt")
+    assert not res.success and res.cost == pytest.approx(8.0)
+
+
+def evaluator(name, eps, horizon=6, seed=0, **params):
+    problem = problems.make(name, horizon=horizon, **params)
+    problem.dynamics.configure_solver(tol=1e-13, max_iter=20000, warm_start="zero") \
+        if hasattr(problem.dynamics, "configure_solver") else None
+    smoothing = Smoothing(3)
+    samples = smoothing.draw(np.random.default_rng(seed), horizon, problem.nu)
+    rng = np.random.default_rng(seed + 1)
+    us = rng.standard_normal((horizon, problem.nu)) + (np.array([6.0, 0.0, 2.0]) if problem.nu == 3 else 0.0)
+    xbar = problem.rollout(us)
+    ev = ShootingEvaluator(problem, smoothing, eps, samples, xbar)
+    dxs = np.zeros((horizon + 1, problem.dynamics.ndx))
+    dxs[1:] = 1e-3 * rng.standard_normal((horizon, problem.dynamics.ndx))
+    if problem.nu == 3:  # the cube: keep it flat on the ground (perturb x, y and their rates) so that every
+        dxs[:, [2, 3, 4, 5, 8, 9, 10, 11]] = 0.0   # contact slides and differences cannot cross a mode
+    return ev, ev.pack(us, dxs)
+
+
+@pytest.mark.parametrize("name,eps", [("pendulum", 0.5), ("cube-slide", 0.5), ("cube-slide", 0.0)])
+def test_callback_jacobian_equals_central_differences_of_its_values(name, eps):
+    ev, w = evaluator(name, eps)
+    jac = np.asarray(ca.DM(ev.jac_sparsity, ev.constraints_jacobian(w)).full())
+    h = 1e-6
+    fd = np.column_stack([(ev.constraints(w + h * e) - ev.constraints(w - h * e)) / (2 * h) for e in np.eye(ev.n)])
+    np.testing.assert_allclose(jac, fd, atol=1e-5 * max(1.0, np.abs(fd).max()))
+
+
+def test_cost_gradient_and_hessian_blocks():
+    ev, w = evaluator("pendulum", 0.5)
+    grad = ev.cost_gradient(w)
+    h = 1e-6
+    fd = np.array([(ev.cost(w + h * e)[0] - ev.cost(w - h * e)[0]) / (2 * h) for e in np.eye(ev.n)])
+    np.testing.assert_allclose(grad, fd, atol=1e-6 * max(1.0, np.abs(fd).max()))
+    hess = np.asarray(ca.DM(ev.hess_sparsity, ev.cost_hessian(w)).full())
+    assert np.allclose(hess, np.triu(hess))          # upper triangular, as hess_lag wants
+    full = hess + np.triu(hess, 1).T
+    assert np.all(np.linalg.eigvalsh(full) >= -1e-12)  # Gauss-Newton: positive semi-definite
+
+
+def test_dynamics_are_evaluated_once_per_iterate():
+    problem = problems.make("pendulum", horizon=100, dt=0.02)
+    solver = IpoptSolver(problem, Smoothing(4), seed=0)
+    records = []
+    outcome = solver.solve_level(0, 0.3, 1e-8, problem.initial_controls(), 15, 1,
+                                 lambda f: records.append(f) or False)
+    ev = solver.last_evaluator
+    iterations = len(records)
+    assert iterations > 3 and outcome.status in ("converged", "max_iter")
+    # one Jacobian request per iterate (plus the initial point and the final statistics)
+    # (a repeated request at the same point is answered from the cache)
+    assert iterations + 1 <= len(ev.jacobian_log) <= iterations + 2
+    assert ev.calls["jacobian"] <= iterations + 3
+    # each values request is one Python call for all 100 nodes, and a point is never simulated twice:
+    # M = 4 step evaluations per node and per distinct point
+    assert ev.dynamics_evals % (4 * problem.horizon) == 0
+    assert ev.dynamics_evals // (4 * problem.horizon) <= ev.calls["constraints"] + ev.calls["jacobian"]
+
+
+def test_failed_solve_returns_a_result_with_status():
+    res = solve(problems.make("pendulum"), method="ipopt", smoothing=Smoothing(4),
+                schedule=rs_ocp.FixedSchedule(0.3, 1e-12), max_iter=2, seed=0)
+    assert res.status == "max_iter" and "Maximum_Iterations_Exceeded" in res.message
+    assert np.isfinite(res.cost) and res.iterations == 2
+
+
+def test_ipopt_options_are_passed_through():
+    res = solve(lq_problem(), method="ipopt", schedule=rs_ocp.NoSmoothing(1e-10),
+                options=IpoptOptions(hessian="limited-memory", ipopt={"max_iter": 1}))
+    assert res.iterations == 1 and res.status == "max_iter"
+
+
+def test_bad_options():
+    with pytest.raises(ValueError, match="hessian"):
+        IpoptOptions(hessian="exact")
+    with pytest.raises(TypeError, match="options"):
+        solve(lq_problem(), method="ipopt", options=rs_ocp.DDPOptions())
