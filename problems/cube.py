@@ -40,7 +40,8 @@ def corner_contacts(half_side: float, mu: float, bottom_only: bool = True) -> li
 
 
 def _make(name: str, target_offset: np.ndarray, mass: float, half_side: float, mu: float, horizon: int,
-          dt: float, w_u: float, w_p: float, w_v: float, eps0: float, alpha0: float, params: dict) -> Problem:
+          dt: float, w_u: float, w_p: float, w_v: float, eps0: float, alpha0: float, warmup: int,
+          params: dict) -> Problem:
     model = build_model(mass, half_side)
     dynamics = NCPDynamics(model, dt, contacts=corner_contacts(half_side, mu),
                            actuation=np.vstack([np.eye(3), np.zeros((3, 3))]))
@@ -59,7 +60,7 @@ def _make(name: str, target_offset: np.ndarray, mass: float, half_side: float, m
         horizon=horizon, dt=dt, success_fn=success,
         success_description="cube centre within 5 cm of the target at the final time",
         defaults=SolverDefaults(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500, samples=4,
-                                max_iter=120, max_iter_per_level=10, warmup_iters=12),
+                                max_iter=120, max_iter_per_level=10, warmup_iters=warmup),
         params=params,
     )
 
@@ -69,11 +70,13 @@ def make_lift(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, lift: 
               w_v: float = 0.1) -> Problem:
     """Lift the cube by ``lift`` metres in ``horizon * dt`` seconds. The control weight is small (1e-6):
     the ground resets the height of every sample that does not lift off, so d z_N / d u_t is tiny and a
-    heavier control cost keeps the Newton steps too short to ever lift it."""
+    heavier control cost keeps the Newton steps too short to ever lift it. Its defaults keep the noise high
+    (1.5 m g) for a 20-iteration warm-up: with less, lift-off was found too late in the horizon (a local
+    optimum) on 2 seeds of 5."""
     params = dict(mass=mass, half_side=half_side, mu=mu, lift=lift, horizon=horizon, dt=dt, w_u=w_u, w_p=w_p,
                   w_v=w_v)
     return _make("cube-lift", np.array([0.0, 0.0, lift]), mass, half_side, mu, horizon, dt, w_u, w_p, w_v,
-                 eps0=mass * 9.81, alpha0=2e-4, params=params)
+                 eps0=1.5 * mass * 9.81, alpha0=2e-4, warmup=20, params=params)
 
 
 def make_slide(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, slide: float = 0.3,
@@ -83,4 +86,4 @@ def make_slide(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, slide
     params = dict(mass=mass, half_side=half_side, mu=mu, slide=slide, horizon=horizon, dt=dt, w_u=w_u, w_p=w_p,
                   w_v=w_v)
     return _make("cube-slide", np.array([slide, 0.0, 0.0]), mass, half_side, mu, horizon, dt, w_u, w_p, w_v,
-                 eps0=3.0 * mu * mass * 9.81, alpha0=5e-2, params=params)
+                 eps0=3.0 * mu * mass * 9.81, alpha0=5e-2, warmup=12, params=params)

@@ -111,3 +111,26 @@ def dynamics_times(problem: Problem, number: int = 200, rounds: int = 5, seed: i
     out["kernels_step"] = _best_time(kernels_step, number, rounds)
     out["kernels_jacobian"] = _best_time(kernels_jacobian, number, rounds)
     return out
+
+
+def backend_iteration_times(problem: Problem, samples: int = 4, iterations: int = 10, rounds: int = 2,
+                            seed: int = 0) -> list[dict]:
+    """Seconds per iteration of RDDP and of the Ipopt backend on the same smoothed problem (fixed noise eps0,
+    one frozen sample set drawn from (seed, 0) for both), from zero controls, interleaved over ``rounds``;
+    the minimum over rounds is kept. Rows: {"backend", "seconds_per_iteration", "iterations",
+    "ratio_to_ddp"}."""
+    from .solvers.ddp import DDPOptions
+
+    schedule = FixedSchedule(problem.defaults.eps0, 1e-12)
+    smoothing = Smoothing(samples=samples)
+    best = {"ddp": (np.inf, 0), "ipopt": (np.inf, 0)}
+    for _ in range(rounds):
+        for method in ("ddp", "ipopt"):
+            options = DDPOptions(resample="sub-problem") if method == "ddp" else None
+            res = solve(problem, method=method, smoothing=smoothing, schedule=schedule, seed=seed,
+                        max_iter=iterations, options=options)
+            per = res.wall_time / max(res.iterations, 1)
+            if per < best[method][0]:
+                best[method] = (per, res.iterations)
+    return [dict(backend=m, seconds_per_iteration=best[m][0], iterations=best[m][1],
+                 ratio_to_ddp=best[m][0] / best["ddp"][0]) for m in ("ddp", "ipopt")]

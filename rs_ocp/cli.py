@@ -147,7 +147,7 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_benchmark(args) -> int:
-    from .bench import dynamics_times, iteration_times
+    from .bench import backend_iteration_times, dynamics_times, iteration_times
 
     problem = problems.make(args.problem, **_params(args.param))
     t = dynamics_times(problem)
@@ -161,6 +161,13 @@ def _cmd_benchmark(args) -> int:
         ["kernels of the step", 1e6 * t["kernels_step"], 1.0, ""],
         ["kernels of the Jacobian", 1e6 * t["kernels_jacobian"], 1.0, ""],
     ]))
+    if args.backends:
+        rows = backend_iteration_times(problem, iterations=max(args.iterations, 1))
+        print(f"{args.problem}: time per iteration of RDDP and Ipopt on the same smoothed problem "
+              f"(M=4, eps={problem.defaults.eps0:g}, frozen samples), same run")
+        print(format_table(["backend", "ms per iteration", "iterations", "ratio to DDP"],
+                           [[r["backend"], 1e3 * r["seconds_per_iteration"], r["iterations"], r["ratio_to_ddp"]]
+                            for r in rows]))
     if args.iterations == 0:
         return 0
     samples = [int(s) for s in args.samples.split(",")]
@@ -202,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", default="1,4,8,16")
     p.add_argument("--iterations", type=int, default=5, help="iterations per variant (0: dynamics only)")
     p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--backends", action="store_true", help="also time an Ipopt iteration against a DDP one")
     p.add_argument("--param", action="append", metavar="KEY=VALUE")
     return parser
 
