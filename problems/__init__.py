@@ -7,7 +7,7 @@ from typing import Callable
 
 from rs_ocp import Problem
 
-from . import cartpole, cube, double_pendulum, pendulum
+from . import cartpole, cube, double_pendulum, pendulum, quadrotor
 
 _REGISTRY: dict[str, Callable[..., Problem]] = {
     "pendulum": pendulum.make,
@@ -16,6 +16,7 @@ _REGISTRY: dict[str, Callable[..., Problem]] = {
     "double-pendulum-friction": double_pendulum.make,
     "cube-lift": cube.make_lift,
     "cube-slide": cube.make_slide,
+    "quadrotor-takeoff": quadrotor.make,
 }
 
 

@@ -87,7 +87,7 @@ def _cmd_solve(args) -> int:
 
 
 def compare(problem_name: str, out: Path, seeds: int, samples: int | None, methods=("ddp",),
-            params: dict | None = None, log=print) -> list[dict]:
+            params: dict | None = None, log=print, variants=SCHEDULES) -> list[dict]:
     """For each method: the classical solver vs smoothing with fixed and with adaptive noise, all from the
     problem's initial guess under its default schedules, the smoothed variants over ``seeds`` seeds.
 
@@ -98,7 +98,8 @@ def compare(problem_name: str, out: Path, seeds: int, samples: int | None, metho
     samples = samples if samples is not None else problem.defaults.samples
     runs: dict[tuple[str, str], list[Result]] = {}
     for method in methods:
-        for kind, n_seeds in (("none", 1), ("fixed", seeds), ("adaptive", seeds)):
+        for kind in variants:
+            n_seeds = 1 if kind == "none" else seeds   # the classical solver is deterministic
             runs[method, kind] = []
             for seed in range(n_seeds):
                 smoothing = Smoothing(samples=samples) if kind != "none" else None
@@ -141,7 +142,11 @@ def _cmd_compare(args) -> int:
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"--methods: unknown method {m!r}; known: {', '.join(METHODS)}")
-    compare(args.problem, out, args.seeds, args.samples, methods, _params(args.param))
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    for v in variants:
+        if v not in SCHEDULES:
+            raise ValueError(f"--variants: unknown smoothing {v!r}; known: {', '.join(SCHEDULES)}")
+    compare(args.problem, out, args.seeds, args.samples, methods, _params(args.param), variants=variants)
     print(f"wrote {out}/summary.md, summary.json, convergence.png, trajectories.png and the results")
     return 0
 
@@ -202,6 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("compare", help="classical vs fixed-noise vs adaptive-noise smoothing")
     common(p)
     p.add_argument("--methods", default="ddp", help="comma-separated backends, e.g. ddp,ipopt")
+    p.add_argument("--variants", default="none,fixed,adaptive", help="comma-separated smoothing schedules")
     p.add_argument("--seeds", type=int, default=10, help="seeds for the smoothed variants")
 
     p = sub.add_parser("benchmark", help="time per iteration: DDP vs RDDP with several M")

@@ -1,0 +1,79 @@
+"""Quadrotor take-off from the ground (the paper's section "Controlling contact interactions in robotics").
+
+A quadrotor with the geometry of the 'hector' model used by Crocoddyl's examples, built in code: a free-flyer
+body 'base' (mass 0.5 kg) with four rotors at distance d = 0.1525 m from the centre along +x, +y, -x, -y.
+The controls are the four rotor thrusts f (4,) [N]; the body wrench is A f with
+
+    A = [[0, 0, 0, 0], [0, 0, 0, 0], [1, 1, 1, 1], [0, d, 0, -d], [-d, 0, d, 0], [-c, c, -c, c]]
+
+(force along the body z axis, roll / pitch moments from the thrust differences, yaw moment with the
+drag-to-thrust ratio c = cm / cf = 1e-6 / 6.6e-5). Thrust bounds [0, 5] N are used by the Ipopt backend; DDP
+treats the thrusts as unbounded. Four landing points under the rotors touch the ground with Coulomb friction.
+It starts landed, at rest, with zero thrusts; J = w_p ||p(q_N) - p*||^2 + sum_t w_u ||f_t||^2 with p* one
+metre above the start (w_p = 4, w_u = 1e-3 as in the paper). Regularising the thrusts towards hover instead
+(u* = m g / 4) would hand classical DDP a non-zero gradient at rest and let it take off: it is not done.
+Success: ||p(q_N) - p*|| < 0.05 m.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults
+
+ARM = 0.1525
+DRAG_RATIO = 1e-6 / 6.6e-5
+
+
+def build_model(mass: float = 0.5, leg: float = 0.05) -> pin.Model:
+    """Free-flyer joint 'base', frames 'base_link' (centre) and 'rotor_k', 'foot_k' (k = 0..3)."""
+    if mass <= 0 or leg <= 0:
+        raise ValueError(f"mass and leg must be > 0, got mass={mass}, leg={leg}")
+    model = pin.Model()
+    model.name = "quadrotor"
+    joint = model.addJoint(0, pin.JointModelFreeFlyer(), pin.SE3.Identity(), "base")
+    model.appendBodyToJoint(joint, pin.Inertia(mass, np.zeros(3), np.diag([0.0049, 0.0049, 0.0088]) * mass / 0.5),
+                            pin.SE3.Identity())
+    model.addFrame(pin.Frame("base_link", joint, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
+    for k, (x, y) in enumerate([(ARM, 0), (0, ARM), (-ARM, 0), (0, -ARM)]):
+        model.addFrame(pin.Frame(f"rotor_{k}", joint, 0, pin.SE3(np.eye(3), np.array([x, y, 0.0])),
+                                 pin.FrameType.OP_FRAME))
+        model.addFrame(pin.Frame(f"foot_{k}", joint, 0, pin.SE3(np.eye(3), np.array([x, y, -leg])),
+                                 pin.FrameType.OP_FRAME))
+    return model
+
+
+def thrust_map() -> np.ndarray:
+    """A (6, 4): rotor thrusts to the body wrench (force, moment) in the base frame."""
+    d, c = ARM, DRAG_RATIO
+    return np.array([[0, 0, 0, 0], [0, 0, 0, 0], [1, 1, 1, 1], [0, d, 0, -d], [-d, 0, d, 0], [-c, c, -c, c]],
+                    dtype=float)
+
+
+def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 1.0, horizon: int = 100,
+         dt: float = 2e-2, w_p: float = 4.0, w_u: float = 1e-3, max_thrust: float = 5.0) -> Problem:
+    """Take off from rest on the ground to ``height`` metres above the start in ``horizon * dt`` seconds."""
+    model = build_model(mass, leg)
+    contacts = [ContactPoint(f"foot_{k}", mu=mu) for k in range(4)]
+    dynamics = NCPDynamics(model, dt, contacts=contacts, actuation=thrust_map())
+    q0 = pin.neutral(dynamics.model)
+    q0[2] = leg
+    x0 = np.concatenate([q0, np.zeros(6)])
+    target = q0[:3] + np.array([0.0, 0.0, height])
+    terminal = FramePositionCost(dynamics.model, "base_link", target, w_p, 4)
+
+    def success(xs, us):
+        return bool(np.linalg.norm(xs[-1, :3] - target) < 0.05)
+
+    hover = mass * 9.81 / 4
+    return Problem(
+        name="quadrotor-takeoff", dynamics=dynamics, running_cost=ControlCost(12, 4, w_u), terminal_cost=terminal,
+        x0=x0, horizon=horizon, dt=dt, success_fn=success,
+        success_description="base within 5 cm of the target one metre above the start at the final time",
+        defaults=SolverDefaults(eps0=2 * hover, alpha0=2e-4, eps_min=hover / 100, alpha_min=1e-6, samples=4,
+                                max_iter=200, max_iter_per_level=20, warmup_iters=20),
+        u_lower=np.zeros(4), u_upper=max_thrust * np.ones(4),
+        params=dict(mass=mass, leg=leg, mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u,
+                    max_thrust=max_thrust),
+    )
