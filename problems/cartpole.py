@@ -60,4 +60,5 @@ def make(cart_mass: float = 1.0, pole_mass: float = 0.2, length: float = 0.5, ca
         params=dict(cart_mass=cart_mass, pole_mass=pole_mass, length=length, cart_friction=cart_friction,
                     pole_friction=pole_friction, horizon=horizon, dt=dt, w_u=w_u, w_position=w_position,
                     w_angle=w_angle, w_velocity=w_velocity),
+        target=np.array([0.0, 0.0, length]),
     )

@@ -62,6 +62,7 @@ def _make(name: str, target_offset: np.ndarray, mass: float, half_side: float, m
         defaults=SolverDefaults(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500, samples=4,
                                 max_iter=120, max_iter_per_level=10, warmup_iters=warmup),
         params=params,
+        target=target,
     )
 
 

@@ -58,4 +58,5 @@ def make(masses=(1.0, 1.0), lengths=(0.5, 0.5), friction: float = 0.1, actuated:
                                 max_iter_per_level=10, warmup_iters=12),
         params=dict(masses=tuple(masses), lengths=tuple(lengths), friction=friction, actuated=actuated,
                     horizon=horizon, dt=dt, w_u=w_u, w_p=w_p, w_v=w_v),
+        target=target,
     )

@@ -57,6 +57,7 @@ def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float =
         defaults=defaults or SolverDefaults(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7, samples=4,
                                             max_iter=60, max_iter_per_level=40),
         params=dict(mass=mass, length=length, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, friction=friction),
+        target=np.array([0.0, 0.0, length]),
     )
 
 

@@ -76,4 +76,5 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
         u_lower=np.zeros(4), u_upper=max_thrust * np.ones(4),
         params=dict(mass=mass, leg=leg, mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u,
                     max_thrust=max_thrust),
+        target=target,
     )

@@ -80,6 +80,13 @@ def _cmd_solve(args) -> int:
     result.save(out)
     plotting.convergence([result], path=out / "convergence.png")
     plotting.trajectories([result], problem.dt, path=out / "trajectories.png")
+    if args.animate:
+        model = getattr(problem.dynamics, "model", None)
+        if model is None:
+            raise ValueError(f"--animate: problem {args.problem!r} has no Pinocchio model to draw")
+        plotting.filmstrip(result, model, path=out / "filmstrip.png", target=problem.target, dt=problem.dt)
+        plotting.animation(result, model, out / "motion.gif", target=problem.target)
+        print(f"wrote {out}/filmstrip.png and motion.gif")
     print(f"success={result.success} ({problem.success_description}); status={result.status}; "
           f"true cost={result.cost:.6g}; iterations={result.iterations}; wall time={result.wall_time:.2f} s")
     print(f"wrote {out}/result.json, trajectory.npz, convergence.png, trajectories.png")
@@ -203,6 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-iter", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no per-iteration table")
+    p.add_argument("--animate", action="store_true", help="also write filmstrip.png and motion.gif")
 
     p = sub.add_parser("compare", help="classical vs fixed-noise vs adaptive-noise smoothing")
     common(p)

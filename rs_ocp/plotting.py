@@ -90,3 +90,91 @@ def trajectories(results: Sequence[Result], dt: float, labels: Sequence[str] | N
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
     return _save(fig, path)
+
+
+def _skeleton(model, data, q) -> list[np.ndarray]:
+    """Line segments (2, 3) of a model at q: joint to parent joint, joint to each of its operational frames."""
+    import pinocchio as pin
+
+    pin.forwardKinematics(model, data, q)
+    pin.updateFramePlacements(model, data)
+    segments = []
+    for j in range(1, model.njoints):
+        parent = model.parents[j]
+        if parent > 0 or model.joints[j].nq == model.joints[j].nv:   # a floating base has no link to the world
+            segments.append(np.array([data.oMi[parent].translation, data.oMi[j].translation]))
+    for f, frame in enumerate(model.frames):
+        if frame.type == pin.FrameType.OP_FRAME and frame.parentJoint > 0:
+            segments.append(np.array([data.oMi[frame.parentJoint].translation, data.oMf[f].translation]))
+    return segments
+
+
+def _draw_pose(ax, segments, alpha=1.0, color="C0"):
+    for seg in segments:
+        ax.plot(seg[:, 0], seg[:, 2], "-", color=color, alpha=alpha, linewidth=2)
+        ax.plot(seg[:, 0], seg[:, 2], "o", color=color, alpha=alpha, markersize=3)
+
+
+def _motion_limits(model, xs, target):
+    data = model.createData()
+    pts = np.concatenate([np.concatenate(_skeleton(model, data, x[:model.nq])) for x in xs])
+    if target is not None:
+        pts = np.vstack([pts, np.asarray(target)[None]])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    pad = 0.1 * max(hi[0] - lo[0], hi[2] - lo[2], 0.2)
+    return (lo[0] - pad, hi[0] + pad), (min(lo[2], 0.0) - pad, hi[2] + pad)
+
+
+def filmstrip(result: Result, model, path: str | Path | None = None, frames: int = 6, target=None,
+              ground: bool = True, title: str | None = None, dt: float | None = None):
+    """The motion of a Pinocchio-based result as ``frames`` side views (x-z plane) side by side, drawn from the
+    model's kinematics (joints, links to the operational frames), the ground z = 0 and the target (a star)."""
+    idx = np.linspace(0, len(result.xs) - 1, frames).round().astype(int)
+    xlim, zlim = _motion_limits(model, result.xs[idx], target)
+    fig, axes = plt.subplots(1, frames, figsize=(2.4 * frames, 2.8), sharey=True, squeeze=False)
+    data = model.createData()
+    for ax, k in zip(axes[0], idx):
+        _draw_pose(ax, _skeleton(model, data, result.xs[k][:model.nq]))
+        if ground:
+            ax.axhline(0.0, color="k", linewidth=1)
+        if target is not None:
+            ax.plot(target[0], target[2], "*", color="C3", markersize=12)
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*zlim)
+        ax.set_aspect("equal")
+        ax.set_title(f"t = {k * dt:.2f} s" if dt else f"node {k}", fontsize=9)
+        ax.set_xlabel("x [m]")
+    axes[0][0].set_ylabel("z [m]")
+    fig.suptitle(title or f"{result.problem}: {label_of(result)}")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def animation(result: Result, model, path: str | Path, target=None, fps: int = 20, ground: bool = True,
+              max_frames: int = 80) -> Path:
+    """An animated GIF of the motion (side view), written with Pillow through matplotlib."""
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    idx = np.unique(np.linspace(0, len(result.xs) - 1, min(max_frames, len(result.xs))).round().astype(int))
+    xlim, zlim = _motion_limits(model, result.xs[idx], target)
+    fig, ax = plt.subplots(figsize=(4, 4))
+    data = model.createData()
+
+    def draw(i):
+        ax.clear()
+        _draw_pose(ax, _skeleton(model, data, result.xs[idx[i]][:model.nq]))
+        if ground:
+            ax.axhline(0.0, color="k", linewidth=1)
+        if target is not None:
+            ax.plot(target[0], target[2], "*", color="C3", markersize=12)
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*zlim)
+        ax.set_aspect("equal")
+        ax.set_title(f"{result.problem}: node {idx[i]}")
+
+    anim = FuncAnimation(fig, draw, frames=len(idx))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    anim.save(path, writer=PillowWriter(fps=fps))
+    plt.close(fig)
+    return path

@@ -55,6 +55,7 @@ class Problem:
     u_lower: np.ndarray | None = None
     u_upper: np.ndarray | None = None
     params: dict = field(default_factory=dict)
+    target: np.ndarray | None = None   # the task's target point in the world (3,), for pictures
 
     def __post_init__(self):
         self.horizon = positive_int("horizon", self.horizon)
