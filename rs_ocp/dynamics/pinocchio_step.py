@@ -257,6 +257,14 @@ class NCPDynamics(Dynamics):
         gap = self._gaps(q) if self._has_gaps else np.zeros(self.nc)
         G = jac @ minv @ jac.T
         G = 0.5 * (G + G.T)
+        # a row the model cannot move (a zero Jacobian row, e.g. the lateral direction of a planar leg) has
+        # G_ii = 0, on which Gauss-Seidel divides by zero. Any positive diagonal there gives lambda_i = -g_i = 0;
+        # it must be the largest one: with a smaller value Pinocchio 4.1's PGS stalled on the cone (2000
+        # iterations, a spurious sliding impulse) where the correct impulse is plainly inside it
+        diag = np.diag(G)
+        scale = float(diag.max(initial=0.0))
+        degenerate = diag <= 1e-12 * max(1.0, scale)
+        G[degenerate, degenerate] = max(scale, 1.0)
         return _Configuration(q, v, minv, nle, jac, G, (self.baumgarte / self.dt) * gap,
                               pin.DelassusOperatorDense(G))
 
