@@ -114,3 +114,34 @@ def test_bad_options():
         IpoptOptions(hessian="exact")
     with pytest.raises(TypeError, match="options"):
         solve(lq_problem(), method="ipopt", options=rs_ocp.DDPOptions())
+
+
+class UnstableSine(rs_ocp.LinearDynamics):
+    def __init__(self):
+        super().__init__(np.array([[1e3]]), np.eye(1))
+
+    def step(self, x, u):
+        return super().step(x, u) + np.sin(u)
+
+    def linearize(self, x, u):
+        return self.step(x, u), self.A.copy(), self.B + np.cos(u).reshape(1, 1)
+
+    def step_batch(self, x, us):
+        return np.array([self.step(x, u) for u in us])
+
+
+@pytest.mark.filterwarnings("ignore:overflow")
+def test_iterate_that_blows_up_the_true_dynamics_is_not_returned():
+    """Multiple shooting evaluates each node from its own state, so the NLP of a very unstable system
+    (x+ = 1000 x + u + sin u, x0 = 0.01) is finite while no control sequence of its iterates keeps a rollout
+    from x0 finite: the result says so, with finite controls, instead of raising or returning NaN controls."""
+    dyn = UnstableSine()
+    problem = rs_ocp.Problem(
+        name="unstable", dynamics=dyn, running_cost=rs_ocp.ControlCost(1, 1, 1e-3),
+        terminal_cost=rs_ocp.StateCost(dyn.state, 1, np.array([1.0]), np.array([1.0])), x0=np.full(1, 0.01),
+        horizon=200, dt=1.0, success_fn=lambda xs, us: True, success_description="-",
+        defaults=rs_ocp.SolverDefaults(eps0=0.1, alpha0=1e-3, eps_min=1e-3, alpha_min=1e-6))
+    with np.errstate(over="ignore", invalid="ignore"):
+        res = solve(problem, method="ipopt", schedule=rs_ocp.NoSmoothing(1e-8), max_iter=1)
+    assert res.status == "diverged" and "non-finite" in res.message
+    assert np.all(np.isfinite(res.us)) and not np.isfinite(res.cost)

@@ -86,7 +86,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
     xs = problem.rollout(us)
     cost = problem.cost(xs, us) if np.all(np.isfinite(xs)) else float("nan")
     status = outcome.status
-    if status == "converged" and not np.isfinite(cost):
+    if not np.isfinite(cost):
         status = "diverged"
     message = outcome.message or f"{status}: {STATUSES.get(status, status)}"
     if verbose:

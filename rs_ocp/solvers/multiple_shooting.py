@@ -293,18 +293,29 @@ class IpoptSolver:
         self.dynamics_evals += ev.dynamics_evals - before[0]
         self.jacobian_evals += ev.jacobian_evals - before[1]
         status = _STATUS.get(stats.get("return_status", ""), "solver_error")
-        finite = np.all(np.isfinite(w))
-        us_new = ev.unpack(w)[0] if finite else us
-        if finite:
-            self.xbar = ev.states(w)
-            self.max_gap = float(np.max(np.abs(ev.constraints(w)))) if ev.m else 0.0
-        else:
-            status = "diverged"
-        stop = self._log_iterations(stats, ev, level, eps, alpha, log)
         message = f"sub-problem {level} (eps={eps:.3g}): Ipopt {stats.get('return_status', '?')}"
+        us_new = ev.unpack(w)[0]
+        if not (np.all(np.isfinite(w)) and np.isfinite(p.cost(p.rollout(us_new), us_new))):
+            # the iterate blew up on the true dynamics: keep the last iterate that did not
+            status, us_new = "diverged", self._last_finite(ev, us)
+            message += ("; its controls make the true rollout non-finite: the last iterate with a finite rollout "
+                        "(or the sub-problem's start) is returned")
+            w = ev.pack(us_new, np.zeros((p.horizon + 1, ev.ndx)))
+            ev.xbar = p.rollout(us_new)
+        self.xbar = ev.states(w)
+        self.max_gap = float(np.max(np.abs(ev.constraints(w)))) if ev.m else 0.0
+        stop = self._log_iterations(stats, ev, level, eps, alpha, log)
         if stop:
             return LevelOutcome(us_new, "stopped", message)
         return LevelOutcome(us_new, status, message)
+
+    def _last_finite(self, ev: ShootingEvaluator, fallback: np.ndarray) -> np.ndarray:
+        """The controls of the latest logged iterate whose true rollout is finite (else ``fallback``)."""
+        p = self.problem
+        for _, us_k, _ in reversed(ev.jacobian_log):
+            if np.isfinite(p.cost(p.rollout(us_k), us_k)):
+                return us_k
+        return fallback
 
     def _log_iterations(self, stats, ev: ShootingEvaluator, level, eps, alpha, log) -> bool:
         it = stats.get("iterations", {})
