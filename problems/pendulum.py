@@ -51,7 +51,8 @@ def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float =
     running = ControlCost(dynamics.ndx, dynamics.nu, w_u)
     terminal = FramePositionCost(model, "tip", np.array([0.0, 0.0, length]), w_p, dynamics.nu)
     return Problem(
-        name="pendulum-friction" if friction > 0 else "pendulum", dynamics=dynamics, running_cost=running, terminal_cost=terminal,
+        name="pendulum-friction" if friction > 0 else "pendulum", dynamics=dynamics, running_cost=running,
+        terminal_cost=terminal,
         x0=np.zeros(2), horizon=horizon, dt=dt, success_fn=swing_up_success,
         success_description="|theta_N - pi| < 0.05 rad after wrapping",
         defaults=defaults or SolverDefaults(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7, samples=4,

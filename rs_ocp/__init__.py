@@ -1,12 +1,12 @@
 """rs_ocp: optimal control of non-smooth dynamics by randomized smoothing (randomized DDP, Ipopt)."""
 
 from .costs import ControlCost, Cost, CostDerivatives, FramePositionCost, StateCost, SumCost
-from .dynamics import (ContactPoint, Dynamics, NCPDynamics, LinearDynamics, MultibodyStateSpace, PinocchioDynamics, StateSpace,
-                       actuation_matrix, finite_difference_jacobians)
+from .dynamics import (ContactPoint, Dynamics, LinearDynamics, MultibodyStateSpace, NCPDynamics, PinocchioDynamics,
+                       StateSpace, actuation_matrix, finite_difference_jacobians)
 from .problem import Problem, SolverDefaults
-from .result import Result, IterationRecord
+from .result import IterationRecord, Result
 from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
-from .smoothing import Smoothing, SmoothedEstimate
+from .smoothing import SmoothedEstimate, Smoothing
 from .solvers import METHODS, make_schedule, solve
 from .solvers.ddp import DDPOptions
 from .solvers.multiple_shooting import IpoptOptions
@@ -14,9 +14,9 @@ from .solvers.multiple_shooting import IpoptOptions
 __version__ = "0.1.0"
 
 __all__ = [
-    "AdaptiveSchedule", "ContactPoint", "ControlCost", "Cost", "CostDerivatives", "DDPOptions", "Dynamics", "FixedSchedule",
-    "FramePositionCost", "IpoptOptions", "IterationRecord", "LinearDynamics", "METHODS", "MultibodyStateSpace", "NCPDynamics", "NoSmoothing",
-    "PinocchioDynamics", "Problem", "Result", "Schedule", "SmoothedEstimate", "Smoothing", "SolverDefaults",
-    "StateCost", "StateSpace", "SumCost", "actuation_matrix", "finite_difference_jacobians", "make_schedule",
-    "solve",
+    "AdaptiveSchedule", "ContactPoint", "ControlCost", "Cost", "CostDerivatives", "DDPOptions", "Dynamics",
+    "FixedSchedule", "FramePositionCost", "IpoptOptions", "IterationRecord", "LinearDynamics", "METHODS",
+    "MultibodyStateSpace", "NCPDynamics", "NoSmoothing", "PinocchioDynamics", "Problem", "Result", "Schedule",
+    "SmoothedEstimate", "Smoothing", "SolverDefaults", "StateCost", "StateSpace", "SumCost", "actuation_matrix",
+    "finite_difference_jacobians", "make_schedule", "solve",
 ]

@@ -6,5 +6,5 @@ from .numdiff import finite_difference_jacobians
 from .pinocchio_step import ContactPoint, NCPDynamics
 from .pinocchio_smooth import MultibodyStateSpace, PinocchioDynamics, actuation_matrix
 
-__all__ = ["ContactPoint", "NCPDynamics", "Dynamics", "LinearDynamics", "StateSpace", "MultibodyStateSpace", "PinocchioDynamics", "actuation_matrix",
-           "finite_difference_jacobians"]
+__all__ = ["ContactPoint", "Dynamics", "LinearDynamics", "MultibodyStateSpace", "NCPDynamics", "PinocchioDynamics",
+           "StateSpace", "actuation_matrix", "finite_difference_jacobians"]

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 from typing import Callable
 
-import numpy as np
-
 from .._validation import positive_int
 from ..problem import Problem
 from ..result import Result

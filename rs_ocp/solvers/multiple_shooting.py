@@ -132,7 +132,7 @@ class ShootingEvaluator:
         key = w.tobytes()
         if key == self._key and (self._jac is not None or not derivatives):
             return
-        p, dyn, state = self.problem, self.problem.dynamics, self.problem.dynamics.state
+        dyn, state = self.problem.dynamics, self.problem.dynamics.state
         us, dxs = self.unpack(w)
         xs = self.states(w)
         defects = np.empty((self.N, self.ndx))
