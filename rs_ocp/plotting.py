@@ -56,7 +56,10 @@ def convergence(results: Sequence[Result], labels: Sequence[str] | None = None, 
         for it in result.noise_reductions():
             for ax in (ax_cost, ax_grad):
                 ax.axvline(xs[it], color=color, linestyle=":", linewidth=0.8, alpha=0.7)
-    for ax, name in ((ax_cost, "true cost J"), (ax_grad, r"$\|Q_u\|_\infty$")):
+    grad_name = r"$\|Q_u\|_\infty$"
+    if any(r.method == "ipopt" for r in results):
+        grad_name += " (Ipopt: dual infeasibility)"
+    for ax, name in ((ax_cost, "true cost J"), (ax_grad, grad_name)):
         ax.set_yscale("log")
         ax.set_xlabel("iteration" if x_axis == "iteration" else "wall time [s]")
         ax.set_ylabel(name)
