@@ -78,13 +78,14 @@ def _cmd_solve(args) -> int:
                    max_iter=args.max_iter, verbose=not args.quiet)
     out = Path(args.out) if args.out else DEFAULT_OUT / args.problem / f"{args.method}-{args.smoothing}"
     result.save(out)
-    plotting.convergence([result], path=out / "convergence.png")
-    plotting.trajectories([result], problem.dt, path=out / "trajectories.png")
+    plotting.close(plotting.convergence([result], path=out / "convergence.png"),
+                   plotting.trajectories([result], problem.dt, path=out / "trajectories.png"))
     if args.animate:
         model = getattr(problem.dynamics, "model", None)
         if model is None:
             raise ValueError(f"--animate: problem {args.problem!r} has no Pinocchio model to draw")
-        plotting.filmstrip(result, model, path=out / "filmstrip.png", target=problem.target, dt=problem.dt)
+        plotting.close(plotting.filmstrip(result, model, path=out / "filmstrip.png", target=problem.target,
+                                          dt=problem.dt))
         plotting.animation(result, model, out / "motion.gif", target=problem.target)
         print(f"wrote {out}/filmstrip.png and motion.gif")
     print(f"success={result.success} ({problem.success_description}); status={result.status}; "
@@ -135,10 +136,11 @@ def compare(problem_name: str, out: Path, seeds: int, samples: int | None, metho
                                     f"```\n{table}\n```\n")
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
     first = [results[0] for results in runs.values()]
-    plotting.convergence(first, path=out / "convergence.png", title=f"{problem_name} (seed 0)")
-    plotting.convergence(first, path=out / "convergence_time.png", x_axis="time",
-                         title=f"{problem_name} (seed 0)")
-    plotting.trajectories(first, problem.dt, path=out / "trajectories.png")
+    plotting.close(
+        plotting.convergence(first, path=out / "convergence.png", title=f"{problem_name} (seed 0)"),
+        plotting.convergence(first, path=out / "convergence_time.png", x_axis="time",
+                             title=f"{problem_name} (seed 0)"),
+        plotting.trajectories(first, problem.dt, path=out / "trajectories.png"))
     log(table)
     return rows
 

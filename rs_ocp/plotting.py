@@ -24,10 +24,17 @@ def label_of(result: Result) -> str:
 
 
 def _save(fig, path):
+    """Write the figure to ``path`` (if given) and return it; close it with ``close`` once done."""
     if path is not None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, dpi=120, bbox_inches="tight")
     return fig
+
+
+def close(*figures) -> None:
+    """Release figures returned by this module (a long script drawing many figures should)."""
+    for fig in figures:
+        plt.close(fig)
 
 
 def convergence(results: Sequence[Result], labels: Sequence[str] | None = None, path: str | Path | None = None,
