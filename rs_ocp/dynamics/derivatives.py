@@ -97,7 +97,7 @@ def step_jacobians(dyn: "NCPDynamics", cfg: "_Configuration", u: np.ndarray, sol
             jid = dyn.contact_joints[ident]
             f_local = data.oMi[jid].rotation.T @ (lam[row:row + 3] / dt)
             p_local = dyn.contact_offsets[ident].translation
-            fext[jid] = fext[jid] + pin.Force(f_local, np.cross(p_local, f_local))
+            fext[jid] = fext[jid] + pin.Force(f_local, _skew(p_local) @ f_local)   # (np.cross is ~50 us)
             contact_terms.append((jid, p_local, f_local, pin.getJointJacobian(model, data, jid, pin.LOCAL).copy()))
         else:
             tau = tau + cfg.J[row:row + size].T @ lam[row:row + size] / dt
