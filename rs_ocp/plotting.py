@@ -119,10 +119,19 @@ def _skeleton(model, data, q) -> list[np.ndarray]:
     return segments
 
 
-def _draw_pose(ax, segments, alpha=1.0, color="C0"):
-    for seg in segments:
-        ax.plot(seg[:, 0], seg[:, 2], "-", color=color, alpha=alpha, linewidth=2)
-        ax.plot(seg[:, 0], seg[:, 2], "o", color=color, alpha=alpha, markersize=3)
+def _draw_scene(ax, model, data, x, target, ground, xlim, zlim, title):
+    """One side view: the model at state x, the ground, the target."""
+    for seg in _skeleton(model, data, x[:model.nq]):
+        ax.plot(seg[:, 0], seg[:, 2], "-", color="C0", linewidth=2)
+        ax.plot(seg[:, 0], seg[:, 2], "o", color="C0", markersize=3)
+    if ground:
+        ax.axhline(0.0, color="k", linewidth=1)
+    if target is not None:
+        ax.plot(target[0], target[2], "*", color="C3", markersize=12)
+    ax.set_xlim(*xlim)
+    ax.set_ylim(*zlim)
+    ax.set_aspect("equal")
+    ax.set_title(title, fontsize=9)
 
 
 def _motion_limits(model, xs, target):
@@ -144,15 +153,8 @@ def filmstrip(result: Result, model, path: str | Path | None = None, frames: int
     fig, axes = plt.subplots(1, frames, figsize=(2.4 * frames, 2.8), sharey=True, squeeze=False)
     data = model.createData()
     for ax, k in zip(axes[0], idx):
-        _draw_pose(ax, _skeleton(model, data, result.xs[k][:model.nq]))
-        if ground:
-            ax.axhline(0.0, color="k", linewidth=1)
-        if target is not None:
-            ax.plot(target[0], target[2], "*", color="C3", markersize=12)
-        ax.set_xlim(*xlim)
-        ax.set_ylim(*zlim)
-        ax.set_aspect("equal")
-        ax.set_title(f"t = {k * dt:.2f} s" if dt else f"node {k}", fontsize=9)
+        _draw_scene(ax, model, data, result.xs[k], target, ground, xlim, zlim,
+                    f"t = {k * dt:.2f} s" if dt else f"node {k}")
         ax.set_xlabel("x [m]")
     axes[0][0].set_ylabel("z [m]")
     fig.suptitle(title or f"{result.problem}: {label_of(result)}")
@@ -172,15 +174,8 @@ def animation(result: Result, model, path: str | Path, target=None, fps: int = 2
 
     def draw(i):
         ax.clear()
-        _draw_pose(ax, _skeleton(model, data, result.xs[idx[i]][:model.nq]))
-        if ground:
-            ax.axhline(0.0, color="k", linewidth=1)
-        if target is not None:
-            ax.plot(target[0], target[2], "*", color="C3", markersize=12)
-        ax.set_xlim(*xlim)
-        ax.set_ylim(*zlim)
-        ax.set_aspect("equal")
-        ax.set_title(f"{result.problem}: node {idx[i]}")
+        _draw_scene(ax, model, data, result.xs[idx[i]], target, ground, xlim, zlim,
+                    f"{result.problem}: node {idx[i]}")
 
     anim = FuncAnimation(fig, draw, frames=len(idx))
     path = Path(path)
