@@ -63,18 +63,32 @@ class Smoothing:
         """Standard normal samples (horizon, M, nu) from ``rng``."""
         return rng.standard_normal((horizon, self.samples, nu))
 
-    def evaluations(self, derivatives: bool) -> tuple[int, int]:
-        """(dynamics evaluations, Jacobian evaluations) for one node."""
+    def sub_problem_samples(self, seed: int | None, level: int, horizon: int, nu: int, eps: float) -> np.ndarray:
+        """The frozen samples (horizon, M, nu) of sub-problem ``level``, from default_rng((seed, level)), so
+        every backend that freezes samples per sub-problem sees the same ones; zeros (M = 1) when eps = 0."""
+        if eps == 0.0:
+            return np.zeros((horizon, 1, nu))
+        return self.draw(np.random.default_rng(None if seed is None else (seed, level)), horizon, nu)
+
+    def evaluations(self, derivatives: bool, eps: float) -> tuple[int, int]:
+        """(dynamics evaluations, Jacobian evaluations) for one node (one of each when eps = 0)."""
+        if eps == 0.0:
+            return 1, int(derivatives)
         if not derivatives:
             return self.samples, 0
         return self.samples + (self.estimator == "zero-order"), self.samples
 
     def step(self, dynamics: Dynamics, x: np.ndarray, u: np.ndarray, eps: float, z: np.ndarray) -> np.ndarray:
-        """Smoothed next state (nx,) with noise eps and samples z (M, nu)."""
+        """Smoothed next state (nx,) with noise eps and samples z (M, nu); the true step when eps = 0."""
+        if eps == 0.0:
+            return dynamics.step(x, u)
         return dynamics.state.mean(dynamics.step_batch(x, u + eps * z))
 
     def linearize(self, dynamics: Dynamics, x, u, eps: float, z: np.ndarray):
-        """(x_next (nx,), fx (ndx, ndx), fu (ndx, nu)) of the smoothed dynamics (the solvers' hot path)."""
+        """(x_next (nx,), fx (ndx, ndx), fu (ndx, nu)) of the smoothed dynamics (the solvers' hot path); the
+        true linearization when eps = 0."""
+        if eps == 0.0:
+            return dynamics.linearize(x, u)
         xs, fxs, fus = dynamics.linearize_batch(x, u + eps * z)
         return dynamics.state.mean(xs), fxs.mean(axis=0), self._fu(dynamics, x, u, eps, z, xs, fus).mean(axis=0)
 

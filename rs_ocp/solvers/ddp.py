@@ -78,29 +78,19 @@ class DDPSolver:
 
     # -- dynamics under the frozen samples ------------------------------------------------------------------
     def _step(self, x, u, eps, z):
-        if eps == 0.0:
-            self.dynamics_evals += 1
-            return self.problem.dynamics.step(x, u)
-        self.dynamics_evals += self.smoothing.evaluations(False)[0]
+        self.dynamics_evals += self.smoothing.evaluations(False, eps)[0]
         return self.smoothing.step(self.problem.dynamics, x, u, eps, z)
 
     def _linearize_step(self, x, u, eps, z):
-        if eps == 0.0:
-            self.dynamics_evals += 1
-            self.jacobian_evals += 1
-            return self.problem.dynamics.linearize(x, u)
-        n_f, n_j = self.smoothing.evaluations(True)
+        n_f, n_j = self.smoothing.evaluations(True, eps)
         self.dynamics_evals += n_f
         self.jacobian_evals += n_j
         return self.smoothing.linearize(self.problem.dynamics, x, u, eps, z)
 
     def _draw(self, eps, level):
         p = self.problem
-        if eps == 0.0:
-            return np.zeros((p.horizon, 1, p.nu))
-        if self.options.resample == "sub-problem":
-            rng = np.random.default_rng(None if self.seed is None else (self.seed, level))
-            return self.smoothing.draw(rng, p.horizon, p.nu)
+        if eps == 0.0 or self.options.resample == "sub-problem":
+            return self.smoothing.sub_problem_samples(self.seed, level, p.horizon, p.nu, eps)
         return self.smoothing.draw(self.rng, p.horizon, p.nu)
 
     # -- passes ---------------------------------------------------------------------------------------------

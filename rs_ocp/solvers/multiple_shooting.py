@@ -137,20 +137,15 @@ class ShootingEvaluator:
         xs = self.states(w)
         defects = np.empty((self.N, self.ndx))
         blocks = [] if derivatives else None
-        n_f, n_j = self.smoothing.evaluations(derivatives) if self.eps > 0 else (1, int(derivatives))
+        n_f, n_j = self.smoothing.evaluations(derivatives, self.eps)
         for t in range(self.N):
             if derivatives:
-                if self.eps > 0:
-                    f, fx, fu = self.smoothing.linearize(dyn, xs[t], us[t], self.eps, self.samples[t])
-                else:
-                    f, fx, fu = dyn.linearize(xs[t], us[t])
+                f, fx, fu = self.smoothing.linearize(dyn, xs[t], us[t], self.eps, self.samples[t])
                 dd = state.difference_jacobian(self.xbar[t + 1], f)
                 jx = dd @ fx @ state.integrate_jacobian(self.xbar[t], dxs[t]) if t > 0 else None
                 blocks.append((dd @ fu, jx))
-            elif self.eps > 0:
-                f = self.smoothing.step(dyn, xs[t], us[t], self.eps, self.samples[t])
             else:
-                f = dyn.step(xs[t], us[t])
+                f = self.smoothing.step(dyn, xs[t], us[t], self.eps, self.samples[t])
             defects[t] = state.difference(self.xbar[t + 1], f) - dxs[t + 1]
         self.dynamics_evals += n_f * self.N
         self.jacobian_evals += n_j * self.N
@@ -234,20 +229,12 @@ class IpoptSolver:
         self.max_gap = float("nan")
         self.last_evaluator: ShootingEvaluator | None = None
 
-    def _samples(self, level: int, eps: float) -> np.ndarray:
-        p = self.problem
-        if eps == 0.0:
-            return np.zeros((p.horizon, 1, p.nu))
-        rng = np.random.default_rng(None if self.seed is None else (self.seed, level))
-        return self.smoothing.draw(rng, p.horizon, p.nu)
-
     def _warm_start(self, us, eps, samples) -> np.ndarray:
         p = self.problem
         xs = np.empty((p.horizon + 1, p.nx))
         xs[0] = p.x0
         for t in range(p.horizon):
-            xs[t + 1] = (self.smoothing.step(p.dynamics, xs[t], us[t], eps, samples[t]) if eps > 0
-                         else p.dynamics.step(xs[t], us[t]))
+            xs[t + 1] = self.smoothing.step(p.dynamics, xs[t], us[t], eps, samples[t])
         return xs if np.all(np.isfinite(xs)) else np.repeat(p.x0[None], p.horizon + 1, axis=0)
 
     def build(self, evaluator: ShootingEvaluator, alpha: float, budget: int):
@@ -272,7 +259,7 @@ class IpoptSolver:
 
     def solve_level(self, level, eps, alpha, us, budget, min_iter, log) -> LevelOutcome:
         p = self.problem
-        samples = self._samples(level, eps)
+        samples = self.smoothing.sub_problem_samples(self.seed, level, p.horizon, p.nu, eps)
         xbar = self.xbar if self.xbar is not None else self._warm_start(us, eps, samples)
         ev = ShootingEvaluator(p, self.smoothing, eps, samples, xbar)
         self.last_evaluator = ev
