@@ -49,8 +49,15 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     callback : called with each IterationRecord; returning True stops the solve (status "stopped").
     options : backend options (DDPOptions for "ddp", IpoptOptions for "ipopt").
 
-    Returns a Result; a solve that fails returns a Result whose status says why. Bad input raises
-    ValueError / TypeError naming the argument.
+    Returns
+    -------
+    Result
+        Also for a solve that fails: its status says why.
+
+    Raises
+    ------
+    ValueError, TypeError
+        On bad input, naming the argument.
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"problem must be a rs_ocp.Problem, got {type(problem).__name__}")

@@ -1,0 +1,32 @@
+site_name: rs_ocp
+site_description: Optimal control of non-smooth robot dynamics by randomized smoothing
+repo_url: ""
+docs_dir: docs
+theme:
+  name: material
+nav:
+  - Home: index.md
+  - Concepts: concepts.md
+  - Problems: problems.md
+  - Tutorials:
+      - A new problem from a URDF: tutorials/new_problem.md
+      - Direct vs DDP: tutorials/direct_vs_ddp.md
+  - Performance: performance.md
+  - API reference: api.md
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            heading_level: 3
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+not_in_nav: |
+  results/**

@@ -1,0 +1,39 @@
+"""The documentation: its code runs, and the site builds with --strict."""
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGES = ["index.md", "tutorials/new_problem.md", "tutorials/direct_vs_ddp.md"]
+
+
+@pytest.mark.parametrize("page", PAGES)
+def test_page_code_runs(page, tmp_path, monkeypatch, capsys):
+    blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / page).read_text(), re.S)
+    assert blocks, f"{page} has no code"
+    monkeypatch.chdir(tmp_path)
+    namespace = {}
+    for block in blocks:   # in order, sharing one namespace, as a reader would run them
+        exec(compile(block, page, "exec"), namespace)
+    out = capsys.readouterr().out
+    if page == "index.md":
+        assert out.startswith("False 8.0 True")
+    if page == "tutorials/new_problem.md":
+        assert "classical DDP: False" in out and "RDDP: True" in out
+    if page == "tutorials/direct_vs_ddp.md":
+        costs = [float(c) for c in re.findall(r"same frozen smoothing: DDP ([\d.]+), Ipopt ([\d.]+)", out)[0]]
+        assert abs(costs[0] - costs[1]) < 1e-2 * costs[0]
+
+
+def test_site_builds_strict(tmp_path):
+    pytest.importorskip("mkdocs")
+    env = dict(os.environ, NO_MKDOCS_2_WARNING="1")
+    run = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
+                         cwd=ROOT, capture_output=True, text=True, env=env, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert (tmp_path / "site" / "api" / "index.html").read_text().count("rs_ocp.solve") > 0
