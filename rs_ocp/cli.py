@@ -3,6 +3,7 @@
     rs-ocp list
     rs-ocp solve PROBLEM [--method ddp] [--smoothing adaptive] [--samples M] [--seed S] [--out DIR]
     rs-ocp compare PROBLEM [--methods ddp,ipopt] [--seeds K] [--out DIR]
+    rs-ocp study samples [--problem cartpole-friction] [--samples 1,2,4,8,16,32] [--seeds 10]
     rs-ocp benchmark PROBLEM [--samples 1,4,8,16]
 
 Bad input is reported as ``rs-ocp: error: ...`` on stderr with exit code 2, without a traceback.
@@ -193,6 +194,18 @@ def _cmd_benchmark(args) -> int:
     return 0
 
 
+def _cmd_study(args) -> int:
+    from .studies import STUDIES
+
+    if args.name not in STUDIES:
+        raise ValueError(f"study: unknown study {args.name!r}; known: {', '.join(STUDIES)}")
+    out = Path(args.out) if args.out else DEFAULT_OUT / f"study-{args.name}"
+    samples = [int(s) for s in args.samples.split(",")]
+    STUDIES[args.name](out, problem_name=args.problem, sample_counts=samples, seeds=args.seeds)
+    print(f"wrote {out}/summary.md, summary.json, {args.name}.png and every Result")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="rs-ocp", description="Randomized smoothing for optimal control of non-smooth dynamics")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -220,6 +233,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variants", default="none,fixed,adaptive", help="comma-separated smoothing schedules")
     p.add_argument("--seeds", type=int, default=10, help="seeds for the smoothed variants")
 
+    p = sub.add_parser("study", help="one of the paper's studies (samples)")
+    p.add_argument("name")
+    p.add_argument("--problem", default="cartpole-friction")
+    p.add_argument("--samples", default="1,2,4,8,16,32")
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--out", default=None)
+
     p = sub.add_parser("benchmark", help="time per iteration: DDP vs RDDP with several M")
     p.add_argument("problem")
     p.add_argument("--samples", default="1,4,8,16")
@@ -233,7 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        return {"list": _cmd_list, "solve": _cmd_solve, "compare": _cmd_compare,
+        return {"list": _cmd_list, "solve": _cmd_solve, "compare": _cmd_compare, "study": _cmd_study,
                 "benchmark": _cmd_benchmark}[args.command](args)
     except (ValueError, TypeError) as exc:
         print(f"rs-ocp: error: {exc}", file=sys.stderr)

@@ -1,0 +1,93 @@
+"""The paper's studies as functions: each runs what is missing, saves every Result beside its figure and
+table (out/<variant>/seed<k>/), and redraws the figure from the saved Results, so a figure can be redrawn
+without re-running and an interrupted study resumes where it stopped.
+
+- ``samples``: RDDP with M in {1, 2, 4, 8, 16, 32} on a problem (default the cart-pole), success rate and
+  true final cost over seeds (the paper's cart-pole figure).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+import problems
+
+from .result import Result
+from .smoothing import Smoothing
+from .solvers import solve
+
+
+def _run_or_load(directory: Path, run: Callable[[], Result]) -> Result:
+    if (directory / "result.json").exists():
+        return Result.load(directory)
+    result = run()
+    result.save(directory)
+    return result
+
+
+def samples_study(out: str | Path, problem_name: str = "cartpole-friction",
+                  sample_counts: Sequence[int] = (1, 2, 4, 8, 16, 32), seeds: int = 10,
+                  log: Callable[[str], None] = print) -> list[dict]:
+    """RDDP (adaptive schedule, first-order estimator) for each M over ``seeds`` seeds. Writes
+    out/M<m>/seed<k>/, summary.md, summary.json and samples.png (success rate and true final cost against M);
+    returns one row per M."""
+    out = Path(out)
+    problem = problems.make(problem_name)
+    rows = []
+    for m in sample_counts:
+        results = []
+        for seed in range(seeds):
+            res = _run_or_load(out / f"M{m}" / f"seed{seed}",
+                               lambda: solve(problem, smoothing=Smoothing(samples=m), schedule="adaptive", seed=seed))
+            results.append(res)
+            log(f"  {problem_name} M={m:2d} seed={seed}: success={res.success!s:5s} cost={res.cost:.6g} "
+                f"iterations={res.iterations} time={res.wall_time:.1f}s")
+        costs = np.array([r.cost for r in results])
+        rows.append(dict(samples=m, seeds=seeds, success_rate=float(np.mean([r.success for r in results])),
+                         median_cost=float(np.median(costs)), q25_cost=float(np.quantile(costs, 0.25)),
+                         q75_cost=float(np.quantile(costs, 0.75)),
+                         median_iterations=float(np.median([r.iterations for r in results])),
+                         median_dynamics_evals=float(np.median([r.dynamics_evals for r in results])),
+                         median_wall_time=float(np.median([r.wall_time for r in results]))))
+    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    header = "| M | success | median cost | cost IQR | median iterations | median dynamics evals | median wall [s] |"
+    lines = [header, "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['samples']} | {r['success_rate']:.0%} | {r['median_cost']:.4g} | {r['q25_cost']:.4g}-"
+              f"{r['q75_cost']:.4g} | {r['median_iterations']:.0f} | {r['median_dynamics_evals']:.3g} | "
+              f"{r['median_wall_time']:.3g} |" for r in rows]
+    (out / "summary.md").write_text(f"# Sample count study on {problem_name} ({seeds} seeds)\n\n" + "\n".join(lines)
+                                    + "\n")
+    _plot_samples(rows, problem_name, out / "samples.png")
+    log("\n".join(lines))
+    return rows
+
+
+def _plot_samples(rows: list[dict], problem_name: str, path: Path) -> None:
+    from . import plotting
+
+    plt = plotting.plt
+    fig, (ax_s, ax_c) = plt.subplots(1, 2, figsize=(10, 3.8))
+    ms = [r["samples"] for r in rows]
+    ax_s.plot(ms, [r["success_rate"] for r in rows], "o-")
+    ax_s.set_ylim(-0.05, 1.05)
+    ax_s.set_ylabel("success rate")
+    med = np.array([r["median_cost"] for r in rows])
+    lo, hi = med - np.array([r["q25_cost"] for r in rows]), np.array([r["q75_cost"] for r in rows]) - med
+    ax_c.errorbar(ms, med, yerr=[lo, hi], fmt="o-", capsize=3)
+    ax_c.set_yscale("log")
+    ax_c.set_ylabel("true final cost (median, IQR)")
+    for ax in (ax_s, ax_c):
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(ms, [str(m) for m in ms])
+        ax.set_xlabel("samples M")
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"{problem_name}: RDDP, adaptive noise, {rows[0]['seeds']} seeds per M")
+    fig.tight_layout()
+    plotting.close(plotting._save(fig, path))
+
+
+STUDIES = {"samples": samples_study}

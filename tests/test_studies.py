@@ -1,0 +1,18 @@
+"""Studies save their raw Results and redraw from them without re-running."""
+
+import json
+
+from rs_ocp import Result
+from rs_ocp.studies import samples_study
+
+
+def test_samples_study_saves_and_resumes(tmp_path):
+    lines = []
+    rows = samples_study(tmp_path, "pendulum", sample_counts=(1, 2), seeds=2, log=lines.append)
+    assert [r["samples"] for r in rows] == [1, 2] and all(0.0 <= r["success_rate"] <= 1.0 for r in rows)
+    first = Result.load(tmp_path / "M2" / "seed1")
+    assert first.samples == 2 and first.seed == 1
+    assert (tmp_path / "samples.png").stat().st_size > 5000
+    assert json.loads((tmp_path / "summary.json").read_text()) == rows
+    again = samples_study(tmp_path, "pendulum", sample_counts=(1, 2), seeds=2, log=lines.append)
+    assert again == rows                                    # loaded, not re-solved: identical wall times
