@@ -200,9 +200,12 @@ def _cmd_study(args) -> int:
     if args.name not in STUDIES:
         raise ValueError(f"study: unknown study {args.name!r}; known: {', '.join(STUDIES)}")
     out = Path(args.out) if args.out else DEFAULT_OUT / f"study-{args.name}"
-    samples = [int(s) for s in args.samples.split(",")]
-    STUDIES[args.name](out, problem_name=args.problem, sample_counts=samples, seeds=args.seeds)
-    print(f"wrote {out}/summary.md, summary.json, {args.name}.png and every Result")
+    if args.name == "samples":
+        STUDIES["samples"](out, problem_name=args.problem, sample_counts=[int(s) for s in args.samples.split(",")],
+                           seeds=args.seeds)
+    else:
+        STUDIES[args.name](out, seeds=args.seeds)
+    print(f"wrote {out}/summary.md, summary.json, the figures and every Result")
     return 0
 
 
@@ -233,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variants", default="none,fixed,adaptive", help="comma-separated smoothing schedules")
     p.add_argument("--seeds", type=int, default=10, help="seeds for the smoothed variants")
 
-    p = sub.add_parser("study", help="one of the paper's studies (samples)")
+    p = sub.add_parser("study", help="one of the paper's studies (samples, baselines)")
     p.add_argument("name")
     p.add_argument("--problem", default="cartpole-friction")
     p.add_argument("--samples", default="1,2,4,8,16,32")

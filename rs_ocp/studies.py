@@ -4,6 +4,7 @@ without re-running and an interrupted study resumes where it stopped.
 
 - ``samples``: RDDP with M in {1, 2, 4, 8, 16, 32} on a problem (default the cart-pole), success rate and
   true final cost over seeds (the paper's cart-pole figure).
+- ``baselines``: Crocoddyl's DDP and FDDP next to our DDP and RDDP on the non-smooth problems.
 """
 
 from __future__ import annotations
@@ -90,4 +91,42 @@ def _plot_samples(rows: list[dict], problem_name: str, path: Path) -> None:
     plotting.close(plotting._save(fig, path))
 
 
-STUDIES = {"samples": samples_study}
+NON_SMOOTH = ("pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift", "cube-slide")
+
+
+def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: int = 3,
+                    log: Callable[[str], None] = print) -> list[dict]:
+    """Crocoddyl's SolverDDP and SolverFDDP (unsmoothed, through the action-model adapter) next to our
+    classical DDP and RDDP (adaptive, ``seeds`` seeds) on each problem, all from zero controls. Writes
+    out/<problem>/<variant>/seed<k>/, summary.md and summary.json."""
+    from .baselines import solve_crocoddyl
+
+    out = Path(out)
+    rows = []
+    for name in problem_names:
+        problem = problems.make(name)
+        variants = [("crocoddyl-ddp", 1, lambda s: solve_crocoddyl(problem, "ddp")),
+                    ("crocoddyl-fddp", 1, lambda s: solve_crocoddyl(problem, "fddp")),
+                    ("ddp", 1, lambda s: solve(problem)),
+                    ("rddp-adaptive", seeds, lambda s: solve(problem, smoothing=Smoothing(problem.defaults.samples),
+                                                             seed=s))]
+        for variant, n, run in variants:
+            results = [_run_or_load(out / name / variant / f"seed{s}", lambda s=s: run(s)) for s in range(n)]
+            row = dict(problem=name, variant=variant, seeds=n,
+                       success_rate=float(np.mean([r.success for r in results])),
+                       median_cost=float(np.median([r.cost for r in results])),
+                       median_iterations=float(np.median([r.iterations for r in results])),
+                       median_wall_time=float(np.median([r.wall_time for r in results])))
+            rows.append(row)
+            log(f"  {name:26s} {variant:15s} success={row['success_rate']:.0%} cost={row['median_cost']:.4g} "
+                f"iterations={row['median_iterations']:.0f}")
+    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    lines = ["| problem | solver | seeds | success | median true cost | median iterations | median wall [s] |",
+             "|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['problem']} | {r['variant']} | {r['seeds']} | {r['success_rate']:.0%} | {r['median_cost']:.4g} | "
+              f"{r['median_iterations']:.0f} | {r['median_wall_time']:.3g} |" for r in rows]
+    (out / "summary.md").write_text("# Crocoddyl DDP / FDDP baselines\n\n" + "\n".join(lines) + "\n")
+    return rows
+
+
+STUDIES = {"samples": samples_study, "baselines": baselines_study}

@@ -16,3 +16,17 @@ def test_samples_study_saves_and_resumes(tmp_path):
     assert json.loads((tmp_path / "summary.json").read_text()) == rows
     again = samples_study(tmp_path, "pendulum", sample_counts=(1, 2), seeds=2, log=lines.append)
     assert again == rows                                    # loaded, not re-solved: identical wall times
+
+
+def test_baselines_study_table(tmp_path):
+    import pytest
+
+    pytest.importorskip("crocoddyl")
+    from rs_ocp.studies import baselines_study
+
+    rows = baselines_study(tmp_path, ["pendulum-friction"], seeds=1, log=lambda s: None)
+    by_variant = {r["variant"]: r for r in rows}
+    assert set(by_variant) == {"crocoddyl-ddp", "crocoddyl-fddp", "ddp", "rddp-adaptive"}
+    for v in ("crocoddyl-ddp", "crocoddyl-fddp", "ddp"):
+        assert by_variant[v]["success_rate"] == 0.0 and by_variant[v]["median_cost"] == 8.0
+    assert (tmp_path / "summary.md").read_text().count("|") > 20
