@@ -2,21 +2,20 @@
 
 from __future__ import annotations
 
-import sys
 from typing import Callable
 
 from rs_ocp import Problem
 
 from . import cartpole, cube, double_pendulum, pendulum, quadrotor
 
-_REGISTRY: dict[str, Callable[..., Problem]] = {
-    "pendulum": pendulum.make,
-    "pendulum-friction": pendulum.make_friction,
-    "cartpole-friction": cartpole.make,
-    "double-pendulum-friction": double_pendulum.make,
-    "cube-lift": cube.make_lift,
-    "cube-slide": cube.make_slide,
-    "quadrotor-takeoff": quadrotor.make,
+_REGISTRY: dict[str, tuple[Callable[..., Problem], str]] = {
+    "pendulum": (pendulum.make, "pendulum swing-up, smooth dynamics (the paper's set-up, N = 400)"),
+    "pendulum-friction": (pendulum.make_friction, "pendulum swing-up with joint dry friction"),
+    "cartpole-friction": (cartpole.make, "cart-pole swing-up, dry friction on both joints, force on the cart"),
+    "double-pendulum-friction": (double_pendulum.make, "double pendulum swing-up, one actuated joint, friction"),
+    "cube-lift": (cube.make_lift, "lift a cube resting on the ground (corner contacts, Coulomb friction)"),
+    "cube-slide": (cube.make_slide, "slide a cube along the ground (corner contacts, Coulomb friction)"),
+    "quadrotor-takeoff": (quadrotor.make, "quadrotor take-off from the ground to 1 m (landing contacts)"),
 }
 
 
@@ -26,12 +25,11 @@ def names() -> list[str]:
 
 
 def describe(name: str) -> str:
-    """The first line of a problem's documentation."""
-    doc = sys.modules[_factory(name).__module__].__doc__ or name
-    return doc.strip().splitlines()[0]
+    """A one-line description of a problem."""
+    return _entry(name)[1]
 
 
-def _factory(name: str) -> Callable[..., Problem]:
+def _entry(name: str) -> tuple[Callable[..., Problem], str]:
     if name not in _REGISTRY:
         raise ValueError(f"problem: unknown problem name {name!r}; known: {', '.join(names())}")
     return _REGISTRY[name]
@@ -39,4 +37,4 @@ def _factory(name: str) -> Callable[..., Problem]:
 
 def make(name: str, **params) -> Problem:
     """Build the problem ``name`` with its parameters (see each module's ``make``)."""
-    return _factory(name)(**params)
+    return _entry(name)[0](**params)
