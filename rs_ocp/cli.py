@@ -236,7 +236,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variants", default="none,fixed,adaptive", help="comma-separated smoothing schedules")
     p.add_argument("--seeds", type=int, default=10, help="seeds for the smoothed variants")
 
-    p = sub.add_parser("study", help="one of the paper's studies (samples, baselines)")
+    p = sub.add_parser("study", help="one of the paper's studies (samples, baselines, estimator)")
     p.add_argument("name")
     p.add_argument("--problem", default="cartpole-friction")
     p.add_argument("--samples", default="1,2,4,8,16,32")

@@ -5,6 +5,7 @@ without re-running and an interrupted study resumes where it stopped.
 - ``samples``: RDDP with M in {1, 2, 4, 8, 16, 32} on a problem (default the cart-pole), success rate and
   true final cost over seeds (the paper's cart-pole figure).
 - ``baselines``: Crocoddyl's DDP and FDDP next to our DDP and RDDP on the non-smooth problems.
+- ``estimator``: first- vs zero-order estimator (success, cost, dynamics evaluations).
 """
 
 from __future__ import annotations
@@ -129,4 +130,37 @@ def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, 
     return rows
 
 
-STUDIES = {"samples": samples_study, "baselines": baselines_study}
+def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",) + NON_SMOOTH, seeds: int = 3,
+                    log: Callable[[str], None] = print) -> list[dict]:
+    """RDDP (adaptive, the problem's default M) with the first-order and with the zero-order estimator on each
+    problem over ``seeds`` seeds: success, true final cost, dynamics and Jacobian evaluations. Writes
+    out/<problem>/<estimator>/seed<k>/, summary.md and summary.json."""
+    out = Path(out)
+    rows = []
+    for name in problem_names:
+        problem = problems.make(name)
+        for estimator in ("first-order", "zero-order"):
+            smoothing = Smoothing(problem.defaults.samples, estimator)
+            results = [_run_or_load(out / name / estimator / f"seed{s}",
+                                    lambda s=s: solve(problem, smoothing=smoothing, seed=s)) for s in range(seeds)]
+            row = dict(problem=name, estimator=estimator, seeds=seeds,
+                       success_rate=float(np.mean([r.success for r in results])),
+                       median_cost=float(np.median([r.cost for r in results])),
+                       median_iterations=float(np.median([r.iterations for r in results])),
+                       median_dynamics_evals=float(np.median([r.dynamics_evals for r in results])),
+                       median_jacobian_evals=float(np.median([r.jacobian_evals for r in results])),
+                       median_wall_time=float(np.median([r.wall_time for r in results])))
+            rows.append(row)
+            log(f"  {name:26s} {estimator:12s} success={row['success_rate']:.0%} cost={row['median_cost']:.4g} "
+                f"evals={row['median_dynamics_evals']:.3g}")
+    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    lines = ["| problem | estimator | seeds | success | median true cost | median iterations | median dynamics evals |"
+             " median Jacobian evals | median wall [s] |", "|---|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['problem']} | {r['estimator']} | {r['seeds']} | {r['success_rate']:.0%} | {r['median_cost']:.4g} "
+              f"| {r['median_iterations']:.0f} | {r['median_dynamics_evals']:.3g} | {r['median_jacobian_evals']:.3g} "
+              f"| {r['median_wall_time']:.3g} |" for r in rows]
+    (out / "summary.md").write_text("# First- vs zero-order estimator\n\n" + "\n".join(lines) + "\n")
+    return rows
+
+
+STUDIES = {"samples": samples_study, "baselines": baselines_study, "estimator": estimator_study}

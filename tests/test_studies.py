@@ -30,3 +30,14 @@ def test_baselines_study_table(tmp_path):
     for v in ("crocoddyl-ddp", "crocoddyl-fddp", "ddp"):
         assert by_variant[v]["success_rate"] == 0.0 and by_variant[v]["median_cost"] == 8.0
     assert (tmp_path / "summary.md").read_text().count("|") > 20
+
+
+def test_estimator_study_runs_both_estimators(tmp_path):
+    from rs_ocp.studies import estimator_study
+
+    rows = estimator_study(tmp_path, ["pendulum"], seeds=1, log=lambda s: None)
+    first, zero = rows
+    assert (first["estimator"], zero["estimator"]) == ("first-order", "zero-order")
+    assert Result.load(tmp_path / "pendulum" / "zero-order" / "seed0").estimator == "zero-order"
+    assert first["success_rate"] == 1.0            # the first-order estimator swings the pendulum up
+    assert "| pendulum | zero-order |" in (tmp_path / "summary.md").read_text()
