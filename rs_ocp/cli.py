@@ -17,12 +17,11 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 
 import problems
 
 from . import plotting
-from .result import Result
+from .result import Result, summarize
 from .smoothing import ESTIMATORS, Smoothing
 from .solvers import METHODS, SCHEDULES, solve
 
@@ -120,16 +119,8 @@ def compare(problem_name: str, out: Path, seeds: int, samples: int | None, metho
                     f"time={res.wall_time:.2f}s")
     rows = []
     for (method, kind), results in runs.items():
-        rows.append(dict(
-            variant=plotting.label_of(results[0]), smoothing=kind, seeds=len(results),
-            success_rate=float(np.mean([r.success for r in results])),
-            median_cost=float(np.median([r.cost for r in results])),
-            median_iterations=float(np.median([r.iterations for r in results])),
-            median_dynamics_evals=float(np.median([r.dynamics_evals for r in results])),
-            median_wall_time=float(np.median([r.wall_time for r in results])),
-            max_gap=float(np.max([r.max_gap for r in results])),
-            first_qu_inf=results[0].history[0].qu_inf if results[0].history else float("nan"),
-        ))
+        rows.append(dict(variant=plotting.label_of(results[0]), smoothing=kind, **summarize(results),
+                         first_qu_inf=results[0].history[0].qu_inf if results[0].history else float("nan")))
     headers = list(rows[0])
     table = format_table(headers, [[row[h] for h in headers] for row in rows])
     out.mkdir(parents=True, exist_ok=True)

@@ -118,6 +118,18 @@ class Result:
         return cls(xs=arrays["xs"], us=arrays["us"], history=history, **fields)
 
 
+def summarize(results: list[Result]) -> dict:
+    """Statistics of several runs of one variant: seeds, success_rate, median_cost, median_iterations,
+    median_dynamics_evals, median_jacobian_evals, median_wall_time, max_gap."""
+    def median(key):
+        return float(np.median([getattr(r, key) for r in results]))
+
+    return dict(seeds=len(results), success_rate=float(np.mean([r.success for r in results])),
+                median_cost=median("cost"), median_iterations=median("iterations"),
+                median_dynamics_evals=median("dynamics_evals"), median_jacobian_evals=median("jacobian_evals"),
+                median_wall_time=median("wall_time"), max_gap=float(np.max([r.max_gap for r in results])))
+
+
 def _finite_or_null(obj):
     if isinstance(obj, float) and not math.isfinite(obj):
         return None

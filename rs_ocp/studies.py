@@ -18,9 +18,20 @@ import numpy as np
 
 import problems
 
-from .result import Result
+from .result import Result, summarize
 from .smoothing import Smoothing
 from .solvers import solve
+
+
+def _write_summary(out: Path, title: str, rows: list[dict], columns: list[tuple[str, str, str]]) -> list[str]:
+    """summary.json (the rows) and summary.md (a table of ``columns``: (header, key, format)); returns the
+    table's lines."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    lines = ["| " + " | ".join(h for h, _, _ in columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(format(r[k], f) for _, k, f in columns) + " |" for r in rows]
+    (out / "summary.md").write_text(f"# {title}\n\n" + "\n".join(lines) + "\n")
+    return lines
 
 
 def _run_or_load(directory: Path, run: Callable[[], Result]) -> Result:
@@ -49,20 +60,13 @@ def samples_study(out: str | Path, problem_name: str = "cartpole-friction",
             log(f"  {problem_name} M={m:2d} seed={seed}: success={res.success!s:5s} cost={res.cost:.6g} "
                 f"iterations={res.iterations} time={res.wall_time:.1f}s")
         costs = np.array([r.cost for r in results])
-        rows.append(dict(samples=m, seeds=seeds, success_rate=float(np.mean([r.success for r in results])),
-                         median_cost=float(np.median(costs)), q25_cost=float(np.quantile(costs, 0.25)),
-                         q75_cost=float(np.quantile(costs, 0.75)),
-                         median_iterations=float(np.median([r.iterations for r in results])),
-                         median_dynamics_evals=float(np.median([r.dynamics_evals for r in results])),
-                         median_wall_time=float(np.median([r.wall_time for r in results]))))
-    (out / "summary.json").write_text(json.dumps(rows, indent=1))
-    header = "| M | success | median cost | cost IQR | median iterations | median dynamics evals | median wall [s] |"
-    lines = [header, "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['samples']} | {r['success_rate']:.0%} | {r['median_cost']:.4g} | {r['q25_cost']:.4g}-"
-              f"{r['q75_cost']:.4g} | {r['median_iterations']:.0f} | {r['median_dynamics_evals']:.3g} | "
-              f"{r['median_wall_time']:.3g} |" for r in rows]
-    (out / "summary.md").write_text(f"# Sample count study on {problem_name} ({seeds} seeds)\n\n" + "\n".join(lines)
-                                    + "\n")
+        rows.append(dict(samples=m, **summarize(results), q25_cost=float(np.quantile(costs, 0.25)),
+                         q75_cost=float(np.quantile(costs, 0.75))))
+    lines = _write_summary(out, f"Sample count study on {problem_name} ({seeds} seeds)", rows, [
+        ("M", "samples", "d"), ("success", "success_rate", ".0%"), ("median cost", "median_cost", ".4g"),
+        ("cost q25", "q25_cost", ".4g"), ("cost q75", "q75_cost", ".4g"),
+        ("median iterations", "median_iterations", ".0f"), ("median dynamics evals", "median_dynamics_evals", ".3g"),
+        ("median wall [s]", "median_wall_time", ".3g")])
     _plot_samples(rows, problem_name, out / "samples.png")
     log("\n".join(lines))
     return rows
@@ -113,20 +117,14 @@ def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, 
                                                              seed=s))]
         for variant, n, run in variants:
             results = [_run_or_load(out / name / variant / f"seed{s}", lambda s=s: run(s)) for s in range(n)]
-            row = dict(problem=name, variant=variant, seeds=n,
-                       success_rate=float(np.mean([r.success for r in results])),
-                       median_cost=float(np.median([r.cost for r in results])),
-                       median_iterations=float(np.median([r.iterations for r in results])),
-                       median_wall_time=float(np.median([r.wall_time for r in results])))
+            row = dict(problem=name, variant=variant, **summarize(results))
             rows.append(row)
             log(f"  {name:26s} {variant:15s} success={row['success_rate']:.0%} cost={row['median_cost']:.4g} "
                 f"iterations={row['median_iterations']:.0f}")
-    (out / "summary.json").write_text(json.dumps(rows, indent=1))
-    lines = ["| problem | solver | seeds | success | median true cost | median iterations | median wall [s] |",
-             "|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['problem']} | {r['variant']} | {r['seeds']} | {r['success_rate']:.0%} | {r['median_cost']:.4g} | "
-              f"{r['median_iterations']:.0f} | {r['median_wall_time']:.3g} |" for r in rows]
-    (out / "summary.md").write_text("# Crocoddyl DDP / FDDP baselines\n\n" + "\n".join(lines) + "\n")
+    _write_summary(out, "Crocoddyl DDP / FDDP baselines", rows, [
+        ("problem", "problem", "s"), ("solver", "variant", "s"), ("seeds", "seeds", "d"),
+        ("success", "success_rate", ".0%"), ("median true cost", "median_cost", ".4g"),
+        ("median iterations", "median_iterations", ".0f"), ("median wall [s]", "median_wall_time", ".3g")])
     return rows
 
 
@@ -143,23 +141,15 @@ def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",
             smoothing = Smoothing(problem.defaults.samples, estimator)
             results = [_run_or_load(out / name / estimator / f"seed{s}",
                                     lambda s=s: solve(problem, smoothing=smoothing, seed=s)) for s in range(seeds)]
-            row = dict(problem=name, estimator=estimator, seeds=seeds,
-                       success_rate=float(np.mean([r.success for r in results])),
-                       median_cost=float(np.median([r.cost for r in results])),
-                       median_iterations=float(np.median([r.iterations for r in results])),
-                       median_dynamics_evals=float(np.median([r.dynamics_evals for r in results])),
-                       median_jacobian_evals=float(np.median([r.jacobian_evals for r in results])),
-                       median_wall_time=float(np.median([r.wall_time for r in results])))
+            row = dict(problem=name, estimator=estimator, **summarize(results))
             rows.append(row)
             log(f"  {name:26s} {estimator:12s} success={row['success_rate']:.0%} cost={row['median_cost']:.4g} "
                 f"evals={row['median_dynamics_evals']:.3g}")
-    (out / "summary.json").write_text(json.dumps(rows, indent=1))
-    lines = ["| problem | estimator | seeds | success | median true cost | median iterations | median dynamics evals |"
-             " median Jacobian evals | median wall [s] |", "|---|---|---|---|---|---|---|---|---|"]
-    lines += [f"| {r['problem']} | {r['estimator']} | {r['seeds']} | {r['success_rate']:.0%} | {r['median_cost']:.4g} "
-              f"| {r['median_iterations']:.0f} | {r['median_dynamics_evals']:.3g} | {r['median_jacobian_evals']:.3g} "
-              f"| {r['median_wall_time']:.3g} |" for r in rows]
-    (out / "summary.md").write_text("# First- vs zero-order estimator\n\n" + "\n".join(lines) + "\n")
+    _write_summary(out, "First- vs zero-order estimator", rows, [
+        ("problem", "problem", "s"), ("estimator", "estimator", "s"), ("seeds", "seeds", "d"),
+        ("success", "success_rate", ".0%"), ("median true cost", "median_cost", ".4g"),
+        ("median iterations", "median_iterations", ".0f"), ("median dynamics evals", "median_dynamics_evals", ".3g"),
+        ("median Jacobian evals", "median_jacobian_evals", ".3g"), ("median wall [s]", "median_wall_time", ".3g")])
     return rows
 
 
