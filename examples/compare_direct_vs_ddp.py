@@ -11,7 +11,7 @@ evaluations, wall time, largest shooting gap), convergence.png (against iteratio
 import argparse
 from pathlib import Path
 
-from rs_ocp.cli import compare
+from rs_ocp.studies import compare
 
 
 def main():

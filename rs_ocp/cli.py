@@ -4,6 +4,7 @@
     rs-ocp solve PROBLEM [--method ddp] [--smoothing adaptive] [--samples M] [--seed S] [--out DIR]
     rs-ocp compare PROBLEM [--methods ddp,ipopt] [--seeds K] [--out DIR]
     rs-ocp study samples [--problem cartpole-friction] [--samples 1,2,4,8,16,32] [--seeds 10]
+    rs-ocp study schedule|estimator|baselines [--problems a,b] [--seeds 10] [--out rs_ocp_out/studies]
     rs-ocp benchmark PROBLEM [--samples 1,4,8,16]
 
 Bad input is reported as ``rs-ocp: error: ...`` on stderr with exit code 2, without a traceback.
@@ -13,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import ast
-import json
 import sys
 from pathlib import Path
 
@@ -21,9 +21,9 @@ from pathlib import Path
 import problems
 
 from . import plotting
-from .result import Result, summarize
 from .smoothing import ESTIMATORS, Smoothing
 from .solvers import METHODS, SCHEDULES, solve
+from .studies import STUDIES, compare, format_table
 
 DEFAULT_OUT = Path("rs_ocp_out")
 
@@ -44,20 +44,6 @@ def _params(pairs: list[str]) -> dict:
         except (ValueError, SyntaxError):
             out[key] = value
     return out
-
-
-def format_table(headers: list[str], rows: list[list]) -> str:
-    """A plain-text table with right-aligned columns."""
-    def cell(v):
-        if isinstance(v, float):
-            return f"{v:.6g}"
-        return str(v)
-
-    cells = [[cell(v) for v in row] for row in rows]
-    widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h) for i, h in enumerate(headers)]
-    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths))]
-    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in cells]
-    return "\n".join(lines)
 
 
 def _cmd_list(args) -> int:
@@ -92,49 +78,6 @@ def _cmd_solve(args) -> int:
           f"true cost={result.cost:.6g}; iterations={result.iterations}; wall time={result.wall_time:.2f} s")
     print(f"wrote {out}/result.json, trajectory.npz, convergence.png, trajectories.png")
     return 0
-
-
-def compare(problem_name: str, out: Path, seeds: int, samples: int | None, methods=("ddp",),
-            params: dict | None = None, log=print, variants=SCHEDULES) -> list[dict]:
-    """For each method: the classical solver vs smoothing with fixed and with adaptive noise, all from the
-    problem's initial guess under its default schedules, the smoothed variants over ``seeds`` seeds.
-
-    Writes every Result under out/<method>-<smoothing>/seed<k>/, summary.md, summary.json, convergence.png and
-    convergence_time.png (seed 0 of each variant: true cost and ||Q_u|| against iterations and against wall
-    time) and trajectories.png; returns the summary rows."""
-    problem = problems.make(problem_name, **(params or {}))
-    samples = samples if samples is not None else problem.defaults.samples
-    runs: dict[tuple[str, str], list[Result]] = {}
-    for method in methods:
-        for kind in variants:
-            n_seeds = 1 if kind == "none" else seeds   # the classical solver is deterministic
-            runs[method, kind] = []
-            for seed in range(n_seeds):
-                smoothing = Smoothing(samples=samples) if kind != "none" else None
-                res = solve(problem, method=method, smoothing=smoothing, schedule=kind, seed=seed)
-                res.save(out / f"{method}-{kind}" / f"seed{seed}")
-                runs[method, kind].append(res)
-                log(f"  {method:5s} smoothing={kind:8s} seed={seed}: success={res.success!s:5s} "
-                    f"cost={res.cost:.6g} iterations={res.iterations} status={res.status} "
-                    f"time={res.wall_time:.2f}s")
-    rows = []
-    for (method, kind), results in runs.items():
-        rows.append(dict(variant=plotting.label_of(results[0]), smoothing=kind, **summarize(results),
-                         first_qu_inf=results[0].history[0].qu_inf if results[0].history else float("nan")))
-    headers = list(rows[0])
-    table = format_table(headers, [[row[h] for h in headers] for row in rows])
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.md").write_text(f"# {problem_name}: success = {problem.success_description}\n\n"
-                                    f"```\n{table}\n```\n")
-    (out / "summary.json").write_text(json.dumps(rows, indent=1))
-    first = [results[0] for results in runs.values()]
-    plotting.close(
-        plotting.convergence(first, path=out / "convergence.png", title=f"{problem_name} (seed 0)"),
-        plotting.convergence(first, path=out / "convergence_time.png", x_axis="time",
-                             title=f"{problem_name} (seed 0)"),
-        plotting.trajectories(first, problem.dt, path=out / "trajectories.png"))
-    log(table)
-    return rows
 
 
 def _cmd_compare(args) -> int:
@@ -186,18 +129,29 @@ def _cmd_benchmark(args) -> int:
 
 
 def _cmd_study(args) -> int:
-    from .studies import STUDIES
-
     if args.name not in STUDIES:
         raise ValueError(f"study: unknown study {args.name!r}; known: {', '.join(STUDIES)}")
-    out = Path(args.out) if args.out else DEFAULT_OUT / f"study-{args.name}"
+    out = Path(args.out) if args.out else DEFAULT_OUT / "studies"
     if args.name == "samples":
-        STUDIES["samples"](out, problem_name=args.problem, sample_counts=[int(s) for s in args.samples.split(",")],
-                           seeds=args.seeds)
+        problems.describe(args.problem)   # an unknown name fails here, before any work
+        STUDIES["samples"](out, problem_name=args.problem, sample_counts=_counts(args.samples), seeds=args.seeds)
     else:
-        STUDIES[args.name](out, seeds=args.seeds)
-    print(f"wrote {out}/summary.md, summary.json, the figures and every Result")
+        names = [n.strip() for n in args.problems.split(",") if n.strip()] if args.problems else None
+        for name in names or []:
+            problems.describe(name)
+        STUDIES[args.name](out, seeds=args.seeds, **({"problem_names": names} if names else {}))
+    print(f"wrote {out / args.name}/summary.md, summary.json, the figures; every Result under {out / 'runs'}")
     return 0
+
+
+def _counts(text: str) -> list[int]:
+    try:
+        counts = [int(s) for s in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--samples must be comma-separated integers, got {text!r}") from None
+    if not counts or min(counts) < 1:
+        raise ValueError(f"--samples must be positive sample counts, got {text!r}")
+    return counts
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -227,12 +181,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variants", default="none,fixed,adaptive", help="comma-separated smoothing schedules")
     p.add_argument("--seeds", type=int, default=10, help="seeds for the smoothed variants")
 
-    p = sub.add_parser("study", help="one of the paper's studies (samples, baselines, estimator)")
+    p = sub.add_parser("study", help="one of the paper's studies: samples, schedule, estimator, baselines "
+                                     "(resumable: saved Results are loaded, not re-solved)")
     p.add_argument("name")
-    p.add_argument("--problem", default="cartpole-friction")
-    p.add_argument("--samples", default="1,2,4,8,16,32")
+    p.add_argument("--problem", default="cartpole-friction", help="the problem of the samples study")
+    p.add_argument("--samples", default="1,2,4,8,16,32", help="the sample counts of the samples study")
+    p.add_argument("--problems", default=None, help="comma-separated problems of the other studies "
+                                                    "(default: every non-smooth problem)")
     p.add_argument("--seeds", type=int, default=10)
-    p.add_argument("--out", default=None)
+    p.add_argument("--out", default=None, help="the studies' folder (default rs_ocp_out/studies)")
 
     p = sub.add_parser("benchmark", help="time per iteration: DDP vs RDDP with several M")
     p.add_argument("problem")

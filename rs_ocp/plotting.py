@@ -42,10 +42,31 @@ def convergence(results: Sequence[Result], labels: Sequence[str] | None = None, 
     """True cost J and ||Q_u||_inf against iterations (or wall time: x_axis="time") for several results, log
     scale, with dotted vertical lines where a result's noise was reduced. Returns the Figure; writes a PNG to
     ``path`` if given."""
+    fig, (ax_cost, ax_grad) = plt.subplots(1, 2, figsize=(11, 4))
+    _draw_convergence(ax_cost, ax_grad, results, labels, x_axis)
+    fig.suptitle(title or (results[0].problem if results else ""))
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def convergence_grid(panels: Sequence[tuple[str, Sequence[Result]]], path: str | Path | None = None,
+                     title: str | None = None):
+    """One row per (name, results) panel: true cost and ||Q_u||_inf against iterations, as ``convergence``
+    draws them. Returns the Figure; writes a PNG to ``path`` if given."""
+    fig, axes = plt.subplots(len(panels), 2, figsize=(11, 3.3 * len(panels)), squeeze=False)
+    for (name, results), (ax_cost, ax_grad) in zip(panels, axes):
+        _draw_convergence(ax_cost, ax_grad, results, None, "iteration")
+        ax_cost.set_title(name, fontsize=10, loc="left")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _draw_convergence(ax_cost, ax_grad, results, labels, x_axis):
     if x_axis not in ("iteration", "time"):
         raise ValueError(f"x_axis must be 'iteration' or 'time', got {x_axis!r}")
     labels = list(labels) if labels is not None else [label_of(r) for r in results]
-    fig, (ax_cost, ax_grad) = plt.subplots(1, 2, figsize=(11, 4))
     for color, result, label in zip(plt.rcParams["axes.prop_cycle"].by_key()["color"] * 4, results, labels):
         hist = result.history
         grads = np.array([r.qu_inf for r in hist])
@@ -74,9 +95,6 @@ def convergence(results: Sequence[Result], labels: Sequence[str] | None = None, 
     ax_cost.legend(fontsize=8)
     if ax_grad.get_legend_handles_labels()[0]:
         ax_grad.legend(fontsize=8)
-    fig.suptitle(title or (results[0].problem if results else ""))
-    fig.tight_layout()
-    return _save(fig, path)
 
 
 def trajectories(results: Sequence[Result], dt: float, labels: Sequence[str] | None = None,

@@ -1,16 +1,27 @@
-"""The paper's studies as functions: each runs what is missing, saves every Result beside its figure and
-table (out/<variant>/seed<k>/), and redraws the figure from the saved Results, so a figure can be redrawn
-without re-running and an interrupted study resumes where it stopped.
+"""Multi-run jobs: ``compare`` (one problem, classical vs fixed vs adaptive noise) and the paper's studies.
+
+Every run is saved as a Result under runs/<problem>/<variant>/seed<k>/ and, in the studies, loaded instead of
+re-solved when it is already there: an interrupted study resumes where it stopped, a figure is redrawn from
+the saved Results, and studies that need the same run (the adaptive RDDP with the problem's default M is in
+the schedule, estimator and baselines studies) solve it once. A study called NAME writes NAME/summary.md,
+NAME/summary.json and its figure next to runs/.
 
 - ``samples``: RDDP with M in {1, 2, 4, 8, 16, 32} on a problem (default the cart-pole), success rate and
   true final cost over seeds (the paper's cart-pole figure).
-- ``baselines``: Crocoddyl's DDP and FDDP next to our DDP and RDDP on the non-smooth problems.
+- ``schedule``: no smoothing vs fixed vs adaptive noise on every non-smooth problem, true cost and
+  ||Q_u||_inf against iterations (the paper's figure of cube / double pendulum / cart-pole).
 - ``estimator``: first- vs zero-order estimator (success, cost, dynamics evaluations).
+- ``baselines``: Crocoddyl's DDP and FDDP next to our DDP and RDDP on the non-smooth problems.
+
+Variant names: ``ddp-none`` (classical), ``ddp-fixed``, ``ddp-adaptive`` (the problem's default M, first-order
+estimator), ``ddp-adaptive-M<m>`` (another M), ``ddp-adaptive-zero-order``, ``crocoddyl-ddp``,
+``crocoddyl-fddp``; with ``ipopt`` in place of ``ddp`` for the other backend.
 """
 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -18,9 +29,137 @@ import numpy as np
 
 import problems
 
+from .problem import Problem
 from .result import Result, summarize
 from .smoothing import Smoothing
-from .solvers import solve
+from .solvers import SCHEDULES, solve
+
+NON_SMOOTH = ("pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift", "cube-slide")
+
+Variants = dict[str, tuple[int, Callable[[int], Result]]]   # name -> (number of seeds, run(seed))
+
+
+class Progress:
+    """Reports each run of a job of ``total`` runs as one line: [k/total], the run, its outcome, the time
+    elapsed and an estimate of the time left (from the runs solved so far, not the ones loaded)."""
+
+    def __init__(self, total: int, log: Callable[[str], None] = print):
+        self.total, self.log = total, log
+        self.done = self.solved = 0
+        self.start = time.perf_counter()
+        self.solve_time = 0.0
+
+    def report(self, what: str, result: Result, loaded: bool, seconds: float) -> None:
+        self.done += 1
+        if not loaded:
+            self.solved += 1
+            self.solve_time += seconds
+        elapsed = time.perf_counter() - self.start
+        left = (self.total - self.done) * (self.solve_time / self.solved if self.solved else 0.0)
+        self.log(f"[{self.done}/{self.total}] {what}: {'loaded' if loaded else 'solved'} "
+                 f"success={result.success!s:5s} cost={result.cost:.6g} iterations={result.iterations} "
+                 f"status={result.status} ({result.wall_time:.1f} s); elapsed {_clock(elapsed)}, "
+                 f"at most {_clock(left)} left")
+
+
+def _clock(seconds: float) -> str:
+    minutes, secs = divmod(int(round(seconds)), 60)
+    return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
+
+
+def variant_key(method: str, schedule: str, samples: int, default_samples: int,
+                estimator: str = "first-order") -> str:
+    """The folder name of a variant (see the module docstring)."""
+    key = f"{method}-{schedule}"
+    if schedule != "none" and samples != default_samples:
+        key += f"-M{samples}"
+    if schedule != "none" and estimator != "first-order":
+        key += f"-{estimator}"
+    return key
+
+
+def run_variants(runs_dir: Path, problem_name: str, variants: Variants, progress: Progress,
+                 resume: bool = True) -> dict[str, list[Result]]:
+    """Run (or, with ``resume``, load) every seed of every variant; Results under runs_dir/<variant>/seed<k>/."""
+    out = {}
+    for name, (n_seeds, run) in variants.items():
+        out[name] = []
+        for seed in range(n_seeds):
+            directory = runs_dir / name / f"seed{seed}"
+            loaded = resume and (directory / "result.json").exists()
+            start = time.perf_counter()
+            if loaded:
+                result = Result.load(directory)
+            else:
+                result = run(seed)
+                result.save(directory)
+            progress.report(f"{problem_name} {name} seed={seed}", result, loaded, time.perf_counter() - start)
+            out[name].append(result)
+    return out
+
+
+def _schedule_variants(problem: Problem, methods: Sequence[str], schedules: Sequence[str], seeds: int,
+                       samples: int) -> Variants:
+    variants = {}
+    for method in methods:
+        for kind in schedules:
+            smoothing = Smoothing(samples=samples) if kind != "none" else None
+            variants[variant_key(method, kind, samples, problem.defaults.samples)] = (
+                1 if kind == "none" else seeds,   # the classical solver is deterministic
+                lambda s, m=method, k=kind, sm=smoothing: solve(problem, method=m, smoothing=sm, schedule=k, seed=s))
+    return variants
+
+
+def compare(problem_name: str, out: str | Path, seeds: int, samples: int | None = None, methods=("ddp",),
+            params: dict | None = None, log=print, variants: Sequence[str] = SCHEDULES,
+            resume: bool = False) -> list[dict]:
+    """For each method: the classical solver vs smoothing with fixed and with adaptive noise, all from the
+    problem's initial guess under its default schedules, the smoothed variants over ``seeds`` seeds.
+
+    Writes every Result under out/<variant>/seed<k>/, summary.md, summary.json, convergence.png and
+    convergence_time.png (seed 0 of each variant: true cost and ||Q_u|| against iterations and against wall
+    time) and trajectories.png; returns the summary rows. ``resume`` loads the Results already saved there
+    instead of solving again."""
+    from . import plotting
+
+    out = Path(out)
+    problem = problems.make(problem_name, **(params or {}))
+    samples = samples if samples is not None else problem.defaults.samples
+    specs = _schedule_variants(problem, methods, variants, seeds, samples)
+    progress = Progress(sum(n for n, _ in specs.values()), log)
+    runs = run_variants(out, problem_name, specs, progress, resume)
+    rows = []
+    for results in runs.values():
+        rows.append(dict(variant=plotting.label_of(results[0]), smoothing=results[0].smoothing, **summarize(results),
+                         first_qu_inf=results[0].history[0].qu_inf if results[0].history else float("nan")))
+    headers = list(rows[0])
+    table = format_table(headers, [[row[h] for h in headers] for row in rows])
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.md").write_text(f"# {problem_name}: success = {problem.success_description}\n\n"
+                                    f"```\n{table}\n```\n")
+    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    first = [results[0] for results in runs.values()]
+    plotting.close(
+        plotting.convergence(first, path=out / "convergence.png", title=f"{problem_name} (seed 0)"),
+        plotting.convergence(first, path=out / "convergence_time.png", x_axis="time",
+                             title=f"{problem_name} (seed 0)"),
+        plotting.trajectories(first, problem.dt, path=out / "trajectories.png"))
+    log(table)
+    return rows
+
+
+def format_table(headers: list[str], rows: list[list]) -> str:
+    """A plain-text table with right-aligned columns."""
+    def cell(v):
+        if isinstance(v, float):
+            return f"{v:.6g}"
+        return str(v)
+
+    cells = [[cell(v) for v in row] for row in rows]
+    widths = [max(len(h), *(len(r[i]) for r in cells)) if cells else len(h) for i, h in enumerate(headers)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths))]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in cells]
+    return "\n".join(lines)
 
 
 def _write_summary(out: Path, title: str, rows: list[dict], columns: list[tuple[str, str, str]]) -> list[str]:
@@ -34,40 +173,33 @@ def _write_summary(out: Path, title: str, rows: list[dict], columns: list[tuple[
     return lines
 
 
-def _run_or_load(directory: Path, run: Callable[[], Result]) -> Result:
-    if (directory / "result.json").exists():
-        return Result.load(directory)
-    result = run()
-    result.save(directory)
-    return result
+_COMMON_COLUMNS = [("seeds", "seeds", "d"), ("success", "success_rate", ".0%"),
+                   ("median true cost", "median_cost", ".4g"), ("median iterations", "median_iterations", ".0f")]
 
 
 def samples_study(out: str | Path, problem_name: str = "cartpole-friction",
                   sample_counts: Sequence[int] = (1, 2, 4, 8, 16, 32), seeds: int = 10,
                   log: Callable[[str], None] = print) -> list[dict]:
     """RDDP (adaptive schedule, first-order estimator) for each M over ``seeds`` seeds. Writes
-    out/M<m>/seed<k>/, summary.md, summary.json and samples.png (success rate and true final cost against M);
+    out/samples/{summary.md, summary.json, samples.png} (success rate and true final cost against M);
     returns one row per M."""
     out = Path(out)
     problem = problems.make(problem_name)
+    specs = {variant_key("ddp", "adaptive", m, problem.defaults.samples):
+             (seeds, lambda s, m=m: solve(problem, smoothing=Smoothing(samples=m), schedule="adaptive", seed=s))
+             for m in sample_counts}
+    runs = run_variants(out / "runs" / problem_name, problem_name, specs, Progress(len(specs) * seeds, log))
     rows = []
-    for m in sample_counts:
-        results = []
-        for seed in range(seeds):
-            res = _run_or_load(out / f"M{m}" / f"seed{seed}",
-                               lambda: solve(problem, smoothing=Smoothing(samples=m), schedule="adaptive", seed=seed))
-            results.append(res)
-            log(f"  {problem_name} M={m:2d} seed={seed}: success={res.success!s:5s} cost={res.cost:.6g} "
-                f"iterations={res.iterations} time={res.wall_time:.1f}s")
+    for m, results in zip(sample_counts, runs.values()):
         costs = np.array([r.cost for r in results])
         rows.append(dict(samples=m, **summarize(results), q25_cost=float(np.quantile(costs, 0.25)),
                          q75_cost=float(np.quantile(costs, 0.75))))
-    lines = _write_summary(out, f"Sample count study on {problem_name} ({seeds} seeds)", rows, [
+    lines = _write_summary(out / "samples", f"Sample count study on {problem_name} ({seeds} seeds)", rows, [
         ("M", "samples", "d"), ("success", "success_rate", ".0%"), ("median cost", "median_cost", ".4g"),
         ("cost q25", "q25_cost", ".4g"), ("cost q75", "q75_cost", ".4g"),
         ("median iterations", "median_iterations", ".0f"), ("median dynamics evals", "median_dynamics_evals", ".3g"),
         ("median wall [s]", "median_wall_time", ".3g")])
-    _plot_samples(rows, problem_name, out / "samples.png")
+    _plot_samples(rows, problem_name, out / "samples" / "samples.png")
     log("\n".join(lines))
     return rows
 
@@ -96,61 +228,80 @@ def _plot_samples(rows: list[dict], problem_name: str, path: Path) -> None:
     plotting.close(plotting._save(fig, path))
 
 
-NON_SMOOTH = ("pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift", "cube-slide")
+def schedule_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: int = 10,
+                   log: Callable[[str], None] = print) -> list[dict]:
+    """Classical DDP vs RDDP with fixed noise (eps0) vs RDDP with adaptive noise on each problem, the smoothed
+    variants over ``seeds`` seeds. Writes out/schedule/{summary.md, summary.json, schedule.png} (one row of
+    true cost and ||Q_u||_inf against iterations per problem, seed 0)."""
+    from . import plotting
+
+    out = Path(out)
+    rows, panels = [], []
+    for name in problem_names:
+        problem = problems.make(name)
+        specs = _schedule_variants(problem, ("ddp",), SCHEDULES, seeds, problem.defaults.samples)
+        runs = run_variants(out / "runs" / name, name, specs, Progress(sum(n for n, _ in specs.values()), log))
+        for variant, results in runs.items():
+            rows.append(dict(problem=name, variant=variant, **summarize(results),
+                             median_final_qu_inf=float(np.median([r.history[-1].qu_inf for r in results]))))
+        panels.append((name, [results[0] for results in runs.values()]))
+    lines = _write_summary(out / "schedule", f"Noise schedule: none vs fixed vs adaptive ({seeds} seeds)", rows, [
+        ("problem", "problem", "s"), ("variant", "variant", "s"), *_COMMON_COLUMNS,
+        ("median final ||Q_u||", "median_final_qu_inf", ".2g"), ("median wall [s]", "median_wall_time", ".3g")])
+    plotting.close(plotting.convergence_grid(panels, out / "schedule" / "schedule.png",
+                                             title="Classical DDP vs RDDP with fixed and adaptive noise (seed 0)"))
+    log("\n".join(lines))
+    return rows
 
 
-def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: int = 3,
+def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: int = 10,
                     log: Callable[[str], None] = print) -> list[dict]:
     """Crocoddyl's SolverDDP and SolverFDDP (unsmoothed, through the action-model adapter) next to our
     classical DDP and RDDP (adaptive, ``seeds`` seeds) on each problem, all from zero controls. Writes
-    out/<problem>/<variant>/seed<k>/, summary.md and summary.json."""
+    out/baselines/{summary.md, summary.json}."""
     from .baselines import solve_crocoddyl
 
     out = Path(out)
     rows = []
     for name in problem_names:
         problem = problems.make(name)
-        variants = [("crocoddyl-ddp", 1, lambda s: solve_crocoddyl(problem, "ddp")),
-                    ("crocoddyl-fddp", 1, lambda s: solve_crocoddyl(problem, "fddp")),
-                    ("ddp", 1, lambda s: solve(problem)),
-                    ("rddp-adaptive", seeds, lambda s: solve(problem, smoothing=Smoothing(problem.defaults.samples),
-                                                             seed=s))]
-        for variant, n, run in variants:
-            results = [_run_or_load(out / name / variant / f"seed{s}", lambda s=s: run(s)) for s in range(n)]
-            row = dict(problem=name, variant=variant, **summarize(results))
-            rows.append(row)
-            log(f"  {name:26s} {variant:15s} success={row['success_rate']:.0%} cost={row['median_cost']:.4g} "
-                f"iterations={row['median_iterations']:.0f}")
-    _write_summary(out, "Crocoddyl DDP / FDDP baselines", rows, [
-        ("problem", "problem", "s"), ("solver", "variant", "s"), ("seeds", "seeds", "d"),
-        ("success", "success_rate", ".0%"), ("median true cost", "median_cost", ".4g"),
-        ("median iterations", "median_iterations", ".0f"), ("median wall [s]", "median_wall_time", ".3g")])
+        specs = {"crocoddyl-ddp": (1, lambda s: solve_crocoddyl(problem, "ddp")),
+                 "crocoddyl-fddp": (1, lambda s: solve_crocoddyl(problem, "fddp")),
+                 "ddp-none": (1, lambda s: solve(problem)),
+                 "ddp-adaptive": (seeds, lambda s: solve(problem, smoothing=Smoothing(problem.defaults.samples),
+                                                         seed=s))}
+        runs = run_variants(out / "runs" / name, name, specs, Progress(3 + seeds, log))
+        rows += [dict(problem=name, variant=variant, **summarize(results)) for variant, results in runs.items()]
+    lines = _write_summary(out / "baselines", "Crocoddyl DDP / FDDP baselines", rows, [
+        ("problem", "problem", "s"), ("solver", "variant", "s"), *_COMMON_COLUMNS,
+        ("median wall [s]", "median_wall_time", ".3g")])
+    log("\n".join(lines))
     return rows
 
 
-def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",) + NON_SMOOTH, seeds: int = 3,
+def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",) + NON_SMOOTH, seeds: int = 10,
                     log: Callable[[str], None] = print) -> list[dict]:
     """RDDP (adaptive, the problem's default M) with the first-order and with the zero-order estimator on each
     problem over ``seeds`` seeds: success, true final cost, dynamics and Jacobian evaluations. Writes
-    out/<problem>/<estimator>/seed<k>/, summary.md and summary.json."""
+    out/estimator/{summary.md, summary.json}."""
     out = Path(out)
     rows = []
     for name in problem_names:
         problem = problems.make(name)
-        for estimator in ("first-order", "zero-order"):
-            smoothing = Smoothing(problem.defaults.samples, estimator)
-            results = [_run_or_load(out / name / estimator / f"seed{s}",
-                                    lambda s=s: solve(problem, smoothing=smoothing, seed=s)) for s in range(seeds)]
-            row = dict(problem=name, estimator=estimator, **summarize(results))
-            rows.append(row)
-            log(f"  {name:26s} {estimator:12s} success={row['success_rate']:.0%} cost={row['median_cost']:.4g} "
-                f"evals={row['median_dynamics_evals']:.3g}")
-    _write_summary(out, "First- vs zero-order estimator", rows, [
-        ("problem", "problem", "s"), ("estimator", "estimator", "s"), ("seeds", "seeds", "d"),
-        ("success", "success_rate", ".0%"), ("median true cost", "median_cost", ".4g"),
-        ("median iterations", "median_iterations", ".0f"), ("median dynamics evals", "median_dynamics_evals", ".3g"),
+        m = problem.defaults.samples
+        specs = {variant_key("ddp", "adaptive", m, m, estimator):
+                 (seeds, lambda s, e=estimator: solve(problem, smoothing=Smoothing(m, e), seed=s))
+                 for estimator in ("first-order", "zero-order")}
+        runs = run_variants(out / "runs" / name, name, specs, Progress(2 * seeds, log))
+        for estimator, results in zip(("first-order", "zero-order"), runs.values()):
+            rows.append(dict(problem=name, estimator=estimator, **summarize(results)))
+    lines = _write_summary(out / "estimator", "First- vs zero-order estimator", rows, [
+        ("problem", "problem", "s"), ("estimator", "estimator", "s"), *_COMMON_COLUMNS,
+        ("median dynamics evals", "median_dynamics_evals", ".3g"),
         ("median Jacobian evals", "median_jacobian_evals", ".3g"), ("median wall [s]", "median_wall_time", ".3g")])
+    log("\n".join(lines))
     return rows
 
 
-STUDIES = {"samples": samples_study, "baselines": baselines_study, "estimator": estimator_study}
+STUDIES = {"samples": samples_study, "schedule": schedule_study, "estimator": estimator_study,
+           "baselines": baselines_study}

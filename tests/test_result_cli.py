@@ -69,6 +69,10 @@ def test_cli_solve_writes_result_and_table(tmp_path, capsys):
     (["solve", "pendulum", "--param", "mass=-2"], "mass"),
     (["solve", "pendulum", "--param", "nonsense"], "--param"),
     (["compare", "pendulum", "--param", "horizon=0"], "horizon"),
+    (["study", "noise"], "unknown study"),
+    (["study", "schedule", "--problems", "cartpole-friction,cube-fly"], "unknown problem name"),
+    (["study", "samples", "--samples", "1,0"], "--samples"),
+    (["study", "samples", "--samples", "four"], "--samples"),
 ])
 def test_cli_errors_are_clear_and_non_zero(argv, needle, capsys):
     assert main(argv) != 0

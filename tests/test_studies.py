@@ -1,43 +1,71 @@
-"""Studies save their raw Results and redraw from them without re-running."""
+"""Studies save their raw Results, share runs between them and redraw from them without re-running."""
 
 import json
 
+import pytest
+
 from rs_ocp import Result
-from rs_ocp.studies import samples_study
+from rs_ocp.studies import Progress, estimator_study, samples_study, schedule_study, variant_key
 
 
 def test_samples_study_saves_and_resumes(tmp_path):
     lines = []
-    rows = samples_study(tmp_path, "pendulum", sample_counts=(1, 2), seeds=2, log=lines.append)
-    assert [r["samples"] for r in rows] == [1, 2] and all(0.0 <= r["success_rate"] <= 1.0 for r in rows)
-    first = Result.load(tmp_path / "M2" / "seed1")
-    assert first.samples == 2 and first.seed == 1
-    assert (tmp_path / "samples.png").stat().st_size > 5000
-    assert json.loads((tmp_path / "summary.json").read_text()) == rows
-    again = samples_study(tmp_path, "pendulum", sample_counts=(1, 2), seeds=2, log=lines.append)
+    rows = samples_study(tmp_path, "pendulum", sample_counts=(1, 4), seeds=2, log=lines.append)
+    assert [r["samples"] for r in rows] == [1, 4] and all(0.0 <= r["success_rate"] <= 1.0 for r in rows)
+    first = Result.load(tmp_path / "runs" / "pendulum" / "ddp-adaptive-M1" / "seed1")
+    assert first.samples == 1 and first.seed == 1
+    assert Result.load(tmp_path / "runs" / "pendulum" / "ddp-adaptive" / "seed0").samples == 4   # the default M
+    assert (tmp_path / "samples" / "samples.png").stat().st_size > 5000
+    assert json.loads((tmp_path / "samples" / "summary.json").read_text()) == rows
+    assert sum("solved" in line for line in lines) == 4 and "[4/4]" in "".join(lines)
+    lines.clear()
+    again = samples_study(tmp_path, "pendulum", sample_counts=(1, 4), seeds=2, log=lines.append)
     assert again == rows                                    # loaded, not re-solved: identical wall times
+    assert sum("loaded" in line for line in lines) == 4
+
+
+def test_studies_share_the_adaptive_runs(tmp_path):
+    rows = schedule_study(tmp_path, ["pendulum-friction"], seeds=1, log=lambda s: None)
+    by_variant = {r["variant"]: r for r in rows}
+    assert set(by_variant) == {"ddp-none", "ddp-fixed", "ddp-adaptive"}
+    assert by_variant["ddp-none"]["success_rate"] == 0.0 and by_variant["ddp-none"]["median_cost"] == 8.0
+    assert by_variant["ddp-none"]["median_final_qu_inf"] == 0.0      # dry friction: the gradient is zero
+    assert (tmp_path / "schedule" / "schedule.png").stat().st_size > 10000
+    lines = []
+    estimator_rows = estimator_study(tmp_path, ["pendulum-friction"], seeds=1, log=lines.append)
+    assert "loaded" in lines[0] and "solved" in lines[1]    # first-order = the schedule study's adaptive run
+    assert estimator_rows[0]["median_cost"] == by_variant["ddp-adaptive"]["median_cost"]
+    assert Result.load(tmp_path / "runs" / "pendulum-friction" / "ddp-adaptive-zero-order" / "seed0"
+                       ).estimator == "zero-order"
+    assert "| pendulum-friction | zero-order |" in (tmp_path / "estimator" / "summary.md").read_text()
 
 
 def test_baselines_study_table(tmp_path):
-    import pytest
-
     pytest.importorskip("crocoddyl")
     from rs_ocp.studies import baselines_study
 
     rows = baselines_study(tmp_path, ["pendulum-friction"], seeds=1, log=lambda s: None)
     by_variant = {r["variant"]: r for r in rows}
-    assert set(by_variant) == {"crocoddyl-ddp", "crocoddyl-fddp", "ddp", "rddp-adaptive"}
-    for v in ("crocoddyl-ddp", "crocoddyl-fddp", "ddp"):
+    assert set(by_variant) == {"crocoddyl-ddp", "crocoddyl-fddp", "ddp-none", "ddp-adaptive"}
+    for v in ("crocoddyl-ddp", "crocoddyl-fddp", "ddp-none"):
         assert by_variant[v]["success_rate"] == 0.0 and by_variant[v]["median_cost"] == 8.0
-    assert (tmp_path / "summary.md").read_text().count("|") > 20
+    assert (tmp_path / "baselines" / "summary.md").read_text().count("|") > 20
 
 
-def test_estimator_study_runs_both_estimators(tmp_path):
-    from rs_ocp.studies import estimator_study
+def test_variant_keys_name_what_differs_from_the_default():
+    assert variant_key("ddp", "none", 4, 4) == "ddp-none"
+    assert variant_key("ddp", "adaptive", 4, 4) == "ddp-adaptive"
+    assert variant_key("ipopt", "fixed", 8, 4) == "ipopt-fixed-M8"
+    assert variant_key("ddp", "adaptive", 4, 4, "zero-order") == "ddp-adaptive-zero-order"
 
-    rows = estimator_study(tmp_path, ["pendulum"], seeds=1, log=lambda s: None)
-    first, zero = rows
-    assert (first["estimator"], zero["estimator"]) == ("first-order", "zero-order")
-    assert Result.load(tmp_path / "pendulum" / "zero-order" / "seed0").estimator == "zero-order"
-    assert first["success_rate"] == 1.0            # the first-order estimator swings the pendulum up
-    assert "| pendulum | zero-order |" in (tmp_path / "summary.md").read_text()
+
+def test_progress_estimates_the_time_left_from_solved_runs():
+    class Fake:
+        success, cost, iterations, status, wall_time = True, 1.0, 3, "converged", 2.0
+
+    lines = []
+    progress = Progress(3, lines.append)
+    progress.report("a", Fake(), loaded=True, seconds=0.0)
+    progress.report("b", Fake(), loaded=False, seconds=60.0)
+    assert lines[0].startswith("[1/3] a: loaded") and "at most 0s left" in lines[0]
+    assert lines[1].startswith("[2/3] b: solved") and "at most 1m00s left" in lines[1]
