@@ -13,6 +13,13 @@ It starts landed, at rest, with zero thrusts; J = w_p ||p(q_N) - p*||^2 + sum_t 
 metre above the start (w_p = 4, w_u = 1e-3 as in the paper). Regularising the thrusts towards hover instead
 (u* = m g / 4) would hand classical DDP a non-zero gradient at rest and let it take off: it is not done.
 Success: ||p(q_N) - p*|| < 0.05 m.
+
+The ground carries the drone's weight for free, so the optimum waits on the ground and lifts off with a burst
+that decreases to zero (for N = 100, dt = 20 ms: lift-off near t = 1.2 s, true cost 0.31, 2 cm short). Once the
+noise is below a hover thrust, the nodes before lift-off stick to the ground and the lift-off can no longer move:
+it is set while the noise is large. Hence the gentler schedule (rho = gamma = 1.5, 15 iterations per level):
+with Algorithm 1's rho = gamma = 2 (20 per level) the lift-off froze late (t = 1.58 s, 5.7 cm short) on 4 of
+10 seeds; starting from eps0 = one hover thrust instead, no seed of 6 succeeded.
 """
 
 from __future__ import annotations
@@ -72,7 +79,7 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
         x0=x0, horizon=horizon, dt=dt, success_fn=success,
         success_description="base within 5 cm of the target one metre above the start at the final time",
         defaults=SolverDefaults(eps0=2 * hover, alpha0=2e-4, eps_min=hover / 100, alpha_min=1e-6, samples=4,
-                                max_iter=200, max_iter_per_level=20, warmup_iters=20),
+                                max_iter=300, max_iter_per_level=15, warmup_iters=20, rho=1.5, gamma=1.5),
         u_lower=np.zeros(4), u_upper=max_thrust * np.ones(4),
         params=dict(mass=mass, leg=leg, mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u,
                     max_thrust=max_thrust),

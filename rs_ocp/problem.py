@@ -20,8 +20,9 @@ class SolverDefaults:
     """A problem's recommended solver settings, used whenever the caller does not say otherwise.
 
     eps0 is the initial noise in the units of the problem's controls; alpha0 the initial precision on
-    ||Q_u||_inf; the adaptive schedule stops once eps < eps_min and alpha < alpha_min; warmup_iters is the
-    least number of iterations of its first sub-problem (see AdaptiveSchedule).
+    ||Q_u||_inf; the adaptive schedule divides them by rho and gamma after each sub-problem and stops once
+    eps < eps_min and alpha < alpha_min; warmup_iters is the least number of iterations of its first
+    sub-problem (see AdaptiveSchedule).
     """
 
     eps0: float
@@ -32,6 +33,8 @@ class SolverDefaults:
     max_iter: int = 200
     max_iter_per_level: int = 50
     warmup_iters: int = 1
+    rho: float = 2.0
+    gamma: float = 2.0
 
 
 @dataclass

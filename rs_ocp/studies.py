@@ -59,7 +59,7 @@ class Progress:
         self.log(f"[{self.done}/{self.total}] {what}: {'loaded' if loaded else 'solved'} "
                  f"success={result.success!s:5s} cost={result.cost:.6g} iterations={result.iterations} "
                  f"status={result.status} ({result.wall_time:.1f} s); elapsed {_clock(elapsed)}, "
-                 f"at most {_clock(left)} left")
+                 f"about {_clock(left)} left")
 
 
 def _clock(seconds: float) -> str:

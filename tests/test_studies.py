@@ -67,5 +67,5 @@ def test_progress_estimates_the_time_left_from_solved_runs():
     progress = Progress(3, lines.append)
     progress.report("a", Fake(), loaded=True, seconds=0.0)
     progress.report("b", Fake(), loaded=False, seconds=60.0)
-    assert lines[0].startswith("[1/3] a: loaded") and "at most 0s left" in lines[0]
-    assert lines[1].startswith("[2/3] b: solved") and "at most 1m00s left" in lines[1]
+    assert lines[0].startswith("[1/3] a: loaded") and "about 0s left" in lines[0]
+    assert lines[1].startswith("[2/3] b: solved") and "about 1m00s left" in lines[1]

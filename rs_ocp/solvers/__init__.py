@@ -25,7 +25,8 @@ def make_schedule(problem: Problem, kind: str) -> Schedule:
     if kind == "fixed":
         return FixedSchedule(d.eps0, d.alpha_min)
     if kind == "adaptive":
-        return AdaptiveSchedule(d.eps0, d.alpha0, d.eps_min, d.alpha_min, warmup_iters=d.warmup_iters)
+        return AdaptiveSchedule(d.eps0, d.alpha0, d.eps_min, d.alpha_min, rho=d.rho, gamma=d.gamma,
+                                warmup_iters=d.warmup_iters)
     raise ValueError(f"schedule must be one of {SCHEDULES} or a Schedule, got {kind!r}")
 
 
