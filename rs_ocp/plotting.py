@@ -138,10 +138,13 @@ def _skeleton(model, data, q) -> list[np.ndarray]:
 
 
 def _draw_scene(ax, model, data, x, target, ground, xlim, zlim, title):
-    """One side view: the model at state x, the ground, the target."""
-    for seg in _skeleton(model, data, x[:model.nq]):
-        ax.plot(seg[:, 0], seg[:, 2], "-", color="C0", linewidth=2)
-        ax.plot(seg[:, 0], seg[:, 2], "o", color="C0", markersize=3)
+    """One side view: the model at state x (or a note if x is not finite), the ground, the target."""
+    if np.all(np.isfinite(x)):
+        for seg in _skeleton(model, data, x[:model.nq]):
+            ax.plot(seg[:, 0], seg[:, 2], "-", color="C0", linewidth=2)
+            ax.plot(seg[:, 0], seg[:, 2], "o", color="C0", markersize=3)
+    else:
+        ax.text(0.5, 0.5, "state not finite", transform=ax.transAxes, ha="center", color="C3")
     if ground:
         ax.axhline(0.0, color="k", linewidth=1)
     if target is not None:
@@ -154,9 +157,10 @@ def _draw_scene(ax, model, data, x, target, ground, xlim, zlim, title):
 
 def _motion_limits(model, xs, target):
     data = model.createData()
-    pts = np.concatenate([np.concatenate(_skeleton(model, data, x[:model.nq])) for x in xs])
+    pts = [np.concatenate(_skeleton(model, data, x[:model.nq])) for x in xs if np.all(np.isfinite(x))]
     if target is not None:
-        pts = np.vstack([pts, np.asarray(target)[None]])
+        pts.append(np.asarray(target)[None])
+    pts = np.vstack(pts) if pts else np.zeros((1, 3))
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     pad = 0.1 * max(hi[0] - lo[0], hi[2] - lo[2], 0.2)
     return (lo[0] - pad, hi[0] + pad), (min(lo[2], 0.0) - pad, hi[2] + pad)

@@ -38,3 +38,14 @@ def test_filmstrip_and_gif_are_written(tmp_path):
 def test_convergence_rejects_unknown_axis():
     with pytest.raises(ValueError, match="x_axis"):
         plotting.convergence([], x_axis="evals")
+
+
+def test_filmstrip_of_a_diverged_result_marks_the_lost_frames(tmp_path):
+    p = problems.make("double-pendulum-friction", horizon=20)
+    xs = np.zeros((21, 4))
+    xs[12:] = np.nan                                  # a solve that diverged keeps its non-finite rollout
+    fig = plotting.filmstrip(fake_result(p, xs), p.dynamics.model, path=tmp_path / "film.png", frames=3)
+    notes = [t.get_text() for ax in fig.axes for t in ax.texts]
+    assert notes == ["state not finite"]              # frames at nodes 0, 10, 20: the last one is lost
+    assert (tmp_path / "film.png").stat().st_size > 3000
+    plotting.close(fig)
