@@ -178,6 +178,7 @@ def filmstrip(result: Result, model, path: str | Path | None = None, frames: int
         _draw_scene(ax, model, data, result.xs[k], target, ground, xlim, zlim,
                     f"t = {k * dt:.2f} s" if dt else f"node {k}")
         ax.set_xlabel("x [m]")
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(3))
     axes[0][0].set_ylabel("z [m]")
     fig.suptitle(title or f"{result.problem}: {label_of(result)}")
     fig.tight_layout()

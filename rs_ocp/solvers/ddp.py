@@ -11,6 +11,12 @@ sub-problem when ||Q_u||_inf < alpha (tested from the second iteration of a sub-
 repeat-until takes one step at least), otherwise line-search u = u_bar + a k + K (x - x_bar) on the smoothed
 dynamics with the same samples (common random numbers), accepting the first step length a in 1, 1/2, ... with
 an Armijo decrease. With eps = 0 it is classical DDP on the true dynamics.
+
+Control bounds (problem.u_lower / u_upper) are kept as Crocoddyl's SolverBoxDDP keeps them (Tassa et al.
+2014): the feed-forward k solves the box QP of Q_uu, Q_u at each node (box_qp), the feedback rows of the
+clamped controls are zero, the rollouts clip u to the box, and ||Q_u||_inf is measured on the controls that
+are not held at a bound by it. The noise of the smoothing is not clipped: f_eps is the expectation over the
+Gaussian around u, as in the Ipopt backend, and only the controls themselves are bounded.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ import numpy as np
 from ..problem import Problem
 from ..smoothing import Smoothing
 from ._continuation import LevelOutcome
+from .box_qp import box_qp, clamped_at
 
 
 @dataclass(frozen=True)
@@ -29,7 +36,8 @@ class DDPOptions:
     """reg_* bound and scale the regularisation of Q_uu; armijo is the fraction of the predicted decrease a
     step must achieve; steps are the line-search step lengths tried in order; resample: "iteration" (new
     samples every iteration, the paper's RDDP) or "sub-problem" (one frozen sample set per sub-problem, drawn
-    from default_rng((seed, k)) exactly as the Ipopt backend does, so both solve the same smoothed problem)."""
+    from default_rng((seed, k)) exactly as the Ipopt backend does, so both solve the same smoothed problem);
+    bounds: keep the problem's control bounds (box-QP backward pass), or ignore them (False)."""
 
     reg_init: float = 1e-9
     reg_min: float = 1e-9
@@ -38,6 +46,7 @@ class DDPOptions:
     armijo: float = 1e-4
     steps: tuple[float, ...] = tuple(2.0 ** -i for i in range(11))
     resample: str = "iteration"
+    bounds: bool = True
 
     def __post_init__(self):
         if self.resample not in ("iteration", "sub-problem"):
@@ -75,6 +84,10 @@ class DDPSolver:
         self.options = options or DDPOptions()
         self.dynamics_evals = 0
         self.jacobian_evals = 0
+        nu = problem.nu
+        self.bounded = self.options.bounds and (problem.u_lower is not None or problem.u_upper is not None)
+        self.lower = problem.u_lower if problem.u_lower is not None else np.full(nu, -np.inf)
+        self.upper = problem.u_upper if problem.u_upper is not None else np.full(nu, np.inf)
 
     # -- dynamics under the frozen samples ------------------------------------------------------------------
     def _step(self, x, u, eps, z):
@@ -116,8 +129,9 @@ class DDPSolver:
         lin.cost = cost + d.l
         return lin if np.isfinite(lin.cost) else None
 
-    def backward(self, lin: _Linearization, reg: float) -> _Policy | None:
-        """Gauss-Newton backward pass; None when Q_uu + reg I is not positive definite at some node."""
+    def backward(self, lin: _Linearization, reg: float, us: np.ndarray) -> _Policy | None:
+        """Gauss-Newton backward pass around the controls us (N, nu); None when Q_uu + reg I is not positive
+        definite at some node."""
         n, nu = self.problem.horizon, self.problem.nu
         k, K = np.empty((n, nu)), np.empty((n, nu, lin.fx.shape[1]))
         vx, vxx = lin.lx[n].copy(), lin.lxx[n].copy()
@@ -136,15 +150,25 @@ class DDPSolver:
                 np.linalg.cholesky(quu + eye)
             except np.linalg.LinAlgError:
                 return None
-            sol = np.linalg.solve(quu + eye, np.column_stack([qu, qux]))
-            k[t], K[t] = -sol[:, 0], -sol[:, 1:]
+            if self.bounded:
+                lower, upper = self.lower - us[t], self.upper - us[t]
+                box = box_qp(quu + eye, qu, lower, upper)
+                k[t], K[t] = box.x, 0.0
+                if box.free.any():
+                    K[t][box.free] = -np.linalg.solve(box.h_free, qux[box.free])
+                qu_free = qu[~clamped_at(np.zeros(nu), qu, lower, upper)]
+            else:
+                sol = np.linalg.solve(quu + eye, np.column_stack([qu, qux]))
+                k[t], K[t] = -sol[:, 0], -sol[:, 1:]
+                qu_free = qu
             quu_k = quu @ k[t]
             vx = qx + K[t].T @ (quu_k + qu) + qux.T @ k[t]
             vxx = qxx + K[t].T @ (quu @ K[t] + qux) + qux.T @ K[t]
             vxx = 0.5 * (vxx + vxx.T)
             dv1 += k[t] @ qu
             dv2 += 0.5 * k[t] @ quu_k
-            qu_inf = max(qu_inf, float(np.max(np.abs(qu))))
+            if qu_free.size:
+                qu_inf = max(qu_inf, float(np.max(np.abs(qu_free))))
         return _Policy(k, K, float(dv1), float(dv2), qu_inf)
 
     def forward(self, lin: _Linearization, us, policy: _Policy, step: float, eps, z):
@@ -156,6 +180,8 @@ class DDPSolver:
         cost = 0.0
         for t in range(p.horizon):  # overflow on a diverging trial step is expected: it is rejected below
             us_new[t] = us[t] + step * policy.k[t] + policy.K[t] @ state.difference(lin.xs[t], xs[t])
+            if self.bounded:
+                us_new[t] = np.clip(us_new[t], self.lower, self.upper)
             cost += p.running_cost.value(xs[t], us_new[t])
             xs[t + 1] = self._step(xs[t], us_new[t], eps, z[t])
             if not (np.isfinite(cost) and np.all(np.isfinite(xs[t + 1]))):
@@ -172,6 +198,8 @@ class DDPSolver:
         reg = opt.reg_init
         lin = None
         frozen = eps == 0.0 or self.options.resample == "sub-problem"
+        if self.bounded:
+            us = np.clip(us, self.lower, self.upper)
         z = self._draw(eps, level) if frozen else None
         for done in range(budget):
             if lin is None or not frozen:
@@ -181,10 +209,10 @@ class DDPSolver:
                 if lin is None:
                     return LevelOutcome(us, "diverged", f"sub-problem {level}: the rollout of the current "
                                                         f"controls is not finite (eps={eps:.3g})")
-            policy = self.backward(lin, reg)
+            policy = self.backward(lin, reg, us)
             while policy is None and reg < opt.reg_max:
                 reg = self._increase(reg)
-                policy = self.backward(lin, reg)
+                policy = self.backward(lin, reg, us)
             if policy is None:
                 return LevelOutcome(us, "stalled", f"sub-problem {level}: Q_uu not positive definite at "
                                                    f"reg={reg:.1e}")
