@@ -7,10 +7,14 @@ The controls are the four rotor thrusts f (4,) [N]; the body wrench is A f with
     A = [[0, 0, 0, 0], [0, 0, 0, 0], [1, 1, 1, 1], [0, d, 0, -d], [-d, 0, d, 0], [-c, c, -c, c]]
 
 (force along the body z axis, roll / pitch moments from the thrust differences, yaw moment with the
-drag-to-thrust ratio c = cm / cf = 1e-6 / 6.6e-5). Thrust bounds [0, 5] N are used by the Ipopt backend; DDP
-treats the thrusts as unbounded. Four landing points under the rotors touch the ground with Coulomb friction.
-It starts landed, at rest, with zero thrusts; J = w_p ||p(q_N) - p*||^2 + sum_t w_u ||f_t||^2 with p* one
-metre above the start (w_p = 4, w_u = 1e-3 as in the paper). Regularising the thrusts towards hover instead
+drag-to-thrust ratio c = cm / cf = 1e-6 / 6.6e-5). Both backends keep the thrusts in [0, 5] N (DDP by its
+box-QP backward pass); unbounded, DDP used negative thrusts. Four landing points under the rotors touch the ground with Coulomb friction.
+It starts landed, at rest, with zero thrusts; J = w_p ||p(q_N) - p*||^2 + sum_t (w_u ||f_t||^2 + w_w ||omega_t||^2)
+with p* one metre above the start (w_p = 4, w_u = 1e-3 as in the paper) and omega the body angular velocity.
+The paper's cost leaves the attitude free once the drone coasts to the target, and the Monte-Carlo noise in
+the gradient then spun it: 7 of 10 RDDP solutions flipped over in flight (tilt up to 176 degrees) and still
+met the target. w_w = 1e-3 removes that flat direction; it is zero on a take-off without rotation, so it does
+not change that optimum, nor the zero gradient at rest. Regularising the thrusts towards hover instead
 (u* = m g / 4) would hand classical DDP a non-zero gradient at rest and let it take off: it is not done.
 Success: ||p(q_N) - p*|| < 0.05 m.
 
@@ -18,7 +22,7 @@ The ground carries the drone's weight for free, so the optimum waits on the grou
 that decreases to zero (for N = 100, dt = 20 ms: lift-off near t = 1.2 s, true cost 0.31, 2 cm short). Once the
 noise is below a hover thrust, the nodes before lift-off stick to the ground and the lift-off can no longer move:
 it is set while the noise is large. Hence the gentler schedule (rho = gamma = 1.5, 15 iterations per level):
-with Algorithm 1's rho = gamma = 2 (20 per level) the lift-off froze late (t = 1.58 s, 5.7 cm short) on 4 of
+with Algorithm 1's rho = gamma = 2 (20 per level; measured unbounded, w_w = 0) the lift-off froze late (t = 1.58 s, 5.7 cm short) on 4 of
 10 seeds; starting from eps0 = one hover thrust instead, no seed of 6 succeeded.
 """
 
@@ -27,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults
+from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults, StateCost
 
 ARM = 0.1525
 DRAG_RATIO = 1e-6 / 6.6e-5
@@ -59,7 +63,7 @@ def thrust_map() -> np.ndarray:
 
 
 def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 1.0, horizon: int = 100,
-         dt: float = 2e-2, w_p: float = 4.0, w_u: float = 1e-3, max_thrust: float = 5.0) -> Problem:
+         dt: float = 2e-2, w_p: float = 4.0, w_u: float = 1e-3, w_w: float = 1e-3, max_thrust: float = 5.0) -> Problem:
     """Take off from rest on the ground to ``height`` metres above the start in ``horizon * dt`` seconds."""
     model = build_model(mass, leg)
     contacts = [ContactPoint(f"foot_{k}", mu=mu) for k in range(4)]
@@ -74,14 +78,16 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
         return bool(np.linalg.norm(xs[-1, :3] - target) < 0.05)
 
     hover = mass * 9.81 / 4
+    spin = StateCost(dynamics.state, 4, np.concatenate([np.zeros(9), w_w * np.ones(3)]), x0)
     return Problem(
-        name="quadrotor-takeoff", dynamics=dynamics, running_cost=ControlCost(12, 4, w_u), terminal_cost=terminal,
+        name="quadrotor-takeoff", dynamics=dynamics, running_cost=ControlCost(12, 4, w_u) + spin,
+        terminal_cost=terminal,
         x0=x0, horizon=horizon, dt=dt, success_fn=success,
         success_description="base within 5 cm of the target one metre above the start at the final time",
         defaults=SolverDefaults(eps0=2 * hover, alpha0=2e-4, eps_min=hover / 100, alpha_min=1e-6, samples=4,
                                 max_iter=300, max_iter_per_level=15, warmup_iters=20, rho=1.5, gamma=1.5),
         u_lower=np.zeros(4), u_upper=max_thrust * np.ones(4),
-        params=dict(mass=mass, leg=leg, mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u,
+        params=dict(mass=mass, leg=leg, mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_w=w_w,
                     max_thrust=max_thrust),
         target=target,
     )
