@@ -8,8 +8,11 @@ The controls are the four rotor thrusts f (4,) [N]; the body wrench is A f with
 
 (force along the body z axis, roll / pitch moments from the thrust differences, yaw moment with the
 drag-to-thrust ratio c = cm / cf = 1e-6 / 6.6e-5). Both backends keep the thrusts in [0, 5] N (DDP by its
-box-QP backward pass); unbounded, DDP used negative thrusts. Four landing points under the rotors touch the ground with Coulomb friction.
-It starts landed, at rest, with zero thrusts; J = w_p ||p(q_N) - p*||^2 + sum_t (w_u ||f_t||^2 + w_w ||omega_t||^2)
+box-QP backward pass); unbounded, DDP used negative thrusts. Four landing points under the rotors touch the
+ground with Coulomb friction. It starts landed, at rest, with zero thrusts;
+
+    J = w_p ||p(q_N) - p*||^2 + sum_t (w_u ||f_t||^2 + w_w ||omega_t||^2)
+
 with p* one metre above the start (w_p = 4, w_u = 1e-3 as in the paper) and omega the body angular velocity.
 The paper's cost leaves the attitude free once the drone coasts to the target, and the Monte-Carlo noise in
 the gradient then spun it: 7 of 10 RDDP solutions flipped over in flight (tilt up to 176 degrees) and still
@@ -19,11 +22,12 @@ not change that optimum, nor the zero gradient at rest. Regularising the thrusts
 Success: ||p(q_N) - p*|| < 0.05 m.
 
 The ground carries the drone's weight for free, so the optimum waits on the ground and lifts off with a burst
-that decreases to zero (for N = 100, dt = 20 ms: lift-off near t = 1.2 s, true cost 0.31, 2 cm short). Once the
-noise is below a hover thrust, the nodes before lift-off stick to the ground and the lift-off can no longer move:
-it is set while the noise is large. Hence the gentler schedule (rho = gamma = 1.5, 15 iterations per level):
-with Algorithm 1's rho = gamma = 2 (20 per level; measured unbounded, w_w = 0) the lift-off froze late (t = 1.58 s, 5.7 cm short) on 4 of
-10 seeds; starting from eps0 = one hover thrust instead, no seed of 6 succeeded.
+that decreases to zero (for N = 100, dt = 20 ms: lift-off near t = 1.2 s, true cost 0.31, 2 cm short). Once
+the noise is below a hover thrust, the nodes before lift-off stick to the ground and the lift-off can no longer
+move: it is set while the noise is large. Hence the gentler schedule (rho = gamma = 1.5, 15 iterations per
+level): with Algorithm 1's rho = gamma = 2 (20 per level; measured unbounded, w_w = 0) the lift-off froze late
+(t = 1.58 s, 5.7 cm short) on 4 of 10 seeds; starting from eps0 = one hover thrust instead, no seed of 6
+succeeded.
 """
 
 from __future__ import annotations
