@@ -6,7 +6,7 @@ from typing import Callable
 
 from rs_ocp import Problem
 
-from . import cartpole, cube, double_pendulum, pendulum, quadrotor
+from . import cartpole, cube, double_pendulum, pendulum, quadrotor, solo_leg
 
 _REGISTRY: dict[str, tuple[Callable[..., Problem], str]] = {
     "pendulum": (pendulum.make, "pendulum swing-up, smooth dynamics (the paper's set-up, N = 400)"),
@@ -16,6 +16,8 @@ _REGISTRY: dict[str, tuple[Callable[..., Problem], str]] = {
     "cube-lift": (cube.make_lift, "lift a cube resting on the ground (corner contacts, Coulomb friction)"),
     "cube-slide": (cube.make_slide, "slide a cube along the ground (corner contacts, Coulomb friction)"),
     "quadrotor-takeoff": (quadrotor.make, "quadrotor take-off from the ground to 1 m (landing contacts)"),
+    "solo-leg-jump": (solo_leg.make, "one Solo leg (hip, knee, vertical base) jumps 30 cm (foot contact; "
+                                     "needs example-robot-data)"),
 }
 
 

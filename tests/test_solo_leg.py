@@ -1,0 +1,102 @@
+"""The Solo-leg jump problem: model from the solo12 URDF, actuation, standing, free fall, Jacobians."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("example_robot_data")
+
+import problems  # noqa: E402
+from tests.test_ncp_step import fd_check  # noqa: E402
+
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def leg():
+    return problems.make("solo-leg-jump")
+
+
+def test_dimensions_and_actuation(leg):
+    dyn, model = leg.dynamics, leg.dynamics.model
+    assert (model.nq, model.nv, dyn.nu) == (3, 3, 2)
+    assert [model.names[j] for j in range(1, model.njoints)] == ["root_joint", "FL_HFE", "FL_KFE"]
+    np.testing.assert_array_equal(dyn.B, [[0, 0], [1, 0], [0, 1]])     # the base is not actuated
+    assert sum(i.mass for i in model.inertias) == pytest.approx(2.5, abs=1e-3)   # the whole robot
+    assert leg.x0[0] == pytest.approx(0.32, abs=1e-3)    # stretched: hip height = the leg's length
+    assert leg.target[2] - leg.x0[0] == pytest.approx(0.3)
+    assert leg.u_lower.tolist() == [-5.0, -5.0] and leg.u_upper.tolist() == [5.0, 5.0]
+    np.testing.assert_allclose(model.armature, [0.0, 4.5e-6 * 81, 4.5e-6 * 81])   # Solo's rotors behind 9:1
+
+
+def test_under_zero_torque_it_stays_standing(leg):
+    x = leg.x0
+    for _ in range(300):                                  # 3 s
+        x = leg.dynamics.step(x, np.zeros(2))
+    np.testing.assert_allclose(x[:3], leg.x0[:3], atol=1e-6)
+    assert np.abs(x[3:]).max() < 1e-6
+
+
+def test_small_torques_move_nothing_so_classical_ddp_stays(leg):
+    x = leg.x0
+    for _ in range(50):
+        x = leg.dynamics.step(x, np.array([0.05, 0.05]))  # the knee pressed into its stop, the foot sticks
+    np.testing.assert_allclose(x[:3], leg.x0[:3], atol=1e-6)
+    import rs_ocp
+
+    res = rs_ocp.solve(leg)
+    assert res.history[0].qu_inf < 1e-10 and not res.success
+    np.testing.assert_allclose(res.xs[-1, :3], leg.x0[:3], atol=1e-6)
+
+
+def test_without_the_knee_stop_the_slightly_bent_leg_buckles(leg):
+    x = leg.x0.copy()
+    x[1:3] = [0.025, -0.05]                               # bent the other way, off the stop
+    for _ in range(100):
+        x = leg.dynamics.step(x, np.zeros(2))
+    assert x[0] < leg.x0[0] - 0.05                        # the base has dropped by more than 5 cm
+
+
+def test_in_the_air_it_falls_freely(leg):
+    x = leg.x0.copy()
+    x[0] += 0.5
+    k, dt = 20, leg.dt
+    for _ in range(k):
+        x = leg.dynamics.step(x, np.zeros(2))
+    assert x[3] == pytest.approx(-G * dt * k, rel=1e-9)                       # semi-implicit Euler
+    assert x[0] - leg.x0[0] - 0.5 == pytest.approx(-G * dt**2 * k * (k + 1) / 2, rel=1e-9)
+    np.testing.assert_allclose(x[1:3], leg.x0[1:3], atol=1e-12)           # no relative motion in free fall
+
+
+def test_in_flight_the_vertical_momentum_changes_by_the_weight_impulse_only(leg):
+    import pinocchio as pin
+
+    model, data = leg.dynamics.model, leg.dynamics.model.createData()
+    mass = sum(i.mass for i in model.inertias)
+
+    def momentum(x):                                     # first row of M(q) v: the vertical momentum
+        return pin.crba(model, data, x[:3])[0] @ x[3:]
+
+    rng = np.random.default_rng(0)
+    x = leg.x0.copy()
+    x[:3] = [1.5, 0.5, -1.0]
+    for _ in range(40):
+        x_next = leg.dynamics.step(x, rng.uniform(-0.5, 0.5, 2))   # joint torques are internal forces
+        assert momentum(x_next) - momentum(x) == pytest.approx(-mass * G * leg.dt, rel=0.02)
+        x = x_next
+
+
+def test_jacobians_on_the_ground_and_in_the_air():
+    dyn = problems.make("solo-leg-jump").dynamics
+    x0 = problems.make("solo-leg-jump").x0
+    crouched = np.array([0.25, 0.8, -1.6, -0.1, 0.3, -0.5])
+    q = crouched[:3].copy()
+    import pinocchio as pin
+
+    pin.framesForwardKinematics(dyn.model, dyn.data, q)
+    crouched[0] -= dyn.data.oMf[dyn.model.getFrameId("FL_FOOT")].translation[2]   # the foot on the ground
+    assert "sticking" in fd_check(dyn, crouched, np.array([1.0, 2.5]))
+    assert {"sticking", "active"} <= set(fd_check(dyn, x0, np.array([0.2, 0.3])))
+    air = x0.copy()
+    air[:3] = [0.7, 0.4, -0.9]
+    air[3:] = [1.0, -2.0, 3.0]
+    assert set(fd_check(dyn, air, np.array([0.5, -0.4]))) == {"separated", "inactive"}
