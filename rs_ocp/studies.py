@@ -228,6 +228,32 @@ def _plot_samples(rows: list[dict], problem_name: str, path: Path) -> None:
     plotting.close(plotting._save(fig, path))
 
 
+def _plot_bars(rows: list[dict], variant_key: str, metrics: list[tuple[str, str, bool]], path: Path,
+               title: str) -> None:
+    """Grouped bars: one group per problem, one bar per variant, one panel per (key, label, log scale)."""
+    from . import plotting
+
+    plt = plotting.plt
+    names = list(dict.fromkeys(r["problem"] for r in rows))
+    variants = list(dict.fromkeys(r[variant_key] for r in rows))
+    width = 0.8 / len(variants)
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 4.2), squeeze=False)
+    for ax, (key, label, log) in zip(axes[0], metrics):
+        for j, variant in enumerate(variants):
+            values = [next((r[key] for r in rows if r["problem"] == n and r[variant_key] == variant), np.nan)
+                      for n in names]
+            ax.bar(np.arange(len(names)) + (j - (len(variants) - 1) / 2) * width, values, width, label=variant)
+        ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=8)
+        ax.set_ylabel(label)
+        if log:
+            ax.set_yscale("log")
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    plotting.close(plotting._save(fig, path))
+
+
 def schedule_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: int = 10,
                    log: Callable[[str], None] = print) -> list[dict]:
     """Classical DDP vs RDDP with fixed noise (eps0) vs RDDP with adaptive noise on each problem, the smoothed
@@ -258,7 +284,7 @@ def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, 
                     log: Callable[[str], None] = print) -> list[dict]:
     """Crocoddyl's SolverDDP and SolverFDDP (unsmoothed, through the action-model adapter) next to our
     classical DDP and RDDP (adaptive, ``seeds`` seeds) on each problem, all from zero controls. Writes
-    out/baselines/{summary.md, summary.json}."""
+    out/baselines/{summary.md, summary.json, baselines.png}."""
     from .baselines import solve_crocoddyl
 
     out = Path(out)
@@ -275,6 +301,8 @@ def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, 
     lines = _write_summary(out / "baselines", "Crocoddyl DDP / FDDP baselines", rows, [
         ("problem", "problem", "s"), ("solver", "variant", "s"), *_COMMON_COLUMNS,
         ("median wall [s]", "median_wall_time", ".3g")])
+    _plot_bars(rows, "variant", [("success_rate", "success rate", False), ("median_cost", "median true cost", True)],
+               out / "baselines" / "baselines.png", "Crocoddyl DDP / FDDP vs our DDP and RDDP, from zero controls")
     log("\n".join(lines))
     return rows
 
@@ -283,7 +311,7 @@ def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",
                     log: Callable[[str], None] = print) -> list[dict]:
     """RDDP (adaptive, the problem's default M) with the first-order and with the zero-order estimator on each
     problem over ``seeds`` seeds: success, true final cost, dynamics and Jacobian evaluations. Writes
-    out/estimator/{summary.md, summary.json}."""
+    out/estimator/{summary.md, summary.json, estimator.png}."""
     out = Path(out)
     rows = []
     for name in problem_names:
@@ -299,6 +327,9 @@ def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",
         ("problem", "problem", "s"), ("estimator", "estimator", "s"), *_COMMON_COLUMNS,
         ("median dynamics evals", "median_dynamics_evals", ".3g"),
         ("median Jacobian evals", "median_jacobian_evals", ".3g"), ("median wall [s]", "median_wall_time", ".3g")])
+    _plot_bars(rows, "estimator", [("success_rate", "success rate", False), ("median_cost", "median true cost", True),
+                                   ("median_dynamics_evals", "median dynamics evaluations", True)],
+               out / "estimator" / "estimator.png", f"RDDP adaptive: first- vs zero-order estimator ({seeds} seeds)")
     log("\n".join(lines))
     return rows
 

@@ -38,6 +38,7 @@ def test_studies_share_the_adaptive_runs(tmp_path):
     assert Result.load(tmp_path / "runs" / "pendulum-friction" / "ddp-adaptive-zero-order" / "seed0"
                        ).estimator == "zero-order"
     assert "| pendulum-friction | zero-order |" in (tmp_path / "estimator" / "summary.md").read_text()
+    assert (tmp_path / "estimator" / "estimator.png").stat().st_size > 10000
 
 
 def test_baselines_study_table(tmp_path):
@@ -50,6 +51,7 @@ def test_baselines_study_table(tmp_path):
     for v in ("crocoddyl-ddp", "crocoddyl-fddp", "ddp-none"):
         assert by_variant[v]["success_rate"] == 0.0 and by_variant[v]["median_cost"] == 8.0
     assert (tmp_path / "baselines" / "summary.md").read_text().count("|") > 20
+    assert (tmp_path / "baselines" / "baselines.png").stat().st_size > 10000
 
 
 def test_variant_keys_name_what_differs_from_the_default():
