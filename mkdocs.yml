@@ -7,7 +7,17 @@ theme:
 nav:
   - Home: index.md
   - Concepts: concepts.md
-  - Problems: problems.md
+  - Problems:
+      - problems/index.md
+      - pendulum: problems/pendulum.md
+      - pendulum-friction: problems/pendulum-friction.md
+      - cartpole-friction: problems/cartpole-friction.md
+      - double-pendulum-friction: problems/double-pendulum-friction.md
+      - cube-lift: problems/cube-lift.md
+      - cube-slide: problems/cube-slide.md
+      - quadrotor-takeoff: problems/quadrotor-takeoff.md
+      - solo-leg-jump: problems/solo-leg-jump.md
+  - Studies: studies.md
   - Tutorials:
       - A new problem from a URDF: tutorials/new_problem.md
       - Direct vs DDP: tutorials/direct_vs_ddp.md

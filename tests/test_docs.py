@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+import problems
+
 ROOT = Path(__file__).resolve().parents[1]
 PAGES = ["index.md", "tutorials/new_problem.md", "tutorials/direct_vs_ddp.md"]
 
@@ -28,6 +30,16 @@ def test_page_code_runs(page, tmp_path, monkeypatch, capsys):
     if page == "tutorials/direct_vs_ddp.md":
         costs = [float(c) for c in re.findall(r"same frozen smoothing: DDP ([\d.]+), Ipopt ([\d.]+)", out)[0]]
         assert abs(costs[0] - costs[1]) < 1e-2 * costs[0]
+
+
+def test_every_problem_has_its_page_in_the_navigation():
+    nav = (ROOT / "mkdocs.yml").read_text()
+    for name in problems.names():
+        page = ROOT / "docs" / "problems" / f"{name}.md"
+        assert page.exists(), f"no page for problem {name!r}"
+        assert f"problems/{name}.md" in nav and f"]({name}.md)" in (page.parent / "index.md").read_text()
+        for image in re.findall(r"!\[[^]]*\]\(([^)]+)\)", page.read_text()):
+            assert (page.parent / image).resolve().exists(), f"{page.name}: missing figure {image}"
 
 
 def test_site_builds_strict(tmp_path):
