@@ -5,7 +5,8 @@ The model is example-robot-data's solo12 URDF with its floating base replaced by
 straight down: a 3-dof hopper, q = (base height, hip, knee) in R^3, v in R^3, whose base carries the whole
 robot (2.5 kg). The controls are the hip and knee torques u (2,) [N m], bounded by ``max_torque``; the base
 is not actuated. The joints carry Solo's reflected rotor inertia (armature 4.5e-6 kg m^2 x 9^2). The foot
-(frame FL_FOOT) touches the ground with Coulomb friction; the hip moves within +-``hip_range`` and a
+(frame FL_FOOT) touches the ground with Coulomb friction, and so do the knee (FL_KFE) and the underside of
+the body, so that a folded leg and a dropped base rest on the ground instead of passing through it; the hip moves within +-``hip_range`` and a
 mechanical stop keeps the knee from extending past ``knee_stop`` (3 degrees of hyper-extension, as a human
 knee locks). It starts standing on that stop, stretched, the foot under the hip, at rest: with zero torques
 gravity presses the knee into the stop and it stays standing (straight or slightly bent, it would buckle).
@@ -37,6 +38,7 @@ from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Pr
 LEG_JOINTS = ("FL_HFE", "FL_KFE")
 ROTOR_INERTIA = 4.5e-6   # kg m^2, Solo's motors (robot_properties_solo), behind a 9:1 transmission
 GEAR_RATIO = 9.0
+BASE_HALF_HEIGHT = 0.025   # m, the underside of Solo's body below the base frame
 
 
 def build_model() -> pin.Model:
@@ -67,7 +69,9 @@ def make(mu: float = 0.9, height: float = 0.3, horizon: int = 160, dt: float = 5
     data = model.createData()
     pin.framesForwardKinematics(model, data, q0)
     q0[0] = -data.oMf[model.getFrameId("FL_FOOT")].translation[2]   # the foot on the ground z = 0
-    dynamics = NCPDynamics(model, dt, contacts=[ContactPoint("FL_FOOT", mu=mu)],
+    contacts = [ContactPoint("FL_FOOT", mu=mu), ContactPoint("FL_KFE", mu=mu),
+                ContactPoint("base_link", (0.0, 0.0, -BASE_HALF_HEIGHT), mu=mu)]
+    dynamics = NCPDynamics(model, dt, contacts=contacts,
                            joint_limits={"FL_HFE": (-hip_range, hip_range), "FL_KFE": (-np.pi, knee_stop)},
                            actuated_joints=list(LEG_JOINTS))
     x0 = np.concatenate([q0, np.zeros(3)])

@@ -100,3 +100,12 @@ def test_jacobians_on_the_ground_and_in_the_air():
     air[:3] = [0.7, 0.4, -0.9]
     air[3:] = [1.0, -2.0, 3.0]
     assert set(fd_check(dyn, air, np.array([0.5, -0.4]))) == {"separated", "inactive"}
+
+
+def test_a_folded_leg_rests_on_the_ground_instead_of_passing_through_it(leg):
+    x = leg.x0.copy()
+    x[:3] = [0.05, 1.2, -2.6]                            # low, the knee folded
+    for _ in range(200):
+        x = leg.dynamics.step(x, np.zeros(2))
+    assert x[0] == pytest.approx(0.025, abs=1e-6)        # the body's underside on the ground
+    assert np.abs(x[3:]).max() < 1e-6
