@@ -6,12 +6,12 @@ straight down: a 3-dof hopper, q = (base height, hip, knee) in R^3, v in R^3, wh
 robot (2.5 kg). The controls are the hip and knee torques u (2,) [N m], bounded by ``max_torque``; the base
 is not actuated. The joints carry Solo's reflected rotor inertia (armature 4.5e-6 kg m^2 x 9^2). The foot
 (frame FL_FOOT) touches the ground with Coulomb friction, and so do the knee (FL_KFE) and the underside of
-the body, so that a folded leg and a dropped base rest on the ground instead of passing through it; the hip moves within +-``hip_range`` and a
-mechanical stop keeps the knee from extending past ``knee_stop`` (3 degrees of hyper-extension, as a human
-knee locks). It starts standing on that stop, stretched, the foot under the hip, at rest: with zero torques
-gravity presses the knee into the stop and it stays standing (straight or slightly bent, it would buckle).
-There a small torque moves nothing (the foot sticks, the knee stays on its stop), so classical DDP has
-df/du = 0.
+the body, so that a folded leg and a dropped base rest on the ground instead of passing through it. The hip
+moves within +-``hip_range`` and a mechanical stop keeps the knee from extending past ``knee_stop``
+(3 degrees of hyper-extension, as a human knee locks). It starts standing on that stop, stretched, the foot
+under the hip, at rest: with zero torques gravity presses the knee into the stop and it stays standing
+(straight or slightly bent, it would buckle). There a small torque moves nothing (the foot sticks, the knee
+stays on its stop), so classical DDP has df/du = 0.
 
 J = w_p (z_base(q_N) - z*)^2 + sum_t (w_u ||u_t||^2 + w_v ||(hip, knee) velocities||^2) with z* ``height``
 above the start. The leg is longest when stretched, so the base can only get there in flight: the solver
