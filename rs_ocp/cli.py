@@ -133,12 +133,9 @@ def _cmd_study(args) -> int:
         raise ValueError(f"study: unknown study {args.name!r}; known: {', '.join(STUDIES)}")
     out = Path(args.out) if args.out else DEFAULT_OUT / "studies"
     if args.name == "samples":
-        problems.describe(args.problem)   # an unknown name fails here, before any work
         STUDIES["samples"](out, problem_name=args.problem, sample_counts=_counts(args.samples), seeds=args.seeds)
     else:
         names = [n.strip() for n in args.problems.split(",") if n.strip()] if args.problems else None
-        for name in names or []:
-            problems.describe(name)
         STUDIES[args.name](out, seeds=args.seeds, **({"problem_names": names} if names else {}))
     print(f"wrote {out / args.name}/summary.md, summary.json, the figures; every Result under {out / 'runs'}")
     return 0

@@ -162,6 +162,13 @@ def format_table(headers: list[str], rows: list[list]) -> str:
     return "\n".join(lines)
 
 
+def _known(problem_names: Sequence[str]) -> Sequence[str]:
+    """The names, after checking that each is a registered problem (before any run starts)."""
+    for name in problem_names:
+        problems.describe(name)
+    return problem_names
+
+
 def _write_summary(out: Path, title: str, rows: list[dict], columns: list[tuple[str, str, str]]) -> list[str]:
     """summary.json (the rows) and summary.md (a table of ``columns``: (header, key, format)); returns the
     table's lines."""
@@ -261,7 +268,7 @@ def schedule_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, s
     true cost and ||Q_u||_inf against iterations per problem, seed 0)."""
     from . import plotting
 
-    out = Path(out)
+    out, problem_names = Path(out), _known(problem_names)
     rows, panels = [], []
     for name in problem_names:
         problem = problems.make(name)
@@ -287,7 +294,7 @@ def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, 
     out/baselines/{summary.md, summary.json, baselines.png}."""
     from .baselines import solve_crocoddyl
 
-    out = Path(out)
+    out, problem_names = Path(out), _known(problem_names)
     rows = []
     for name in problem_names:
         problem = problems.make(name)
@@ -312,7 +319,7 @@ def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",
     """RDDP (adaptive, the problem's default M) with the first-order and with the zero-order estimator on each
     problem over ``seeds`` seeds: success, true final cost, dynamics and Jacobian evaluations. Writes
     out/estimator/{summary.md, summary.json, estimator.png}."""
-    out = Path(out)
+    out, problem_names = Path(out), _known(problem_names)
     rows = []
     for name in problem_names:
         problem = problems.make(name)

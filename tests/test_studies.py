@@ -71,3 +71,10 @@ def test_progress_estimates_the_time_left_from_solved_runs():
     progress.report("b", Fake(), loaded=False, seconds=60.0)
     assert lines[0].startswith("[1/3] a: loaded") and "about 0s left" in lines[0]
     assert lines[1].startswith("[2/3] b: solved") and "about 1m00s left" in lines[1]
+
+
+@pytest.mark.parametrize("study", [schedule_study, estimator_study])
+def test_an_unknown_problem_name_fails_before_any_run(study, tmp_path):
+    with pytest.raises(ValueError, match="unknown problem name 'cube-fly'"):
+        study(tmp_path, ["pendulum-friction", "cube-fly"], seeds=1, log=lambda s: None)
+    assert not (tmp_path / "runs").exists()

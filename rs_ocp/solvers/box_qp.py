@@ -33,7 +33,6 @@ def box_qp(H: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.ndarray, x
     def value(y):
         return 0.5 * y @ H @ y + g @ y
 
-    free = np.ones(len(g), dtype=bool)
     for _ in range(max_iter):
         grad = g + H @ x
         free = ~clamped_at(x, grad, lower, upper)
@@ -49,10 +48,10 @@ def box_qp(H: np.ndarray, g: np.ndarray, lower: np.ndarray, upper: np.ndarray, x
             step *= 0.5
         else:
             break
-        if np.abs(trial - x).max() <= tol * max(1.0, np.abs(x).max()):
-            x = trial
-            break
+        stalled = np.abs(trial - x).max() <= tol * max(1.0, np.abs(x).max())
         x = trial
+        if stalled:
+            break
     grad = g + H @ x
     free = ~clamped_at(x, grad, lower, upper)
     return BoxQPSolution(x, free, H[np.ix_(free, free)])
