@@ -266,3 +266,18 @@ class TestBadInput:
             type(p)(name="bad", dynamics=p.dynamics, running_cost=p.running_cost, terminal_cost=p.terminal_cost,
                     x0=x0, horizon=p.horizon, dt=p.dt, success_fn=p.success_fn, success_description="",
                     defaults=p.defaults)
+
+
+@pytest.mark.parametrize("name", ["cube-slide", "solo-leg-jump"])
+def test_step_is_a_function_of_state_and_control_alone(name):
+    """An optimiser re-evaluates trajectories (line search, then linearisation): the same (x, u) must give the
+    same x+ bit for bit whatever was computed before (a warm start from the last impulses broke that)."""
+    problem = problems.make(name)
+    dyn, x = problem.dynamics, problem.x0
+    rng = np.random.default_rng(0)
+    u = problem.u_upper * 0.3 if problem.u_upper is not None else np.array([1.0, 0.0, 2.0])
+    first = dyn.step(x, u)
+    for _ in range(5):   # other contact states in between: sliding, pressed, lifted
+        dyn.step(x, u + rng.uniform(-1.0, 1.0, problem.nu) * 10.0)
+        assert np.array_equal(dyn.step(x, u), first)
+        assert np.array_equal(dyn.linearize(x, u)[0], first)

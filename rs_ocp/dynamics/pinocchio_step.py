@@ -79,14 +79,18 @@ class NCPDynamics(Dynamics):
     actuation : B (nv, nu), controls to generalised forces; overrides actuated_joints when given.
     baumgarte : gain of the gap law in (0, 1].
     solver : "pgs" or "admm"; tol, max_iter: its settings.
-    warm_start : "previous" (start from the last impulses when the problem size matches) or "zero".
+    warm_start : "zero" (every step from lambda = 0: the step is a function of (x, u) alone) or "previous"
+        (from the last impulses computed, whatever state they were for: fewer solver iterations in a
+        simulation loop, but the result then depends on the call history, within the solver tolerance, and
+        near an impact that difference grows; an optimiser that re-evaluates a trajectory can then see another
+        cost for the same controls, so it is not the default).
     """
 
     def __init__(self, model: pin.Model, dt: float, contacts=(), joint_friction: dict | None = None,
                  joint_limits: dict | None = None, actuated_joints: list[str] | None = None,
                  actuation: np.ndarray | None = None,
                  baumgarte: float = 1.0, solver: str = "pgs", tol: float = 1e-10, max_iter: int = 2000,
-                 ground_height: float = 0.0, warm_start: str = "previous"):
+                 ground_height: float = 0.0, warm_start: str = "zero"):
         self.model = pin.Model(model)
         self.dt = real_number("dt", dt, minimum=0.0, strict=True)
         self.baumgarte = real_number("baumgarte", baumgarte, minimum=0.0, strict=True)
