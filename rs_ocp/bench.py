@@ -77,8 +77,8 @@ def dynamics_times(problem: Problem, number: int = 200, rounds: int = 5, seed: i
     tau = dyn.B @ u
     if isinstance(dyn, NCPDynamics) and dyn.nc:
         cfg = dyn.configuration(x)
-        dyn.solve_step(cfg, u)
-        sol = dyn.solve_step(cfg, u)   # the second solve is warm-started from the first
+        sol = dyn.solve_step(cfg, u)
+        guess = np.zeros(dyn.nc)
         g = cfg.J @ (v + dyn.dt * cfg.minv @ (tau - cfg.nle)) + cfg.b
 
         def kernels_step():
@@ -87,7 +87,7 @@ def dynamics_times(problem: Problem, number: int = 200, rounds: int = 5, seed: i
             for cm, cd in zip(dyn._cmodel_list, dyn._cdata_list):
                 cm.calc(model, data, cd)
             pin.getConstraintsJacobian(model, data, dyn._cmodels, dyn._cdatas)
-            dyn._result.setConstraintImpulseGuess(sol.impulses)  # warm, as the step is along a rollout
+            dyn._result.setConstraintImpulseGuess(guess)  # from zero, as the step starts
             dyn._solver.solve(cfg.delassus, g, dyn._cmodels, dyn._cdatas, dyn._settings, dyn._result)
             pin.integrate(model, q, dyn.dt * sol.v_next)
 
