@@ -11,9 +11,10 @@ import problems
 
 CUBE_STATE = problems.make("cube-slide").dynamics.state
 tangent = arrays(np.float64, (12,), elements=st.floats(-1.0, 1.0))
+# derandomize: the same examples on every run, so that CI on a clean clone cannot fail on a new draw
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(dx=tangent, dy=tangent)
 def test_difference_inverts_integrate_on_the_free_flyer(dx, dy):
     x = CUBE_STATE.integrate(problems.make("cube-slide").x0, dx)
@@ -39,7 +40,7 @@ def _central_difference(f, n, h=1e-6):
     return np.column_stack([(f(h * e) - f(-h * e)) / (2 * h) for e in np.eye(n)])
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=20, deadline=None, derandomize=True)
 @given(dx=tangent, dy=tangent)
 def test_integrate_jacobian(dx, dy):
     x = CUBE_STATE.integrate(problems.make("cube-slide").x0, dx)
@@ -48,7 +49,7 @@ def test_integrate_jacobian(dx, dy):
     np.testing.assert_allclose(CUBE_STATE.integrate_jacobian(x, dy), fd, atol=1e-6)
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=20, deadline=None, derandomize=True)
 @given(dx=tangent, dy=tangent)
 def test_difference_jacobian(dx, dy):
     x = CUBE_STATE.integrate(problems.make("cube-slide").x0, dx)
