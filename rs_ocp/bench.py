@@ -78,7 +78,7 @@ def dynamics_times(problem: Problem, number: int = 200, rounds: int = 5, seed: i
     if isinstance(dyn, NCPDynamics) and dyn.nc:
         cfg = dyn.configuration(x)
         sol = dyn.solve_step(cfg, u)
-        guess = np.zeros(dyn.nc)
+        guess = dyn._impulse_guess()   # what the next step would start from
         g = cfg.J @ (v + dyn.dt * cfg.minv @ (tau - cfg.nle)) + cfg.b
 
         def kernels_step():
@@ -87,7 +87,7 @@ def dynamics_times(problem: Problem, number: int = 200, rounds: int = 5, seed: i
             for cm, cd in zip(dyn._cmodel_list, dyn._cdata_list):
                 cm.calc(model, data, cd)
             pin.getConstraintsJacobian(model, data, dyn._cmodels, dyn._cdatas)
-            dyn._result.setConstraintImpulseGuess(guess)  # from zero, as the step starts
+            dyn._result.setConstraintImpulseGuess(guess)
             dyn._solver.solve(cfg.delassus, g, dyn._cmodels, dyn._cdatas, dyn._settings, dyn._result)
             pin.integrate(model, q, dyn.dt * sol.v_next)
 

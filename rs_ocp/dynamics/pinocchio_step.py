@@ -286,6 +286,10 @@ class NCPDynamics(Dynamics):
         return gap
 
     # -- the step ---------------------------------------------------------------------------------------------
+    def _impulse_guess(self) -> np.ndarray:
+        """The solver's starting impulses (nc,), as ``warm_start`` says."""
+        return self._last_impulses if self.warm_start == "previous" else np.zeros(self.nc)
+
     def solve_step(self, cfg: _Configuration, u: np.ndarray) -> StepSolution:
         """The step from a prepared configuration under control u (nu,)."""
         dt, model = self.dt, self.model
@@ -295,8 +299,7 @@ class NCPDynamics(Dynamics):
             v_next = v_free
         else:
             g = cfg.J @ v_free + cfg.b
-            guess = self._last_impulses if self.warm_start == "previous" else np.zeros(self.nc)
-            self._result.setConstraintImpulseGuess(guess)
+            self._result.setConstraintImpulseGuess(self._impulse_guess())
             converged = bool(self._solver.solve(cfg.delassus, g, self._cmodels, self._cdatas, self._settings,
                                                 self._result))
             lam = np.array(self._result.retrieveConstraintImpulses())
