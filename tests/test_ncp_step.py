@@ -8,6 +8,7 @@ import problems
 from problems.cube import build_model as build_cube, corner_contacts
 from problems.pendulum import build_model as build_pendulum
 from rs_ocp import ContactPoint, NCPDynamics, finite_difference_jacobians
+from rs_ocp.dynamics.pinocchio_step import gap_law
 
 G, DT, MASS, HALF, MU = 9.81, 1e-2, 1.0, 0.1, 0.5
 
@@ -91,6 +92,52 @@ class TestCubePhysics:
             check_cone_and_complementarity(dyn, sol)
         assert worst > -5e-3                            # penetration stays bounded
         assert np.abs(x[7:]).max() < 1e-6              # and the cube comes to rest
+
+
+    @pytest.mark.parametrize("depth", [1e-4, 1e-2, 5e-2])
+    def test_penetration_is_pushed_out_at_most_at_the_recovery_speed(self, depth):
+        """A cube resting `depth` in the ground: a shallow penetration (under max_recovery_speed / 2 x dt) leaves
+        in one step, a deep one at no more than max_recovery_speed: pushed out at depth / dt, 1 cm would leave
+        at 1 m/s, kinetic energy from nowhere."""
+        dyn = cube()
+        x = resting(dyn)
+        x[2] -= depth
+        v_up = dyn.step(x, np.zeros(3))[7 + 2]
+        if depth / DT < dyn.max_recovery_speed / 2:
+            assert v_up == pytest.approx(depth / DT, rel=1e-6)
+        else:
+            assert 0.5 * dyn.max_recovery_speed < v_up <= dyn.max_recovery_speed + 1e-9
+        # it climbs out without overshooting and comes to rest on the ground
+        x = run(dyn, x, np.zeros(3), 200)
+        assert abs(x[2] - HALF) < 1e-8 and np.abs(x[7:]).max() < 1e-8
+
+    def test_joint_past_its_limit_returns_at_most_at_the_recovery_speed(self):
+        dyn = NCPDynamics(build_pendulum(1.0, 1.0), DT, tol=1e-12, joint_limits={"pivot": (-0.5, 0.5)})
+        v = dyn.step(np.array([0.6, 0.0]), np.zeros(1))[1]
+        assert -dyn.max_recovery_speed <= v < -0.5 * dyn.max_recovery_speed
+
+
+def test_gap_law_meets_the_linear_law_smoothly_and_saturates():
+    cap = 0.1
+    y = np.linspace(-5.0, 1.0, 60001)
+    b, slope = gap_law(y, cap)
+    shallow = y >= -cap / 2
+    np.testing.assert_array_equal(b[shallow], y[shallow])          # untouched: bit for bit
+    assert np.all(b >= -cap) and np.all(np.diff(b) >= 0)            # bounded, non-decreasing
+    assert b[0] == pytest.approx(-cap, rel=1e-9)
+    np.testing.assert_allclose(np.gradient(b, y), slope, atol=1e-5)  # the slope is the derivative
+    i = np.searchsorted(y, -cap / 2)
+    assert slope[i - 1] == pytest.approx(1.0, abs=1e-3)              # C1 where the laws meet
+    with pytest.raises(ValueError, match="max_recovery_speed"):
+        NCPDynamics(build_pendulum(), DT, max_recovery_speed=0.0)
+
+
+def test_cube_jacobians_deep_in_the_ground():
+    """The saturated gap law's slope enters the Jacobian (a cube 1 cm in the ground, pushed sideways)."""
+    dyn = cube()
+    x = resting(dyn)
+    x[2] -= 1e-2
+    fd_check(dyn, x, np.array([1.0, 0.5, 2.0]))
 
 
 def check_cone_and_complementarity(dyn, sol, tol=1e-7):

@@ -115,7 +115,7 @@ def step_jacobians(dyn: "NCPDynamics", cfg: "_Configuration", u: np.ndarray, sol
     if dyn.nc:
         C = np.zeros((dyn.nc, ntheta))
         C[:, :] = cfg.J @ A
-        C[:, :nv] += (dyn.baumgarte / dt) * _gap_jacobian(dyn, cfg)
+        C[:, :nv] += cfg.db_dgap[:, None] * _gap_jacobian(dyn, cfg)
         if dyn.contacts:
             pin.computeForwardKinematicsDerivatives(model, data, q, v_next, np.zeros(nv))
             pin.updateFramePlacements(model, data)

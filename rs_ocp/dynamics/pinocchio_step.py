@@ -7,10 +7,14 @@ limits, velocity level, semi-implicit Euler, impulses from the Coulomb NCP solve
 
 Rows of lambda, in order: 3 per contact point (tangential x, y, normal z, in world axes; the cone
 ||lambda_T|| <= mu lambda_N), one per degree of freedom of each joint with dry friction (the box
-|lambda| <= F dt), two per joint with limits (lower, upper; lambda >= 0). b is the gap law
-b = (baumgarte / dt) * gap, one law for both signs of the gap so the step is smooth at rest: a separated contact
-(gap > 0) may close its gap in one step, a penetrating one is pushed out. Every constraint stays in the set all the
-time; a separated contact gets lambda = 0 from the solver. Jacobians: ``derivatives.step_jacobians``.
+|lambda| <= F dt), two per joint with limits (lower, upper; lambda >= 0). b is the gap law of ``gap_law``:
+y = (baumgarte / dt) * gap for a separated or slightly penetrating row, one law for both signs of the gap so the
+step is smooth at rest: a separated contact (gap > 0) may close its gap in one step, a penetrating one is pushed
+out. A deep penetration (which the linearised gap lets the curved path of a fast point make) is pushed out no
+faster than ``max_recovery_speed``: pushed out at gap / dt, a foot 14 mm in the ground after a 40 rad/s swing
+left it at 2.8 m/s and powered a 29 cm Solo-leg jump with energy from nowhere (the cap is PhysX's "max depenetration
+velocity"). Every constraint stays in the set all the time; a separated contact gets lambda = 0 from the
+solver. Jacobians: ``derivatives.step_jacobians``.
 
 x = (q, v), nx = nq + nv, ndx = 2 nv; u (nu,) with generalised forces B u.
 """
@@ -39,6 +43,20 @@ class ContactPoint:
     mu: float = 0.5
 
 
+def gap_law(y: np.ndarray, max_speed: float) -> tuple[np.ndarray, np.ndarray]:
+    """b(y) and db/dy for the linear law y = baumgarte * gap / dt (nc,): b = y down to y = -max_speed / 2, then
+    -h + h tanh((y + h) / h), h = max_speed / 2, which meets it with the same slope and tends to -max_speed."""
+    h = 0.5 * max_speed
+    deep = y < -h
+    if not deep.any():
+        return y, np.ones_like(y)
+    b, slope = y.copy(), np.ones_like(y)
+    t = np.tanh((y[deep] + h) / h)
+    b[deep] = -h + h * t
+    slope[deep] = 1.0 - t * t
+    return b, slope
+
+
 @dataclass
 class _Configuration:
     """Everything that depends on (q, v) only, shared by all the controls of one node."""
@@ -50,6 +68,7 @@ class _Configuration:
     J: np.ndarray           # (nc, nv)
     G: np.ndarray           # (nc, nc) Delassus J M^-1 J^T
     b: np.ndarray           # (nc,) gap law
+    db_dgap: np.ndarray     # (nc,) its slope
     delassus: object        # pin.DelassusOperatorDense(G)
 
 
@@ -78,6 +97,8 @@ class NCPDynamics(Dynamics):
     actuated_joints : joint names whose dofs receive the controls (all dofs when None).
     actuation : B (nv, nu), controls to generalised forces; overrides actuated_joints when given.
     baumgarte : gain of the gap law in (0, 1].
+    max_recovery_speed : > 0, the fastest a penetration is pushed out (m/s on contacts, the joint's unit / s on
+        limits); gap laws with less than half of it are untouched.
     solver : "pgs" or "admm"; tol, max_iter: its settings.
     warm_start : "zero" (every step from lambda = 0: the step is a function of (x, u) alone) or "previous"
         (from the last impulses computed, whatever state they were for: fewer solver iterations in a
@@ -90,12 +111,13 @@ class NCPDynamics(Dynamics):
                  joint_limits: dict | None = None, actuated_joints: list[str] | None = None,
                  actuation: np.ndarray | None = None,
                  baumgarte: float = 1.0, solver: str = "pgs", tol: float = 1e-10, max_iter: int = 2000,
-                 ground_height: float = 0.0, warm_start: str = "zero"):
+                 ground_height: float = 0.0, warm_start: str = "zero", max_recovery_speed: float = 0.1):
         self.model = pin.Model(model)
         self.dt = real_number("dt", dt, minimum=0.0, strict=True)
         self.baumgarte = real_number("baumgarte", baumgarte, minimum=0.0, strict=True)
         if self.baumgarte > 1.0:
             raise ValueError(f"baumgarte must be in (0, 1], got {baumgarte}")
+        self.max_recovery_speed = real_number("max_recovery_speed", max_recovery_speed, minimum=0.0, strict=True)
         self.ground_height = real_number("ground_height", ground_height)
         if solver not in ("pgs", "admm"):
             raise ValueError(f"solver must be 'pgs' or 'admm', got {solver!r}")
@@ -251,7 +273,7 @@ class NCPDynamics(Dynamics):
         nle = pin.nonLinearEffects(model, data, q, v)
         if self.nc == 0:
             empty = np.zeros((0, nv))
-            return _Configuration(q, v, minv, nle, empty, np.zeros((0, 0)), np.zeros(0), None)
+            return _Configuration(q, v, minv, nle, empty, np.zeros((0, 0)), np.zeros(0), np.zeros(0), None)
         data.q_in = q
         if self.contacts:
             pin.framesForwardKinematics(model, data, q)
@@ -269,7 +291,8 @@ class NCPDynamics(Dynamics):
         scale = float(diag.max(initial=0.0))
         degenerate = diag <= 1e-12 * max(1.0, scale)
         G[degenerate, degenerate] = max(scale, 1.0)
-        return _Configuration(q, v, minv, nle, jac, G, (self.baumgarte / self.dt) * gap,
+        b, db_dgap = gap_law((self.baumgarte / self.dt) * gap, self.max_recovery_speed)
+        return _Configuration(q, v, minv, nle, jac, G, b, (self.baumgarte / self.dt) * db_dgap,
                               pin.DelassusOperatorDense(G))
 
     def _gaps(self, q) -> np.ndarray:
