@@ -43,6 +43,8 @@ class Problem:
 
     ``success(xs, us)`` says whether the task was achieved; ``success_description`` says how, in words.
     ``u_lower`` / ``u_upper`` (nu,) are optional control bounds (used by the backends that support them).
+    ``u_init`` (nu,) is the control the default initial guess holds at every node (zeros when None), as
+    Crocoddyl's quasi-static guess holds the torques that keep a robot standing; every solver starts from it.
     """
 
     name: str
@@ -59,13 +61,14 @@ class Problem:
     u_upper: np.ndarray | None = None
     params: dict = field(default_factory=dict)
     target: np.ndarray | None = None   # the task's target point in the world (3,), for pictures
+    u_init: np.ndarray | None = None
 
     def __post_init__(self):
         self.horizon = positive_int("horizon", self.horizon)
         self.dt = real_number("dt", self.dt, minimum=0.0, strict=True)
         self.x0 = as_finite_array("x0", self.x0, (self.nx,))
         self.dynamics.state.check("x0", self.x0)
-        for name in ("u_lower", "u_upper"):
+        for name in ("u_lower", "u_upper", "u_init"):
             if getattr(self, name) is not None:
                 setattr(self, name, as_finite_array(name, getattr(self, name), (self.nu,)))
 
@@ -78,8 +81,10 @@ class Problem:
         return self.dynamics.nu
 
     def initial_controls(self) -> np.ndarray:
-        """The default initial guess: zero controls (N, nu)."""
-        return np.zeros((self.horizon, self.nu))
+        """The default initial guess (N, nu): u_init at every node, or zeros."""
+        if self.u_init is None:
+            return np.zeros((self.horizon, self.nu))
+        return np.tile(self.u_init, (self.horizon, 1))
 
     def check_controls(self, us, name: str = "us") -> np.ndarray:
         """Return us as a finite (N, nu) array, or raise naming ``name``."""

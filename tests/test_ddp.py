@@ -1,5 +1,7 @@
 """DDP / RDDP: against the LQ optimum, on the pendulum, determinism, bad input, non-finite rollouts."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -128,6 +130,19 @@ class TestBadInput:
     def test_inf_initial_controls(self):
         with pytest.raises(ValueError, match="us_init"):
             solve(self.problem, us_init=np.full((10, 1), np.inf))
+
+    @pytest.mark.parametrize("u_init", [np.zeros(2), np.array([np.nan])])
+    def test_bad_problem_initial_control(self, u_init):
+        with pytest.raises(ValueError, match="u_init"):
+            dataclasses.replace(self.problem, u_init=u_init)
+
+    def test_problem_initial_control_is_where_the_solvers_start(self):
+        problem = dataclasses.replace(self.problem, u_init=np.array([0.7]))
+        np.testing.assert_array_equal(problem.initial_controls(), np.full((10, 1), 0.7))
+        res = solve(problem, max_iter=1)
+        first = solve(problem, us_init=np.full((10, 1), 0.7), max_iter=1)
+        from_zero = solve(self.problem, max_iter=1)
+        assert res.history[0].true_cost == first.history[0].true_cost != from_zero.history[0].true_cost
 
     def test_unknown_method(self):
         with pytest.raises(ValueError, match="method"):
