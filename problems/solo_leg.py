@@ -17,13 +17,28 @@ J = w_p (z_base(q_N) - z*)^2 + sum_t (w_u ||u_t||^2 + w_v ||(hip, knee) velociti
 above the start. The leg is longest when stretched, so the base can only get there in flight: the solver
 must discover that the leg has to bend (leave the stop), then push off. Success: |z_base(q_N) - z*| < 0.03 m.
 
-Modelling choices, measured: the leg is light (0.19 kg against the 2.5 kg base), so torques of a few N m
-whip it at 100+ rad/s; at dt = 10 ms the velocity-level step then moved the base by artefacts (the vertical
-momentum changed by more than the weight impulse per step in flight, and solutions exploited it). Hence
-dt = 5 ms, the torque bound (5 N m, about twice Solo's 2.7 N m, which could barely hold the whole robot in a
-crouch on one leg) and the small joint-velocity weight w_v. At dt = 5 ms the flight momentum error per step
-is within 2 % of the weight impulse under random torques of +-0.5 N m (tested), but still 0.10 N s against
-0.12 N s under +-5 N m: a smaller step (2 ms: 0.004 N s) would be cleaner at 2.5x the cost.
+The initial guess holds the stance: the knee pressed into its stop by ``hold_torque`` (1 N m) at every node,
+the hip free. On the true dynamics that changes nothing (zero torques stand as well; classical DDP stays
+from either). On the smoothed dynamics it matters: noise on a knee resting on its stop is rectified (the
+samples that extend it are stopped, those that flex it are not), so under zero mean torque the smoothed step
+flexes the knee as a mean torque of about 0.4 eps would, more than gravity's 0.1 N m holding it on the stop;
+the smoothed nominal of zero controls buckles and lies folded on the ground (eps0 = 0.5 N m: true cost 355),
+where no torque within the noise moves it (the body rises at about 4 N m), a plateau RDDP did not leave.
+Held by 1 N m, the smoothed nominal stands; RDDP lowers the hold (the control cost asks it to) and the
+nominal starts to bend as it does. Measured from the hold instead of zero, the control cost keeps the hold,
+and RDDP converged standing on 10 of 10 seeds.
+
+Modelling choices, measured (``examples/solo_leg_feasibility.py``, a hand-made crouch-and-push feedback law
+scanned over crouch depth, duration and hip push): the leg is light (0.19 kg against the 2.5 kg base), so its
+joints turn at 50+ rad/s in a jump. At dt = 5 ms the velocity-level step overestimated jumps (the same law: 30
+cm up at 5 ms, 26 cm at 2.5 and 1 ms) and let the swinging foot 26 mm into the ground; at dt = 2.5 ms a jump
+continued from any state after its first 50 ms at dt = 0.5 ms ends within 1.5 cm of the 2.5 ms trajectory.
+Hence dt = 2.5 ms. Under +-5 N m (about twice Solo's 2.7 N m) the law reached 26 cm at most, short of the
+success band; under +-8 N m 53 cm (56 cm at 1 ms), so the bound is 8 N m: the leg carries the whole robot.
+The weights make the task's optimum meet the criterion: with w_p = 100 a jump's control cost (about 5)
+outweighed the last 7 cm (classical DDP polished the law's best jump to 23 cm, cost 5.7); with w_p = 1000 it
+polishes it to 29.6 cm (cost 3.8; standing costs 90). w_u and w_v are per node, halved with the step so
+that a motion costs what it cost at 5 ms.
 
 Needs example-robot-data (``pip install "rs_ocp[robots]"``; Crocoddyl brings it too).
 """
@@ -58,13 +73,16 @@ def build_model() -> pin.Model:
     return model
 
 
-def make(mu: float = 0.9, height: float = 0.3, horizon: int = 160, dt: float = 5e-3, w_p: float = 100.0,
-         w_u: float = 1e-3, w_v: float = 1e-4, knee_stop: float = 0.05, hip_range: float = np.pi / 2,
-         max_torque: float = 5.0) -> Problem:
+def make(mu: float = 0.9, height: float = 0.3, horizon: int = 320, dt: float = 2.5e-3, w_p: float = 1000.0,
+         w_u: float = 5e-4, w_v: float = 5e-5, knee_stop: float = 0.05, hip_range: float = np.pi / 2,
+         max_torque: float = 8.0, hold_torque: float = 1.0) -> Problem:
     """Jump so that the base is ``height`` metres above its start at t = horizon * dt."""
+    if not 0 <= hold_torque <= max_torque:
+        raise ValueError(f"hold_torque must be in [0, max_torque={max_torque}], got {hold_torque}")
     if knee_stop <= 0:
         raise ValueError(f"knee_stop must be > 0 (a hyper-extension stop), got {knee_stop}")
     model = build_model()
+    hold = np.array([0.0, hold_torque])    # the initial guess
     q0 = np.array([0.0, -knee_stop / 2, knee_stop])     # on the stop, the foot under the hip
     data = model.createData()
     pin.framesForwardKinematics(model, data, q0)
@@ -92,6 +110,6 @@ def make(mu: float = 0.9, height: float = 0.3, horizon: int = 160, dt: float = 5
         defaults=SolverDefaults(eps0=0.5, alpha0=1e-2, eps_min=1e-2, alpha_min=1e-4, samples=8, max_iter=200,
                                 max_iter_per_level=20, warmup_iters=20),
         params=dict(mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_v=w_v, knee_stop=knee_stop,
-                    hip_range=hip_range, max_torque=max_torque),
-        target=target,
+                    hip_range=hip_range, max_torque=max_torque, hold_torque=hold_torque),
+        target=target, u_init=hold,
     )

@@ -69,8 +69,8 @@ def action_models(problem: Problem):
 
 
 def solve_crocoddyl(problem: Problem, solver: str = "ddp", max_iter: int = 100, us_init=None) -> Result:
-    """Solve the unsmoothed problem with crocoddyl.SolverDDP ("ddp") or SolverFDDP ("fddp") from zero
-    controls (or us_init); the Result's cost is our true cost of the returned controls."""
+    """Solve the unsmoothed problem with crocoddyl.SolverDDP ("ddp") or SolverFDDP ("fddp") from the problem's
+    initial guess (or us_init); the Result's cost is our true cost of the returned controls."""
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     crocoddyl = _crocoddyl()

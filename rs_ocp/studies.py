@@ -290,7 +290,7 @@ def schedule_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, s
 def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: int = 10,
                     log: Callable[[str], None] = print) -> list[dict]:
     """Crocoddyl's SolverDDP and SolverFDDP (unsmoothed, through the action-model adapter) next to our
-    classical DDP and RDDP (adaptive, ``seeds`` seeds) on each problem, all from zero controls. Writes
+    classical DDP and RDDP (adaptive, ``seeds`` seeds) on each problem, all from its initial guess. Writes
     out/baselines/{summary.md, summary.json, baselines.png}."""
     from .baselines import solve_crocoddyl
 
@@ -309,7 +309,7 @@ def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, 
         ("problem", "problem", "s"), ("solver", "variant", "s"), *_COMMON_COLUMNS,
         ("median wall [s]", "median_wall_time", ".3g")])
     _plot_bars(rows, "variant", [("success_rate", "success rate", False), ("median_cost", "median true cost", True)],
-               out / "baselines" / "baselines.png", "Crocoddyl DDP / FDDP vs our DDP and RDDP, from zero controls")
+               out / "baselines" / "baselines.png", "Crocoddyl DDP / FDDP vs our DDP and RDDP, from the initial guess")
     log("\n".join(lines))
     return rows
 

@@ -24,13 +24,13 @@ def test_dimensions_and_actuation(leg):
     assert sum(i.mass for i in model.inertias) == pytest.approx(2.5, abs=1e-3)   # the whole robot
     assert leg.x0[0] == pytest.approx(0.32, abs=1e-3)    # stretched: hip height = the leg's length
     assert leg.target[2] - leg.x0[0] == pytest.approx(0.3)
-    assert leg.u_lower.tolist() == [-5.0, -5.0] and leg.u_upper.tolist() == [5.0, 5.0]
+    assert leg.u_lower.tolist() == [-8.0, -8.0] and leg.u_upper.tolist() == [8.0, 8.0]
     np.testing.assert_allclose(model.armature, [0.0, 4.5e-6 * 81, 4.5e-6 * 81])   # Solo's rotors behind 9:1
 
 
 def test_under_zero_torque_it_stays_standing(leg):
     x = leg.x0
-    for _ in range(300):                                  # 3 s
+    for _ in range(round(2.0 / leg.dt)):                  # 2 s
         x = leg.dynamics.step(x, np.zeros(2))
     np.testing.assert_allclose(x[:3], leg.x0[:3], atol=1e-6)
     assert np.abs(x[3:]).max() < 1e-6
@@ -43,15 +43,30 @@ def test_small_torques_move_nothing_so_classical_ddp_stays(leg):
     np.testing.assert_allclose(x[:3], leg.x0[:3], atol=1e-6)
     import rs_ocp
 
-    res = rs_ocp.solve(leg)
+    res = rs_ocp.solve(leg, us_init=np.zeros((leg.horizon, 2)))
     assert res.history[0].qu_inf < 1e-10 and not res.success
     np.testing.assert_allclose(res.xs[-1, :3], leg.x0[:3], atol=1e-6)
+
+
+def test_the_initial_guess_holds_the_stance_and_classical_ddp_stays_from_it(leg):
+    """The default guess presses the knee into its stop (hold_torque): on the true dynamics the leg stands as it
+    does under zero torques, and the only gradient DDP sees is the control cost's, 2 w_u u."""
+    import rs_ocp
+
+    us = leg.initial_controls()
+    np.testing.assert_array_equal(us, np.tile([0.0, 1.0], (leg.horizon, 1)))
+    np.testing.assert_allclose(leg.rollout(us)[-1], leg.x0, atol=1e-6)
+    res = rs_ocp.solve(leg)
+    assert res.history[0].qu_inf == pytest.approx(2 * leg.params["w_u"] * 1.0, rel=1e-9) and not res.success
+    np.testing.assert_allclose(res.xs[-1, :3], leg.x0[:3], atol=1e-6)
+    with pytest.raises(ValueError, match="hold_torque"):
+        problems.make("solo-leg-jump", hold_torque=-1.0)
 
 
 def test_without_the_knee_stop_the_slightly_bent_leg_buckles(leg):
     x = leg.x0.copy()
     x[1:3] = [0.025, -0.05]                               # bent the other way, off the stop
-    for _ in range(100):
+    for _ in range(round(0.5 / leg.dt)):
         x = leg.dynamics.step(x, np.zeros(2))
     assert x[0] < leg.x0[0] - 0.05                        # the base has dropped by more than 5 cm
 
@@ -105,7 +120,7 @@ def test_jacobians_on_the_ground_and_in_the_air():
 def test_a_folded_leg_rests_on_the_ground_instead_of_passing_through_it(leg):
     x = leg.x0.copy()
     x[:3] = [0.05, 1.2, -2.6]                            # low, the knee folded
-    for _ in range(200):
+    for _ in range(round(1.0 / leg.dt)):
         x = leg.dynamics.step(x, np.zeros(2))
     assert x[0] == pytest.approx(0.025, abs=1e-6)        # the body's underside on the ground
     assert np.abs(x[3:]).max() < 1e-6
