@@ -1,7 +1,7 @@
 """Is the Solo-leg jump feasible under its torque bounds? A search on the true dynamics, then DDP.
 
-RDDP does not solve solo-leg-jump (docs/problems/solo-leg-jump.md). This script checks that the task itself is
-achievable, without gradients, then polishes the best controls found with classical DDP (no smoothing). Two
+RDDP solves solo-leg-jump on 4 of 10 seeds (docs/problems/solo-leg-jump.md). This script checks that the task
+itself is achievable, without gradients, then polishes the best controls found with classical DDP (no smoothing). Two
 searches: ``--search squat`` (default, seconds) tries a hand-made feedback law, the motion a person would
 script: crouch by PD-tracking a knee angle with the foot kept under the hip, then push with full torques
 until the knee is straight, then hold the leg, over a grid of crouch depths, crouch durations and hip
@@ -73,8 +73,7 @@ def main(argv=None) -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
-    def true_cost(z):
-        us = piecewise_constant(z, n, nu)
+    def true_cost(us):
         cost = problem.cost(problem.rollout(us), us)
         return cost if np.isfinite(cost) else 1e6
 
@@ -85,19 +84,18 @@ def main(argv=None) -> None:
         start = time.perf_counter()
         grid = [(k, t, h) for k in (-1.2, -1.6, -2.0, -2.4) for t in (0.2, 0.3, 0.4) for h in (0.0, 0.5, 1.0)]
         candidates = [squat_and_push(problem, *g) for g in grid]
-        costs = [problem.cost(problem.rollout(us), us) for us in candidates]
-        best = int(np.nanargmin(costs))
+        best = int(np.argmin([true_cost(us) for us in candidates]))
         us = candidates[best]
         print(f"squat and push ({len(grid)} rollouts, {time.perf_counter() - start:.0f} s): best knee target "
               f"{grid[best][0]} rad, crouch {grid[best][1]} s, hip share {grid[best][2]}")
-        np.save(out / "search_controls.npy", us)
     else:
         bounds = list(zip(np.tile(problem.u_lower, args.segments), np.tile(problem.u_upper, args.segments)))
         start = time.perf_counter()
-        search = differential_evolution(true_cost, bounds, maxiter=args.generations, popsize=12, seed=args.seed,
-                                        tol=1e-8, polish=False)
+        search = differential_evolution(lambda z: true_cost(piecewise_constant(z, n, nu)), bounds,
+                                        maxiter=args.generations, popsize=12, seed=args.seed, tol=1e-8, polish=False)
         us = piecewise_constant(search.x, n, nu)
         print(f"differential evolution ({search.nfev} rollouts, {time.perf_counter() - start:.0f} s)")
+    if not args.controls:
         np.save(out / "search_controls.npy", us)
     xs = problem.rollout(us)
     print(f"  true cost {problem.cost(xs, us):.4f}, base {xs[-1, 0] - z0:+.4f} m at the final time (target "

@@ -93,7 +93,6 @@ class TestCubePhysics:
         assert worst > -5e-3                            # penetration stays bounded
         assert np.abs(x[7:]).max() < 1e-6              # and the cube comes to rest
 
-
     @pytest.mark.parametrize("depth", [1e-4, 1e-2, 5e-2])
     def test_penetration_is_pushed_out_at_most_at_the_recovery_speed(self, depth):
         """A cube resting `depth` in the ground: a shallow penetration (under max_recovery_speed / 2 x dt) leaves
@@ -110,11 +109,6 @@ class TestCubePhysics:
         # it climbs out without overshooting and comes to rest on the ground
         x = run(dyn, x, np.zeros(3), 200)
         assert abs(x[2] - HALF) < 1e-8 and np.abs(x[7:]).max() < 1e-8
-
-    def test_joint_past_its_limit_returns_at_most_at_the_recovery_speed(self):
-        dyn = NCPDynamics(build_pendulum(1.0, 1.0), DT, tol=1e-12, joint_limits={"pivot": (-0.5, 0.5)})
-        v = dyn.step(np.array([0.6, 0.0]), np.zeros(1))[1]
-        assert -dyn.max_recovery_speed <= v < -0.5 * dyn.max_recovery_speed
 
 
 def test_gap_law_meets_the_linear_law_smoothly_and_saturates():
@@ -179,6 +173,11 @@ class TestJointPhysics:
             assert x[0] <= 0.5 + 1e-9
         assert x[0] == pytest.approx(0.5, abs=1e-9) and abs(x[1]) < 1e-8
         assert ("limit pivot upper", "active") in dyn.modes(x, np.array([20.0]))
+
+    def test_joint_past_its_limit_returns_at_most_at_the_recovery_speed(self):
+        dyn = self.pendulum(joint_limits={"pivot": (-0.5, 0.5)})
+        v = dyn.step(np.array([0.6, 0.0]), np.zeros(1))[1]
+        assert -dyn.max_recovery_speed <= v < -0.5 * dyn.max_recovery_speed
 
 
 def fd_check(dyn, x, u, expected_modes=None, atol=1e-5, h=1e-6):
