@@ -25,6 +25,7 @@ from scipy.optimize import differential_evolution
 
 import problems
 from rs_ocp import plotting, solve
+from rs_ocp.cli import parse_params
 
 
 def piecewise_constant(z: np.ndarray, horizon: int, nu: int) -> np.ndarray:
@@ -61,13 +62,10 @@ def main(argv=None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--controls", default=None, help="polish these controls (.npy, (N, 2)); no search")
     parser.add_argument("--out", default="rs_ocp_out/solo-leg-feasible")
-    parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+    parser.add_argument("--param", action="append", metavar="KEY=VALUE",
                         help="problem parameter (repeatable), e.g. max_torque=8")
     args = parser.parse_args(argv)
-    params = {key: float(value) for key, value in (item.split("=", 1) for item in args.param)}
-    if "horizon" in params:
-        params["horizon"] = int(params["horizon"])
-    problem = problems.make("solo-leg-jump", **params)
+    problem = problems.make("solo-leg-jump", **parse_params(args.param))
     n, nu = problem.horizon, problem.nu
     z0 = problem.x0[0]
     out = Path(args.out)

@@ -33,7 +33,9 @@ class _Parser(argparse.ArgumentParser):
         raise ValueError(message)
 
 
-def _params(pairs: list[str]) -> dict:
+def parse_params(pairs: list[str] | None) -> dict:
+    """Problem parameters from KEY=VALUE strings (--param): values as Python literals (int, float, ...), else
+    the string itself."""
     out = {}
     for pair in pairs or []:
         key, sep, value = pair.partition("=")
@@ -58,7 +60,7 @@ def _smoothing_args(args, problem):
 
 
 def _cmd_solve(args) -> int:
-    problem = problems.make(args.problem, **_params(args.param))
+    problem = problems.make(args.problem, **parse_params(args.param))
     smoothing = _smoothing_args(args, problem)
     result = solve(problem, method=args.method, smoothing=smoothing, schedule=args.smoothing, seed=args.seed,
                    max_iter=args.max_iter, verbose=not args.quiet)
@@ -90,7 +92,7 @@ def _cmd_compare(args) -> int:
     for v in variants:
         if v not in SCHEDULES:
             raise ValueError(f"--variants: unknown smoothing {v!r}; known: {', '.join(SCHEDULES)}")
-    compare(args.problem, out, args.seeds, args.samples, methods, _params(args.param), variants=variants)
+    compare(args.problem, out, args.seeds, args.samples, methods, parse_params(args.param), variants=variants)
     print(f"wrote {out}/summary.md, summary.json, convergence.png, trajectories.png and the results")
     return 0
 
@@ -98,7 +100,7 @@ def _cmd_compare(args) -> int:
 def _cmd_benchmark(args) -> int:
     from .bench import backend_iteration_times, dynamics_times, iteration_times
 
-    problem = problems.make(args.problem, **_params(args.param))
+    problem = problems.make(args.problem, **parse_params(args.param))
     t = dynamics_times(problem)
     print(f"{args.problem}: one step and one Jacobian (best of 5 rounds), against the bare Pinocchio kernels "
           f"they call and a forward finite-difference Jacobian, same run")
