@@ -79,8 +79,8 @@ class Result:
     def x_final(self) -> np.ndarray:
         return self.xs[-1]
 
-    def noise_reductions(self) -> list[int]:
-        """Iterations at which a new sub-problem (a smaller noise) started."""
+    def sub_problem_starts(self) -> list[int]:
+        """Iterations at which a new sub-problem started: a smaller noise, or a redraw (AdaptiveSchedule)."""
         return [b.iteration for a, b in zip(self.history, self.history[1:]) if b.level != a.level]
 
     def to_dict(self) -> dict:

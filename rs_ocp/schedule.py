@@ -21,6 +21,12 @@ class Schedule:
     def __iter__(self) -> Iterator[tuple[float, float]]:
         raise NotImplementedError
 
+    def redraw(self, start_cost: float, end_cost: float, redraws_done: int) -> bool:
+        """Whether the sub-problem that just ended is solved again, from the controls it started from, under a
+        new draw of the samples, given the true cost of the initial guess (start_cost), that of the
+        sub-problem's solution (end_cost) and the number of redraws so far. The base class never redraws."""
+        return False
+
     @property
     def smoothed(self) -> bool:
         return any(eps > 0 for eps, _ in self)
@@ -36,6 +42,14 @@ class AdaptiveSchedule(Schedule):
     that is stationary in expectation (zero controls under dry friction or on a contact), ||Q_u|| is tiny
     before the Monte-Carlo noise has moved the iterate, and one iteration per level would shrink the noise
     before it has acted.
+
+    ``redraws`` (0: Algorithm 1 as published) lets a sub-problem whose solution has not improved the true cost
+    of the initial guess by a fraction ``redraw_tol`` be solved again, from the controls it started from and
+    with the first sub-problem's warm-up, under a new draw of the samples, at most ``redraws`` times per solve.
+    It is for starts that are stationary in expectation, where whether one draw moves the iterate out of the
+    start's basin is a matter of chance (a leg standing on its knee stop, see problems.solo_leg): a solution
+    still at, or worse than, the initial guess is that case, and a new draw at the same noise is a new chance
+    (the paper's closing section proposes detecting when the noise or the sample count must grow).
     """
 
     eps0: float
@@ -45,6 +59,8 @@ class AdaptiveSchedule(Schedule):
     rho: float = 2.0
     gamma: float = 2.0
     warmup_iters: int = 1
+    redraws: int = 0
+    redraw_tol: float = 0.01
     name = "adaptive"
 
     def __post_init__(self):
@@ -55,6 +71,12 @@ class AdaptiveSchedule(Schedule):
         real_number("rho", self.rho, minimum=1.0, strict=True)
         real_number("gamma", self.gamma, minimum=1.0, strict=True)
         positive_int("warmup_iters", self.warmup_iters)
+        positive_int("redraws", self.redraws, minimum=0)
+        if real_number("redraw_tol", self.redraw_tol, minimum=0.0) >= 1.0:
+            raise ValueError(f"redraw_tol must be in [0, 1), got {self.redraw_tol}")
+
+    def redraw(self, start_cost: float, end_cost: float, redraws_done: int) -> bool:
+        return redraws_done < self.redraws and not end_cost < (1.0 - self.redraw_tol) * start_cost
 
     def __iter__(self):
         eps, alpha = float(self.eps0), float(self.alpha0)

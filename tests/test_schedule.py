@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+import rs_ocp
 from rs_ocp import AdaptiveSchedule, FixedSchedule, NoSmoothing
 from rs_ocp.solvers._continuation import LevelOutcome, run_continuation
 from tests.conftest import lq_problem
@@ -33,6 +34,8 @@ def test_fixed_and_none():
     (dict(eps0=1.0, alpha0=1.0, eps_min=0.1, alpha_min=0.1, rho=1.0), "rho"),
     (dict(eps0=1.0, alpha0=1.0, eps_min=0.1, alpha_min=0.1, gamma=0.5), "gamma"),
     (dict(eps0=float("nan"), alpha0=1.0, eps_min=0.1, alpha_min=0.1), "eps0"),
+    (dict(eps0=1.0, alpha0=1.0, eps_min=0.1, alpha_min=0.1, redraws=-1), "redraws"),
+    (dict(eps0=1.0, alpha0=1.0, eps_min=0.1, alpha_min=0.1, redraw_tol=1.0), "redraw_tol"),
 ])
 def test_bad_schedule_parameters(kwargs, name):
     with pytest.raises(ValueError, match=name):
@@ -74,7 +77,7 @@ def test_continuation_walks_the_schedule_and_budgets_levels():
     assert [(c[1], c[2]) for c in solver.calls] == list(schedule)
     assert [c[3] for c in solver.calls] == [5, 5, 5, 5]
     assert res.iterations == 3 + 5 + 2 + 1
-    assert res.noise_reductions() == [3, 8, 10]
+    assert res.sub_problem_starts() == [3, 8, 10]
     assert res.status == "converged"
 
 
@@ -92,3 +95,56 @@ def test_diverged_level_stops_the_schedule():
     res = _run(solver, schedule, max_iter=100, per_level=5)
     assert len(solver.calls) == 2 and res.status == "diverged"
     assert np.all(np.isfinite(res.xs))
+
+
+class ControlsSolver(ScriptedSolver):
+    """A scripted backend that returns, for the k-th sub-problem it solves, the controls outputs[k](us)."""
+
+    def __init__(self, outputs):
+        super().__init__([1] * len(outputs), ["converged"] * len(outputs))
+        self.outputs, self.starts = outputs, []
+
+    def solve_level(self, level, eps, alpha, us, budget, min_iter, log):
+        self.starts.append(us.copy())
+        super().solve_level(level, eps, alpha, us, budget, min_iter, log)
+        return LevelOutcome(self.outputs[level](us), "converged")
+
+
+def test_a_sub_problem_that_does_not_improve_on_the_start_is_redrawn_from_its_start():
+    problem = lq_problem()
+    u0 = problem.initial_controls()
+    start_cost = problem.cost(problem.rollout(u0), u0)
+    optimum = rs_ocp.solve(problem, schedule="none").us
+    worse, better = u0 + 1.0, lambda us: optimum
+    assert problem.cost(problem.rollout(worse), worse) > start_cost > problem.cost(problem.rollout(optimum), optimum)
+    schedule = AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=0.3, alpha_min=2e-3, warmup_iters=3, redraws=2)
+    # sub-problem 0 ends worse than the start, its redraw (1) ends where it started, the second redraw (2)
+    # improves: the schedule then goes on at a smaller noise from that solution
+    solver = ControlsSolver([lambda us: worse, lambda us: us, better, better, better])
+    res = _run(solver, schedule, max_iter=100, per_level=5)
+    assert [(c[0], c[1], c[4]) for c in solver.calls] == [(0, 1.0, 3), (1, 1.0, 3), (2, 1.0, 3), (3, 0.5, 1),
+                                                          (4, 0.25, 1)]
+    for k in (1, 2):    # a redraw starts from the controls its sub-problem started from, not from its output
+        np.testing.assert_array_equal(solver.starts[k], u0)
+    np.testing.assert_array_equal(solver.starts[3], optimum)
+    assert res.sub_problem_starts() == [1, 2, 3, 4]
+    np.testing.assert_allclose(res.us, optimum)
+
+
+def test_redraws_are_capped_and_off_by_default():
+    stays = [lambda us: us] * 8
+    capped = AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=0.3, alpha_min=2e-3, redraws=2)
+    solver = ControlsSolver(stays)
+    _run(solver, capped, max_iter=100, per_level=5)
+    assert [c[1] for c in solver.calls] == [1.0, 1.0, 1.0, 0.5, 0.25]
+    solver = ControlsSolver(stays)
+    _run(solver, AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=0.3, alpha_min=2e-3), max_iter=100, per_level=5)
+    assert [c[1] for c in solver.calls] == [1.0, 0.5, 0.25]
+    assert not FixedSchedule(0.3, 1e-4).redraw(1.0, 2.0, 0)
+
+
+def test_redraw_rule_reads_the_relative_improvement():
+    schedule = AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=0.3, alpha_min=2e-3, redraws=1, redraw_tol=0.1)
+    assert schedule.redraw(10.0, 9.5, 0) and schedule.redraw(10.0, 11.0, 0) and schedule.redraw(10.0, np.nan, 0)
+    assert not schedule.redraw(10.0, 8.9, 0)
+    assert not schedule.redraw(10.0, 9.5, 1)     # cap reached

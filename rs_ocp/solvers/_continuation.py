@@ -3,8 +3,10 @@ previous solution, keep the per-iteration history, and build the Result.
 
 A backend provides a LevelSolver: ``solve_level(level, eps, alpha, us, budget, min_iter, log) -> LevelOutcome``,
 which solves the smoothed sub-problem (noise eps) to precision alpha within ``budget`` iterations, taking at
-least ``min_iter`` (the schedule's warm-up on the first sub-problem, else 1) before it tests alpha, calling
-``log(record)`` after each iteration (log returns True when the user's callback asks to stop).
+least ``min_iter`` (the schedule's warm-up on the first sub-problem and on a redrawn one, else 1) before it
+tests alpha, calling ``log(record)`` after each iteration (log returns True when the user's callback asks to
+stop). ``level`` numbers the sub-problems solved, redrawn ones included: a backend draws the samples of a
+frozen sub-problem from it.
 """
 
 from __future__ import annotations
@@ -36,6 +38,12 @@ class LevelSolver(Protocol):
 
     def solve_level(self, level: int, eps: float, alpha: float, us: np.ndarray, budget: int, min_iter: int,
                     log: Callable[[dict], bool]) -> LevelOutcome: ...
+
+
+def _true_cost(problem: Problem, us: np.ndarray, xs: np.ndarray | None = None) -> float:
+    """The true problem's cost of us (N, nu), NaN when its rollout xs (N+1, nx) is not finite."""
+    xs = problem.rollout(us) if xs is None else xs
+    return problem.cost(xs, us) if np.all(np.isfinite(xs)) else float("nan")
 
 
 _TABLE_HEADER = f"{'iter':>5} {'level':>5} {'eps':>9} {'alpha':>9} {'cost':>12} {'true cost':>12} " \
@@ -70,21 +78,34 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
         return bool(callback(record)) if callback is not None else False
 
     outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
-    for level, (eps, alpha) in enumerate(schedule):
-        min_iter = schedule.warmup_iters if level == 0 else 1
+    start_cost = _true_cost(problem, us)
+    levels = iter(schedule)
+    level_noise = next(levels, None)
+    level, redraws, redrawn = 0, 0, False
+    while level_noise is not None:
+        eps, alpha = level_noise
+        min_iter = schedule.warmup_iters if level == 0 or redrawn else 1
         budget = min(max(max_iter_per_level, min_iter), max_iter - len(history))
         if budget <= 0:
             outcome = LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent "
                                                            f"before sub-problem {level} (eps={eps:.3g})")
             break
-        outcome = solver.solve_level(level, eps, alpha, outcome.us, budget, min_iter, log)
+        level_start = outcome.us
+        outcome = solver.solve_level(level, eps, alpha, level_start, budget, min_iter, log)
         if outcome.status in ("diverged", "stopped", "solver_error"):
             break
+        level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew
+        redrawn = schedule.redraw(start_cost, _true_cost(problem, outcome.us), redraws)
+        if redrawn:
+            redraws += 1
+            outcome = LevelOutcome(level_start, outcome.status, outcome.message)
+        else:
+            level_noise = next(levels, None)
     wall = time.perf_counter() - start
 
     us = outcome.us
     xs = problem.rollout(us)
-    cost = problem.cost(xs, us) if np.all(np.isfinite(xs)) else float("nan")
+    cost = _true_cost(problem, us, xs)
     status = outcome.status
     if not np.isfinite(cost):
         status = "diverged"
