@@ -22,7 +22,8 @@ class SolverDefaults:
     eps0 is the initial noise in the units of the problem's controls; alpha0 the initial precision on
     ||Q_u||_inf; the adaptive schedule divides them by rho and gamma after each sub-problem and stops once
     eps < eps_min and alpha < alpha_min; warmup_iters is the least number of iterations of its first
-    sub-problem (see AdaptiveSchedule).
+    sub-problem and redraws the number of redrawn sub-problems it allows (see AdaptiveSchedule); resample is
+    when the DDP backend draws new samples, "iteration" (the paper's RDDP) or "sub-problem" (see DDPOptions).
     """
 
     eps0: float
@@ -35,6 +36,8 @@ class SolverDefaults:
     warmup_iters: int = 1
     rho: float = 2.0
     gamma: float = 2.0
+    redraws: int = 0
+    resample: str = "iteration"
 
 
 @dataclass

@@ -87,6 +87,16 @@ def test_same_seed_same_result_bit_for_bit():
     assert not np.array_equal(a.us, c.us)
 
 
+def test_default_options_resample_as_the_problem_recommends():
+    base = problems.make("pendulum", horizon=100, dt=0.02)
+    frozen = dataclasses.replace(base, defaults=dataclasses.replace(base.defaults, resample="sub-problem"))
+    kw = dict(smoothing=Smoothing(samples=4), seed=7, max_iter=8)
+    by_default = solve(frozen, **kw)
+    explicit = solve(base, options=rs_ocp.DDPOptions(resample="sub-problem"), **kw)
+    np.testing.assert_array_equal(by_default.us, explicit.us)
+    assert not np.array_equal(by_default.us, solve(base, **kw).us)
+
+
 class NaNAboveLimit(Dynamics):
     """x+ = x + u, but NaN when u > 1: a simulator that blows up for large controls."""
 

@@ -26,7 +26,7 @@ def make_schedule(problem: Problem, kind: str) -> Schedule:
         return FixedSchedule(d.eps0, d.alpha_min)
     if kind == "adaptive":
         return AdaptiveSchedule(d.eps0, d.alpha0, d.eps_min, d.alpha_min, rho=d.rho, gamma=d.gamma,
-                                warmup_iters=d.warmup_iters)
+                                warmup_iters=d.warmup_iters, redraws=d.redraws)
     raise ValueError(f"schedule must be one of {SCHEDULES} or a Schedule, got {kind!r}")
 
 
@@ -48,7 +48,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     max_iter, max_iter_per_level : the iteration budgets of the whole solve and of one sub-problem (problem
         defaults; a schedule of a single sub-problem gets all of max_iter).
     callback : called with each IterationRecord; returning True stops the solve (status "stopped").
-    options : backend options (DDPOptions for "ddp", IpoptOptions for "ipopt").
+    options : backend options (DDPOptions for "ddp", IpoptOptions for "ipopt"); for "ddp" the default
+        resamples as ``problem.defaults.resample`` says.
 
     Returns
     -------
@@ -84,7 +85,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     if method == "ddp":
         if options is not None and not isinstance(options, DDPOptions):
             raise TypeError(f"options for method 'ddp' must be DDPOptions, got {type(options).__name__}")
-        solver = DDPSolver(problem, smoothing, seed, options or DDPOptions())
+        solver = DDPSolver(problem, smoothing, seed, options or DDPOptions(resample=problem.defaults.resample))
     else:
         if options is not None and not isinstance(options, IpoptOptions):
             raise TypeError(f"options for method 'ipopt' must be IpoptOptions, got {type(options).__name__}")
