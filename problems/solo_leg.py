@@ -28,6 +28,17 @@ Held by 1 N m, the smoothed nominal stands; RDDP lowers the hold (the control co
 nominal starts to bend as it does. Measured from the hold instead of zero, the control cost keeps the hold,
 and RDDP converged standing on 10 of 10 seeds.
 
+The solver defaults keep one draw of the samples per sub-problem (``resample="sub-problem"``, as the Ipopt
+backend does), with eps0 = 1 N m, and let a sub-problem that ends no better than the initial guess be redrawn
+up to 3 times (``redraws``, see AdaptiveSchedule). With samples redrawn every iteration (the paper's RDDP),
+the smoothed nominal folded within the first ten iterations on every seed (a new draw rolls the same controls
+out elsewhere, and once the control cost has lowered the hold below the rectified noise it folds): RDDP
+succeeded on 4 of 10 seeds (1 of the 5 held-out seeds 10-14). With one draw per sub-problem the line search
+compares trials on one draw and refuses the steps that fold the nominal under it; at eps0 = 0.5 N m no
+seed of four jumped, at 1 N m 12 of 42 draws found the bend and push from standing and the rest converged
+standing with the hold removed (true cost 89.75-89.86), a start the redraw gives another chance: 5 of 10
+seeds and 5 of 5 held-out ones succeed (docs/problems/solo-leg-jump.md).
+
 Modelling choices, measured (``examples/solo_leg_feasibility.py``, a hand-made crouch-and-push feedback law
 scanned over crouch depth, duration and hip push): the leg is light (0.19 kg against the 2.5 kg base), so its
 joints turn at 50+ rad/s in a jump. At dt = 5 ms the velocity-level step overestimated jumps (the same law: 30
@@ -107,8 +118,8 @@ def make(mu: float = 0.9, height: float = 0.3, horizon: int = 320, dt: float = 2
         x0=x0, horizon=horizon, dt=dt, success_fn=success, u_lower=-max_torque * np.ones(2),
         u_upper=max_torque * np.ones(2),
         success_description=f"base within 3 cm of {height:g} m above its start at the final time",
-        defaults=SolverDefaults(eps0=0.5, alpha0=1e-2, eps_min=1e-2, alpha_min=1e-4, samples=8, max_iter=200,
-                                max_iter_per_level=20, warmup_iters=20),
+        defaults=SolverDefaults(eps0=1.0, alpha0=1e-2, eps_min=1e-2, alpha_min=1e-4, samples=8, max_iter=200,
+                                max_iter_per_level=20, warmup_iters=20, redraws=3, resample="sub-problem"),
         params=dict(mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_v=w_v, knee_stop=knee_stop,
                     hip_range=hip_range, max_torque=max_torque, hold_torque=hold_torque),
         target=target, u_init=hold,
