@@ -17,6 +17,7 @@ class Schedule:
 
     name = "schedule"
     warmup_iters = 1
+    redraws = 0     # the most sub-problems redrawn per solve (see redraw): 0, never
 
     def __iter__(self) -> Iterator[tuple[float, float]]:
         raise NotImplementedError

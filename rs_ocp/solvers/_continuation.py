@@ -78,7 +78,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
         return bool(callback(record)) if callback is not None else False
 
     outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
-    start_cost = _true_cost(problem, us)
+    start_cost = _true_cost(problem, us) if schedule.redraws else float("nan")  # only a redraw reads it
     levels = iter(schedule)
     level_noise = next(levels, None)
     level, redraws, redrawn = 0, 0, False
@@ -95,7 +95,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
         if outcome.status in ("diverged", "stopped", "solver_error"):
             break
         level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew
-        redrawn = schedule.redraw(start_cost, _true_cost(problem, outcome.us), redraws)
+        redrawn = bool(schedule.redraws) and schedule.redraw(start_cost, _true_cost(problem, outcome.us), redraws)
         if redrawn:
             redraws += 1
             outcome = LevelOutcome(level_start, outcome.status, outcome.message)
