@@ -22,7 +22,8 @@ class SolverDefaults:
     eps0 is the initial noise in the units of the problem's controls; alpha0 the initial precision on
     ||Q_u||_inf; the adaptive schedule divides them by rho and gamma after each sub-problem and stops once
     eps < eps_min and alpha < alpha_min; warmup_iters is the least number of iterations of its first
-    sub-problem and redraws the number of redrawn sub-problems it allows (see AdaptiveSchedule); resample is
+    sub-problem, redraws the number of redrawn sub-problems it allows and polish whether it ends with the true
+    problem (see AdaptiveSchedule); resample is
     when the DDP backend draws new samples, "iteration" (the paper's RDDP) or "sub-problem" (see DDPOptions).
     """
 
@@ -37,6 +38,7 @@ class SolverDefaults:
     rho: float = 2.0
     gamma: float = 2.0
     redraws: int = 0
+    polish: bool = False
     resample: str = "iteration"
 
 

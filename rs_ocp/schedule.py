@@ -51,6 +51,13 @@ class AdaptiveSchedule(Schedule):
     start's basin is a matter of chance (a leg standing on its knee stop, see problems.solo_leg): a solution
     still at, or worse than, the initial guess is that case, and a new draw at the same noise is a new chance
     (the paper's closing section proposes detecting when the noise or the sample count must grow).
+
+    ``polish`` (False: Algorithm 1 as published) ends the schedule with one more sub-problem, the true problem
+    (eps = 0, precision alpha_min), warm-started from the last smoothed solution: classical DDP (or Ipopt) from
+    where the noise left the iterate. At eps_min the sub-problem is still an average over M samples, a frozen
+    draw of them when the backend freezes them, and its solution can stop short of the true problem's local
+    optimum (the Solo leg: jumps that end 26 cm up, which the true problem's gradient takes to 29 cm, see
+    problems.solo_leg). The continuation gives that last sub-problem the rest of the iteration budget.
     """
 
     eps0: float
@@ -62,6 +69,7 @@ class AdaptiveSchedule(Schedule):
     warmup_iters: int = 1
     redraws: int = 0
     redraw_tol: float = 0.01
+    polish: bool = False
     name = "adaptive"
 
     def __post_init__(self):
@@ -75,6 +83,8 @@ class AdaptiveSchedule(Schedule):
         positive_int("redraws", self.redraws, minimum=0)
         if real_number("redraw_tol", self.redraw_tol, minimum=0.0) >= 1.0:
             raise ValueError(f"redraw_tol must be in [0, 1), got {self.redraw_tol}")
+        if not isinstance(self.polish, bool):
+            raise TypeError(f"polish must be a bool, got {type(self.polish).__name__}")
 
     def redraw(self, start_cost: float, end_cost: float, redraws_done: int) -> bool:
         return redraws_done < self.redraws and not end_cost < (1.0 - self.redraw_tol) * start_cost
@@ -85,7 +95,9 @@ class AdaptiveSchedule(Schedule):
             yield eps, alpha
             eps, alpha = eps / self.rho, alpha / self.gamma
             if eps < self.eps_min and alpha < self.alpha_min:
-                return
+                break
+        if self.polish:
+            yield 0.0, float(self.alpha_min)
 
 
 @dataclass(frozen=True)

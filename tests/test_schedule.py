@@ -22,6 +22,13 @@ def test_adaptive_needs_both_targets():
     assert levels[-1][0] == 4.0 ** -6
 
 
+def test_polish_ends_the_adaptive_sequence_with_the_true_problem():
+    kwargs = dict(eps0=1.0, alpha0=1e-2, eps_min=0.1, alpha_min=2e-3)
+    assert list(AdaptiveSchedule(**kwargs, polish=True)) == list(AdaptiveSchedule(**kwargs)) + [(0.0, 2e-3)]
+    with pytest.raises(TypeError, match="polish"):
+        AdaptiveSchedule(**kwargs, polish=1)
+
+
 def test_fixed_and_none():
     assert list(FixedSchedule(0.3, 1e-4)) == [(0.3, 1e-4)]
     assert list(NoSmoothing(1e-6)) == [(0.0, 1e-6)]
@@ -148,3 +155,30 @@ def test_redraw_rule_reads_the_relative_improvement():
     assert schedule.redraw(10.0, 9.5, 0) and schedule.redraw(10.0, 11.0, 0) and schedule.redraw(10.0, np.nan, 0)
     assert not schedule.redraw(10.0, 8.9, 0)
     assert not schedule.redraw(10.0, 9.5, 1)     # cap reached
+
+
+def test_the_polish_gets_the_rest_of_the_budget_and_is_never_redrawn():
+    schedule = AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=0.3, alpha_min=2e-3, redraws=1, polish=True)
+    solver = ControlsSolver([lambda us: us] * 6)     # no sub-problem improves on the start
+    res = _run(solver, schedule, max_iter=100, per_level=5)
+    # sub-problem 0 is redrawn once (the cap); the true problem (eps = 0) ends no better, yet is not redrawn
+    assert [(c[1], c[3]) for c in solver.calls] == [(1.0, 5), (1.0, 5), (0.5, 5), (0.25, 5), (0.0, 96)]
+    assert res.history[-1].eps == 0.0
+
+
+def test_polish_takes_a_coarse_schedule_to_a_stationary_point_of_the_true_problem():
+    import problems
+
+    p = problems.make("pendulum-friction")   # dry friction 1 N m; the noise stops at 1.5 N m, not 0.01
+    results = {}
+    for polish in (False, True):
+        schedule = AdaptiveSchedule(eps0=12.0, alpha0=6e-3, eps_min=1.0, alpha_min=1e-3, warmup_iters=12,
+                                    polish=polish)
+        results[polish] = rs_ocp.solve(p, smoothing=rs_ocp.Smoothing(samples=4), schedule=schedule, seed=0,
+                                       max_iter=150, max_iter_per_level=10)
+    coarse, polished = results[False], results[True]
+    assert coarse.history[-1].eps == 1.5 and polished.history[-1].eps == 0.0
+    # the smoothed sub-problems are the same (same seed and levels); the polish starts from their solution
+    assert [r.true_cost for r in polished.history[:coarse.iterations]] == [r.true_cost for r in coarse.history]
+    assert polished.status == "converged" and polished.history[-1].qu_inf < 1e-3
+    assert polished.cost < coarse.cost - 0.01 and polished.success and not coarse.success

@@ -26,7 +26,7 @@ def make_schedule(problem: Problem, kind: str) -> Schedule:
         return FixedSchedule(d.eps0, d.alpha_min)
     if kind == "adaptive":
         return AdaptiveSchedule(d.eps0, d.alpha0, d.eps_min, d.alpha_min, rho=d.rho, gamma=d.gamma,
-                                warmup_iters=d.warmup_iters, redraws=d.redraws)
+                                warmup_iters=d.warmup_iters, redraws=d.redraws, polish=d.polish)
     raise ValueError(f"schedule must be one of {SCHEDULES} or a Schedule, got {kind!r}")
 
 

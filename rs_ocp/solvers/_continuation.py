@@ -6,7 +6,8 @@ which solves the smoothed sub-problem (noise eps) to precision alpha within ``bu
 least ``min_iter`` (the schedule's warm-up on the first sub-problem and on a redrawn one, else 1) before it
 tests alpha, calling ``log(record)`` after each iteration (log returns True when the user's callback asks to
 stop). ``level`` numbers the sub-problems solved, redrawn ones included: a backend draws the samples of a
-frozen sub-problem from it.
+frozen sub-problem from it. A sub-problem on the true problem (eps = 0, a schedule's last) gets the rest of the
+whole solve's budget and is never redrawn (it has no samples).
 """
 
 from __future__ import annotations
@@ -85,7 +86,9 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
     while level_noise is not None:
         eps, alpha = level_noise
         min_iter = schedule.warmup_iters if level == 0 or redrawn else 1
-        budget = min(max(max_iter_per_level, min_iter), max_iter - len(history))
+        budget = max_iter - len(history)
+        if eps > 0:
+            budget = min(max(max_iter_per_level, min_iter), budget)
         if budget <= 0:
             outcome = LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent "
                                                            f"before sub-problem {level} (eps={eps:.3g})")
@@ -95,7 +98,8 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
         if outcome.status in ("diverged", "stopped", "solver_error"):
             break
         level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew
-        redrawn = bool(schedule.redraws) and schedule.redraw(start_cost, _true_cost(problem, outcome.us), redraws)
+        redrawn = bool(schedule.redraws) and eps > 0 and \
+            schedule.redraw(start_cost, _true_cost(problem, outcome.us), redraws)
         if redrawn:
             redraws += 1
             outcome = LevelOutcome(level_start, outcome.status, outcome.message)
