@@ -72,7 +72,7 @@ def main(argv=None) -> None:
     out.mkdir(parents=True, exist_ok=True)
 
     def true_cost(us):
-        cost = problem.cost(problem.rollout(us), us)
+        cost = problem.true_cost(us)
         return cost if np.isfinite(cost) else 1e6
 
     if args.controls:

@@ -108,6 +108,12 @@ class Problem:
         running = sum(self.running_cost.value(x, u) for x, u in zip(xs[:-1], us))
         return float(running + self.terminal_cost.value(xs[-1], None))
 
+    def true_cost(self, us: np.ndarray, xs: np.ndarray | None = None) -> float:
+        """J of controls us (N, nu) on the true dynamics: of their rollout xs (N+1, nx; computed when None);
+        NaN when the rollout is not finite."""
+        xs = self.rollout(us) if xs is None else xs
+        return self.cost(xs, us) if np.all(np.isfinite(xs)) else float("nan")
+
     def success(self, xs: np.ndarray, us: np.ndarray) -> bool:
         """Whether the trajectory achieves the task (see ``success_description``)."""
         return bool(np.all(np.isfinite(xs))) and bool(self.success_fn(xs, us))

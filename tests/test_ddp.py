@@ -185,3 +185,16 @@ class TestBadInput:
     def test_bad_problem_parameter(self):
         with pytest.raises(ValueError, match="mass"):
             problems.make("pendulum", mass=-1.0)
+
+
+def test_true_cost_is_the_cost_of_the_rollout_and_nan_when_it_overflows():
+    problem = lq_problem()
+    us = np.random.default_rng(1).standard_normal((problem.horizon, problem.nu))
+    assert problem.true_cost(us) == problem.cost(problem.rollout(us), us)
+    blowing_up = rs_ocp.Problem(name="blow-up", dynamics=rs_ocp.LinearDynamics(1e300 * np.eye(2), np.eye(2)),
+                                running_cost=rs_ocp.ControlCost(2, 2, 1.0),
+                                terminal_cost=rs_ocp.ControlCost(2, 2, 1.0), x0=np.ones(2), horizon=3, dt=0.1,
+                                success_fn=lambda xs, us: True, success_description="always",
+                                defaults=problem.defaults)
+    with np.errstate(over="ignore", invalid="ignore"):
+        assert np.isnan(blowing_up.true_cost(np.zeros((3, 2))))

@@ -120,10 +120,10 @@ class ControlsSolver(ScriptedSolver):
 def test_a_sub_problem_that_does_not_improve_on_the_start_is_redrawn_from_its_start():
     problem = lq_problem()
     u0 = problem.initial_controls()
-    start_cost = problem.cost(problem.rollout(u0), u0)
+    start_cost = problem.true_cost(u0)
     optimum = rs_ocp.solve(problem, schedule="none").us
     worse, better = u0 + 1.0, lambda us: optimum
-    assert problem.cost(problem.rollout(worse), worse) > start_cost > problem.cost(problem.rollout(optimum), optimum)
+    assert problem.true_cost(worse) > start_cost > problem.true_cost(optimum)
     schedule = AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=0.3, alpha_min=2e-3, warmup_iters=3, redraws=2)
     # sub-problem 0 ends worse than the start, its redraw (1) ends where it started, the second redraw (2)
     # improves: the schedule then goes on at a smaller noise from that solution

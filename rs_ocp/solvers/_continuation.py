@@ -41,12 +41,6 @@ class LevelSolver(Protocol):
                     log: Callable[[dict], bool]) -> LevelOutcome: ...
 
 
-def _true_cost(problem: Problem, us: np.ndarray, xs: np.ndarray | None = None) -> float:
-    """The true problem's cost of us (N, nu), NaN when its rollout xs (N+1, nx) is not finite."""
-    xs = problem.rollout(us) if xs is None else xs
-    return problem.cost(xs, us) if np.all(np.isfinite(xs)) else float("nan")
-
-
 _TABLE_HEADER = f"{'iter':>5} {'level':>5} {'eps':>9} {'alpha':>9} {'cost':>12} {'true cost':>12} " \
                 f"{'||Qu||inf':>10} {'step':>8} {'reg':>8} {'evals':>9}"
 
@@ -79,7 +73,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
         return bool(callback(record)) if callback is not None else False
 
     outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
-    start_cost = _true_cost(problem, us) if schedule.redraws else float("nan")  # only a redraw reads it
+    start_cost = problem.true_cost(us) if schedule.redraws else float("nan")  # only a redraw reads it
     levels = iter(schedule)
     level_noise = next(levels, None)
     level, redraws, redrawn = 0, 0, False
@@ -99,7 +93,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
             break
         level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew
         redrawn = bool(schedule.redraws) and eps > 0 and \
-            schedule.redraw(start_cost, _true_cost(problem, outcome.us), redraws)
+            schedule.redraw(start_cost, problem.true_cost(outcome.us), redraws)
         if redrawn:
             redraws += 1
             outcome = LevelOutcome(level_start, outcome.status, outcome.message)
@@ -109,7 +103,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
 
     us = outcome.us
     xs = problem.rollout(us)
-    cost = _true_cost(problem, us, xs)
+    cost = problem.true_cost(us, xs)
     status = outcome.status
     if not np.isfinite(cost):
         status = "diverged"

@@ -233,7 +233,7 @@ class DDPSolver:
                 step, _, us, record_cost = accepted
                 lin = None
                 reg = max(reg / opt.reg_factor, opt.reg_min)
-            true_cost = record_cost if eps == 0.0 else self.problem.cost(self.problem.rollout(us), us)
+            true_cost = record_cost if eps == 0.0 else self.problem.true_cost(us)
             stop = log(dict(level=level, eps=eps, alpha=alpha, smoothed_cost=record_cost, true_cost=true_cost,
                             qu_inf=policy.qu_inf, step=step, reg=reg))
             if stop:

@@ -282,7 +282,7 @@ class IpoptSolver:
         status = _STATUS.get(stats.get("return_status", ""), "solver_error")
         message = f"sub-problem {level} (eps={eps:.3g}): Ipopt {stats.get('return_status', '?')}"
         us_new = ev.unpack(w)[0]
-        if not (np.all(np.isfinite(w)) and np.isfinite(p.cost(p.rollout(us_new), us_new))):
+        if not (np.all(np.isfinite(w)) and np.isfinite(p.true_cost(us_new))):
             # the iterate blew up on the true dynamics: keep the last iterate that did not
             status, us_new = "diverged", self._last_finite(ev, us)
             message += ("; its controls make the true rollout non-finite: the last iterate with a finite rollout "
@@ -300,7 +300,7 @@ class IpoptSolver:
         """The controls of the latest logged iterate whose true rollout is finite (else ``fallback``)."""
         p = self.problem
         for _, us_k, _ in reversed(ev.jacobian_log):
-            if np.isfinite(p.cost(p.rollout(us_k), us_k)):
+            if np.isfinite(p.true_cost(us_k)):
                 return us_k
         return fallback
 
@@ -316,6 +316,6 @@ class IpoptSolver:
                           reg=float(it["regularization_size"][k]))
             if ev.jacobian_log:   # the k-th Jacobian evaluation is at iterate k
                 at, us_k, evals = ev.jacobian_log[min(k, len(ev.jacobian_log) - 1)]
-                fields.update(true_cost=p.cost(p.rollout(us_k), us_k), at=at, dynamics_evals=evals_before + evals)
+                fields.update(true_cost=p.true_cost(us_k), at=at, dynamics_evals=evals_before + evals)
             stop = log(fields) or stop
         return stop
