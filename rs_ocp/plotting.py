@@ -40,8 +40,8 @@ def close(*figures) -> None:
 def convergence(results: Sequence[Result], labels: Sequence[str] | None = None, path: str | Path | None = None,
                 x_axis: str = "iteration", title: str | None = None):
     """True cost J and ||Q_u||_inf against iterations (or wall time: x_axis="time") for several results, log
-    scale, with dotted vertical lines where a result's noise was reduced. Returns the Figure; writes a PNG to
-    ``path`` if given."""
+    scale, with dotted vertical lines where a result's sub-problem changed (a smaller noise, a redraw, the
+    polish). Returns the Figure; writes a PNG to ``path`` if given."""
     fig, (ax_cost, ax_grad) = plt.subplots(1, 2, figsize=(11, 4))
     _draw_convergence(ax_cost, ax_grad, results, labels, x_axis)
     fig.suptitle(title or (results[0].problem if results else ""))
@@ -178,7 +178,8 @@ def filmstrip(result: Result, model, path: str | Path | None = None, frames: int
         _draw_scene(ax, model, data, result.xs[k], target, ground, xlim, zlim,
                     f"t = {k * dt:.2f} s" if dt else f"node {k}")
         ax.set_xlabel("x [m]")
-        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(3))
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(2))   # a tall motion makes narrow panels
+        ax.tick_params(axis="x", labelsize=7)
     axes[0][0].set_ylabel("z [m]")
     fig.suptitle(title or f"{result.problem}: {label_of(result)}")
     fig.tight_layout()

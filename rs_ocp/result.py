@@ -80,7 +80,8 @@ class Result:
         return self.xs[-1]
 
     def sub_problem_starts(self) -> list[int]:
-        """Iterations at which a new sub-problem started: a smaller noise, or a redraw (AdaptiveSchedule)."""
+        """Iterations at which a new sub-problem started: a smaller noise, a redraw or the polish on the true
+        problem (AdaptiveSchedule)."""
         return [b.iteration for a, b in zip(self.history, self.history[1:]) if b.level != a.level]
 
     def to_dict(self) -> dict:
