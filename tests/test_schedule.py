@@ -1,10 +1,13 @@
 """Noise schedules and the outer loop that walks them."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 import rs_ocp
 from rs_ocp import AdaptiveSchedule, FixedSchedule, NoSmoothing
+from rs_ocp.solvers import make_schedule
 from rs_ocp.solvers._continuation import LevelOutcome, run_continuation
 from tests.conftest import lq_problem
 
@@ -27,6 +30,14 @@ def test_polish_ends_the_adaptive_sequence_with_the_true_problem():
     assert list(AdaptiveSchedule(**kwargs, polish=True)) == list(AdaptiveSchedule(**kwargs)) + [(0.0, 2e-3)]
     with pytest.raises(TypeError, match="polish"):
         AdaptiveSchedule(**kwargs, polish=1)
+
+
+def test_the_default_adaptive_schedule_carries_the_problems_redraws_and_polish():
+    base = lq_problem()
+    tuned = dataclasses.replace(base, defaults=dataclasses.replace(base.defaults, redraws=2, polish=True))
+    schedule = make_schedule(tuned, "adaptive")
+    assert schedule.redraws == 2 and list(schedule)[-1] == (0.0, base.defaults.alpha_min)
+    assert make_schedule(base, "adaptive").redraws == 0 and list(make_schedule(base, "adaptive"))[-1][0] > 0
 
 
 def test_fixed_and_none():
