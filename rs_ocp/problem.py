@@ -23,8 +23,8 @@ class SolverDefaults:
     ||Q_u||_inf; the adaptive schedule divides them by rho and gamma after each sub-problem and stops once
     eps < eps_min and alpha < alpha_min; warmup_iters is the least number of iterations of its first
     sub-problem, redraws the number of redrawn sub-problems it allows and polish whether it ends with the true
-    problem (see AdaptiveSchedule); resample is
-    when the DDP backend draws new samples, "iteration" (the paper's RDDP) or "sub-problem" (see DDPOptions).
+    problem (see AdaptiveSchedule); resample is when the DDP backend draws new samples, "iteration" (the
+    paper's RDDP) or "sub-problem" (see DDPOptions).
     """
 
     eps0: float
