@@ -1,6 +1,6 @@
 """Is the Solo-leg jump feasible under its torque bounds? A search on the true dynamics, then DDP.
 
-RDDP solves solo-leg-jump on 5 of 10 seeds (docs/problems/solo-leg-jump.md). This script checks that the task
+RDDP solves solo-leg-jump on 9 of 10 seeds (docs/problems/solo-leg-jump.md). This script checks that the task
 itself is achievable, without gradients, then polishes the best controls found with classical DDP (no smoothing). Two
 searches: ``--search squat`` (default, seconds) tries a hand-made feedback law, the motion a person would
 script: crouch by PD-tracking a knee angle with the foot kept under the hip, then push with full torques

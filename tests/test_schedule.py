@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+import problems
 import rs_ocp
 from rs_ocp import AdaptiveSchedule, FixedSchedule, NoSmoothing
 from rs_ocp.solvers import make_schedule
@@ -178,8 +179,6 @@ def test_the_polish_gets_the_rest_of_the_budget_and_is_never_redrawn():
 
 
 def test_polish_takes_a_coarse_schedule_to_a_stationary_point_of_the_true_problem():
-    import problems
-
     p = problems.make("pendulum-friction")   # dry friction 1 N m; the noise stops at 1.5 N m, not 0.01
     results = {}
     for polish in (False, True):
