@@ -14,33 +14,33 @@ out. A deep penetration (which the linearised gap lets the curved path of a fast
 faster than ``max_recovery_speed``: pushed out at gap / dt, a foot 14 mm in the ground after a 40 rad/s swing
 left it at 2.8 m/s and powered a 29 cm Solo-leg jump with energy from nowhere (the cap is PhysX's "max depenetration
 velocity"). Every constraint stays in the set all the time; a separated contact gets lambda = 0 from the
-solver. Jacobians: ``derivatives.step_jacobians``.
+solver.
+
+PGS's impulses are then polished (``mode_system.polish``): at the modes they show, the mode equations are
+solved to machine precision, and the impulses that no velocity determines (four coplanar corners, internal
+forces between sticking contacts) are fixed by a rule, so that the step is a smooth function of (x, u) within
+each mode and ``derivatives.step_jacobians`` differentiates that same function. Where no consistent mode set
+is found (PGS at its iteration cap between several solutions of the Coulomb problem), the step keeps PGS's
+impulses and says so (``StepSolution.fallback``); ``mode_report`` gives each constraint's distance to its
+mode's boundary.
 
 x = (q, v), nx = nq + nv, ndx = 2 nv; u (nu,) with generalised forces B u.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import pinocchio as pin
 
 from .._validation import real_number
+from . import mode_system
 from .base import Dynamics
-from .derivatives import identify_modes, step_jacobians
+from .constraints import ContactPoint, JointFriction, JointLimit, PointContact, check_contact, joint_friction_levels
+from .derivatives import StepDerivatives, step_jacobians
 from .pinocchio_smooth import MultibodyStateSpace, actuation_matrix
+from .step_data import Configuration, StepSolution
 
-
-@dataclass(frozen=True)
-class ContactPoint:
-    """A point of a body that touches the ground plane z = ground_height, with Coulomb friction mu.
-
-    frame: an existing frame of the model; offset (3,): the point's position in that frame."""
-
-    frame: str
-    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    mu: float = 0.5
+__all__ = ["ContactPoint", "NCPDynamics", "StepSolution", "gap_law"]
 
 
 def gap_law(y: np.ndarray, max_speed: float) -> tuple[np.ndarray, np.ndarray]:
@@ -55,33 +55,6 @@ def gap_law(y: np.ndarray, max_speed: float) -> tuple[np.ndarray, np.ndarray]:
     b[deep] = -h + h * t
     slope[deep] = 1.0 - t * t
     return b, slope
-
-
-@dataclass
-class _Configuration:
-    """Everything that depends on (q, v) only, shared by all the controls of one node."""
-
-    q: np.ndarray
-    v: np.ndarray
-    minv: np.ndarray        # (nv, nv)
-    nle: np.ndarray         # (nv,)
-    J: np.ndarray           # (nc, nv)
-    G: np.ndarray           # (nc, nc) Delassus J M^-1 J^T
-    b: np.ndarray           # (nc,) gap law
-    db_dgap: np.ndarray     # (nc,) its slope
-    delassus: object        # pin.DelassusOperatorDense(G)
-
-
-@dataclass
-class StepSolution:
-    """One step: next state, impulses lambda (nc,), constraint velocities c (nc,), solver report."""
-
-    x_next: np.ndarray
-    v_next: np.ndarray
-    impulses: np.ndarray
-    velocities: np.ndarray
-    converged: bool
-    iterations: int
 
 
 class NCPDynamics(Dynamics):
@@ -105,6 +78,10 @@ class NCPDynamics(Dynamics):
         simulation loop, but the result then depends on the call history, within the solver tolerance, and
         near an impact that difference grows; an optimiser that re-evaluates a trajectory can then see another
         cost for the same controls, so it is not the default).
+
+    The constraints are typed pieces (``pieces``: PointContact, JointFriction, JointLimit, in row order); the
+    solver's impulses are polished on the mode system of their modes (rs_ocp.dynamics.mode_system), so that the
+    step is a smooth function of (x, u) within a mode and its Jacobians are those of the same function.
     """
 
     def __init__(self, model: pin.Model, dt: float, contacts=(), joint_friction: dict | None = None,
@@ -129,18 +106,19 @@ class NCPDynamics(Dynamics):
             raise ValueError(f"actuation must have shape (nv={self.model.nv}, nu), got {self.B.shape}")
         self.nu = self.B.shape[1]
         self.contacts = list(contacts)
-        self._add_contact_frames()
+        self.pieces = self._contact_pieces()
         self.state = MultibodyStateSpace(self.model)
         self.data = self.model.createData()
-        self.constraint_models, self.blocks = [], []
-        self._build_contacts()
-        self._build_joint_friction(joint_friction or {})
-        self._build_joint_limits(joint_limits or {})
-        self.nc = sum(block[2] for block in self.blocks)
-        self._cmodels = pin.StdVec_ConstraintModel()
-        for cm in self.constraint_models:
-            self._cmodels.append(pin.ConstraintModel(cm))
-        self._cdatas = pin.StdVec_ConstraintData()
+        if joint_friction:
+            self.pieces.append(JointFriction(self.model, joint_friction_levels(self.model, joint_friction)))
+        if joint_limits:
+            self.pieces.append(JointLimit(self._set_limits(joint_limits)))
+        self._cmodels, self._cdatas = pin.StdVec_ConstraintModel(), pin.StdVec_ConstraintData()
+        row = 0
+        for piece in self.pieces:
+            self._cmodels.append(pin.ConstraintModel(piece.bind(self.model, row, self.dt)))
+            row += piece.size
+        self.nc = row
         for cm in self._cmodels:
             self._cdatas.append(cm.createData())
         self._cmodel_list, self._cdata_list = list(self._cmodels), list(self._cdatas)
@@ -148,90 +126,48 @@ class NCPDynamics(Dynamics):
         self._set_solver(tol, max_iter)
         self._last_impulses = np.zeros(self.nc)
         self._lower = np.tril_indices(self.model.nv, -1)
-        self._has_gaps = any(kind in ("contact", "limit") for kind, _, _ in self.blocks)
+        self._has_gaps = any(p.kind in ("contact", "limit") for p in self.pieces)
 
     # -- construction ---------------------------------------------------------------------------------------
-    def _add_contact_frames(self):
-        self.contact_frames, self.contact_joints, self.contact_offsets = [], [], []
+    def _contact_pieces(self) -> list:
+        pieces = []
         for k, contact in enumerate(self.contacts):
-            if not isinstance(contact, ContactPoint):
-                raise TypeError(f"contacts[{k}] must be a ContactPoint, got {type(contact).__name__}")
+            check_contact(k, contact)
             if not self.model.existFrame(contact.frame):
                 raise ValueError(f"contacts[{k}]: the model has no frame named {contact.frame!r}")
-            offset = np.asarray(contact.offset, dtype=float)
-            if offset.shape != (3,) or not np.all(np.isfinite(offset)):
-                raise ValueError(f"contacts[{k}].offset must be 3 finite numbers, got {contact.offset!r}")
-            real_number(f"contacts[{k}].mu", contact.mu, minimum=0.0)
             parent = self.model.frames[self.model.getFrameId(contact.frame)]
-            placement = parent.placement * pin.SE3(np.eye(3), offset)
+            placement = parent.placement * pin.SE3(np.eye(3), np.asarray(contact.offset, dtype=float))
             fid = self.model.addFrame(pin.Frame(f"contact_{k}_{contact.frame}", parent.parentJoint, 0, placement,
                                                 pin.FrameType.OP_FRAME))
-            self.contact_frames.append(fid)
-            self.contact_joints.append(parent.parentJoint)
-            self.contact_offsets.append(placement)
+            pieces.append(PointContact(contact, k, fid, parent.parentJoint, placement, self.ground_height))
+        return pieces
 
-    def _build_contacts(self):
-        for k, contact in enumerate(self.contacts):
-            cm = pin.PointContactConstraintModel(self.model, 0, pin.SE3.Identity(), self.contact_joints[k],
-                                                 self.contact_offsets[k])
-            cm.setFriction(float(contact.mu))
-            self.constraint_models.append(cm)
-            self.blocks.append(("contact", k, 3))
+    @property
+    def contact_frames(self) -> list[int]:
+        """The frame ids of the contact points, in contact order."""
+        return [p.frame_id for p in self.pieces if isinstance(p, PointContact)]
 
-    def _joint(self, kind: str, name: str):
-        if not self.model.existJointName(name):
-            raise ValueError(f"{kind}: the model has no joint named {name!r}")
-        jid = self.model.getJointId(name)
-        return jid, self.model.joints[jid]
-
-    def _build_joint_friction(self, joint_friction: dict):
-        if not joint_friction:
-            return
-        ids, lb, ub = pin.StdVec_Index(), [], []
-        self.friction_levels = {}
-        for name, level in joint_friction.items():
-            jid, joint = self._joint("joint_friction", name)
-            level = np.broadcast_to(np.asarray(level, dtype=float), (joint.nv,)) if np.ndim(level) <= 1 else None
-            if level is None or not np.all(np.isfinite(level)) or np.any(level < 0):
-                raise ValueError(f"joint_friction[{name!r}] must be >= 0 (one value or one per dof)")
-            ids.append(jid)
-            self.friction_levels[name] = level.copy()
-        # rows are ordered by joint index inside the constraint
-        order = sorted(ids, key=lambda j: self.model.joints[j].idx_v)
-        ids = pin.StdVec_Index()
-        for jid in order:
-            ids.append(jid)
-            level = self.friction_levels[self.model.names[jid]]
-            lb.extend(-level)
-            ub.extend(level)
-        cm = pin.JointFrictionConstraintModel(self.model, ids, np.array(lb), np.array(ub))
-        cm.setTimeStep(self.dt)
-        self.constraint_models.append(cm)
-        self.blocks.append(("friction", [self.model.names[j] for j in order], len(lb)))
-        self._friction_bounds = self.dt * np.array(ub)
-
-    def _build_joint_limits(self, joint_limits: dict):
-        if not joint_limits:
-            return
-        ids = pin.StdVec_Index()
+    def _set_limits(self, joint_limits: dict) -> list[str]:
+        """Write the limits into the model's position limits; returns the joint names in q order."""
         lower = np.full(self.model.nq, -np.inf)
         upper = np.full(self.model.nq, np.inf)
         names = []
-        for name, bounds in sorted(joint_limits.items(), key=lambda kv: self._joint("joint_limits", kv[0])[1].idx_q):
-            jid, joint = self._joint("joint_limits", name)
+        for name in joint_limits:
+            if not self.model.existJointName(name):
+                raise ValueError(f"joint_limits: the model has no joint named {name!r}")
+        for name, bounds in sorted(joint_limits.items(),
+                                   key=lambda kv: self.model.joints[self.model.getJointId(kv[0])].idx_q):
+            joint = self.model.joints[self.model.getJointId(name)]
             if joint.nq != 1 or joint.nv != 1:
                 raise ValueError(f"joint_limits[{name!r}]: only one-dof joints are supported")
             lo, hi = (float(b) for b in bounds)
             if not lo < hi:
                 raise ValueError(f"joint_limits[{name!r}] must be (lower, upper) with lower < upper")
-            ids.append(jid)
             lower[joint.idx_q], upper[joint.idx_q] = lo, hi
             names.append(name)
         self.model.lowerPositionLimit = np.where(np.isfinite(lower), lower, self.model.lowerPositionLimit)
         self.model.upperPositionLimit = np.where(np.isfinite(upper), upper, self.model.upperPositionLimit)
-        cm = pin.JointLimitConstraintModel(self.model, ids)
-        self.constraint_models.append(cm)
-        self.blocks.append(("limit", names, cm.lowerResidualSize() + cm.upperResidualSize()))
+        return names
 
     def configure_solver(self, tol: float | None = None, max_iter: int | None = None,
                          warm_start: str | None = None) -> None:
@@ -262,7 +198,7 @@ class NCPDynamics(Dynamics):
         self.tol = float(tol)
 
     # -- shared per-configuration work ----------------------------------------------------------------------
-    def configuration(self, x: np.ndarray) -> _Configuration:
+    def configuration(self, x: np.ndarray) -> Configuration:
         """The (q, v)-only quantities of one node."""
         model, data = self.model, self.data
         nq, nv = model.nq, model.nv
@@ -273,39 +209,38 @@ class NCPDynamics(Dynamics):
         nle = pin.nonLinearEffects(model, data, q, v)
         if self.nc == 0:
             empty = np.zeros((0, nv))
-            return _Configuration(q, v, minv, nle, empty, np.zeros((0, 0)), np.zeros(0), np.zeros(0), None)
+            return Configuration(q, v, minv, nle, empty, np.zeros((0, 0)), np.zeros(0), np.zeros(0), None)
         data.q_in = q
         if self.contacts:
             pin.framesForwardKinematics(model, data, q)
         for cm, cd in zip(self._cmodel_list, self._cdata_list):
             cm.calc(model, data, cd)
         jac = np.asarray(pin.getConstraintsJacobian(model, data, self._cmodels, self._cdatas)).reshape(self.nc, nv)
-        gap = self._gaps(q) if self._has_gaps else np.zeros(self.nc)
+        gap = self._gaps() if self._has_gaps else np.zeros(self.nc)
         G = jac @ minv @ jac.T
         G = 0.5 * (G + G.T)
         # a row the model cannot move (a zero Jacobian row, e.g. the lateral direction of a planar leg) has
         # G_ii = 0, on which Gauss-Seidel divides by zero. Any positive diagonal there gives lambda_i = -g_i = 0;
         # it must be the largest one: with a smaller value Pinocchio 4.1's PGS stalled on the cone (2000
-        # iterations, a spurious sliding impulse) where the correct impulse is plainly inside it
+        # iterations, a spurious sliding impulse) where the correct impulse is plainly inside it. The mode
+        # system uses G itself (that row is then one the selection sets to zero).
         diag = np.diag(G)
         scale = float(diag.max(initial=0.0))
         degenerate = diag <= 1e-12 * max(1.0, scale)
-        G[degenerate, degenerate] = max(scale, 1.0)
+        G_solver = G.copy()
+        G_solver[degenerate, degenerate] = max(scale, 1.0)
         b, db_dgap = gap_law((self.baumgarte / self.dt) * gap, self.max_recovery_speed)
-        return _Configuration(q, v, minv, nle, jac, G, b, (self.baumgarte / self.dt) * db_dgap,
-                              pin.DelassusOperatorDense(G))
+        return Configuration(q, v, minv, nle, jac, G, b, (self.baumgarte / self.dt) * db_dgap,
+                             pin.DelassusOperatorDense(G_solver))
 
-    def _gaps(self, q) -> np.ndarray:
+    def _gaps(self) -> np.ndarray:
         """Signed gap per row (nc,): height above the ground on normal rows, distance to the limit on limit
         rows, zero elsewhere (data must hold the frame placements at q)."""
         gap = np.zeros(self.nc)
-        row = 0
-        for (kind, ident, size), cd in zip(self.blocks, self._cdata_list):
-            if kind == "contact":
-                gap[row + 2] = self.data.oMf[self.contact_frames[ident]].translation[2] - self.ground_height
-            elif kind == "limit":
-                gap[row:row + size] = np.asarray(cd.extract().constraint_residual).ravel()[:size]
-            row += size
+        for piece, cd in zip(self.pieces, self._cdata_list):
+            values = piece.gaps(self.model, self.data, cd)
+            if values is not None:
+                gap[piece.rows] = values
         return gap
 
     # -- the step ---------------------------------------------------------------------------------------------
@@ -313,26 +248,29 @@ class NCPDynamics(Dynamics):
         """The solver's starting impulses (nc,), as ``warm_start`` says."""
         return self._last_impulses if self.warm_start == "previous" else np.zeros(self.nc)
 
-    def solve_step(self, cfg: _Configuration, u: np.ndarray) -> StepSolution:
-        """The step from a prepared configuration under control u (nu,)."""
+    def solve_step(self, cfg: Configuration, u: np.ndarray) -> StepSolution:
+        """The step from a prepared configuration under control u (nu,): PGS, then the mode system's polish."""
         dt, model = self.dt, self.model
         v_free = cfg.v + dt * cfg.minv @ (self.B @ u - cfg.nle)
         if self.nc == 0:
-            lam, converged, iterations = np.zeros(0), True, 0
-            v_next = v_free
-        else:
-            g = cfg.J @ v_free + cfg.b
-            self._result.setConstraintImpulseGuess(self._impulse_guess())
-            converged = bool(self._solver.solve(cfg.delassus, g, self._cmodels, self._cdatas, self._settings,
-                                                self._result))
-            lam = np.array(self._result.retrieveConstraintImpulses())
-            iterations = int(self._result.iterations)
-            if np.all(np.isfinite(lam)):
-                self._last_impulses = lam
-            v_next = v_free + cfg.minv @ (cfg.J.T @ lam)
+            q_next = pin.integrate(model, cfg.q, dt * v_free)
+            return StepSolution(np.concatenate([q_next, v_free]), v_free, np.zeros(0), np.zeros(0), True, 0)
+        g = cfg.J @ v_free + cfg.b
+        self._result.setConstraintImpulseGuess(self._impulse_guess())
+        converged = bool(self._solver.solve(cfg.delassus, g, self._cmodels, self._cdatas, self._settings,
+                                            self._result))
+        lam = np.array(self._result.retrieveConstraintImpulses())
+        iterations = int(self._result.iterations)
+        modes, selection, fallback = [], None, ""
+        if np.all(np.isfinite(lam)):
+            modes = mode_system.identify(self.pieces, lam, cfg.G @ lam + g, self.tol)
+            lam, _, modes, selection, fallback = mode_system.polish(self.pieces, cfg, g, lam, modes, self.tol)
+            self._last_impulses = lam
+        v_next = v_free + cfg.minv @ (cfg.J.T @ lam)
         q_next = pin.integrate(model, cfg.q, dt * v_next)
-        velocities = cfg.J @ v_next + cfg.b if self.nc else np.zeros(0)
-        return StepSolution(np.concatenate([q_next, v_next]), v_next, lam, velocities, converged, iterations)
+        velocities = cfg.J @ v_next + cfg.b
+        return StepSolution(np.concatenate([q_next, v_next]), v_next, lam, velocities, converged, iterations,
+                            modes, selection is not None, fallback, selection)
 
     def step(self, x, u):
         return self.solve_step(self.configuration(x), u).x_next
@@ -341,29 +279,51 @@ class NCPDynamics(Dynamics):
         cfg = self.configuration(x)
         return np.array([self.solve_step(cfg, u).x_next for u in us])
 
+    def derivatives(self, cfg: Configuration, u: np.ndarray, sol: StepSolution) -> StepDerivatives:
+        """The step's derivatives (impulses, constraint velocities, Fx, Fu) at a solved step."""
+        return step_jacobians(self.model, self.data, self.pieces, self.B, self.dt, cfg, u, sol)
+
     def linearize(self, x, u):
         cfg = self.configuration(x)
         sol = self.solve_step(cfg, u)
-        fx, fu = step_jacobians(self, cfg, u, sol)
-        return sol.x_next, fx, fu
+        d = self.derivatives(cfg, u, sol)
+        return sol.x_next, d.fx, d.fu
 
     def linearize_batch(self, x, us):
         cfg = self.configuration(x)
         xs, fxs, fus = [], [], []
         for u in us:
             sol = self.solve_step(cfg, u)
-            fx, fu = step_jacobians(self, cfg, u, sol)
+            d = self.derivatives(cfg, u, sol)
             xs.append(sol.x_next)
-            fxs.append(fx)
-            fus.append(fu)
+            fxs.append(d.fx)
+            fus.append(d.fu)
         return np.array(xs), np.array(fxs), np.array(fus)
 
     # -- inspection -----------------------------------------------------------------------------------------
     def solution(self, x, u) -> StepSolution:
-        """The full step solution at (x, u): impulses, constraint velocities, solver report."""
+        """The full step solution at (x, u): impulses, constraint velocities, modes, solver report."""
         return self.solve_step(self.configuration(x), u)
 
     def modes(self, x, u) -> list[tuple[str, str]]:
-        """The identified mode of each constraint at (x, u): [(name, mode)], mode in separated / sticking /
+        """The identified mode of each constraint unit at (x, u): [(name, mode)], mode in separated / sticking /
         sliding (contacts), stuck / sliding (joint friction, per dof), active / inactive (limit rows)."""
-        return identify_modes(self, self.solution(x, u))
+        return [(name, mode) for name, mode, _ in self.mode_report(x, u)]
+
+    def mode_report(self, x, u) -> list[tuple[str, str, float]]:
+        """[(name, mode, margin)] per constraint unit: margin is the first-order distance in (dq, dv, u) (the
+        tangent coordinates of x and the control) to the nearest boundary of that unit's mode, from the step's
+        derivatives; 0 where the step kept the solver's impulses (``StepSolution.fallback``). A unit whose
+        margin is below a perturbation h is ambiguous at that scale: a finite difference of size h may cross
+        its boundary, where the step is continuous but not differentiable."""
+        cfg = self.configuration(x)
+        sol = self.solve_step(cfg, u)
+        if self.nc == 0:
+            return []
+        d = self.derivatives(cfg, u, sol)
+        dist = mode_system.margins(self.pieces, sol.impulses, sol.velocities, sol.modes, d.dlam, d.dc)
+        out = []
+        for piece, modes, margins in zip(self.pieces, sol.modes, dist):
+            for name, mode, margin in zip(piece.unit_names(self.model), modes, margins):
+                out.append((name, mode, margin if sol.polished else 0.0))
+        return out

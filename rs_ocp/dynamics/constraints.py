@@ -1,0 +1,390 @@
+"""The constraint kinds of the NCP time step as typed pieces: each owns its rows of the impulse vector lambda,
+the Pinocchio constraint model behind them, their gaps, their modes and their mode equations.
+
+Rows, in the order of the pieces: a PointContact has 3 (tangential x, y and normal z, in world axes), a
+JointFriction one per degree of freedom of its joints, a JointLimit one per lower and one per upper limit.
+
+At an identified mode every row is either a *velocity row*, which holds its constraint velocity at zero
+(c_r = 0: a sticking contact, the normal row of a sliding contact, a stuck joint, an active limit), or an
+*impulse row*, whose impulse obeys an equation of its own, F_r(lambda) = 0:
+
+    separated contact / inactive limit      lambda_r = 0
+    sliding contact, tangential rows        lambda_T + mu lambda_N t = 0,   t = c_T / |c_T|
+    sliding joint friction                  lambda_r = -F_r dt sign(c_r)
+
+``row_types`` says which rows are velocity rows and which impulse rows are fixed at a value (all but the
+sliding contacts' tangential rows); ``sliding_equations`` gives F, dF/dlambda and dF/dtheta at fixed lambda
+(theta = (dq, dv, u)) for the rest. rs_ocp.dynamics.mode_system solves and differentiates the whole system.
+
+A mode is one branch of a piecewise-smooth map: ``boundaries`` gives, per unit (a contact, or a row), the
+functions phi of (lambda, c) that are positive inside the mode and vanish on its boundary, as linear forms in
+(d lambda, d c), so that the distance to the nearest boundary can be estimated from the step's derivatives.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .._validation import real_number
+
+
+@dataclass(frozen=True)
+class ContactPoint:
+    """A point of a body that touches the ground plane z = ground_height, with Coulomb friction mu.
+
+    frame: an existing frame of the model; offset (3,): the point's position in that frame."""
+
+    frame: str
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mu: float = 0.5
+
+
+@dataclass
+class ImpulseEquations:
+    """The impulse rows of one piece: global row indices (n,), residuals F (n,), dF/dlambda (n, nc) and
+    dF/dtheta at fixed lambda (n, ntheta) (None when not asked for)."""
+
+    rows: np.ndarray
+    F: np.ndarray
+    H: np.ndarray
+    R: np.ndarray | None
+
+
+@dataclass
+class Boundaries:
+    """Mode-boundary functions of one piece: phi (n,) > 0 inside the mode, with d phi = A d lambda_block +
+    Bc d c_block (A, Bc: (n, size)); unit (n,) says which unit (contact or row) each belongs to."""
+
+    phi: np.ndarray
+    A: np.ndarray
+    Bc: np.ndarray
+    unit: np.ndarray
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """The cross-product matrix [w]x (3, 3) of w (3,)."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+class Constraint(ABC):
+    """One constraint piece. ``bind`` gives it its first row and builds its Pinocchio constraint model;
+    ``repairs`` maps each reason ``violations`` can give to the modes a unit may take instead."""
+
+    kind: str
+    size: int
+    start: int = 0
+    repairs: dict[str, tuple[str, ...]] = {}
+
+    @property
+    def rows(self) -> slice:
+        return slice(self.start, self.start + self.size)
+
+    @abstractmethod
+    def bind(self, model: pin.Model, start: int, dt: float):
+        """Set the first row and return the pin constraint model (its data is created by the caller)."""
+
+    @abstractmethod
+    def unit_names(self, model: pin.Model) -> list[str]:
+        """One name per mode unit (a contact, or a row)."""
+
+    @abstractmethod
+    def identify(self, lam: np.ndarray, c: np.ndarray, lam_tol: float, vel_tol: float) -> list[str]:
+        """The mode of each unit from this piece's impulses and constraint velocities (size,)."""
+
+    @abstractmethod
+    def row_types(self, lam: np.ndarray, modes: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(velocity, fixed, target), each (size,): the rows that hold c_r = 0, the impulse rows fixed at
+        lambda_r = target_r in these modes (given this piece's impulses lam); any other row has an equation of
+        its own (``sliding_equations``)."""
+
+    def sliding_equations(self, lam: np.ndarray, c: np.ndarray, modes: list[str], G: np.ndarray,
+                          C: np.ndarray | None) -> ImpulseEquations | None:
+        """The equations of the rows that are neither velocity nor fixed rows (lam, c: the full (nc,)
+        vectors; G (nc, nc); C (nc, ntheta)); None when there are none."""
+        return None
+
+    @abstractmethod
+    def violations(self, lam: np.ndarray, c: np.ndarray, modes: list[str], lam_tol: float, vel_tol: float
+                   ) -> list[str]:
+        """The units whose mode the solution (lam, c of this piece) contradicts: one reason each, '' if none."""
+
+    @abstractmethod
+    def boundaries(self, lam: np.ndarray, c: np.ndarray, modes: list[str]) -> Boundaries:
+        """The mode-boundary functions (see Boundaries) at this piece's (lam, c)."""
+
+    def gaps(self, model: pin.Model, data: pin.Data, cdata) -> np.ndarray | None:
+        """Signed gap per row (size,) (data holds the frame placements), or None for a piece without gaps."""
+        return None
+
+    def gap_jacobian(self, J: np.ndarray) -> np.ndarray:
+        """d gap / dq (size, nv) from this piece's rows of the constraint Jacobian J (size, nv)."""
+        return np.zeros_like(J)
+
+    def velocity_dq(self, model: pin.Model, data: pin.Data) -> np.ndarray | None:
+        """d (J(q) v) / dq (size, nv) at fixed v, from the forward kinematics derivatives held in data (computed
+        at that v); None where J does not depend on q."""
+        return None
+
+
+class PointContact(Constraint):
+    """A ContactPoint against the ground: rows (t_x, t_y, n) in world axes, the Coulomb cone
+    ||lambda_T|| <= mu lambda_N. Modes: separated, sticking, sliding."""
+
+    kind = "contact"
+    size = 3
+    repairs = {"separated contact approaching the ground": ("sticking", "sliding"),
+               "negative normal impulse": ("separated",),
+               "sticking impulse outside the friction cone": ("sliding",),
+               "sliding contact not opposed by its friction": ("sticking",)}
+
+    def __init__(self, contact: ContactPoint, index: int, frame_id: int, joint_id: int, placement: pin.SE3,
+                 ground_height: float = 0.0):
+        self.contact, self.index, self.ground_height = contact, index, ground_height
+        self.mu = float(contact.mu)
+        self.frame_id, self.joint_id, self.placement = frame_id, joint_id, placement
+
+    def bind(self, model, start, dt):
+        self.start = start
+        cm = pin.PointContactConstraintModel(model, 0, pin.SE3.Identity(), self.joint_id, self.placement)
+        cm.setFriction(self.mu)
+        return cm
+
+    def unit_names(self, model):
+        return [f"contact {self.index} ({self.contact.frame})"]
+
+    def identify(self, lam, c, lam_tol, vel_tol):
+        if lam[2] <= lam_tol:
+            return ["separated"]
+        if np.linalg.norm(lam[:2]) < self.mu * lam[2] - lam_tol:   # inside the cone: it sticks
+            return ["sticking"]
+        return ["sliding" if np.linalg.norm(c[:2]) > vel_tol else "sticking"]
+
+    def row_types(self, lam, modes):
+        mode = modes[0]
+        velocity = np.array({"separated": [False] * 3, "sticking": [True] * 3, "sliding": [False, False, True]}[mode])
+        frictionless = mode == "sliding" and self.mu == 0.0          # lambda_T = 0
+        return velocity, np.array([mode == "separated" or frictionless] * 2 + [mode == "separated"]), np.zeros(3)
+
+    def sliding_equations(self, lam, c, modes, G, C):
+        """On the cone's boundary, against the slip: |lambda_T| - mu lambda_N = 0 and c_T x lambda_T = 0 (the
+        sign, c_T . lambda_T < 0, is checked by ``violations``). This is lambda_T = -mu lambda_N c_T / |c_T|
+        without the division by |c_T|, which a slow slip makes ill-conditioned."""
+        if modes[0] != "sliding" or self.mu == 0.0:
+            return None
+        x, y, n = self.start, self.start + 1, self.start + 2
+        norm = np.hypot(lam[x], lam[y])
+        H = np.zeros((2, len(lam)))
+        H[0, x], H[0, y], H[0, n] = lam[x] / norm, lam[y] / norm, -self.mu
+        H[1] = lam[y] * G[x] - lam[x] * G[y]
+        H[1, x] -= c[y]
+        H[1, y] += c[x]
+        F = np.array([norm - self.mu * lam[n], c[x] * lam[y] - c[y] * lam[x]])
+        R = None if C is None else np.vstack([np.zeros(C.shape[1]), lam[y] * C[x] - lam[x] * C[y]])
+        return ImpulseEquations(np.array([x, y]), F, H, R)
+
+    def violations(self, lam, c, modes, lam_tol, vel_tol):
+        mode = modes[0]
+        if mode == "separated":
+            return ["separated contact approaching the ground" if c[2] < -vel_tol else ""]
+        if lam[2] < -lam_tol:
+            return ["negative normal impulse"]
+        if mode == "sticking" and np.linalg.norm(lam[:2]) > self.mu * lam[2] + lam_tol:
+            return ["sticking impulse outside the friction cone"]
+        if mode == "sliding" and not lam[:2] @ c[:2] < 0.0:
+            return ["sliding contact not opposed by its friction"]
+        return [""]
+
+    def boundaries(self, lam, c, modes):
+        mode = modes[0]
+        if mode == "separated":    # the normal velocity stays positive
+            return Boundaries(np.array([c[2]]), np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), np.zeros(1, int))
+        phi, A, Bc = [lam[2]], [[0.0, 0.0, 1.0]], [[0.0, 0.0, 0.0]]
+        if mode == "sticking":     # inside the cone: mu lambda_N - |lambda_T| > 0
+            norm = np.linalg.norm(lam[:2])
+            direction = lam[:2] / norm if norm > 0 else np.zeros(2)
+            phi.append(self.mu * lam[2] - norm)
+            A.append([-direction[0], -direction[1], self.mu])
+            Bc.append([0.0, 0.0, 0.0])
+        else:                      # sliding: the tangential velocity stays away from zero
+            norm = np.linalg.norm(c[:2])
+            phi.append(norm)
+            A.append([0.0, 0.0, 0.0])
+            Bc.append([c[0] / norm, c[1] / norm, 0.0])
+        return Boundaries(np.array(phi), np.array(A), np.array(Bc), np.zeros(2, int))
+
+    def gaps(self, model, data, cdata):
+        return np.array([0.0, 0.0, data.oMf[self.frame_id].translation[2] - self.ground_height])
+
+    def gap_jacobian(self, J):
+        out = np.zeros_like(J)
+        out[2] = J[2]
+        return out
+
+    def velocity_dq(self, model, data):
+        """d (R_f v_f) / dq (3, nv): the world-axes velocity of the frame's origin, differentiated in the local
+        frame and rotated (R(q + dq) = R exp([J_ang dq]x))."""
+        dv_dq, _ = pin.getFrameVelocityDerivatives(model, data, self.frame_id, pin.LOCAL)
+        v_local = pin.getFrameVelocity(model, data, self.frame_id, pin.LOCAL).linear
+        jac_local = pin.getFrameJacobian(model, data, self.frame_id, pin.LOCAL)
+        return data.oMf[self.frame_id].rotation @ (np.asarray(dv_dq)[:3] - skew(v_local) @ jac_local[3:])
+
+    def world_force(self, lam: np.ndarray, dt: float, data: pin.Data) -> tuple[np.ndarray, np.ndarray, pin.Force]:
+        """The contact's force lam / dt (fixed in the world) in its parent joint's frame: (f_local (3,),
+        p_local (3,), the pin.Force at the joint origin)."""
+        f_local = data.oMi[self.joint_id].rotation.T @ (lam / dt)
+        p_local = self.placement.translation
+        return f_local, p_local, pin.Force(f_local, skew(p_local) @ f_local)   # (np.cross is ~50 us)
+
+
+class _RowPiece(Constraint):
+    """A piece whose mode units are its rows (joint friction, joint limits)."""
+
+    row_labels: list[str]
+
+    def unit_names(self, model):
+        return list(self.row_labels)
+
+    def _row_types(self, modes, held_mode: str, target: np.ndarray):
+        held = np.array([m == held_mode for m in modes])
+        return held, ~held, target
+
+
+class JointFriction(_RowPiece):
+    """Dry friction F (one value per dof) on a set of joints: |lambda_r| <= F_r dt. Modes per row: stuck,
+    sliding."""
+
+    kind = "friction"
+    repairs = {"stuck impulse beyond the friction level": ("sliding",),
+               "sliding joint not opposed by its friction": ("stuck",)}
+
+    def __init__(self, model: pin.Model, levels: dict[str, np.ndarray]):
+        order = sorted(levels, key=lambda name: model.joints[model.getJointId(name)].idx_v)
+        self.joint_names = order
+        self.levels = np.concatenate([levels[name] for name in order])
+        self.size = len(self.levels)
+        self.row_labels = [f"friction {name}[{i}]" for name in order
+                           for i in range(model.joints[model.getJointId(name)].nv)]
+
+    def bind(self, model, start, dt):
+        self.start = start
+        self.bound = dt * self.levels
+        ids = pin.StdVec_Index()
+        for name in self.joint_names:
+            ids.append(model.getJointId(name))
+        cm = pin.JointFrictionConstraintModel(model, ids, -self.levels, self.levels)
+        cm.setTimeStep(dt)
+        return cm
+
+    def identify(self, lam, c, lam_tol, vel_tol):
+        # inside the box it is stuck whatever residual velocity the solver left; on its edge, moving, it slides
+        return ["sliding" if abs(lam_r) >= bound - lam_tol and abs(c_r) > vel_tol else "stuck"
+                for lam_r, c_r, bound in zip(lam, c, self.bound)]
+
+    def row_types(self, lam, modes):
+        # a sliding row is on the edge of the box the solver's impulse chose: lambda = F dt sign(lambda)
+        return self._row_types(modes, "stuck", self.bound * np.sign(lam))
+
+    def violations(self, lam, c, modes, lam_tol, vel_tol):
+        out = []
+        for lam_r, c_r, bound, mode in zip(lam, c, self.bound, modes):
+            if mode == "stuck" and abs(lam_r) > bound + lam_tol:
+                out.append("stuck impulse beyond the friction level")
+            elif mode == "sliding" and not c_r * lam_r < 0.0:
+                out.append("sliding joint not opposed by its friction")
+            else:
+                out.append("")
+        return out
+
+    def boundaries(self, lam, c, modes):
+        n = self.size
+        phi, A, Bc = np.empty(n), np.zeros((n, n)), np.zeros((n, n))
+        for r, mode in enumerate(modes):
+            if mode == "stuck":        # inside the box
+                phi[r] = self.bound[r] - abs(lam[r])
+                A[r, r] = -np.sign(lam[r])
+            else:                      # still moving the same way
+                phi[r] = abs(c[r])
+                Bc[r, r] = np.sign(c[r])
+        return Boundaries(phi, A, Bc, np.arange(n))
+
+
+class JointLimit(_RowPiece):
+    """Position limits (lower, upper) of one-dof joints: one row per lower and per upper limit, lambda >= 0 on
+    each. Modes per row: active, inactive."""
+
+    kind = "limit"
+    repairs = {"negative limit impulse": ("inactive",), "inactive limit being crossed": ("active",)}
+
+    def __init__(self, names: list[str]):
+        self.joint_names = list(names)
+        self.row_labels = [f"limit {name} {side}" for side in ("lower", "upper") for name in names]
+
+    def bind(self, model, start, dt):
+        self.start = start
+        ids = pin.StdVec_Index()
+        for name in self.joint_names:
+            ids.append(model.getJointId(name))
+        cm = pin.JointLimitConstraintModel(model, ids)
+        self.size = cm.lowerResidualSize() + cm.upperResidualSize()
+        return cm
+
+    def identify(self, lam, c, lam_tol, vel_tol):
+        return ["active" if lam_r > lam_tol else "inactive" for lam_r in lam]
+
+    def row_types(self, lam, modes):
+        return self._row_types(modes, "active", np.zeros(self.size))
+
+    def violations(self, lam, c, modes, lam_tol, vel_tol):
+        out = []
+        for lam_r, c_r, mode in zip(lam, c, modes):
+            if mode == "active" and lam_r < -lam_tol:
+                out.append("negative limit impulse")
+            elif mode == "inactive" and c_r < -vel_tol:
+                out.append("inactive limit being crossed")
+            else:
+                out.append("")
+        return out
+
+    def boundaries(self, lam, c, modes):
+        n = self.size
+        phi, A, Bc = np.empty(n), np.zeros((n, n)), np.zeros((n, n))
+        for r, mode in enumerate(modes):
+            if mode == "active":
+                phi[r], A[r, r] = lam[r], 1.0
+            else:
+                phi[r], Bc[r, r] = c[r], 1.0
+        return Boundaries(phi, A, Bc, np.arange(n))
+
+    def gaps(self, model, data, cdata):
+        return np.asarray(cdata.extract().constraint_residual).ravel()[:self.size].copy()
+
+    def gap_jacobian(self, J):
+        return J.copy()
+
+
+def joint_friction_levels(model: pin.Model, joint_friction: dict) -> dict[str, np.ndarray]:
+    """{joint name: level (nv_joint,)} from a user's {joint name: float or one value per dof}, checked."""
+    out = {}
+    for name, level in joint_friction.items():
+        if not model.existJointName(name):
+            raise ValueError(f"joint_friction: the model has no joint named {name!r}")
+        joint = model.joints[model.getJointId(name)]
+        values = np.broadcast_to(np.asarray(level, dtype=float), (joint.nv,)) if np.ndim(level) <= 1 else None
+        if values is None or not np.all(np.isfinite(values)) or np.any(values < 0):
+            raise ValueError(f"joint_friction[{name!r}] must be >= 0 (one value or one per dof)")
+        out[name] = values.copy()
+    return out
+
+
+def check_contact(k: int, contact) -> None:
+    """Raise naming contacts[k] when it is not a valid ContactPoint (the frame is checked against the model)."""
+    if not isinstance(contact, ContactPoint):
+        raise TypeError(f"contacts[{k}] must be a ContactPoint, got {type(contact).__name__}")
+    offset = np.asarray(contact.offset, dtype=float)
+    if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+        raise ValueError(f"contacts[{k}].offset must be 3 finite numbers, got {contact.offset!r}")
+    real_number(f"contacts[{k}].mu", contact.mu, minimum=0.0)
