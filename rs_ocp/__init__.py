@@ -6,7 +6,7 @@ from .dynamics import (ContactPoint, Dynamics, LinearDynamics, MultibodyStateSpa
 from .problem import Problem, SolverDefaults
 from .result import IterationRecord, Result
 from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
-from .smoothing import SmoothedEstimate, Smoothing
+from .smoothing import Estimate, SmoothedDynamics, Smoothing
 from .solvers import METHODS, make_schedule, solve
 from .solvers.ddp import DDPOptions
 from .solvers.multiple_shooting import IpoptOptions
@@ -15,8 +15,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AdaptiveSchedule", "ContactPoint", "ControlCost", "Cost", "CostDerivatives", "DDPOptions", "Dynamics",
-    "FixedSchedule", "FramePositionCost", "IpoptOptions", "IterationRecord", "LinearDynamics", "METHODS",
+    "Estimate", "FixedSchedule", "FramePositionCost", "IpoptOptions", "IterationRecord", "LinearDynamics", "METHODS",
     "MultibodyStateSpace", "NCPDynamics", "NoSmoothing", "PinocchioDynamics", "Problem", "Result", "Schedule",
-    "SmoothedEstimate", "Smoothing", "SolverDefaults", "StateCost", "StateSpace", "SumCost", "actuation_matrix",
+    "SmoothedDynamics", "Smoothing", "SolverDefaults", "StateCost", "StateSpace", "SumCost", "actuation_matrix",
     "finite_difference_jacobians", "make_schedule", "solve",
 ]

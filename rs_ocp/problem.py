@@ -43,6 +43,19 @@ class SolverDefaults:
 
 
 @dataclass
+class TrajectoryCostDerivatives:
+    """J along a trajectory and its derivatives per node, in the tangent space: cost (float), lx (N+1, ndx),
+    lu (N, nu), lxx (N+1, ndx, ndx), luu (N, nu, nu), lux (N, nu, ndx) (Gauss-Newton Hessians)."""
+
+    cost: float
+    lx: np.ndarray
+    lu: np.ndarray
+    lxx: np.ndarray
+    luu: np.ndarray
+    lux: np.ndarray
+
+
+@dataclass
 class Problem:
     """A discrete-time optimal control problem over N steps of length dt.
 
@@ -107,6 +120,22 @@ class Problem:
         """J(xs, us) = l_N(x_N) + sum_t l_t(x_t, u_t)."""
         running = sum(self.running_cost.value(x, u) for x, u in zip(xs[:-1], us))
         return float(running + self.terminal_cost.value(xs[-1], None))
+
+    def cost_derivatives(self, xs: np.ndarray, us: np.ndarray) -> "TrajectoryCostDerivatives":
+        """The cost and its derivatives along a trajectory xs (N+1, nx), us (N, nu) (see
+        TrajectoryCostDerivatives); the terminal node has lu, luu, lux of its own left out."""
+        n, ndx, nu = self.horizon, self.dynamics.ndx, self.nu
+        out = TrajectoryCostDerivatives(0.0, np.empty((n + 1, ndx)), np.empty((n, nu)), np.empty((n + 1, ndx, ndx)),
+                                        np.empty((n, nu, nu)), np.empty((n, nu, ndx)))
+        cost = 0.0
+        for t in range(n):
+            d = self.running_cost.derivatives(xs[t], us[t])
+            cost += d.l
+            out.lx[t], out.lu[t], out.lxx[t], out.luu[t], out.lux[t] = d.lx, d.lu, d.lxx, d.luu, d.lux
+        d = self.terminal_cost.derivatives(xs[n], None)
+        out.lx[n], out.lxx[n] = d.lx, d.lxx
+        out.cost = float(cost + d.l)
+        return out
 
     def true_cost(self, us: np.ndarray, xs: np.ndarray | None = None) -> float:
         """J of controls us (N, nu) on the true dynamics: of their rollout xs (N+1, nx; computed when None);

@@ -1,11 +1,17 @@
 """Randomized smoothing of dynamics on the control: f_eps(x, u) = E[f(x, u + eps Z)], Z ~ N(0, I).
 
-Monte-Carlo estimates with M samples z (M, nu) held fixed by the caller (common random numbers):
+``Smoothing`` says how (samples M, estimator); ``SmoothedDynamics`` is the smoothed dynamics of one
+sub-problem, the only thing the solvers call: it binds the dynamics, the estimator, the noise eps and a sample
+set Z (N, M, nu) (frozen for the sub-problem, or redrawn at every iteration), and counts the evaluations.
+Monte-Carlo estimates with the M samples z (M, nu) of a node (common random numbers):
+
 - value:        f_eps(x, u) ~ mean_i f(x, u + eps z_i)             (a tangent-space mean on manifolds)
 - first-order:  d f_eps / du ~ mean_i Fu(x, u + eps z_i)            (eq. MC_first_order of the paper)
 - zero-order:   d f_eps / du ~ mean_i (f(x, u + eps z_i) - f(x, u)) z_i^T / eps
                 (eq. MC_RS, variance-reduced, with grad log mu(z) = -z for the Gaussian)
-d f_eps / dx is always the first-order estimate mean_i Fx(x, u + eps z_i): the noise is on u only.
+
+d f_eps / dx is always the first-order estimate mean_i Fx(x, u + eps z_i): the noise is on u only. With
+eps = 0 the same interface is the true dynamics (M = 1, no averaging).
 """
 
 from __future__ import annotations
@@ -18,27 +24,7 @@ from ._validation import positive_int
 from .dynamics.base import Dynamics
 
 ESTIMATORS = ("first-order", "zero-order")
-
-
-@dataclass(frozen=True)
-class SmoothedEstimate:
-    """Monte-Carlo estimate at one node. Shapes: x_next (nx,), fx (ndx, ndx), fu (ndx, nu),
-    stderr (ndx,) the standard error of x_next per tangent direction (NaN for M = 1),
-    fu_stderr (ndx, nu) the standard error of fu, samples_next (M, nx) the per-sample next states."""
-
-    x_next: np.ndarray
-    fx: np.ndarray | None
-    fu: np.ndarray | None
-    stderr: np.ndarray
-    fu_stderr: np.ndarray | None
-    samples_next: np.ndarray
-
-
-def _standard_error(values: np.ndarray) -> np.ndarray:
-    m = values.shape[0]
-    if m < 2:
-        return np.full(values.shape[1:], np.nan)
-    return values.std(axis=0, ddof=1) / np.sqrt(m)
+RESAMPLING = ("iteration", "sub-problem")
 
 
 @dataclass(frozen=True)
@@ -63,57 +49,200 @@ class Smoothing:
         """Standard normal samples (horizon, M, nu) from ``rng``."""
         return rng.standard_normal((horizon, self.samples, nu))
 
-    def sub_problem_samples(self, seed: int | None, level: int, horizon: int, nu: int, eps: float) -> np.ndarray:
+    def sub_problem_samples(self, seed: int | None, level: int, horizon: int, nu: int) -> np.ndarray:
         """The frozen samples (horizon, M, nu) of sub-problem ``level``, from default_rng((seed, level)), so
-        every backend that freezes samples per sub-problem sees the same ones; zeros (M = 1) when eps = 0."""
-        if eps == 0.0:
-            return np.zeros((horizon, 1, nu))
+        that every backend that freezes samples per sub-problem sees the same ones."""
         return self.draw(np.random.default_rng(None if seed is None else (seed, level)), horizon, nu)
 
-    def evaluations(self, derivatives: bool, eps: float) -> tuple[int, int]:
-        """(dynamics evaluations, Jacobian evaluations) for one node (one of each when eps = 0)."""
+
+@dataclass
+class Estimate:
+    """Smoothed estimates at K nodes: x_next (K, nx), fx (K, ndx, ndx) and fu (K, ndx, nu) (None without
+    derivatives), x_stderr (K, ndx) the standard error of x_next per tangent direction and fu_stderr
+    (K, ndx, nu) that of fu (NaN for M = 1 or eps = 0; None unless asked for), samples_next (K, M, nx) the
+    per-sample next states (None unless asked for)."""
+
+    x_next: np.ndarray
+    fx: np.ndarray | None = None
+    fu: np.ndarray | None = None
+    x_stderr: np.ndarray | None = None
+    fu_stderr: np.ndarray | None = None
+    samples_next: np.ndarray | None = None
+
+
+def _standard_error(values: np.ndarray) -> np.ndarray:
+    """Standard error of the mean over axis 0 of values (M, ...); NaN for M < 2."""
+    m = values.shape[0]
+    if m < 2:
+        return np.full(values.shape[1:], np.nan)
+    return values.std(axis=0, ddof=1) / np.sqrt(m)
+
+
+class SmoothedDynamics:
+    """The smoothed dynamics f_eps^Z of one sub-problem (see the module docstring).
+
+    Parameters
+    ----------
+    dynamics : the true dynamics.
+    smoothing : samples and estimator (ignored when eps = 0).
+    eps : noise level >= 0 in the units of the controls; 0 is the true dynamics.
+    samples : Z (N, M, nu), standard normal; None when eps = 0, or when an rng draws them.
+    rng : when given, every ``next_iteration`` draws Z from it (the paper's RDDP: the first draw comes with the
+        first iteration); else Z stays frozen.
+
+    Shapes: per node x (nx,), u (nu,); per trajectory xs (N+1, nx) or (N, nx), us (N, nu). The counts
+    ``dynamics_evals`` and ``jacobian_evals`` are per sample (M per node, + 1 for the zero-order nominal).
+    """
+
+    def __init__(self, dynamics: Dynamics, smoothing: Smoothing, eps: float, samples: np.ndarray | None,
+                 rng: np.random.Generator | None = None):
+        self.dynamics, self.smoothing, self.eps = dynamics, smoothing, float(eps)
+        if self.eps < 0 or not np.isfinite(self.eps):
+            raise ValueError(f"eps must be finite and >= 0, got {eps}")
+        if self.eps > 0 and samples is None and rng is None:
+            raise ValueError("samples (or an rng to draw them from) are needed when eps > 0")
+        self.samples = samples
+        self.rng = rng if self.eps > 0 else None
+        self.horizon = None if samples is None else samples.shape[0]
+        self.dynamics_evals = 0
+        self.jacobian_evals = 0
+
+    # -- construction ---------------------------------------------------------------------------------------
+    @classmethod
+    def true(cls, dynamics: Dynamics) -> "SmoothedDynamics":
+        """The unsmoothed dynamics through the same interface."""
+        return cls(dynamics, Smoothing(1), 0.0, None)
+
+    @classmethod
+    def for_sub_problem(cls, dynamics: Dynamics, smoothing: Smoothing, eps: float, horizon: int,
+                        seed: int | None, level: int, rng: np.random.Generator | None = None
+                        ) -> "SmoothedDynamics":
+        """Sub-problem ``level`` at noise eps: its frozen samples from default_rng((seed, level)), or, with
+        ``rng``, samples drawn from it and redrawn at every iteration; the true dynamics when eps = 0."""
         if eps == 0.0:
-            return 1, int(derivatives)
-        if not derivatives:
-            return self.samples, 0
-        return self.samples + (self.estimator == "zero-order"), self.samples
+            return cls.true(dynamics)
+        if rng is not None:
+            model = cls(dynamics, smoothing, eps, None, rng)
+            model.horizon = horizon
+            return model
+        return cls(dynamics, smoothing, eps, smoothing.sub_problem_samples(seed, level, horizon, dynamics.nu))
 
-    def step(self, dynamics: Dynamics, x: np.ndarray, u: np.ndarray, eps: float, z: np.ndarray) -> np.ndarray:
-        """Smoothed next state (nx,) with noise eps and samples z (M, nu); the true step when eps = 0."""
-        if eps == 0.0:
-            return dynamics.step(x, u)
-        return dynamics.state.mean(dynamics.step_batch(x, u + eps * z))
+    @property
+    def is_true(self) -> bool:
+        """Whether these are the true dynamics (eps = 0)."""
+        return self.eps == 0.0
 
-    def linearize(self, dynamics: Dynamics, x, u, eps: float, z: np.ndarray):
-        """(x_next (nx,), fx (ndx, ndx), fu (ndx, nu)) of the smoothed dynamics (the solvers' hot path); the
-        true linearization when eps = 0."""
-        if eps == 0.0:
-            return dynamics.linearize(x, u)
-        xs, fxs, fus = dynamics.linearize_batch(x, u + eps * z)
-        return dynamics.state.mean(xs), fxs.mean(axis=0), self._fu(dynamics, x, u, eps, z, xs, fus).mean(axis=0)
+    @property
+    def resamples(self) -> bool:
+        """Whether ``next_iteration`` draws new samples."""
+        return self.rng is not None
 
-    def _fu(self, dynamics, x, u, eps, z, xs, fus) -> np.ndarray:
-        """Per-sample terms (M, ndx, nu) whose mean is the estimate of d f_eps / du."""
-        if self.estimator == "first-order" or eps == 0.0:
-            return fus
-        x_nominal = dynamics.step(x, u)
-        diffs = np.array([dynamics.state.difference(x_nominal, xi) for xi in xs])
-        return diffs[:, :, None] * z[:, None, :] / eps
+    def next_iteration(self) -> None:
+        """A solver's new iteration: draw new samples if this layer resamples, else nothing."""
+        if self.rng is not None:
+            self.samples = self.smoothing.draw(self.rng, self.horizon, self.dynamics.nu)
 
-    def estimate(self, dynamics: Dynamics, x, u, eps: float, z: np.ndarray, derivatives: bool = True
-                 ) -> SmoothedEstimate:
-        """The full estimate at (x, u), with standard errors and per-sample values."""
-        us = u + eps * z
-        if not derivatives:
-            xs = dynamics.step_batch(x, us)
-            fxs = fus = None
+    @property
+    def state(self):
+        return self.dynamics.state
+
+    # -- evaluation -----------------------------------------------------------------------------------------
+    def _count(self, nodes: int, derivatives: bool) -> None:
+        if self.is_true:
+            self.dynamics_evals += nodes
+            self.jacobian_evals += nodes * derivatives
+            return
+        m = self.smoothing.samples
+        zero_order = derivatives and self.smoothing.estimator == "zero-order"
+        self.dynamics_evals += nodes * (m + zero_order)
+        self.jacobian_evals += nodes * m * derivatives
+
+    def step(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The smoothed next state (nx,) at node t."""
+        self._count(1, False)
+        if self.is_true:
+            return self.dynamics.step(x, u)
+        return self.dynamics.state.mean(self.dynamics.step_batch(x, u + self.eps * self.samples[t]))
+
+    def linearize(self, t: int, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x_next (nx,), fx (ndx, ndx), fu (ndx, nu)) of the smoothed dynamics at node t."""
+        e = self._estimate(t, x, u, derivatives=True, stderr=False)
+        return e.x_next, e.fx, e.fu
+
+    def estimate(self, t: int, x: np.ndarray, u: np.ndarray, derivatives: bool = True) -> Estimate:
+        """The full estimate at node t, with standard errors and the per-sample next states (K = 1 rows)."""
+        e = self._estimate(t, x, u, derivatives, stderr=True, keep_samples=True)
+        return Estimate(*(None if v is None else v[None] for v in (e.x_next, e.fx, e.fu, e.x_stderr,
+                                                                 e.fu_stderr, e.samples_next)))
+
+    def _estimate(self, t, x, u, derivatives: bool, stderr: bool, keep_samples: bool = False) -> Estimate:
+        """One node's estimate (unbatched shapes)."""
+        self._count(1, derivatives)
+        dyn, state = self.dynamics, self.dynamics.state
+        if self.is_true:
+            if derivatives:
+                x_next, fx, fu = dyn.linearize(x, u)
+            else:
+                x_next, fx, fu = dyn.step(x, u), None, None
+            nan = np.full(state.ndx, np.nan)
+            return Estimate(x_next, fx, fu, nan if stderr else None,
+                            np.full((state.ndx, dyn.nu), np.nan) if stderr and derivatives else None,
+                            x_next[None] if keep_samples else None)
+        z = self.samples[t]
+        us = u + self.eps * z
+        if derivatives:
+            xs, fxs, fus = dyn.linearize_batch(x, us)
         else:
-            xs, fxs, fus = dynamics.linearize_batch(x, us)
-        x_next = dynamics.state.mean(xs)
-        devs = np.array([dynamics.state.difference(x_next, xi) for xi in xs])
-        stderr = _standard_error(devs)
+            xs, fxs, fus = dyn.step_batch(x, us), None, None
+        x_next = state.mean(xs)
+        x_stderr = None
+        if stderr:
+            x_stderr = _standard_error(np.array([state.difference(x_next, xi) for xi in xs]))
         if not derivatives:
-            return SmoothedEstimate(x_next, None, None, stderr, None, xs)
-        fu_samples = self._fu(dynamics, x, u, eps, z, xs, fus)
-        return SmoothedEstimate(x_next, fxs.mean(axis=0), fu_samples.mean(axis=0), stderr,
-                                _standard_error(fu_samples), xs)
+            return Estimate(x_next, None, None, x_stderr, None, xs if keep_samples else None)
+        if self.smoothing.estimator == "zero-order":
+            nominal = dyn.step(x, u)
+            diffs = np.array([state.difference(nominal, xi) for xi in xs])
+            fus = diffs[:, :, None] * z[:, None, :] / self.eps
+        return Estimate(x_next, fxs.mean(axis=0), fus.mean(axis=0), x_stderr,
+                        _standard_error(fus) if stderr else None, xs if keep_samples else None)
+
+    def evaluate(self, xs: np.ndarray, us: np.ndarray, derivatives: bool = True, stderr: bool = False
+                 ) -> Estimate:
+        """The estimates at all N nodes from the given states xs (N, nx) and controls us (N, nu) (the
+        multiple-shooting defects and their Jacobian)."""
+        nodes = [self._estimate(t, xs[t], us[t], derivatives, stderr) for t in range(len(us))]
+        return _stack(nodes, derivatives, stderr)
+
+    def rollout(self, x0: np.ndarray, us: np.ndarray, derivatives: bool = True, stderr: bool = False
+                ) -> tuple[np.ndarray, Estimate]:
+        """Roll the controls us (N, nu) out from x0 on the smoothed dynamics: (xs (N+1, nx), the estimates at
+        the N nodes visited). A rollout that becomes non-finite stops there: the rest of xs is NaN and the
+        estimates of the nodes not reached are NaN."""
+        n = len(us)
+        xs = np.full((n + 1, len(x0)), np.nan)
+        xs[0] = x0
+        nodes = []
+        for t in range(n):
+            with np.errstate(over="ignore", invalid="ignore"):
+                e = self._estimate(t, xs[t], us[t], derivatives, stderr)
+            nodes.append(e)
+            if not np.all(np.isfinite(e.x_next)):
+                break
+            xs[t + 1] = e.x_next
+        while len(nodes) < n:
+            nodes.append(_nan_like(nodes[0]))
+        return xs, _stack(nodes, derivatives, stderr)
+
+
+def _stack(nodes: list[Estimate], derivatives: bool, stderr: bool) -> Estimate:
+    def stacked(name):
+        values = [getattr(e, name) for e in nodes]
+        return None if values[0] is None else np.array(values)
+
+    return Estimate(stacked("x_next"), stacked("fx"), stacked("fu"), stacked("x_stderr"), stacked("fu_stderr"))
+
+
+def _nan_like(e: Estimate) -> Estimate:
+    return Estimate(*(None if v is None else np.full_like(v, np.nan) for v in (e.x_next, e.fx, e.fu, e.x_stderr,
+                                                                            e.fu_stderr)))

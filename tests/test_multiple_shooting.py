@@ -6,7 +6,7 @@ import pytest
 
 import problems
 import rs_ocp
-from rs_ocp import IpoptOptions, Smoothing, solve
+from rs_ocp import IpoptOptions, SmoothedDynamics, Smoothing, solve
 from rs_ocp.solvers.multiple_shooting import IpoptSolver, ShootingEvaluator
 from tests.conftest import lq_problem
 
@@ -43,12 +43,11 @@ def evaluator(name, eps, horizon=6, seed=0, **params):
     problem = problems.make(name, horizon=horizon, **params)
     problem.dynamics.configure_solver(tol=1e-13, max_iter=20000, warm_start="zero") \
         if hasattr(problem.dynamics, "configure_solver") else None
-    smoothing = Smoothing(3)
-    samples = smoothing.draw(np.random.default_rng(seed), horizon, problem.nu)
+    model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(3), eps, horizon, seed, 0)
     rng = np.random.default_rng(seed + 1)
     us = rng.standard_normal((horizon, problem.nu)) + (np.array([6.0, 0.0, 2.0]) if problem.nu == 3 else 0.0)
     xbar = problem.rollout(us)
-    ev = ShootingEvaluator(problem, smoothing, eps, samples, xbar)
+    ev = ShootingEvaluator(problem, model, xbar)
     dxs = np.zeros((horizon + 1, problem.dynamics.ndx))
     dxs[1:] = 1e-3 * rng.standard_normal((horizon, problem.dynamics.ndx))
     if problem.nu == 3:  # the cube: keep it flat on the ground (perturb x, y and their rates) so that every
@@ -79,9 +78,10 @@ def test_cost_gradient_and_hessian_blocks():
 
 def test_dynamics_are_evaluated_once_per_iterate():
     problem = problems.make("pendulum", horizon=100, dt=0.02)
-    solver = IpoptSolver(problem, Smoothing(4), seed=0)
+    solver = IpoptSolver(problem)
     records = []
-    outcome = solver.solve_level(0, 0.3, 1e-8, problem.initial_controls(), 15, 1,
+    model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(4), 0.3, problem.horizon, 0, 0)
+    outcome = solver.solve_level(0, model, 1e-8, problem.initial_controls(), 15, 1,
                                  lambda f: records.append(f) or False)
     ev = solver.last_evaluator
     iterations = len(records)
@@ -92,8 +92,9 @@ def test_dynamics_are_evaluated_once_per_iterate():
     assert ev.calls["jacobian"] <= iterations + 3
     # each values request is one Python call for all 100 nodes, and a point is never simulated twice:
     # M = 4 step evaluations per node and per distinct point
-    assert ev.dynamics_evals % (4 * problem.horizon) == 0
-    assert ev.dynamics_evals // (4 * problem.horizon) <= ev.calls["constraints"] + ev.calls["jacobian"]
+    # (and one warm-start rollout)
+    assert model.dynamics_evals % (4 * problem.horizon) == 0
+    assert model.dynamics_evals // (4 * problem.horizon) <= ev.calls["constraints"] + ev.calls["jacobian"] + 1
 
 
 def test_failed_solve_returns_a_result_with_status():

@@ -7,7 +7,7 @@ import pytest
 
 import problems
 import rs_ocp
-from rs_ocp import AdaptiveSchedule, FixedSchedule, NoSmoothing
+from rs_ocp import AdaptiveSchedule, FixedSchedule, NoSmoothing, Smoothing
 from rs_ocp.solvers import make_schedule
 from rs_ocp.solvers._continuation import LevelOutcome, run_continuation
 from tests.conftest import lq_problem
@@ -69,11 +69,13 @@ def test_negative_fixed_noise_rejected():
 class ScriptedSolver:
     """Stands in for a backend: records the sub-problems it is asked to solve, takes `iters[k]` iterations."""
 
+    resample = "sub-problem"
+
     def __init__(self, iters, statuses):
         self.iters, self.statuses, self.calls = iters, statuses, []
-        self.dynamics_evals = self.jacobian_evals = 0
 
-    def solve_level(self, level, eps, alpha, us, budget, min_iter, log):
+    def solve_level(self, level, model, alpha, us, budget, min_iter, log):
+        eps = model.eps
         self.calls.append((level, eps, alpha, budget, min_iter))
         n = min(self.iters[level], budget)
         for _ in range(n):
@@ -85,8 +87,7 @@ class ScriptedSolver:
 def _run(solver, schedule, max_iter, per_level):
     problem = lq_problem()
     return run_continuation(problem, schedule, solver, problem.initial_controls(), method="scripted",
-                            smoothing_name="adaptive", samples=4, estimator="first-order", seed=0,
-                            max_iter=max_iter, max_iter_per_level=per_level)
+                            smoothing=Smoothing(4), seed=0, max_iter=max_iter, max_iter_per_level=per_level)
 
 
 def test_continuation_walks_the_schedule_and_budgets_levels():
@@ -123,9 +124,9 @@ class ControlsSolver(ScriptedSolver):
         super().__init__([1] * len(outputs), ["converged"] * len(outputs))
         self.outputs, self.starts = outputs, []
 
-    def solve_level(self, level, eps, alpha, us, budget, min_iter, log):
+    def solve_level(self, level, model, alpha, us, budget, min_iter, log):
         self.starts.append(us.copy())
-        super().solve_level(level, eps, alpha, us, budget, min_iter, log)
+        super().solve_level(level, model, alpha, us, budget, min_iter, log)
         return LevelOutcome(self.outputs[level](us), "converged")
 
 

@@ -3,56 +3,103 @@
 import numpy as np
 import pytest
 
-from rs_ocp import Smoothing
+import rs_ocp
+from rs_ocp import SmoothedDynamics, Smoothing
+
+
+def layer(dynamics, smoothing, eps, seed, horizon=1):
+    """The smoothed dynamics of one frozen sub-problem (samples from default_rng((seed, 0)))."""
+    return SmoothedDynamics.for_sub_problem(dynamics, smoothing, eps, horizon, seed, 0)
 
 
 @pytest.mark.parametrize("estimator", ["first-order", "zero-order"])
 @pytest.mark.parametrize("u0,eps", [(0.3, 0.5), (1.2, 1.0), (-2.0, 0.2)])
 def test_estimators_match_closed_form_within_standard_errors(sine, estimator, u0, eps):
-    smoothing = Smoothing(samples=20000, estimator=estimator)
-    z = smoothing.draw(np.random.default_rng(1), 1, 1)[0]
-    est = smoothing.estimate(sine, np.zeros(1), np.array([u0]), eps, z)
+    est = layer(sine, Smoothing(samples=20000, estimator=estimator), eps, 1).estimate(0, np.zeros(1),
+                                                                                       np.array([u0]))
     damping = np.exp(-eps**2 / 2)
-    value_err = abs(est.x_next[0] - damping * np.sin(u0))
-    grad_err = abs(est.fu[0, 0] - damping * np.cos(u0))
-    assert value_err < 4 * est.stderr[0]
-    assert grad_err < 4 * est.fu_stderr[0, 0]
+    value_err = abs(est.x_next[0, 0] - damping * np.sin(u0))
+    grad_err = abs(est.fu[0, 0, 0] - damping * np.cos(u0))
+    assert value_err < 4 * est.x_stderr[0, 0]
+    assert grad_err < 4 * est.fu_stderr[0, 0, 0]
     # the standard errors are those of an M-sample mean: tiny here, so the check is sharp
-    assert est.stderr[0] < 0.01 and est.fu_stderr[0, 0] < 0.02
+    assert est.x_stderr[0, 0] < 0.01 and est.fu_stderr[0, 0, 0] < 0.02
 
 
 def test_estimator_is_biased_away_from_unsmoothed_value(sine):
     """The smoothed value is exp(-eps^2/2) sin(u), measurably different from sin(u) at eps = 1."""
-    smoothing = Smoothing(samples=20000)
-    z = smoothing.draw(np.random.default_rng(2), 1, 1)[0]
-    est = smoothing.estimate(sine, np.zeros(1), np.array([1.0]), 1.0, z)
-    assert abs(est.x_next[0] - np.sin(1.0)) > 20 * est.stderr[0]
+    est = layer(sine, Smoothing(samples=20000), 1.0, 2).estimate(0, np.zeros(1), np.array([1.0]))
+    assert abs(est.x_next[0, 0] - np.sin(1.0)) > 20 * est.x_stderr[0, 0]
 
 
-def test_fast_path_equals_full_estimate(sine):
-    for estimator in ("first-order", "zero-order"):
-        smoothing = Smoothing(samples=7, estimator=estimator)
-        z = smoothing.draw(np.random.default_rng(3), 1, 1)[0]
-        est = smoothing.estimate(sine, np.zeros(1), np.array([0.4]), 0.3, z)
-        x_next, fx, fu = smoothing.linearize(sine, np.zeros(1), np.array([0.4]), 0.3, z)
-        np.testing.assert_array_equal(x_next, est.x_next)
-        np.testing.assert_array_equal(fu, est.fu)
-        np.testing.assert_array_equal(smoothing.step(sine, np.zeros(1), np.array([0.4]), 0.3, z), est.x_next)
+@pytest.mark.parametrize("estimator", ["first-order", "zero-order"])
+def test_node_trajectory_and_full_estimates_agree(sine, estimator):
+    """step, linearize, estimate, evaluate and rollout are one estimate, bit for bit."""
+    model = layer(sine, Smoothing(samples=7, estimator=estimator), 0.3, 3, horizon=3)
+    us = np.array([[0.4], [-0.2], [1.1]])
+    xs, roll = model.rollout(np.zeros(1), us)
+    at = model.evaluate(xs[:-1], us)
+    for t in range(3):
+        full = model.estimate(t, xs[t], us[t])
+        x_next, fx, fu = model.linearize(t, xs[t], us[t])
+        for value in (x_next, roll.x_next[t], at.x_next[t], full.x_next[0], model.step(t, xs[t], us[t])):
+            np.testing.assert_array_equal(value, xs[t + 1])
+        for value in (roll.fu[t], at.fu[t], full.fu[0]):
+            np.testing.assert_array_equal(value, fu)
 
 
-def test_common_random_numbers_make_the_estimate_deterministic(sine):
+def test_evaluations_are_counted_per_sample(sine):
+    model = layer(sine, Smoothing(samples=5, estimator="zero-order"), 0.3, 0, horizon=4)
+    model.rollout(np.zeros(1), np.zeros((4, 1)), derivatives=True)
+    assert (model.dynamics_evals, model.jacobian_evals) == (4 * 6, 4 * 5)   # + the nominal of the estimator
+    model.step(0, np.zeros(1), np.zeros(1))
+    assert model.dynamics_evals == 4 * 6 + 5
+    true = SmoothedDynamics.true(sine)
+    true.linearize(0, np.zeros(1), np.zeros(1))
+    assert (true.dynamics_evals, true.jacobian_evals) == (1, 1)
+
+
+def test_the_true_dynamics_are_the_same_interface(sine):
+    model = SmoothedDynamics.for_sub_problem(sine, Smoothing(samples=4), 0.0, 3, 0, 0)
+    assert model.is_true and not model.resamples
+    x_next, fx, fu = model.linearize(0, np.zeros(1), np.array([0.4]))
+    assert x_next[0] == np.sin(0.4) and fu[0, 0] == np.cos(0.4)
+    assert np.isnan(model.estimate(0, np.zeros(1), np.array([0.4])).x_stderr).all()
+
+
+def test_frozen_samples_are_common_random_numbers_and_resampling_draws_per_iteration(sine):
     smoothing = Smoothing(samples=4)
-    z1 = smoothing.draw(np.random.default_rng(5), 3, 1)
-    z2 = smoothing.draw(np.random.default_rng(5), 3, 1)
-    np.testing.assert_array_equal(z1, z2)
-    a = smoothing.step(sine, np.zeros(1), np.array([0.1]), 0.5, z1[0])
-    b = smoothing.step(sine, np.zeros(1), np.array([0.1]), 0.5, z2[0])
-    assert a[0] == b[0]
+    a, b = layer(sine, smoothing, 0.5, 5, horizon=3), layer(sine, smoothing, 0.5, 5, horizon=3)
+    np.testing.assert_array_equal(a.samples, b.samples)
+    a.next_iteration()    # frozen: nothing changes
+    np.testing.assert_array_equal(a.samples, b.samples)
+    assert a.step(1, np.zeros(1), np.array([0.1]))[0] == b.step(1, np.zeros(1), np.array([0.1]))[0]
+    rng = np.random.default_rng(7)
+    resampled = SmoothedDynamics.for_sub_problem(sine, smoothing, 0.5, 3, 5, 0, rng=rng)
+    assert resampled.resamples
+    resampled.next_iteration()
+    first = resampled.samples.copy()
+    resampled.next_iteration()
+    assert not np.array_equal(first, resampled.samples)
+    np.testing.assert_array_equal(first, smoothing.draw(np.random.default_rng(7), 3, 1))
 
 
 def test_single_sample_has_undefined_standard_error(sine):
-    est = Smoothing(samples=1).estimate(sine, np.zeros(1), np.array([0.1]), 0.5, np.ones((1, 1)))
-    assert np.isnan(est.stderr[0])
+    est = SmoothedDynamics(sine, Smoothing(samples=1), 0.5, np.ones((1, 1, 1))).estimate(0, np.zeros(1),
+                                                                                      np.array([0.1]))
+    assert np.isnan(est.x_stderr[0, 0])
+
+
+def test_a_rollout_that_overflows_stops_with_nan():
+    dyn = rs_ocp.LinearDynamics(np.array([[1e200]]), np.eye(1))
+    model = SmoothedDynamics.true(dyn)
+    xs, est = model.rollout(np.ones(1), np.zeros((4, 1)))
+    assert np.isfinite(xs[1]).all() and np.isnan(xs[3]).all() and np.isnan(est.fx[3]).all()
+
+
+def test_negative_noise_rejected(sine):
+    with pytest.raises(ValueError, match="eps"):
+        SmoothedDynamics(sine, Smoothing(), -0.1, np.zeros((1, 4, 1)))
 
 
 @pytest.mark.parametrize("samples", [0, -3])

@@ -85,12 +85,11 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     if method == "ddp":
         if options is not None and not isinstance(options, DDPOptions):
             raise TypeError(f"options for method 'ddp' must be DDPOptions, got {type(options).__name__}")
-        solver = DDPSolver(problem, smoothing, seed, options or DDPOptions(resample=problem.defaults.resample))
+        solver = DDPSolver(problem, options or DDPOptions(resample=problem.defaults.resample))
     else:
         if options is not None and not isinstance(options, IpoptOptions):
             raise TypeError(f"options for method 'ipopt' must be IpoptOptions, got {type(options).__name__}")
-        solver = IpoptSolver(problem, smoothing, seed, options)
-    return run_continuation(problem, schedule, solver, us, method=method, smoothing_name=schedule.name,
-                            samples=smoothing.samples if schedule.smoothed else 0,
-                            estimator=smoothing.estimator, seed=seed, max_iter=max_iter,
-                            max_iter_per_level=max_iter_per_level, callback=callback, verbose=verbose)
+        solver = IpoptSolver(problem, options)
+    return run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
+                            max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
+                            verbose=verbose)

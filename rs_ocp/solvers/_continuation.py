@@ -1,13 +1,16 @@
 """The outer loop shared by every backend: walk the noise schedule, warm-start each sub-problem from the
 previous solution, keep the per-iteration history, and build the Result.
 
-A backend provides a LevelSolver: ``solve_level(level, eps, alpha, us, budget, min_iter, log) -> LevelOutcome``,
-which solves the smoothed sub-problem (noise eps) to precision alpha within ``budget`` iterations, taking at
-least ``min_iter`` (the schedule's warm-up on the first sub-problem and on a redrawn one, else 1) before it
-tests alpha, calling ``log(record)`` after each iteration (log returns True when the user's callback asks to
-stop). ``level`` numbers the sub-problems solved, redrawn ones included: a backend draws the samples of a
-frozen sub-problem from it. A sub-problem on the true problem (eps = 0, a schedule's last) gets the rest of the
-whole solve's budget and is never redrawn (it has no samples).
+A backend provides a LevelSolver: ``solve_level(level, model, alpha, us, budget, min_iter, log) ->
+LevelOutcome``, which solves the sub-problem whose dynamics are ``model`` (a SmoothedDynamics) to precision
+alpha within ``budget`` iterations, taking at least ``min_iter`` (the schedule's warm-up on the first
+sub-problem and on a redrawn one, else 1) before it tests alpha, calling ``log(record)`` after each iteration
+(log returns True when the user's callback asks to stop). The continuation builds each sub-problem's smoothed
+dynamics: noise eps from the schedule, samples frozen from default_rng((seed, level)) or, for a backend whose
+``resample`` is "iteration", redrawn at every iteration from one default_rng(seed) for the whole solve.
+``level`` numbers the sub-problems solved, redrawn ones included, so a redrawn sub-problem's frozen samples
+are new. A sub-problem on the true problem (eps = 0, a schedule's last) gets the rest of the whole solve's
+budget and is never redrawn (it has no samples).
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ import numpy as np
 from ..problem import Problem
 from ..result import STATUSES, IterationRecord, Result
 from ..schedule import Schedule
+from ..smoothing import Smoothing, SmoothedDynamics
 
 
 @dataclass
@@ -34,11 +38,10 @@ class LevelOutcome:
 
 
 class LevelSolver(Protocol):
-    dynamics_evals: int
-    jacobian_evals: int
+    resample: str     # "iteration" or "sub-problem"
 
-    def solve_level(self, level: int, eps: float, alpha: float, us: np.ndarray, budget: int, min_iter: int,
-                    log: Callable[[dict], bool]) -> LevelOutcome: ...
+    def solve_level(self, level: int, model: SmoothedDynamics, alpha: float, us: np.ndarray, budget: int,
+                    min_iter: int, log: Callable[[dict], bool]) -> LevelOutcome: ...
 
 
 _TABLE_HEADER = f"{'iter':>5} {'level':>5} {'eps':>9} {'alpha':>9} {'cost':>12} {'true cost':>12} " \
@@ -51,19 +54,27 @@ def _format_row(r: IterationRecord) -> str:
 
 
 def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, us: np.ndarray, *,
-                     method: str, smoothing_name: str, samples: int, estimator: str, seed: int | None,
-                     max_iter: int, max_iter_per_level: int, callback: Callable | None = None,
-                     verbose: bool = False, printer: Callable[[str], None] = print) -> Result:
+                     method: str, smoothing: Smoothing, seed: int | None, max_iter: int,
+                     max_iter_per_level: int, callback: Callable | None = None, verbose: bool = False,
+                     printer: Callable[[str], None] = print) -> Result:
     """Solve the schedule's sub-problems in order and return the Result of the last iterate."""
     history: list[IterationRecord] = []
     start = time.perf_counter()
+    rng = np.random.default_rng(seed) if solver.resample == "iteration" else None
+    models: list[SmoothedDynamics] = []
+
+    def evaluations() -> tuple[int, int]:
+        return sum(m.dynamics_evals for m in models), sum(m.jacobian_evals for m in models)
 
     def log(fields: dict) -> bool:
-        """Record one iteration; fields may carry 'at' (its perf_counter time) and 'dynamics_evals' when a
-        backend reports its iterations after the fact."""
+        """Record one iteration; fields may carry 'at' (its perf_counter time) and 'model_evals' (the current
+        sub-problem's dynamics evaluations then) when a backend reports its iterations after the fact."""
         fields = dict(fields)
         at = fields.pop("at", time.perf_counter())
-        fields.setdefault("dynamics_evals", solver.dynamics_evals)
+        total = evaluations()[0]
+        if "model_evals" in fields:
+            total += fields.pop("model_evals") - models[-1].dynamics_evals
+        fields["dynamics_evals"] = total
         record = IterationRecord(iteration=len(history), time=at - start, **fields)
         history.append(record)
         if verbose:
@@ -79,20 +90,22 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
     level, redraws, redrawn = 0, 0, False
     while level_noise is not None:
         eps, alpha = level_noise
+        model = SmoothedDynamics.for_sub_problem(problem.dynamics, smoothing, eps, problem.horizon, seed, level, rng)
         min_iter = schedule.warmup_iters if level == 0 or redrawn else 1
         budget = max_iter - len(history)
-        if eps > 0:
+        if not model.is_true:
             budget = min(max(max_iter_per_level, min_iter), budget)
         if budget <= 0:
             outcome = LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent "
                                                            f"before sub-problem {level} (eps={eps:.3g})")
             break
         level_start = outcome.us
-        outcome = solver.solve_level(level, eps, alpha, level_start, budget, min_iter, log)
+        models.append(model)
+        outcome = solver.solve_level(level, model, alpha, level_start, budget, min_iter, log)
         if outcome.status in ("diverged", "stopped", "solver_error"):
             break
         level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew
-        redrawn = bool(schedule.redraws) and eps > 0 and \
+        redrawn = bool(schedule.redraws) and not model.is_true and \
             schedule.redraw(start_cost, problem.true_cost(outcome.us), redraws)
         if redrawn:
             redraws += 1
@@ -108,11 +121,13 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
     if not np.isfinite(cost):
         status = "diverged"
     message = outcome.message or f"{status}: {STATUSES.get(status, status)}"
+    dynamics_evals, jacobian_evals = evaluations()
     if verbose:
-        printer(f"{method} / smoothing={smoothing_name}: {message}; true cost {cost:.6e}; "
-                f"{len(history)} iterations; {solver.dynamics_evals} dynamics evaluations; {wall:.2f} s")
-    return Result(problem=problem.name, method=method, smoothing=smoothing_name, samples=samples, seed=seed,
+        printer(f"{method} / smoothing={schedule.name}: {message}; true cost {cost:.6e}; "
+                f"{len(history)} iterations; {dynamics_evals} dynamics evaluations; {wall:.2f} s")
+    return Result(problem=problem.name, method=method, smoothing=schedule.name,
+                  samples=smoothing.samples if schedule.smoothed else 0, seed=seed,
                   status=status, success=problem.success(xs, us), message=message, cost=cost, xs=xs, us=us,
-                  iterations=len(history), dynamics_evals=solver.dynamics_evals,
-                  jacobian_evals=solver.jacobian_evals, wall_time=wall, history=history, estimator=estimator,
+                  iterations=len(history), dynamics_evals=dynamics_evals, jacobian_evals=jacobian_evals,
+                  wall_time=wall, history=history, estimator=smoothing.estimator,
                   max_gap=float(getattr(solver, "max_gap", 0.0)))

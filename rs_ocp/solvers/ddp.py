@@ -1,7 +1,8 @@
 """DDP backend: Gauss-Newton DDP on the smoothed dynamics (randomized DDP, Algorithm 1 of the paper).
 
-One iteration: draw the samples Z (N, M, nu) for this iteration, roll the current controls out on the smoothed
-dynamics with its Jacobians (first- or zero-order estimator), run the backward pass
+One iteration: the smoothed dynamics of the sub-problem (rs_ocp.smoothing.SmoothedDynamics, which draws new
+samples Z (N, M, nu) for the iteration when it resamples) roll the current controls out with their Jacobians
+(first- or zero-order estimator), then the backward pass
 
     Q_x = l_x + Fx^T V'_x           Q_u = l_u + Fu^T V'_x
     Q_xx = l_xx + Fx^T V'_xx Fx     Q_ux = l_ux + Fu^T V'_xx Fx     Q_uu = l_uu + Fu^T V'_xx Fu
@@ -25,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..problem import Problem
-from ..smoothing import Smoothing
+from ..problem import Problem, TrajectoryCostDerivatives
+from ..smoothing import RESAMPLING, SmoothedDynamics
 from ._continuation import LevelOutcome
 from .box_qp import box_qp, clamped_at
 
@@ -49,21 +50,20 @@ class DDPOptions:
     bounds: bool = True
 
     def __post_init__(self):
-        if self.resample not in ("iteration", "sub-problem"):
-            raise ValueError(f"resample must be 'iteration' or 'sub-problem', got {self.resample!r}")
+        if self.resample not in RESAMPLING:
+            raise ValueError(f"resample must be one of {RESAMPLING}, got {self.resample!r}")
 
 
 @dataclass
 class _Linearization:
-    xs: np.ndarray        # (N+1, nx)
-    cost: float
-    fx: np.ndarray        # (N, ndx, ndx)
-    fu: np.ndarray        # (N, ndx, nu)
-    lx: np.ndarray        # (N+1, ndx)
-    lu: np.ndarray        # (N, nu)
-    lxx: np.ndarray       # (N+1, ndx, ndx)
-    luu: np.ndarray       # (N, nu, nu)
-    lux: np.ndarray       # (N, nu, ndx)
+    xs: np.ndarray                    # (N+1, nx)
+    fx: np.ndarray                    # (N, ndx, ndx)
+    fu: np.ndarray                    # (N, ndx, nu)
+    costs: TrajectoryCostDerivatives
+
+    @property
+    def cost(self) -> float:
+        return self.costs.cost
 
 
 @dataclass
@@ -76,76 +76,46 @@ class _Policy:
 
 
 class DDPSolver:
-    """Solves the sub-problems of a schedule by (randomized) DDP; see the module docstring."""
+    """Solves the sub-problems of a schedule by (randomized) DDP; see the module docstring. ``resample`` is the
+    sampling the continuation gives its smoothed dynamics (DDPOptions.resample)."""
 
-    def __init__(self, problem: Problem, smoothing: Smoothing, seed: int | None, options: DDPOptions | None = None):
-        self.problem, self.smoothing, self.seed = problem, smoothing, seed
-        self.rng = np.random.default_rng(seed)
+    def __init__(self, problem: Problem, options: DDPOptions | None = None):
+        self.problem = problem
         self.options = options or DDPOptions()
-        self.dynamics_evals = 0
-        self.jacobian_evals = 0
+        self.resample = self.options.resample
         nu = problem.nu
         self.bounded = self.options.bounds and (problem.u_lower is not None or problem.u_upper is not None)
         self.lower = problem.u_lower if problem.u_lower is not None else np.full(nu, -np.inf)
         self.upper = problem.u_upper if problem.u_upper is not None else np.full(nu, np.inf)
 
-    # -- dynamics under the frozen samples ------------------------------------------------------------------
-    def _step(self, x, u, eps, z):
-        self.dynamics_evals += self.smoothing.evaluations(False, eps)[0]
-        return self.smoothing.step(self.problem.dynamics, x, u, eps, z)
-
-    def _linearize_step(self, x, u, eps, z):
-        n_f, n_j = self.smoothing.evaluations(True, eps)
-        self.dynamics_evals += n_f
-        self.jacobian_evals += n_j
-        return self.smoothing.linearize(self.problem.dynamics, x, u, eps, z)
-
-    def _draw(self, eps, level):
-        p = self.problem
-        if eps == 0.0 or self.options.resample == "sub-problem":
-            return self.smoothing.sub_problem_samples(self.seed, level, p.horizon, p.nu, eps)
-        return self.smoothing.draw(self.rng, p.horizon, p.nu)
-
     # -- passes ---------------------------------------------------------------------------------------------
-    def linearize(self, us, eps, z) -> _Linearization | None:
+    def linearize(self, model: SmoothedDynamics, us) -> _Linearization | None:
         """Roll us out on the smoothed dynamics with Jacobians and cost derivatives; None if non-finite."""
         p = self.problem
-        n, ndx, nu = p.horizon, p.dynamics.ndx, p.nu
-        xs = np.empty((n + 1, p.nx))
-        lin = _Linearization(xs, 0.0, np.empty((n, ndx, ndx)), np.empty((n, ndx, nu)), np.empty((n + 1, ndx)),
-                             np.empty((n, nu)), np.empty((n + 1, ndx, ndx)), np.empty((n, nu, nu)),
-                             np.empty((n, nu, ndx)))
-        xs[0] = p.x0
-        cost = 0.0
-        for t in range(n):
-            d = p.running_cost.derivatives(xs[t], us[t])
-            cost += d.l
-            lin.lx[t], lin.lu[t], lin.lxx[t], lin.luu[t], lin.lux[t] = d.lx, d.lu, d.lxx, d.luu, d.lux
-            xs[t + 1], lin.fx[t], lin.fu[t] = self._linearize_step(xs[t], us[t], eps, z[t])
-            if not np.all(np.isfinite(xs[t + 1])):
-                return None
-        d = p.terminal_cost.derivatives(xs[n], None)
-        lin.lx[n], lin.lxx[n] = d.lx, d.lxx
-        lin.cost = cost + d.l
-        return lin if np.isfinite(lin.cost) else None
+        xs, est = model.rollout(p.x0, us, derivatives=True)
+        if not np.all(np.isfinite(xs)):
+            return None
+        costs = p.cost_derivatives(xs, us)
+        return _Linearization(xs, est.fx, est.fu, costs) if np.isfinite(costs.cost) else None
 
     def backward(self, lin: _Linearization, reg: float, us: np.ndarray) -> _Policy | None:
         """Gauss-Newton backward pass around the controls us (N, nu); None when Q_uu + reg I is not positive
         definite at some node."""
         n, nu = self.problem.horizon, self.problem.nu
+        c = lin.costs
         k, K = np.empty((n, nu)), np.empty((n, nu, lin.fx.shape[1]))
-        vx, vxx = lin.lx[n].copy(), lin.lxx[n].copy()
+        vx, vxx = c.lx[n].copy(), c.lxx[n].copy()
         dv1 = dv2 = 0.0
         qu_inf = 0.0
         eye = reg * np.eye(nu)
         for t in range(n - 1, -1, -1):
             fx, fu = lin.fx[t], lin.fu[t]
-            qx = lin.lx[t] + fx.T @ vx
-            qu = lin.lu[t] + fu.T @ vx
+            qx = c.lx[t] + fx.T @ vx
+            qu = c.lu[t] + fu.T @ vx
             vxx_fx, vxx_fu = vxx @ fx, vxx @ fu
-            qxx = lin.lxx[t] + fx.T @ vxx_fx
-            qux = lin.lux[t] + fu.T @ vxx_fx
-            quu = lin.luu[t] + fu.T @ vxx_fu
+            qxx = c.lxx[t] + fx.T @ vxx_fx
+            qux = c.lux[t] + fu.T @ vxx_fx
+            quu = c.luu[t] + fu.T @ vxx_fu
             try:
                 np.linalg.cholesky(quu + eye)
             except np.linalg.LinAlgError:
@@ -171,7 +141,7 @@ class DDPSolver:
                 qu_inf = max(qu_inf, float(np.max(np.abs(qu_free))))
         return _Policy(k, K, float(dv1), float(dv2), qu_inf)
 
-    def forward(self, lin: _Linearization, us, policy: _Policy, step: float, eps, z):
+    def forward(self, model: SmoothedDynamics, lin: _Linearization, us, policy: _Policy, step: float):
         """Roll out u = u_bar + step k + K (x - x_bar) on the smoothed dynamics: (xs, us, cost)."""
         p = self.problem
         state = p.dynamics.state
@@ -183,7 +153,7 @@ class DDPSolver:
             if self.bounded:
                 us_new[t] = np.clip(us_new[t], self.lower, self.upper)
             cost += p.running_cost.value(xs[t], us_new[t])
-            xs[t + 1] = self._step(xs[t], us_new[t], eps, z[t])
+            xs[t + 1] = model.step(t, xs[t], us_new[t])
             if not (np.isfinite(cost) and np.all(np.isfinite(xs[t + 1]))):
                 return xs, us_new, float("inf")
         cost += p.terminal_cost.value(xs[-1], None)
@@ -193,19 +163,17 @@ class DDPSolver:
         return min(max(reg * self.options.reg_factor, 1e-9), self.options.reg_max)
 
     # -- one sub-problem ------------------------------------------------------------------------------------
-    def solve_level(self, level, eps, alpha, us, budget, min_iter, log) -> LevelOutcome:
+    def solve_level(self, level, model: SmoothedDynamics, alpha, us, budget, min_iter, log) -> LevelOutcome:
         opt = self.options
         reg = opt.reg_init
         lin = None
-        frozen = eps == 0.0 or self.options.resample == "sub-problem"
+        eps = model.eps
         if self.bounded:
             us = np.clip(us, self.lower, self.upper)
-        z = self._draw(eps, level) if frozen else None
         for done in range(budget):
-            if lin is None or not frozen:
-                if not frozen:
-                    z = self._draw(eps, level)
-                lin = self.linearize(us, eps, z)
+            if lin is None or model.resamples:
+                model.next_iteration()
+                lin = self.linearize(model, us)
                 if lin is None:
                     return LevelOutcome(us, "diverged", f"sub-problem {level}: the rollout of the current "
                                                         f"controls is not finite (eps={eps:.3g})")
@@ -221,7 +189,7 @@ class DDPSolver:
             accepted = None
             for a in opt.steps:
                 with np.errstate(over="ignore", invalid="ignore"):
-                    xs_new, us_new, cost_new = self.forward(lin, us, policy, a, eps, z)
+                    xs_new, us_new, cost_new = self.forward(model, lin, us, policy, a)
                 predicted = -(a * policy.dv1 + a * a * policy.dv2)
                 if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:
                     accepted = (a, xs_new, us_new, cost_new)
@@ -233,7 +201,7 @@ class DDPSolver:
                 step, _, us, record_cost = accepted
                 lin = None
                 reg = max(reg / opt.reg_factor, opt.reg_min)
-            true_cost = record_cost if eps == 0.0 else self.problem.true_cost(us)
+            true_cost = record_cost if model.is_true else self.problem.true_cost(us)
             stop = log(dict(level=level, eps=eps, alpha=alpha, smoothed_cost=record_cost, true_cost=true_cost,
                             qu_inf=policy.qu_inf, step=step, reg=reg))
             if stop:

@@ -23,7 +23,7 @@ import casadi as ca
 import numpy as np
 
 from ..problem import Problem
-from ..smoothing import Smoothing
+from ..smoothing import SmoothedDynamics
 from ._casadi_bridge import HessianCallback, VectorCallback, csc_pattern
 from ._continuation import LevelOutcome
 
@@ -63,15 +63,14 @@ class IpoptOptions:
 class ShootingEvaluator:
     """The NLP's functions at w, computed by numpy / Pinocchio and cached per iterate (see module docstring)."""
 
-    def __init__(self, problem: Problem, smoothing: Smoothing, eps: float, samples: np.ndarray, xbar: np.ndarray):
-        self.problem, self.smoothing, self.eps, self.samples, self.xbar = problem, smoothing, eps, samples, xbar
+    def __init__(self, problem: Problem, model: SmoothedDynamics, xbar: np.ndarray):
+        self.problem, self.model, self.xbar = problem, model, xbar
         dyn = problem.dynamics
         self.N, self.ndx, self.nu = problem.horizon, dyn.ndx, dyn.nu
         self.block = self.nu + self.ndx
         self.n = self.N * self.block
         self.m = self.N * self.ndx
         self.calls = {"constraints": 0, "jacobian": 0, "cost": 0, "gradient": 0, "hessian": 0}
-        self.dynamics_evals = self.jacobian_evals = 0
         self.jacobian_log: list[tuple[float, np.ndarray, int]] = []  # (time, us, evals) per Jacobian evaluation
         self._key = self._values = self._jac = None
         self._build_patterns()
@@ -132,34 +131,23 @@ class ShootingEvaluator:
         key = w.tobytes()
         if key == self._key and (self._jac is not None or not derivatives):
             return
-        dyn, state = self.problem.dynamics, self.problem.dynamics.state
+        state = self.problem.dynamics.state
         us, dxs = self.unpack(w)
         xs = self.states(w)
-        defects = np.empty((self.N, self.ndx))
-        blocks = [] if derivatives else None
-        n_f, n_j = self.smoothing.evaluations(derivatives, self.eps)
-        for t in range(self.N):
-            if derivatives:
-                f, fx, fu = self.smoothing.linearize(dyn, xs[t], us[t], self.eps, self.samples[t])
-                dd = state.difference_jacobian(self.xbar[t + 1], f)
-                jx = dd @ fx @ state.integrate_jacobian(self.xbar[t], dxs[t]) if t > 0 else None
-                blocks.append((dd @ fu, jx))
-            else:
-                f = self.smoothing.step(dyn, xs[t], us[t], self.eps, self.samples[t])
-            defects[t] = state.difference(self.xbar[t + 1], f) - dxs[t + 1]
-        self.dynamics_evals += n_f * self.N
-        self.jacobian_evals += n_j * self.N
+        est = self.model.evaluate(xs[:-1], us, derivatives)
+        defects = np.array([state.difference(self.xbar[t + 1], est.x_next[t]) for t in range(self.N)]) - dxs[1:]
         self._key, self._values = key, defects.ravel()
         self._jac = None
         if derivatives:
             values = []
-            for t, (ju, jx) in enumerate(blocks):
-                values.append(ju.ravel())
-                if jx is not None:
-                    values.append(jx.ravel())
+            for t in range(self.N):
+                dd = state.difference_jacobian(self.xbar[t + 1], est.x_next[t])
+                values.append((dd @ est.fu[t]).ravel())
+                if t > 0:
+                    values.append((dd @ est.fx[t] @ state.integrate_jacobian(self.xbar[t], dxs[t])).ravel())
                 values.append(-np.ones(self.ndx))
             self._jac = np.concatenate(values)[self._jac_order]
-            self.jacobian_log.append((time.perf_counter(), us, self.dynamics_evals))
+            self.jacobian_log.append((time.perf_counter(), us, self.model.dynamics_evals))
 
     def constraints(self, w):
         self.calls["constraints"] += 1
@@ -187,54 +175,45 @@ class ShootingEvaluator:
     def cost_gradient(self, w):
         self.calls["gradient"] += 1
         us, xs, jint = self._cost_terms(w)
-        p = self.problem
+        d = self.problem.cost_derivatives(xs, us)
         grad = np.zeros(self.n)
         for t in range(self.N):
-            d = p.running_cost.derivatives(xs[t], us[t])
-            grad[self.u_index(t):self.u_index(t) + self.nu] = d.lu
-            if t > 0:
-                grad[self.dx_index(t):self.dx_index(t) + self.ndx] += jint[t].T @ d.lx
-        d = p.terminal_cost.derivatives(xs[self.N], None)
-        grad[self.dx_index(self.N):self.dx_index(self.N) + self.ndx] += jint[self.N].T @ d.lx
+            grad[self.u_index(t):self.u_index(t) + self.nu] = d.lu[t]
+        for t in range(1, self.N + 1):
+            grad[self.dx_index(t):self.dx_index(t) + self.ndx] += jint[t].T @ d.lx[t]
         return grad
 
     def cost_hessian(self, w):
         """Nonzeros of the upper-triangular Gauss-Newton Hessian of the cost, CasADi order."""
         self.calls["hessian"] += 1
         us, xs, jint = self._cost_terms(w)
-        p = self.problem
-        values = []
-        d = p.running_cost.derivatives(xs[0], us[0])
-        values.append(d.luu[np.triu_indices(self.nu)])
+        d = self.problem.cost_derivatives(xs, us)
+        values = [d.luu[0][np.triu_indices(self.nu)]]
         for t in range(1, self.N):
-            d = p.running_cost.derivatives(xs[t], us[t])
             j = jint[t]
-            h = np.block([[j.T @ d.lxx @ j, j.T @ d.lux.T], [d.lux @ j, d.luu]])
+            h = np.block([[j.T @ d.lxx[t] @ j, j.T @ d.lux[t].T], [d.lux[t] @ j, d.luu[t]]])
             values.append(h[np.triu_indices(self.ndx + self.nu)])
-        d = p.terminal_cost.derivatives(xs[self.N], None)
-        h = jint[self.N].T @ d.lxx @ jint[self.N]
+        h = jint[self.N].T @ d.lxx[self.N] @ jint[self.N]
         values.append(h[np.triu_indices(self.ndx)])
         return np.concatenate(values)[self._hess_order]
 
 
 class IpoptSolver:
-    """Solves the sub-problems of a schedule by multiple shooting and Ipopt; see the module docstring."""
+    """Solves the sub-problems of a schedule by multiple shooting and Ipopt; see the module docstring. Its
+    NLP is deterministic: the smoothed dynamics of a sub-problem keep one frozen sample set."""
 
-    def __init__(self, problem: Problem, smoothing: Smoothing, seed: int | None, options: IpoptOptions | None = None):
-        self.problem, self.smoothing, self.seed = problem, smoothing, seed
+    resample = "sub-problem"
+
+    def __init__(self, problem: Problem, options: IpoptOptions | None = None):
+        self.problem = problem
         self.options = options or IpoptOptions()
-        self.dynamics_evals = self.jacobian_evals = 0
-        self.start_time = time.perf_counter()
         self.xbar: np.ndarray | None = None
         self.max_gap = float("nan")
         self.last_evaluator: ShootingEvaluator | None = None
 
-    def _warm_start(self, us, eps, samples) -> np.ndarray:
+    def _warm_start(self, model: SmoothedDynamics, us) -> np.ndarray:
         p = self.problem
-        xs = np.empty((p.horizon + 1, p.nx))
-        xs[0] = p.x0
-        for t in range(p.horizon):
-            xs[t + 1] = self.smoothing.step(p.dynamics, xs[t], us[t], eps, samples[t])
+        xs, _ = model.rollout(p.x0, us, derivatives=False)
         return xs if np.all(np.isfinite(xs)) else np.repeat(p.x0[None], p.horizon + 1, axis=0)
 
     def build(self, evaluator: ShootingEvaluator, alpha: float, budget: int):
@@ -257,11 +236,11 @@ class IpoptSolver:
         solver = ca.nlpsol("rs_ocp_shooting", "ipopt", {"x": w, "f": f(w), "g": g(w)}, opts)
         return solver, callbacks
 
-    def solve_level(self, level, eps, alpha, us, budget, min_iter, log) -> LevelOutcome:
+    def solve_level(self, level, model: SmoothedDynamics, alpha, us, budget, min_iter, log) -> LevelOutcome:
         p = self.problem
-        samples = self.smoothing.sub_problem_samples(self.seed, level, p.horizon, p.nu, eps)
-        xbar = self.xbar if self.xbar is not None else self._warm_start(us, eps, samples)
-        ev = ShootingEvaluator(p, self.smoothing, eps, samples, xbar)
+        eps = model.eps
+        xbar = self.xbar if self.xbar is not None else self._warm_start(model, us)
+        ev = ShootingEvaluator(p, model, xbar)
         self.last_evaluator = ev
         solver, _callbacks = self.build(ev, alpha, budget)
         lbx, ubx = -np.inf * np.ones(ev.n), np.inf * np.ones(ev.n)
@@ -273,12 +252,9 @@ class IpoptSolver:
                 if p.u_upper is not None:
                     ubx[i:i + p.nu] = p.u_upper
         w0 = ev.pack(np.clip(us, lbx[:p.nu], ubx[:p.nu]), np.zeros((p.horizon + 1, ev.ndx)))
-        before = (ev.dynamics_evals, ev.jacobian_evals)
         sol = solver(x0=w0, lbg=0.0, ubg=0.0, lbx=lbx, ubx=ubx)
         stats = solver.stats()
         w = np.asarray(sol["x"]).ravel()
-        self.dynamics_evals += ev.dynamics_evals - before[0]
-        self.jacobian_evals += ev.jacobian_evals - before[1]
         status = _STATUS.get(stats.get("return_status", ""), "solver_error")
         message = f"sub-problem {level} (eps={eps:.3g}): Ipopt {stats.get('return_status', '?')}"
         us_new = ev.unpack(w)[0]
@@ -309,13 +285,12 @@ class IpoptSolver:
         objs = list(it.get("obj", []))
         p = self.problem
         stop = False
-        evals_before = self.dynamics_evals - ev.dynamics_evals
         for k in range(1, len(objs)):
             fields = dict(level=level, eps=eps, alpha=alpha, smoothed_cost=float(objs[k]), true_cost=float("nan"),
                           qu_inf=float(it["inf_du"][k]), step=float(it["alpha_pr"][k]),
                           reg=float(it["regularization_size"][k]))
             if ev.jacobian_log:   # the k-th Jacobian evaluation is at iterate k
                 at, us_k, evals = ev.jacobian_log[min(k, len(ev.jacobian_log) - 1)]
-                fields.update(true_cost=p.true_cost(us_k), at=at, dynamics_evals=evals_before + evals)
+                fields.update(true_cost=p.true_cost(us_k), at=at, model_evals=evals)
             stop = log(fields) or stop
         return stop
