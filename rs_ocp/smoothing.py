@@ -157,11 +157,40 @@ class SmoothedDynamics:
         self.dynamics_evals += nodes * (m + zero_order)
         self.jacobian_evals += nodes * m * derivatives
 
+    @property
+    def _compiled(self):
+        """The dynamics' compiled core (rs_ocp.dynamics.compiled), when it has one."""
+        return getattr(self.dynamics, "_core", None)
+
+    def _zero_order(self) -> bool:
+        return self.smoothing.estimator == "zero-order"
+
+    def _samples(self, nodes: slice) -> tuple[np.ndarray, int, float]:
+        """(Z stacked (K * M, nu), M, eps) of the nodes for the compiled core; one zero sample when true."""
+        if self.is_true:
+            count = len(range(*nodes.indices(10**9)))
+            return np.zeros((count, self.dynamics.nu)), 1, 0.0
+        z = self.samples[nodes]
+        return z.reshape(-1, z.shape[-1]), z.shape[1], self.eps
+
+    def _unstack(self, values, nodes: int, derivatives: bool, stderr: bool) -> Estimate:
+        x_next, fx, fu, x_stderr, fu_stderr = values
+        ndx, nu = self.dynamics.ndx, self.dynamics.nu
+        if not derivatives:
+            fx = fu = fu_stderr = None
+        else:
+            fx, fu = fx.reshape(nodes, ndx, ndx), fu.reshape(nodes, ndx, nu)
+            fu_stderr = fu_stderr.reshape(nodes, ndx, nu) if stderr else None
+        return Estimate(x_next, fx, fu, x_stderr if stderr else None, fu_stderr)
+
     def step(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The smoothed next state (nx,) at node t."""
         self._count(1, False)
         if self.is_true:
             return self.dynamics.step(x, u)
+        if self._compiled is not None:
+            z, _, eps = self._samples(slice(t, t + 1))
+            return self._compiled.smoothed_node(x, u, z, eps, False, False, False)[0][0]
         return self.dynamics.state.mean(self.dynamics.step_batch(x, u + self.eps * self.samples[t]))
 
     def linearize(self, t: int, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -176,7 +205,14 @@ class SmoothedDynamics:
                                                                  e.fu_stderr, e.samples_next)))
 
     def _estimate(self, t, x, u, derivatives: bool, stderr: bool, keep_samples: bool = False) -> Estimate:
-        """One node's estimate (unbatched shapes)."""
+        """One node's estimate (unbatched shapes), by the reference loop over samples (or by the compiled core,
+        unless the per-sample next states are asked for)."""
+        if self._compiled is not None and not keep_samples and not self.is_true:
+            self._count(1, derivatives)
+            z, m, eps = self._samples(slice(t, t + 1))
+            e = self._unstack(self._compiled.smoothed_node(x, u, z, eps, self._zero_order(), derivatives, stderr),
+                              1, derivatives, stderr)
+            return Estimate(*(None if v is None else v[0] for v in (e.x_next, e.fx, e.fu, e.x_stderr, e.fu_stderr)))
         self._count(1, derivatives)
         dyn, state = self.dynamics, self.dynamics.state
         if self.is_true:
@@ -211,6 +247,11 @@ class SmoothedDynamics:
                  ) -> Estimate:
         """The estimates at all N nodes from the given states xs (N, nx) and controls us (N, nu) (the
         multiple-shooting defects and their Jacobian)."""
+        if self._compiled is not None:
+            self._count(len(us), derivatives)
+            z, m, eps = self._samples(slice(0, len(us)))
+            return self._unstack(self._compiled.smoothed_evaluate(xs, us, z, m, eps, self._zero_order(),
+                                                                  derivatives, stderr), len(us), derivatives, stderr)
         nodes = [self._estimate(t, xs[t], us[t], derivatives, stderr) for t in range(len(us))]
         return _stack(nodes, derivatives, stderr)
 
@@ -220,6 +261,11 @@ class SmoothedDynamics:
         the N nodes visited). A rollout that becomes non-finite stops there: the rest of xs is NaN and the
         estimates of the nodes not reached are NaN."""
         n = len(us)
+        if self._compiled is not None:
+            self._count(n, derivatives)
+            z, m, eps = self._samples(slice(0, n))
+            xs, values = self._compiled.smoothed_rollout(x0, us, z, m, eps, self._zero_order(), derivatives, stderr)
+            return xs, self._unstack(values, n, derivatives, stderr)
         xs = np.full((n + 1, len(x0)), np.nan)
         xs[0] = x0
         nodes = []

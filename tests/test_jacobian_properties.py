@@ -17,12 +17,16 @@ PROBLEMS = ["pendulum", "pendulum-friction", "cartpole-friction", "double-pendul
 EXAMPLES = {"cube-lift": 40, "quadrotor-takeoff": 40, "solo-leg-jump": 30}
 
 
+@pytest.mark.parametrize("backend", ["compiled", "reference"])
 @pytest.mark.parametrize("name", PROBLEMS)
-def test_step_jacobian_equals_central_differences_at_random_states(name):
+def test_step_jacobian_equals_central_differences_at_random_states(name, backend, monkeypatch):
+    monkeypatch.setenv("RS_OCP_BACKEND", backend)
     problem = problems.make(name)
+    assert problem.dynamics.backend == backend
     xs, us = random_rollout(problem, np.random.default_rng(0))
+    examples = EXAMPLES.get(name, 25) if backend == "compiled" else 8   # the reference is 15-30x slower
 
-    @settings(max_examples=EXAMPLES.get(name, 25), deadline=None, derandomize=True, database=None,
+    @settings(max_examples=examples, deadline=None, derandomize=True, database=None,
               suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
     @given(st.integers(0, 2**32 - 1))
     def check(seed):

@@ -93,9 +93,12 @@ class PinocchioDynamics(Dynamics):
     model : pin.Model
     dt : time step, > 0.
     actuation : B (nv, nu), controls to generalised forces; identity (fully actuated) when None.
+    backend : "compiled" or "reference" (see rs_ocp.dynamics.compiled); the same step either way.
     """
 
-    def __init__(self, model: pin.Model, dt: float, actuation: np.ndarray | None = None):
+    def __init__(self, model: pin.Model, dt: float, actuation: np.ndarray | None = None, backend: str | None = None):
+        from . import compiled
+
         self.model = model
         self.data = model.createData()
         self.dt = real_number("dt", dt, minimum=0.0, strict=True)
@@ -104,16 +107,22 @@ class PinocchioDynamics(Dynamics):
         if self.B.ndim != 2 or self.B.shape[0] != model.nv:
             raise ValueError(f"actuation must have shape (nv={model.nv}, nu), got {self.B.shape}")
         self.nu = self.B.shape[1]
+        self.backend = compiled.backend(backend)
+        self._core = compiled.make_step(self) if self.backend == "compiled" else None
 
     def _split(self, x):
         return x[: self.state.nq], x[self.state.nq :]
 
     def step(self, x, u):
+        if self._core is not None:
+            return self._core.step(x, u)
         q, v = self._split(x)
         v_next = v + self.dt * pin.aba(self.model, self.data, q, v, self.B @ u)
         return np.concatenate([pin.integrate(self.model, q, self.dt * v_next), v_next])
 
     def linearize(self, x, u):
+        if self._core is not None:
+            return self._core.linearize(x, u)
         model, data, dt, nv = self.model, self.data, self.dt, self.model.nv
         q, v = self._split(x)
         da_dq, da_dv, minv = pin.computeABADerivatives(model, data, q, v, self.B @ u)

@@ -33,12 +33,12 @@ import numpy as np
 import pinocchio as pin
 
 from .._validation import real_number
-from . import mode_system
+from . import compiled, mode_system
 from .base import Dynamics
 from .constraints import ContactPoint, JointFriction, JointLimit, PointContact, check_contact, joint_friction_levels
 from .derivatives import StepDerivatives, step_jacobians
 from .pinocchio_smooth import MultibodyStateSpace, actuation_matrix
-from .step_data import Configuration, StepSolution
+from .step_data import Configuration, Selection, StepSolution
 
 __all__ = ["ContactPoint", "NCPDynamics", "StepSolution", "gap_law"]
 
@@ -79,6 +79,9 @@ class NCPDynamics(Dynamics):
         near an impact that difference grows; an optimiser that re-evaluates a trajectory can then see another
         cost for the same controls, so it is not the default).
 
+    backend : "compiled" (rs_ocp._core, the default when it is built) or "reference" (this module's Python);
+        see rs_ocp.dynamics.compiled.
+
     The constraints are typed pieces (``pieces``: PointContact, JointFriction, JointLimit, in row order); the
     solver's impulses are polished on the mode system of their modes (rs_ocp.dynamics.mode_system), so that the
     step is a smooth function of (x, u) within a mode and its Jacobians are those of the same function.
@@ -88,7 +91,8 @@ class NCPDynamics(Dynamics):
                  joint_limits: dict | None = None, actuated_joints: list[str] | None = None,
                  actuation: np.ndarray | None = None,
                  baumgarte: float = 1.0, solver: str = "pgs", tol: float = 1e-10, max_iter: int = 2000,
-                 ground_height: float = 0.0, warm_start: str = "zero", max_recovery_speed: float = 0.1):
+                 ground_height: float = 0.0, warm_start: str = "zero", max_recovery_speed: float = 0.1,
+                 backend: str | None = None):
         self.model = pin.Model(model)
         self.dt = real_number("dt", dt, minimum=0.0, strict=True)
         self.baumgarte = real_number("baumgarte", baumgarte, minimum=0.0, strict=True)
@@ -127,6 +131,8 @@ class NCPDynamics(Dynamics):
         self._last_impulses = np.zeros(self.nc)
         self._lower = np.tril_indices(self.model.nv, -1)
         self._has_gaps = any(p.kind in ("contact", "limit") for p in self.pieces)
+        self.backend = compiled.backend(backend)
+        self._core = compiled.make_step(self) if self.backend == "compiled" else None
 
     # -- construction ---------------------------------------------------------------------------------------
     def _contact_pieces(self) -> list:
@@ -178,7 +184,9 @@ class NCPDynamics(Dynamics):
                 raise ValueError(f"warm_start must be 'previous' or 'zero', got {warm_start!r}")
             self.warm_start = warm_start
         self._set_solver(self.tol if tol is None else real_number("tol", tol, minimum=0.0, strict=True),
-                         self._settings.max_iterations if max_iter is None else max_iter)
+                         self.max_iter if max_iter is None else max_iter)
+        if self._core is not None:
+            self._core.configure_solver(self.tol, self.max_iter, self.warm_start == "previous")
 
     def _set_solver(self, tol: float, max_iter: int):
         if self._solver_name == "pgs":
@@ -195,7 +203,7 @@ class NCPDynamics(Dynamics):
         for name in ("absolute_feasibility_tol", "relative_feasibility_tol", "absolute_complementarity_tol",
                      "relative_complementarity_tol"):
             setattr(s, name, float(tol))
-        self.tol = float(tol)
+        self.tol, self.max_iter = float(tol), int(max_iter)
 
     # -- shared per-configuration work ----------------------------------------------------------------------
     def configuration(self, x: np.ndarray) -> Configuration:
@@ -273,23 +281,32 @@ class NCPDynamics(Dynamics):
                             modes, selection is not None, fallback, selection)
 
     def step(self, x, u):
+        if self._core is not None:
+            return self._core.step(x, u)
         return self.solve_step(self.configuration(x), u).x_next
 
     def step_batch(self, x, us):
+        if self._core is not None:
+            return self._core.step_batch(x, us)
         cfg = self.configuration(x)
         return np.array([self.solve_step(cfg, u).x_next for u in us])
 
     def derivatives(self, cfg: Configuration, u: np.ndarray, sol: StepSolution) -> StepDerivatives:
-        """The step's derivatives (impulses, constraint velocities, Fx, Fu) at a solved step."""
+        """The step's derivatives (impulses, constraint velocities, Fx, Fu) at a solved step (reference)."""
         return step_jacobians(self.model, self.data, self.pieces, self.B, self.dt, cfg, u, sol)
 
     def linearize(self, x, u):
+        if self._core is not None:
+            return self._core.linearize(x, u)
         cfg = self.configuration(x)
         sol = self.solve_step(cfg, u)
         d = self.derivatives(cfg, u, sol)
         return sol.x_next, d.fx, d.fu
 
     def linearize_batch(self, x, us):
+        if self._core is not None:
+            xs, fxs, fus = self._core.linearize_batch(x, us)
+            return xs, fxs.reshape(len(us), self.ndx, self.ndx), fus.reshape(len(us), self.ndx, self.nu)
         cfg = self.configuration(x)
         xs, fxs, fus = [], [], []
         for u in us:
@@ -303,7 +320,21 @@ class NCPDynamics(Dynamics):
     # -- inspection -----------------------------------------------------------------------------------------
     def solution(self, x, u) -> StepSolution:
         """The full step solution at (x, u): impulses, constraint velocities, modes, solver report."""
-        return self.solve_step(self.configuration(x), u)
+        if self._core is None:
+            return self.solve_step(self.configuration(x), u)
+        x_next, v_next, lam, c, converged, iterations, modes, polished, fallback, sel = self._core.solution(x, u)
+        selection = Selection(np.array(sel[0], int), sel[1], sel[2], sel[3], sel[4]) if polished else None
+        return StepSolution(x_next, v_next, lam, c, converged, iterations, self._piece_modes(modes), polished,
+                            fallback, selection)
+
+    def _piece_modes(self, flat: list[int]) -> list[list[str]]:
+        names = {0: "separated", 1: "sticking", 2: "sliding", 3: "stuck", 4: "sliding", 5: "inactive", 6: "active"}
+        out, k = [], 0
+        for piece in self.pieces:
+            units = 1 if piece.kind == "contact" else piece.size
+            out.append([names[m] for m in flat[k:k + units]])
+            k += units
+        return out
 
     def modes(self, x, u) -> list[tuple[str, str]]:
         """The identified mode of each constraint unit at (x, u): [(name, mode)], mode in separated / sticking /
@@ -316,12 +347,17 @@ class NCPDynamics(Dynamics):
         derivatives; 0 where the step kept the solver's impulses (``StepSolution.fallback``). A unit whose
         margin is below a perturbation h is ambiguous at that scale: a finite difference of size h may cross
         its boundary, where the step is continuous but not differentiable."""
-        cfg = self.configuration(x)
-        sol = self.solve_step(cfg, u)
         if self.nc == 0:
             return []
-        d = self.derivatives(cfg, u, sol)
-        dist = mode_system.margins(self.pieces, sol.impulses, sol.velocities, sol.modes, d.dlam, d.dc)
+        if self._core is None:
+            cfg = self.configuration(x)
+            sol = self.solve_step(cfg, u)
+            d = self.derivatives(cfg, u, sol)
+            dlam, dc = d.dlam, d.dc
+        else:
+            sol = self.solution(x, u)
+            _, _, dlam, dc = self._core.derivatives(x, u)
+        dist = mode_system.margins(self.pieces, sol.impulses, sol.velocities, sol.modes, dlam, dc)
         out = []
         for piece, modes, margins in zip(self.pieces, sol.modes, dist):
             for name, mode, margin in zip(piece.unit_names(self.model), modes, margins):

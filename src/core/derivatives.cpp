@@ -1,0 +1,209 @@
+// Jacobians of the NCP step by implicit differentiation of its mode system (reference:
+// rs_ocp/dynamics/derivatives.py and mode_system.impulse_derivatives).
+#include "step.hpp"
+
+#include <pinocchio/algorithm/aba-derivatives.hpp>
+#include <pinocchio/algorithm/rnea-derivatives.hpp>
+#include <pinocchio/algorithm/frames.hpp>
+#include <pinocchio/algorithm/frames-derivatives.hpp>
+#include <pinocchio/algorithm/jacobian.hpp>
+#include <pinocchio/algorithm/kinematics.hpp>
+#include <pinocchio/algorithm/kinematics-derivatives.hpp>
+#include <pinocchio/algorithm/joint-configuration.hpp>
+
+namespace rs_ocp {
+
+namespace pin = pinocchio;
+
+namespace {
+Eigen::Matrix3d skew(const Eigen::Vector3d& w) {
+  Eigen::Matrix3d s;
+  s << 0.0, -w[2], w[1], w[2], 0.0, -w[0], -w[1], w[0], 0.0;
+  return s;
+}
+}  // namespace
+
+// d (J(q) velocity) / dq (nc, nv) at fixed velocity: the contacts' world-axes point velocities
+void Step::velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out) {
+  const int nv = model_.nv;
+  out.setZero(nc_, nv);
+  if (!has_contacts_) return;
+  pin::computeForwardKinematicsDerivatives(model_, data_, q, velocity, VectorXd::Zero(nv));
+  pin::updateFramePlacements(model_, data_);
+  pin::Data::Matrix6x dv_dq(6, nv), dv_dv(6, nv), jac(6, nv);
+  for (const Piece& p : pieces_) {
+    if (p.kind != Kind::contact) continue;
+    dv_dq.setZero();
+    dv_dv.setZero();
+    jac.setZero();
+    pin::getFrameVelocityDerivatives(model_, data_, p.frame_id, pin::LOCAL, dv_dq, dv_dv);
+    const Eigen::Vector3d v_local = pin::getFrameVelocity(model_, data_, p.frame_id, pin::LOCAL).linear();
+    pin::getFrameJacobian(model_, data_, p.frame_id, pin::LOCAL, jac);
+    out.middleRows(p.start, 3) =
+        data_.oMf[p.frame_id].rotation() * (dv_dq.topRows(3) - skew(v_local) * jac.bottomRows(3));
+  }
+}
+
+// d (J(q)^T w) / dq (nv, nv) at fixed w (nc): world-fixed contact forces (joint rows have a constant J)
+void Step::force_dq(const VectorXd& q, const VectorXd& w, MatrixXd& out) {
+  const int nv = model_.nv;
+  out.setZero(nv, nv);
+  if (!has_contacts_) return;
+  const VectorXd zero = VectorXd::Zero(nv);
+  pin::computeJointJacobians(model_, data_, q);
+  pin::container::aligned_vector<pin::Force> fext(model_.njoints, pin::Force::Zero());
+  pin::Data::Matrix6x jac(6, nv);
+  for (const Piece& p : pieces_) {
+    if (p.kind != Kind::contact) continue;
+    const Eigen::Vector3d f_local = data_.oMi[p.joint_id].rotation().transpose() * w.segment<3>(p.start);
+    const Eigen::Vector3d p_local = p.placement.translation();
+    fext[p.joint_id] += pin::Force(f_local, p_local.cross(f_local));
+    jac.setZero();
+    pin::getJointJacobian(model_, data_, p.joint_id, pin::LOCAL, jac);
+    Eigen::Matrix<double, 6, Eigen::Dynamic> dforce(6, nv);
+    dforce.topRows(3) = skew(f_local) * jac.bottomRows(3);
+    dforce.bottomRows(3) = skew(p_local) * dforce.topRows(3);
+    out += jac.transpose() * dforce;
+  }
+  pin::computeRNEADerivatives(model_, data_, q, zero, zero, fext);
+  MatrixXd with_forces = data_.dtau_dq;
+  pin::computeRNEADerivatives(model_, data_, q, zero, zero);
+  out += data_.dtau_dq - with_forces;
+}
+
+void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Solution& sol, Derivatives& d,
+                       bool impulses) {
+  const int nv = model_.nv, nu = static_cast<int>(B_.cols());
+  const Index ntheta = 2 * nv + nu;
+  const VectorXd& q = cfg.q;
+  const VectorXd& lam = sol.lam;
+  VectorXd tau = B_ * u;
+  pin::container::aligned_vector<pin::Force> fext(model_.njoints, pin::Force::Zero());
+  struct Term {
+    int joint;
+    Eigen::Vector3d p_local, f_local;
+    pin::Data::Matrix6x jac;
+  };
+  std::vector<Term> terms;
+  if (has_contacts_) pin::computeJointJacobians(model_, data_, q);
+  for (const Piece& p : pieces_) {
+    if (p.kind == Kind::contact) {
+      Term t;
+      t.joint = p.joint_id;
+      t.f_local = data_.oMi[p.joint_id].rotation().transpose() * (lam.segment<3>(p.start) / dt_);
+      t.p_local = p.placement.translation();
+      fext[p.joint_id] += pin::Force(t.f_local, skew(t.p_local) * t.f_local);
+      t.jac.setZero(6, nv);
+      pin::getJointJacobian(model_, data_, p.joint_id, pin::LOCAL, t.jac);
+      terms.push_back(std::move(t));
+    } else {
+      tau += cfg.J.middleRows(p.start, p.size).transpose() * lam.segment(p.start, p.size) / dt_;
+    }
+  }
+  pin::computeABADerivatives(model_, data_, q, cfg.v, tau, fext);
+  MatrixXd da_dq = data_.ddq_dq;
+  MatrixXd minv_storage;
+  if (nc_ == 0) {   // no configuration was prepared: M^-1 from ABA's derivatives (upper triangle)
+    minv_storage = data_.Minv;
+    minv_storage.triangularView<Eigen::StrictlyLower>() = minv_storage.transpose().triangularView<Eigen::StrictlyLower>();
+  }
+  const MatrixXd& minv = nc_ ? cfg.minv : minv_storage;
+  for (const Term& t : terms) {   // the force is fixed in the world: its local expression turns with the joint
+    Eigen::Matrix<double, 6, Eigen::Dynamic> dforce(6, nv);
+    dforce.topRows(3) = skew(t.f_local) * t.jac.bottomRows(3);
+    dforce.bottomRows(3) = skew(t.p_local) * dforce.topRows(3);
+    da_dq += minv * t.jac.transpose() * dforce;
+  }
+  MatrixXd A(nv, ntheta);
+  A.leftCols(nv) = dt_ * da_dq;
+  A.middleCols(nv, nv) = MatrixXd::Identity(nv, nv) + dt_ * data_.ddq_dv;
+  A.rightCols(nu) = dt_ * minv * B_;
+
+  MatrixXd dv_next = A;
+  if (nc_) {
+    MatrixXd C = cfg.J * A;
+    for (const Piece& p : pieces_) {   // the gap's slope: d gap / dq are the normal / limit rows of J
+      if (p.kind == Kind::contact)
+        C.block(p.start + 2, 0, 1, nv) += cfg.db_dgap[p.start + 2] * cfg.J.row(p.start + 2);
+      else if (p.kind == Kind::limit)
+        C.block(p.start, 0, p.size, nv) += cfg.db_dgap.segment(p.start, p.size).asDiagonal() *
+                                           cfg.J.middleRows(p.start, p.size);
+    }
+    MatrixXd vdq;
+    velocity_dq(q, sol.v_next, vdq);
+    C.leftCols(nv) += vdq;
+
+    // the mode system (mode_system.impulse_derivatives)
+    Rows rw = rows(lam, sol.modes);
+    Own own = own_equations(rw, lam, sol.c, cfg.G, &C, sol.modes);
+    MatrixXd R = MatrixXd::Zero(nc_, ntheta);
+    const Index k = static_cast<Index>(rw.V.size()), nf = static_cast<Index>(rw.fixed.size());
+    if (!sol.polished) {
+      MatrixXd H = MatrixXd::Zero(nc_, nc_);
+      for (Index r : rw.V) {
+        H.row(r) = cfg.G.row(r);
+        R.row(r) = C.row(r);
+      }
+      for (Index r : rw.fixed) H(r, r) = 1.0;
+      for (std::size_t i = 0; i < own.rows.size(); ++i) {
+        H.row(own.rows[i]) = own.H.row(i);
+        R.row(own.rows[i]) = own.R.row(i);
+      }
+      d.dlam = -H.completeOrthogonalDecomposition().solve(R);
+    } else {
+      const Selection& sel = sol.selection;
+      const Index r = sel.B.cols();
+      MatrixXd CV(k, ntheta);
+      VectorXd misfit(k);
+      for (Index i = 0; i < k; ++i) {
+        CV.row(i) = C.row(rw.V[i]);
+        misfit[i] = sol.c[rw.V[i]];
+      }
+      R.topRows(r) = sel.B.transpose() * CV;
+      if (r && k && misfit.cwiseAbs().maxCoeff() > 1e-13) {   // B^T c_V = diag(s)^-1 Wt J_V^T c_V
+        VectorXd w = VectorXd::Zero(nc_);
+        for (Index i = 0; i < k; ++i) w[rw.V[i]] = misfit[i];
+        MatrixXd fdq;
+        force_dq(q, w, fdq);
+        R.topLeftCorner(r, nv) += sel.s.cwiseInverse().asDiagonal() * sel.Wt * fdq;
+      }
+      if (sel.coupled) {   // N turns with q: N^T d lambda_V = N^T d(J_V xi) / dq dq, xi = J_V^+ lambda_V
+        MatrixXd JV(k, nv);
+        VectorXd lamV(k);
+        for (Index i = 0; i < k; ++i) {
+          JV.row(i) = cfg.J.row(rw.V[i]);
+          lamV[i] = lam[rw.V[i]];
+        }
+        VectorXd xi = JV.completeOrthogonalDecomposition().solve(lamV);
+        MatrixXd vxi;
+        velocity_dq(q, xi, vxi);
+        MatrixXd vxiV(k, nv);
+        for (Index i = 0; i < k; ++i) vxiV.row(i) = vxi.row(rw.V[i]);
+        R.block(r, 0, k - r, nv) = -sel.N.transpose() * vxiV;
+      }
+      R.bottomRows(own.R.rows()) = own.R;
+      (void)nf;
+      d.dlam = -system(sel, rw, cfg.G, own).partialPivLu().solve(R);
+    }
+    dv_next += cfg.minv * cfg.J.transpose() * d.dlam;
+    if (impulses) d.dc = cfg.G * d.dlam + C;
+  } else {
+    d.dlam.resize(0, ntheta);
+    if (impulses) d.dc.resize(0, ntheta);
+  }
+
+  MatrixXd jq = MatrixXd::Zero(nv, nv), jv = MatrixXd::Zero(nv, nv);   // dIntegrate writes joint blocks only
+  const VectorXd step = dt_ * sol.v_next;
+  pin::dIntegrate(model_, q, step, jq, pin::ARG0);
+  pin::dIntegrate(model_, q, step, jv, pin::ARG1);
+  MatrixXd dq_next = dt_ * jv * dv_next;
+  dq_next.leftCols(nv) += jq;
+  d.fx.resize(2 * nv, 2 * nv);
+  d.fu.resize(2 * nv, nu);
+  d.fx.topRows(nv) = dq_next.leftCols(2 * nv);
+  d.fx.bottomRows(nv) = dv_next.leftCols(2 * nv);
+  d.fu.topRows(nv) = dq_next.rightCols(nu);
+  d.fu.bottomRows(nv) = dv_next.rightCols(nu);
+}
+
+}  // namespace rs_ocp

@@ -1,0 +1,132 @@
+// Python bindings of the compiled core (rs_ocp._core). One call per node or per trajectory, never per sample:
+// a call through nanobind costs about as much as a Pinocchio kernel.
+#include <nanobind/nanobind.h>
+#include <nanobind/eigen/dense.h>
+#include <nanobind/stl/string.h>
+#include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
+
+#include "smoothing.hpp"
+
+namespace nb = nanobind;
+using namespace rs_ocp;
+
+namespace {
+
+using RowRef = Eigen::Ref<const RowMatrixXd>;
+
+struct Core {
+  Step step;
+  Smoother smoother;
+  Configuration cfg;
+  Solution sol;
+  Derivatives der;
+  Core(const std::string& text, const MatrixXd& B, double dt, double baumgarte, double max_recovery_speed,
+       double tol, int max_iter, bool warm_previous)
+      : step(text, B, dt, baumgarte, max_recovery_speed, tol, max_iter, warm_previous), smoother(step) {}
+
+  void solve(const VectorXd& x, const VectorXd& u) {
+    step.configure(x, cfg);
+    step.solve(cfg, u, sol);
+  }
+};
+
+SmoothingOptions options(double eps, bool zero_order, bool derivatives, bool stderr_) {
+  SmoothingOptions opt;
+  opt.eps = eps;
+  opt.zero_order = zero_order;
+  opt.derivatives = derivatives;
+  opt.stderr_ = stderr_;
+  return opt;
+}
+
+nb::tuple estimates(const Estimates& e) {
+  return nb::make_tuple(e.x_next, e.fx, e.fu, e.x_stderr, e.fu_stderr);
+}
+
+}  // namespace
+
+NB_MODULE(_core, m) {
+  m.doc() = "rs_ocp's compiled core: the NCP step, its Jacobians and the smoothing sample loop (Pinocchio C++)";
+  // problems kept in module globals (tests, caches) still hold steps at interpreter exit: not a leak
+  nb::set_leak_warnings(false);
+  nb::class_<Core>(m, "Step")
+      .def(nb::init<const std::string&, const MatrixXd&, double, double, double, double, int, bool>(),
+           nb::arg("model"), nb::arg("actuation"), nb::arg("dt"), nb::arg("baumgarte"),
+           nb::arg("max_recovery_speed"), nb::arg("tol"), nb::arg("max_iter"), nb::arg("warm_previous"))
+      .def("add_contact", [](Core& c, int joint, int frame, const Eigen::Matrix4d& placement, double mu,
+                             double ground) { c.step.add_contact(joint, frame, placement, mu, ground); })
+      .def("add_friction", [](Core& c, const std::vector<int>& joints, const VectorXd& levels) {
+        c.step.add_friction(joints, levels);
+      })
+      .def("add_limits", [](Core& c, const std::vector<int>& joints) { c.step.add_limits(joints); })
+      .def("configure_solver", [](Core& c, double tol, int max_iter, bool warm_previous) {
+        c.step.configure_solver(tol, max_iter, warm_previous);
+      })
+      .def_prop_ro("nc", [](const Core& c) { return c.step.nc(); })
+      .def("step", [](Core& c, const VectorXd& x, const VectorXd& u) {
+        c.solve(x, u);
+        return VectorXd(c.sol.x_next);
+      })
+      .def("linearize", [](Core& c, const VectorXd& x, const VectorXd& u) {
+        c.solve(x, u);
+        c.step.derivatives(c.cfg, u, c.sol, c.der);
+        return nb::make_tuple(c.sol.x_next, c.der.fx, c.der.fu);
+      })
+      .def("step_batch", [](Core& c, const VectorXd& x, const RowRef& us) {
+        c.step.configure(x, c.cfg);
+        RowMatrixXd out(us.rows(), x.size());
+        for (Index i = 0; i < us.rows(); ++i) {
+          c.step.solve(c.cfg, us.row(i).transpose(), c.sol);
+          out.row(i) = c.sol.x_next.transpose();
+        }
+        return out;
+      })
+      .def("linearize_batch", [](Core& c, const VectorXd& x, const RowRef& us) {
+        c.step.configure(x, c.cfg);
+        const Index M = us.rows(), ndx = 2 * c.step.nv(), nu = c.step.nu();
+        RowMatrixXd xs(M, x.size()), fx(M * ndx, ndx), fu(M * ndx, nu);
+        for (Index i = 0; i < M; ++i) {
+          const VectorXd u = us.row(i).transpose();
+          c.step.solve(c.cfg, u, c.sol);
+          c.step.derivatives(c.cfg, u, c.sol, c.der);
+          xs.row(i) = c.sol.x_next.transpose();
+          fx.middleRows(i * ndx, ndx) = c.der.fx;
+          fu.middleRows(i * ndx, ndx) = c.der.fu;
+        }
+        return nb::make_tuple(xs, fx, fu);
+      })
+      .def("solution", [](Core& c, const VectorXd& x, const VectorXd& u) {
+        c.solve(x, u);
+        const Solution& s = c.sol;
+        const Selection& sel = s.selection;
+        std::vector<Index> V(sel.V.begin(), sel.V.end());
+        return nb::make_tuple(s.x_next, s.v_next, s.lam, s.c, s.converged, s.iterations, s.modes, s.polished,
+                              s.fallback, nb::make_tuple(V, sel.B, sel.N, sel.coupled, sel.target));
+      })
+      .def("derivatives", [](Core& c, const VectorXd& x, const VectorXd& u) {
+        c.solve(x, u);
+        c.step.derivatives(c.cfg, u, c.sol, c.der, true);
+        return nb::make_tuple(c.der.fx, c.der.fu, c.der.dlam, c.der.dc);
+      })
+      .def("smoothed_node", [](Core& c, const VectorXd& x, const VectorXd& u, const RowRef& Z, double eps,
+                               bool zero_order, bool derivatives, bool stderr_) {
+        SmoothingOptions opt = options(eps, zero_order, derivatives, stderr_);
+        Estimates e;
+        e.resize(1, x.size(), 2 * c.step.nv(), c.step.nu(), opt);
+        c.smoother.node(x, u, Z, opt, e, 0);
+        return estimates(e);
+      })
+      .def("smoothed_evaluate", [](Core& c, const RowRef& xs, const RowRef& us, const RowRef& Z, Index samples,
+                                   double eps, bool zero_order, bool derivatives, bool stderr_) {
+        Estimates e;
+        c.smoother.evaluate(xs, us, Z, samples, options(eps, zero_order, derivatives, stderr_), e);
+        return estimates(e);
+      })
+      .def("smoothed_rollout", [](Core& c, const VectorXd& x0, const RowRef& us, const RowRef& Z, Index samples,
+                                  double eps, bool zero_order, bool derivatives, bool stderr_) {
+        Estimates e;
+        RowMatrixXd xs = c.smoother.rollout(x0, us, Z, samples, options(eps, zero_order, derivatives, stderr_), e);
+        return nb::make_tuple(xs, estimates(e));
+      });
+}

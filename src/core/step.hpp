@@ -1,0 +1,144 @@
+// The compiled NCP time step: the C++ twin of rs_ocp/dynamics/{pinocchio_step,constraints,mode_system,
+// derivatives}.py, which stay the readable reference (same algorithm, same order of the mode search).
+//
+//   v_free = v + dt M^-1 (B u - nle);  PGS on the Coulomb NCP (Delassus G = J M^-1 J^T, drift g = J v_free + b);
+//   the impulses polished on the mode system of their modes; v+ = v_free + M^-1 J^T lambda;
+//   q+ = integrate(q, dt v+).
+// Shapes: x (nx = nq + nv), u (nu), tangent (ndx = 2 nv), lambda (nc).
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include <Eigen/Dense>
+#include <pinocchio/multibody/model.hpp>
+#include <pinocchio/multibody/data.hpp>
+#include <pinocchio/constraints.hpp>
+#include <pinocchio/algorithm/solvers/pgs-solver.hpp>
+
+namespace rs_ocp {
+
+using Eigen::MatrixXd;
+using Eigen::VectorXd;
+using Eigen::Index;
+
+enum class Kind { contact, friction, limit };
+
+// Modes, one per unit (a contact, or a row of a joint piece)
+enum Mode : int { separated = 0, sticking = 1, sliding = 2,   // contacts
+                  stuck = 3, slipping = 4,                    // joint friction (sliding: slipping)
+                  inactive = 5, active = 6 };                 // joint limits
+
+struct Piece {
+  Kind kind;
+  Index start = 0, size = 0;
+  // contact
+  int joint_id = 0, frame_id = 0;
+  pinocchio::SE3 placement = pinocchio::SE3::Identity();
+  double mu = 0.0, ground_height = 0.0;
+  // joint friction: bounds (dt F) per row; joint ids (friction, limits)
+  std::vector<int> joints;
+  VectorXd levels, bound;
+  Index units() const { return kind == Kind::contact ? 1 : size; }
+};
+
+struct Configuration {
+  VectorXd q, v, nle, b, db_dgap;
+  MatrixXd minv, J, G, G_solver;
+};
+
+// What the mode system leaves free and how it is fixed (see mode_system.py's Selection)
+struct Selection {
+  std::vector<Index> V;
+  MatrixXd B, N, Wt;
+  VectorXd s, target;
+  bool coupled = false;
+};
+
+struct Solution {
+  VectorXd x_next, v_next, lam, c;
+  std::vector<int> modes;     // one per unit, pieces in order
+  bool converged = true, polished = true;
+  int iterations = 0;
+  std::string fallback;
+  Selection selection;
+};
+
+struct Derivatives {
+  MatrixXd fx, fu, dlam, dc;  // (ndx, ndx), (ndx, nu), (nc, ntheta), (nc, ntheta)
+};
+
+class Step {
+ public:
+  Step(const std::string& model_text, const MatrixXd& B, double dt, double baumgarte, double max_recovery_speed,
+       double tol, int max_iter, bool warm_previous);
+  void add_contact(int joint_id, int frame_id, const Eigen::Matrix4d& placement, double mu, double ground_height);
+  void add_friction(const std::vector<int>& joints, const VectorXd& levels);
+  void add_limits(const std::vector<int>& joints);
+  void configure_solver(double tol, int max_iter, bool warm_previous);
+
+  int nq() const { return model_.nq; }
+  int nv() const { return model_.nv; }
+  int nu() const { return static_cast<int>(B_.cols()); }
+  int nc() const { return static_cast<int>(nc_); }
+
+  void configure(const VectorXd& x, Configuration& cfg);
+  void solve(const Configuration& cfg, const VectorXd& u, Solution& sol);
+  void derivatives(const Configuration& cfg, const VectorXd& u, const Solution& sol, Derivatives& d,
+                   bool impulses = false);
+
+  // tangent-space operations on x = (q, v)
+  VectorXd integrate(const VectorXd& x, const VectorXd& dx) const;
+  VectorXd difference(const VectorXd& x0, const VectorXd& x1) const;
+
+  const std::vector<Piece>& pieces() const { return pieces_; }
+
+ private:
+  struct Rows {      // the row types of one mode set
+    std::vector<Index> V, fixed;
+    std::vector<double> target;
+    std::vector<int> own;   // pieces with equations of their own (sliding contacts)
+  };
+  struct Own {       // the own equations: rows, residuals, d/d lambda, d/d theta
+    std::vector<Index> rows;
+    VectorXd F;
+    MatrixXd H, R;
+  };
+  void bind(Piece& piece);
+  void identify(const VectorXd& lam, const VectorXd& c, std::vector<int>& modes) const;
+  Rows rows(const VectorXd& lam_ref, const std::vector<int>& modes) const;
+  Own own_equations(const Rows& rows, const VectorXd& lam, const VectorXd& c, const MatrixXd& G,
+                    const MatrixXd* C, const std::vector<int>& modes) const;
+  Selection selection(const MatrixXd& J, const std::vector<Index>& V, const VectorXd& lam_ref,
+                      const std::vector<int>& modes) const;
+  MatrixXd system(const Selection& sel, const Rows& rows, const MatrixXd& G, const Own& own) const;
+  bool solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
+                   const std::vector<int>& modes, VectorXd& lam, VectorXd& c, Selection& sel,
+                   std::string& why) const;
+  void violations(const VectorXd& lam, const VectorXd& c, const std::vector<int>& modes,
+                  double lam_tol, double vel_tol, std::vector<std::string>& reasons) const;
+  void polish(const Configuration& cfg, const VectorXd& g, Solution& sol);
+  void velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out);
+  void force_dq(const VectorXd& q, const VectorXd& w, MatrixXd& out);
+  Index unit_of(int piece) const { return unit_start_[piece]; }
+
+  pinocchio::Model model_;
+  pinocchio::Data data_;
+  MatrixXd B_;
+  double dt_, baumgarte_, max_recovery_speed_, tol_;
+  int max_iter_;
+  bool warm_previous_;
+  std::vector<Piece> pieces_;
+  std::vector<Index> unit_start_;
+  Index nc_ = 0, n_units_ = 0;
+  bool has_contacts_ = false, has_gaps_ = false;
+  std::vector<pinocchio::ConstraintModel> cmodels_;
+  std::vector<pinocchio::ConstraintData> cdatas_;
+  pinocchio::PGSConstraintSolver solver_;
+  pinocchio::PGSSolverSettings settings_;
+  pinocchio::PGSSolverResult result_;
+  VectorXd last_impulses_;
+  bool euclidean_ = true;
+};
+
+}  // namespace rs_ocp
