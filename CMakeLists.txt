@@ -19,9 +19,16 @@ execute_process(COMMAND "${Python_EXECUTABLE}" -m nanobind --cmake_dir
 find_package(nanobind CONFIG REQUIRED)
 find_package(pinocchio REQUIRED)
 
-# NOMINSIZE: nanobind builds with -Os by default, which made Pinocchio's kernels 2.5x slower than from Python
-nanobind_add_module(_core NOMINSIZE src/core/module.cpp src/core/step.cpp src/core/derivatives.cpp
-                    src/core/smoothing.cpp)
+# NOMINSIZE: nanobind builds with -Os by default, which made Pinocchio's kernels 2.5x slower than from Python;
+# RS_OCP_KEEP_SYMBOLS=ON keeps the symbols for profilers (valgrind, perf)
+option(RS_OCP_KEEP_SYMBOLS "do not strip the module" OFF)
+set(RS_OCP_STRIP "")
+if(RS_OCP_KEEP_SYMBOLS)
+  set(RS_OCP_STRIP NOSTRIP)
+endif()
+nanobind_add_module(_core NOMINSIZE ${RS_OCP_STRIP} src/core/module.cpp src/core/step.cpp src/core/derivatives.cpp
+                    src/core/smoothing.cpp src/core/costs.cpp src/core/ddp.cpp
+                    src/core/bench.cpp)
 target_link_libraries(_core PRIVATE pinocchio::pinocchio)
 target_compile_options(_core PRIVATE -O3)
 # installed, the module lands in site-packages/rs_ocp/ and libpinocchio_default.so in site-packages/cmeel.prefix/lib;

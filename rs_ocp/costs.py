@@ -45,6 +45,11 @@ class Cost:
     def __add__(self, other: "Cost") -> "SumCost":
         return SumCost([self, other])
 
+    def compiled_terms(self) -> list[tuple] | None:
+        """This cost's terms for the compiled core (rs_ocp._core.CostModel), or None when it has no compiled
+        twin (a user's own cost): then the solver evaluates it in Python."""
+        return None
+
 
 class SumCost(Cost):
     """The sum of several costs over the same state and control spaces."""
@@ -66,6 +71,10 @@ class SumCost(Cost):
     def derivatives(self, x, u):
         parts = [t.derivatives(x, u) for t in self.terms]
         return CostDerivatives(*(sum(p[i] for p in parts) for i in range(6)))
+
+    def compiled_terms(self):
+        terms = [t.compiled_terms() for t in self.terms]
+        return None if any(t is None for t in terms) else [term for group in terms for term in group]
 
 
 class ControlCost(Cost):
@@ -90,6 +99,9 @@ class ControlCost(Cost):
         out.luu[:] = 2.0 * self.weight * np.eye(self.nu)
         return out
 
+    def compiled_terms(self):
+        return [("control", self.weight, self.reference)]
+
 
 class StateCost(Cost):
     """||x (-) x_ref||^2_W with a diagonal weight W (ndx,), the difference taken on the state manifold."""
@@ -113,6 +125,9 @@ class StateCost(Cost):
         out.lx[:] = 2.0 * jac.T @ (self.weights * r)
         out.lxx[:] = 2.0 * jac.T @ wj
         return out
+
+    def compiled_terms(self):
+        return [("state", self.weights, self.reference, getattr(self.state, "model", None))]
 
 
 class FramePositionCost(Cost):
@@ -149,3 +164,6 @@ class FramePositionCost(Cost):
         out.lx[:nv] = 2.0 * self.weight * jac.T @ r
         out.lxx[:nv, :nv] = 2.0 * self.weight * jac.T @ jac
         return out
+
+    def compiled_terms(self):
+        return [("frame", self.frame_id, self.target, self.weight, self.axes, self.model)]

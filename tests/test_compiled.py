@@ -9,6 +9,7 @@ import rs_ocp
 from rs_ocp import SmoothedDynamics, Smoothing
 from rs_ocp.dynamics import compiled
 from rs_ocp.dynamics.checks import random_rollout, random_state
+from rs_ocp.solvers.ddp import DDPSolver
 
 PROBLEMS = ["pendulum", "pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift",
             "quadrotor-takeoff", "solo-leg-jump"]
@@ -72,6 +73,50 @@ def test_smoothed_layer_agrees_node_and_trajectory(name, estimator):
     at = [m.evaluate(xs_b[:-1][ok], us[ok]) for m in layers]
     np.testing.assert_allclose(at[0].fx, at[1].fx, rtol=0, atol=1e-8 * scale)
     assert layers[0].dynamics_evals == layers[1].dynamics_evals
+
+
+@pytest.mark.parametrize("name", ["cube-lift", "quadrotor-takeoff", "solo-leg-jump"])
+def test_compiled_ddp_passes_equal_the_python_passes(name):
+    """DDP's compiled passes (src/core/ddp.cpp) against DDPSolver's Python ones on one linearization, with
+    controls spread beyond the bounds where the problem has some (the box QP, the clamped feedback rows and
+    the clipped rollout): cost derivatives, the policy to 1e-10 of
+    their scale, and the line-search rollout."""
+    problem = problems.make(name)
+    fast, slow = DDPSolver(problem), DDPSolver(problem)
+    assert fast._compiled is not None
+    slow._compiled = None
+    eps = problem.defaults.eps0
+    model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(4), eps, problem.horizon, 3, 0)
+    model.next_iteration()
+    rng = np.random.default_rng(4)
+    us = problem.initial_controls() + eps * rng.standard_normal((problem.horizon, problem.nu))
+    if problem.u_upper is not None:
+        width = problem.u_upper - problem.u_lower
+        us = rng.uniform(problem.u_lower - 0.2 * width, problem.u_upper + 0.2 * width, us.shape)
+    lin_a, lin = fast.linearize(model, us), slow.linearize(model, us)
+    for field in ("cost", "lx", "lu", "lxx", "luu", "lux"):
+        a, b = getattr(lin_a.costs, field), getattr(lin.costs, field)
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(b).max()))
+    reg = 1e-6
+    pa, pb = fast.backward(lin, reg, us), slow.backward(lin, reg, us)
+    for a, b in [(pa.k, pb.k), (pa.K, pb.K), (pa.dv1, pb.dv1), (pa.dv2, pb.dv2), (pa.qu_inf, pb.qu_inf)]:
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(1.0, np.abs(b).max()))
+    if problem.u_upper is not None:  # the box is active somewhere, or this test would not test it
+        assert np.any(pb.K == 0.0)
+    # the line-search rollout, node by node on its own states (a rollout through a contact switch may amplify
+    # a rounding difference of 1e-13 to 1e-4, so two rollouts are not compared end to end)
+    step = 0.5
+    xs, us_new, cost = fast.forward(model, lin, us, pb, step)
+    state = problem.dynamics.state
+    expected_cost = problem.terminal_cost.value(xs[-1], None)
+    for t in range(problem.horizon):
+        u = us[t] + step * pb.k[t] + pb.K[t] @ state.difference(lin.xs[t], xs[t])
+        if fast.bounded:
+            u = np.clip(u, fast.lower, fast.upper)
+        np.testing.assert_allclose(us_new[t], u, rtol=0, atol=1e-12 * max(1.0, np.abs(u).max()))
+        np.testing.assert_array_equal(xs[t + 1], model.step(t, xs[t], us_new[t]))
+        expected_cost += problem.running_cost.value(xs[t], us_new[t])
+    assert cost == pytest.approx(expected_cost, rel=1e-12)
 
 
 @pytest.mark.parametrize("name,method,iterations", [

@@ -69,3 +69,17 @@ def make_step(dynamics):
     if core.nc != getattr(dynamics, "nc", 0):
         raise RuntimeError(f"compiled step has {core.nc} constraint rows, the reference {dynamics.nc}")
     return core
+
+
+def cost_model(terms: list[tuple], model_text: str, nx: int, nu: int):
+    """A compiled cost (rs_ocp._core.CostModel) from Cost.compiled_terms() on the state model ``model_text``
+    ("" for a vector state of size nx)."""
+    cost = _core.CostModel(model_text, nx, nu)
+    for term in terms:
+        if term[0] == "control":
+            cost.add_control(term[1], term[2])
+        elif term[0] == "state":
+            cost.add_state(term[1], term[2])
+        else:
+            cost.add_frame(term[1], term[2], term[3], term[4])
+    return cost

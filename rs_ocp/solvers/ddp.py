@@ -75,6 +75,56 @@ class _Policy:
     qu_inf: float
 
 
+class _CompiledPasses:
+    """DDP's inner loops in the compiled core (src/core/ddp.cpp): the trajectory's cost derivatives, the
+    backward pass and the line-search rollout, for a problem whose dynamics and costs all have compiled twins
+    (``build`` returns None otherwise). DDPSolver's own methods are the reference they follow."""
+
+    def __init__(self, problem: Problem, core, running, terminal):
+        self.problem, self.core, self.running, self.terminal = problem, core, running, terminal
+
+    @classmethod
+    def build(cls, problem: Problem) -> "_CompiledPasses | None":
+        from ..dynamics import compiled
+
+        core = getattr(problem.dynamics, "_core", None)
+        costs = [problem.running_cost.compiled_terms(), problem.terminal_cost.compiled_terms()]
+        if core is None or any(c is None for c in costs):
+            return None
+        models = [c[-1] for terms in costs for c in terms if c[0] in ("frame", "state") and c[-1] is not None]
+        text = models[0].saveToString() if models else ""
+        running, terminal = (compiled.cost_model(terms, text, problem.nx, problem.nu) for terms in costs)
+        return cls(problem, core, running, terminal)
+
+    def cost_derivatives(self, xs, us) -> TrajectoryCostDerivatives:
+        n, ndx, nu = self.problem.horizon, self.problem.dynamics.ndx, self.problem.nu
+        from .. import _core
+
+        cost, lx, lu, lxx, luu, lux = _core.trajectory_costs(self.running, self.terminal, xs, us)
+        return TrajectoryCostDerivatives(cost, lx, lu, lxx.reshape(n + 1, ndx, ndx), luu.reshape(n, nu, nu),
+                                         lux.reshape(n, nu, ndx))
+
+    def backward(self, solver: "DDPSolver", lin: "_Linearization", reg: float, us) -> "_Policy | None":
+        from .. import _core
+
+        n, ndx, nu = self.problem.horizon, self.problem.dynamics.ndx, self.problem.nu
+        c = lin.costs
+        ok, k, K, dv1, dv2, qu_inf = _core.ddp_backward(
+            lin.fx.reshape(n * ndx, ndx), lin.fu.reshape(n * ndx, nu), c.lx, c.lu, c.lxx.reshape(-1, ndx),
+            c.luu.reshape(-1, nu), c.lux.reshape(-1, ndx), reg, us, solver.bounded, solver.lower, solver.upper)
+        return _Policy(k, K.reshape(n, nu, ndx), dv1, dv2, qu_inf) if ok else None
+
+    def forward(self, solver: "DDPSolver", model: SmoothedDynamics, lin: "_Linearization", us, policy: "_Policy",
+                step: float):
+        n, ndx, nu = self.problem.horizon, self.problem.dynamics.ndx, self.problem.nu
+        z, m, eps = model._samples(slice(0, n))
+        xs, us_new, cost, stepped = self.core.ddp_forward(
+            self.running, self.terminal, self.problem.x0, lin.xs, us, policy.k, policy.K.reshape(n * nu, ndx), step,
+            z, m, eps, solver.bounded, solver.lower, solver.upper)
+        model._count(stepped, False)
+        return xs, us_new, cost
+
+
 class DDPSolver:
     """Solves the sub-problems of a schedule by (randomized) DDP; see the module docstring. ``resample`` is the
     sampling the continuation gives its smoothed dynamics (DDPOptions.resample)."""
@@ -87,6 +137,7 @@ class DDPSolver:
         self.bounded = self.options.bounds and (problem.u_lower is not None or problem.u_upper is not None)
         self.lower = problem.u_lower if problem.u_lower is not None else np.full(nu, -np.inf)
         self.upper = problem.u_upper if problem.u_upper is not None else np.full(nu, np.inf)
+        self._compiled = _CompiledPasses.build(problem)
 
     # -- passes ---------------------------------------------------------------------------------------------
     def linearize(self, model: SmoothedDynamics, us) -> _Linearization | None:
@@ -95,12 +146,14 @@ class DDPSolver:
         xs, est = model.rollout(p.x0, us, derivatives=True)
         if not np.all(np.isfinite(xs)):
             return None
-        costs = p.cost_derivatives(xs, us)
+        costs = p.cost_derivatives(xs, us) if self._compiled is None else self._compiled.cost_derivatives(xs, us)
         return _Linearization(xs, est.fx, est.fu, costs) if np.isfinite(costs.cost) else None
 
     def backward(self, lin: _Linearization, reg: float, us: np.ndarray) -> _Policy | None:
         """Gauss-Newton backward pass around the controls us (N, nu); None when Q_uu + reg I is not positive
         definite at some node."""
+        if self._compiled is not None:
+            return self._compiled.backward(self, lin, reg, us)
         n, nu = self.problem.horizon, self.problem.nu
         c = lin.costs
         k, K = np.empty((n, nu)), np.empty((n, nu, lin.fx.shape[1]))
@@ -143,6 +196,8 @@ class DDPSolver:
 
     def forward(self, model: SmoothedDynamics, lin: _Linearization, us, policy: _Policy, step: float):
         """Roll out u = u_bar + step k + K (x - x_bar) on the smoothed dynamics: (xs, us, cost)."""
+        if self._compiled is not None:
+            return self._compiled.forward(self, model, lin, us, policy, step)
         p = self.problem
         state = p.dynamics.state
         xs, us_new = np.empty_like(lin.xs), np.empty_like(us)

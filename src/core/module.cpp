@@ -5,8 +5,9 @@
 #include <nanobind/stl/string.h>
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>
+#include <nanobind/stl/optional.h>
 
-#include "smoothing.hpp"
+#include "ddp.hpp"
 
 namespace nb = nanobind;
 using namespace rs_ocp;
@@ -123,10 +124,59 @@ NB_MODULE(_core, m) {
         c.smoother.evaluate(xs, us, Z, samples, options(eps, zero_order, derivatives, stderr_), e);
         return estimates(e);
       })
+      .def("ddp_forward", [](Core& c, CostModel& running, CostModel& terminal, const VectorXd& x0,
+                             const RowRef& xs_ref, const RowRef& us_ref, const RowRef& k, const RowRef& K,
+                             double alpha, const RowRef& Z, Index samples, double eps, bool bounded,
+                             const VectorXd& lower, const VectorXd& upper) {
+        Policy policy;
+        policy.k = k;
+        policy.K = K;
+        Bounds bounds{bounded, lower, upper};
+        RowMatrixXd xs, us;
+        Index stepped = 0;
+        const double cost = forward(c.step, c.smoother, running, terminal, x0, xs_ref, us_ref, policy, alpha, Z,
+                                    samples, options(eps, false, false, false), bounds, xs, us, stepped);
+        return nb::make_tuple(xs, us, cost, stepped);
+      })
+      .def("time_step", [](Core& c, const VectorXd& x, const RowRef& us, int number, int rounds) {
+        StepTimings t = c.step.time_step(x, us, number, rounds);
+        return nb::make_tuple(t.step, t.step_and_jacobian, t.kernels_step, t.kernels_step_and_jacobian);
+      })
       .def("smoothed_rollout", [](Core& c, const VectorXd& x0, const RowRef& us, const RowRef& Z, Index samples,
                                   double eps, bool zero_order, bool derivatives, bool stderr_) {
         Estimates e;
         RowMatrixXd xs = c.smoother.rollout(x0, us, Z, samples, options(eps, zero_order, derivatives, stderr_), e);
         return nb::make_tuple(xs, estimates(e));
       });
+
+  nb::class_<CostModel>(m, "CostModel")
+      .def(nb::init<const std::string&, int, int>(), nb::arg("model"), nb::arg("nx"), nb::arg("nu"))
+      .def("add_control", &CostModel::add_control)
+      .def("add_state", &CostModel::add_state)
+      .def("add_frame", &CostModel::add_frame)
+      .def("value", [](CostModel& c, const VectorXd& x, std::optional<VectorXd> u) {
+        return c.value(x, u ? &*u : nullptr);
+      }, nb::arg("x"), nb::arg("u").none())
+      .def("derivatives", [](CostModel& c, const VectorXd& x, std::optional<VectorXd> u) {
+        CostDerivatives d;
+        c.derivatives(x, u ? &*u : nullptr, d);
+        return nb::make_tuple(d.l, d.lx, d.lu, d.lxx, d.luu, d.lux);
+      }, nb::arg("x"), nb::arg("u").none());
+
+  m.def("trajectory_costs", [](CostModel& running, CostModel& terminal, const RowRef& xs, const RowRef& us) {
+    TrajectoryCosts c = trajectory_costs(running, terminal, xs, us);
+    return nb::make_tuple(c.cost, c.lx, c.lu, c.lxx, c.luu, c.lux);
+  });
+  m.def("ddp_backward", [](const RowRef& fx, const RowRef& fu, const RowRef& lx, const RowRef& lu, const RowRef& lxx,
+                           const RowRef& luu, const RowRef& lux, double reg, const RowRef& us, bool bounded,
+                           const VectorXd& lower, const VectorXd& upper) {
+    TrajectoryCosts c;
+    c.lx = lx;
+    c.lu = lu;
+    c.lxx = lxx;
+    c.luu = luu;
+    c.lux = lux;
+    Policy p = backward(fx, fu, c, reg, us, Bounds{bounded, lower, upper});
+    return nb::make_tuple(p.ok, p.k, p.K, p.dv1, p.dv2, p.qu_inf);
+  });
 }

@@ -84,6 +84,17 @@ void Smoother::node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const
   }
 }
 
+VectorXd Smoother::next_state(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
+                              double eps) {
+  step_.configure(x, cfg_);
+  std::vector<VectorXd> xs(Z.rows());
+  for (Index i = 0; i < Z.rows(); ++i) {
+    step_.solve(cfg_, u + eps * Z.row(i).transpose(), sol_);
+    xs[i] = sol_.x_next;
+  }
+  return mean(xs);
+}
+
 void Smoother::evaluate(const Eigen::Ref<const RowMatrixXd>& xs, const Eigen::Ref<const RowMatrixXd>& us,
                         const Eigen::Ref<const RowMatrixXd>& Z, Index samples, const SmoothingOptions& opt,
                         Estimates& out) {

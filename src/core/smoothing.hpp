@@ -8,8 +8,6 @@
 
 namespace rs_ocp {
 
-using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-
 struct SmoothingOptions {
   double eps = 0.0;
   bool zero_order = false;
@@ -30,6 +28,8 @@ class Smoother {
   // one node, samples Z (M, nu): writes row `node` of the estimates
   void node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
             const SmoothingOptions& opt, Estimates& out, Index node);
+  // the smoothed next state alone (the line search's rollouts)
+  VectorXd next_state(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps);
   // all N nodes from given states xs (N, nx), controls us (N, nu), samples Z (N * M, nu)
   void evaluate(const Eigen::Ref<const RowMatrixXd>& xs, const Eigen::Ref<const RowMatrixXd>& us,
                 const Eigen::Ref<const RowMatrixXd>& Z, Index samples, const SmoothingOptions& opt,

@@ -16,11 +16,14 @@
 #include <pinocchio/constraints.hpp>
 #include <pinocchio/algorithm/solvers/pgs-solver.hpp>
 
+#include "bench.hpp"
+
 namespace rs_ocp {
 
 using Eigen::MatrixXd;
 using Eigen::VectorXd;
 using Eigen::Index;
+using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 
 enum class Kind { contact, friction, limit };
 
@@ -92,6 +95,9 @@ class Step {
   VectorXd difference(const VectorXd& x0, const VectorXd& x1) const;
 
   const std::vector<Piece>& pieces() const { return pieces_; }
+
+  // timings from C++ of M samples at one node (see bench.cpp)
+  StepTimings time_step(const VectorXd& x, const Eigen::Ref<const RowMatrixXd>& us, int number, int rounds);
 
  private:
   struct Rows {      // the row types of one mode set

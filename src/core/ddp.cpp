@@ -1,0 +1,190 @@
+#include "ddp.hpp"
+
+#include <cmath>
+#include <limits>
+
+namespace rs_ocp {
+
+namespace {
+bool clamped(double x, double grad, double lower, double upper, double tol = 1e-12) {
+  return (x <= lower + tol && grad > 0) || (x >= upper - tol && grad < 0);
+}
+
+MatrixXd restrict(const MatrixXd& H, const std::vector<bool>& free) {
+  std::vector<Index> idx;
+  for (std::size_t i = 0; i < free.size(); ++i)
+    if (free[i]) idx.push_back(static_cast<Index>(i));
+  MatrixXd out(idx.size(), idx.size());
+  for (std::size_t i = 0; i < idx.size(); ++i)
+    for (std::size_t j = 0; j < idx.size(); ++j) out(i, j) = H(idx[i], idx[j]);
+  return out;
+}
+}  // namespace
+
+BoxQP box_qp(const MatrixXd& H, const VectorXd& g, const VectorXd& lower, const VectorXd& upper) {
+  const Index n = g.size();
+  const double tol = 1e-12, armijo = 0.1;
+  VectorXd x = VectorXd::Zero(n).cwiseMax(lower).cwiseMin(upper);
+  auto value = [&](const VectorXd& y) { return 0.5 * y.dot(H * y) + g.dot(y); };
+  std::vector<bool> free(n);
+  const double gscale = std::max(1.0, n ? g.cwiseAbs().maxCoeff() : 0.0);
+  for (int it = 0; it < 100; ++it) {
+    VectorXd grad = g + H * x;
+    double worst = 0.0;
+    bool any = false;
+    for (Index i = 0; i < n; ++i) {
+      free[i] = !clamped(x[i], grad[i], lower[i], upper[i]);
+      if (free[i]) {
+        any = true;
+        worst = std::max(worst, std::abs(grad[i]));
+      }
+    }
+    if (!any || worst <= tol * gscale) break;
+    std::vector<Index> idx;
+    for (Index i = 0; i < n; ++i)
+      if (free[i]) idx.push_back(i);
+    VectorXd gf(idx.size());
+    for (std::size_t i = 0; i < idx.size(); ++i) gf[i] = grad[idx[i]];
+    VectorXd df = -restrict(H, free).partialPivLu().solve(gf);
+    VectorXd direction = VectorXd::Zero(n);
+    for (std::size_t i = 0; i < idx.size(); ++i) direction[idx[i]] = df[i];
+    double step = 1.0;
+    const double current = value(x);
+    VectorXd trial;
+    bool found = false;
+    while (step > 1e-10) {
+      trial = (x + step * direction).cwiseMax(lower).cwiseMin(upper);
+      if (value(trial) <= current + armijo * grad.dot(trial - x)) {
+        found = true;
+        break;
+      }
+      step *= 0.5;
+    }
+    if (!found) break;
+    const bool stalled = (trial - x).cwiseAbs().maxCoeff() <= tol * std::max(1.0, x.cwiseAbs().maxCoeff());
+    x = trial;
+    if (stalled) break;
+  }
+  VectorXd grad = g + H * x;
+  for (Index i = 0; i < n; ++i) free[i] = !clamped(x[i], grad[i], lower[i], upper[i]);
+  return {x, free};
+}
+
+TrajectoryCosts trajectory_costs(CostModel& running, CostModel& terminal, const Eigen::Ref<const RowMatrixXd>& xs,
+                                 const Eigen::Ref<const RowMatrixXd>& us) {
+  const Index N = us.rows(), ndx = running.ndx(), nu = running.nu();
+  TrajectoryCosts c;
+  c.lx.setZero(N + 1, ndx);
+  c.lu.setZero(N, nu);
+  c.lxx.setZero((N + 1) * ndx, ndx);
+  c.luu.setZero(N * nu, nu);
+  c.lux.setZero(N * nu, ndx);
+  CostDerivatives d;
+  double cost = 0.0;
+  for (Index t = 0; t < N; ++t) {
+    const VectorXd u = us.row(t).transpose();
+    running.derivatives(xs.row(t).transpose(), &u, d);
+    cost += d.l;
+    c.lx.row(t) = d.lx.transpose();
+    c.lu.row(t) = d.lu.transpose();
+    c.lxx.middleRows(t * ndx, ndx) = d.lxx;
+    c.luu.middleRows(t * nu, nu) = d.luu;
+    c.lux.middleRows(t * nu, nu) = d.lux;
+  }
+  terminal.derivatives(xs.row(N).transpose(), nullptr, d);
+  c.lx.row(N) = d.lx.transpose();
+  c.lxx.middleRows(N * ndx, ndx) = d.lxx;
+  c.cost = cost + d.l;
+  return c;
+}
+
+Policy backward(const Eigen::Ref<const RowMatrixXd>& fx_all, const Eigen::Ref<const RowMatrixXd>& fu_all,
+                const TrajectoryCosts& c, double reg, const Eigen::Ref<const RowMatrixXd>& us, const Bounds& bounds) {
+  const Index N = us.rows(), nu = us.cols(), ndx = c.lx.cols();
+  Policy p;
+  p.k.setZero(N, nu);
+  p.K.setZero(N * nu, ndx);
+  VectorXd vx = c.lx.row(N).transpose();
+  MatrixXd vxx = c.lxx.middleRows(N * ndx, ndx);
+  const MatrixXd eye = reg * MatrixXd::Identity(nu, nu);
+  for (Index t = N - 1; t >= 0; --t) {
+    const MatrixXd fx = fx_all.middleRows(t * ndx, ndx), fu = fu_all.middleRows(t * ndx, ndx);
+    const VectorXd qx = c.lx.row(t).transpose() + fx.transpose() * vx;
+    const VectorXd qu = c.lu.row(t).transpose() + fu.transpose() * vx;
+    const MatrixXd vxx_fx = vxx * fx, vxx_fu = vxx * fu;
+    const MatrixXd qxx = MatrixXd(c.lxx.middleRows(t * ndx, ndx)) + fx.transpose() * vxx_fx;
+    const MatrixXd qux = MatrixXd(c.lux.middleRows(t * nu, nu)) + fu.transpose() * vxx_fx;
+    const MatrixXd quu = MatrixXd(c.luu.middleRows(t * nu, nu)) + fu.transpose() * vxx_fu;
+    const MatrixXd quu_reg = quu + eye;
+    Eigen::LLT<MatrixXd> llt(quu_reg);
+    if (llt.info() != Eigen::Success) return p;   // not positive definite
+    VectorXd k(nu);
+    MatrixXd K = MatrixXd::Zero(nu, ndx);
+    double qu_free = 0.0;
+    if (bounds.active) {
+      const VectorXd lower = bounds.lower - us.row(t).transpose(), upper = bounds.upper - us.row(t).transpose();
+      BoxQP box = box_qp(quu_reg, qu, lower, upper);
+      k = box.x;
+      std::vector<Index> idx;
+      for (Index i = 0; i < nu; ++i)
+        if (box.free[i]) idx.push_back(i);
+      if (!idx.empty()) {
+        MatrixXd qux_free(idx.size(), ndx);
+        for (std::size_t i = 0; i < idx.size(); ++i) qux_free.row(i) = qux.row(idx[i]);
+        const MatrixXd Kf = -restrict(quu_reg, box.free).partialPivLu().solve(qux_free);
+        for (std::size_t i = 0; i < idx.size(); ++i) K.row(idx[i]) = Kf.row(i);
+      }
+      for (Index i = 0; i < nu; ++i)   // ||Q_u|| on the controls not held at a bound by it
+        if (!clamped(0.0, qu[i], lower[i], upper[i])) qu_free = std::max(qu_free, std::abs(qu[i]));
+    } else {
+      MatrixXd rhs(nu, 1 + ndx);
+      rhs.col(0) = qu;
+      rhs.rightCols(ndx) = qux;
+      const MatrixXd sol = quu_reg.partialPivLu().solve(rhs);
+      k = -sol.col(0);
+      K = -sol.rightCols(ndx);
+      qu_free = nu ? qu.cwiseAbs().maxCoeff() : 0.0;
+    }
+    const VectorXd quu_k = quu * k;
+    vx = qx + K.transpose() * (quu_k + qu) + qux.transpose() * k;
+    vxx = qxx + K.transpose() * (quu * K + qux) + qux.transpose() * K;
+    vxx = 0.5 * (vxx + vxx.transpose()).eval();
+    p.dv1 += k.dot(qu);
+    p.dv2 += 0.5 * k.dot(quu_k);
+    p.qu_inf = std::max(p.qu_inf, qu_free);
+    p.k.row(t) = k.transpose();
+    p.K.middleRows(t * nu, nu) = K;
+  }
+  p.ok = true;
+  return p;
+}
+
+double forward(Step& step, Smoother& smoother, CostModel& running, CostModel& terminal, const VectorXd& x0,
+               const Eigen::Ref<const RowMatrixXd>& xs_ref, const Eigen::Ref<const RowMatrixXd>& us_ref,
+               const Policy& policy, double alpha, const Eigen::Ref<const RowMatrixXd>& Z, Index samples,
+               const SmoothingOptions& opt, const Bounds& bounds, RowMatrixXd& xs, RowMatrixXd& us_new,
+               Index& stepped) {
+  const Index N = us_ref.rows(), nu = us_ref.cols();
+  const double inf = std::numeric_limits<double>::infinity();
+  xs.setConstant(N + 1, x0.size(), std::numeric_limits<double>::quiet_NaN());
+  us_new.setZero(N, nu);
+  xs.row(0) = x0.transpose();
+  double cost = 0.0;
+  stepped = 0;
+  for (Index t = 0; t < N; ++t) {
+    const VectorXd x = xs.row(t).transpose();
+    VectorXd u = us_ref.row(t).transpose() + alpha * policy.k.row(t).transpose() +
+                 policy.K.middleRows(t * nu, nu) * step.difference(xs_ref.row(t).transpose(), x);
+    if (bounds.active) u = u.cwiseMax(bounds.lower).cwiseMin(bounds.upper);
+    us_new.row(t) = u.transpose();
+    cost += running.value(x, &u);
+    const VectorXd x_next = smoother.next_state(x, u, Z.middleRows(t * samples, samples), opt.eps);
+    xs.row(t + 1) = x_next.transpose();
+    stepped = t + 1;
+    if (!std::isfinite(cost) || !x_next.allFinite()) return inf;
+  }
+  cost += terminal.value(xs.row(N).transpose(), nullptr);
+  return std::isfinite(cost) ? cost : inf;
+}
+
+}  // namespace rs_ocp

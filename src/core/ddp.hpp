@@ -1,0 +1,48 @@
+// DDP's inner loops in compiled code (reference: rs_ocp/solvers/ddp.py and box_qp.py): the trajectory's cost
+// derivatives, the Gauss-Newton backward pass (box-QP feed-forward under control bounds, as Crocoddyl's
+// BoxDDP) and the line-search rollout u = u_bar + a k + K (x (-) x_bar) on the smoothed dynamics.
+#pragma once
+
+#include "costs.hpp"
+#include "smoothing.hpp"
+
+namespace rs_ocp {
+
+struct TrajectoryCosts {        // node-stacked, row-major: lx (N+1, ndx), lxx ((N+1) ndx, ndx), ...
+  double cost = 0.0;
+  RowMatrixXd lx, lu, lxx, luu, lux;
+};
+
+struct Policy {
+  bool ok = false;
+  RowMatrixXd k, K;             // (N, nu), (N * nu, ndx)
+  double dv1 = 0.0, dv2 = 0.0, qu_inf = 0.0;
+};
+
+struct Bounds {
+  bool active = false;
+  VectorXd lower, upper;
+};
+
+// minimise 0.5 x^T H x + g^T x over lower <= x <= upper by projected Newton (Tassa et al. 2014)
+struct BoxQP {
+  VectorXd x;
+  std::vector<bool> free;
+};
+BoxQP box_qp(const MatrixXd& H, const VectorXd& g, const VectorXd& lower, const VectorXd& upper);
+
+TrajectoryCosts trajectory_costs(CostModel& running, CostModel& terminal, const Eigen::Ref<const RowMatrixXd>& xs,
+                                 const Eigen::Ref<const RowMatrixXd>& us);
+
+Policy backward(const Eigen::Ref<const RowMatrixXd>& fx, const Eigen::Ref<const RowMatrixXd>& fu,
+                const TrajectoryCosts& c, double reg, const Eigen::Ref<const RowMatrixXd>& us, const Bounds& bounds);
+
+// returns the cost (+inf when the rollout or the cost is not finite); xs (N+1, nx), us_new (N, nu), and the
+// number of nodes stepped (N, or fewer when it stopped at a non-finite one)
+double forward(Step& step, Smoother& smoother, CostModel& running, CostModel& terminal, const VectorXd& x0,
+               const Eigen::Ref<const RowMatrixXd>& xs_ref, const Eigen::Ref<const RowMatrixXd>& us_ref,
+               const Policy& policy, double alpha, const Eigen::Ref<const RowMatrixXd>& Z, Index samples,
+               const SmoothingOptions& opt, const Bounds& bounds, RowMatrixXd& xs, RowMatrixXd& us_new,
+               Index& stepped);
+
+}  // namespace rs_ocp
