@@ -1,5 +1,5 @@
 // Timings from C++ (no Python in the loop) of the step, its Jacobian and the bare Pinocchio kernels they call,
-// for `rs-ocp benchmark` (rs_ocp/bench.py): ratios measured side by side in one run.
+// for `rs-ocp benchmark` (src/rs_ocp/bench.py): ratios measured side by side in one run.
 #include "step.hpp"
 
 #include <chrono>

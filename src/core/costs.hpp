@@ -1,4 +1,4 @@
-// Costs in compiled code (reference: rs_ocp/costs.py): control effort w ||u - u*||^2, a state's weighted
+// Costs in compiled code (reference: src/rs_ocp/costs.py): control effort w ||u - u*||^2, a state's weighted
 // distance ||x (-) x*||^2_W (on the configuration manifold) and a frame's position w ||a * (p(q) - p*)||^2, and
 // their sums; first derivatives and Gauss-Newton Hessians in the tangent space.
 #pragma once

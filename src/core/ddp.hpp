@@ -1,4 +1,4 @@
-// DDP's inner loops in compiled code (reference: rs_ocp/solvers/ddp.py and box_qp.py): the trajectory's cost
+// DDP's inner loops in compiled code (reference: src/rs_ocp/solvers/ddp.py and box_qp.py): the trajectory's cost
 // derivatives, the Gauss-Newton backward pass (box-QP feed-forward under control bounds, as Crocoddyl's
 // BoxDDP) and the line-search rollout u = u_bar + a k + K (x (-) x_bar) on the smoothed dynamics.
 #pragma once

@@ -1,5 +1,5 @@
 // Jacobians of the NCP step by implicit differentiation of its mode system (reference:
-// rs_ocp/dynamics/derivatives.py and mode_system.impulse_derivatives).
+// src/rs_ocp/dynamics/derivatives.py and mode_system.impulse_derivatives).
 #include "step.hpp"
 
 #include <pinocchio/algorithm/aba-derivatives.hpp>

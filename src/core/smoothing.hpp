@@ -1,4 +1,4 @@
-// The smoothed dynamics' sample loop in compiled code (reference: rs_ocp/smoothing.py, SmoothedDynamics):
+// The smoothed dynamics' sample loop in compiled code (reference: src/rs_ocp/smoothing.py, SmoothedDynamics):
 // at each node, M perturbed controls u + eps z_i share one configuration; the estimate is the (tangent-space)
 // mean of the next states, the mean of the sample Jacobians (first order) or the variance-reduced
 // (f(x, u + eps z_i) - f(x, u)) z_i^T / eps (zero order), and their standard errors.

@@ -1,4 +1,4 @@
-// The NCP step and its mode system (see step.hpp; the reference is rs_ocp/dynamics/mode_system.py).
+// The NCP step and its mode system (see step.hpp; the reference is src/rs_ocp/dynamics/mode_system.py).
 #include "step.hpp"
 
 #include <algorithm>

@@ -1,4 +1,4 @@
-// The compiled NCP time step: the C++ twin of rs_ocp/dynamics/{pinocchio_step,constraints,mode_system,
+// The compiled NCP time step: the C++ twin of src/rs_ocp/dynamics/{pinocchio_step,constraints,mode_system,
 // derivatives}.py, which stay the readable reference (same algorithm, same order of the mode search).
 //
 //   v_free = v + dt M^-1 (B u - nle);  PGS on the Coulomb NCP (Delassus G = J M^-1 J^T, drift g = J v_free + b);
