@@ -198,3 +198,30 @@ def test_true_cost_is_the_cost_of_the_rollout_and_nan_when_it_overflows():
                                 defaults=problem.defaults)
     with np.errstate(over="ignore", invalid="ignore"):
         assert np.isnan(blowing_up.true_cost(np.zeros((3, 2))))
+
+
+class NaNBeyond(rs_ocp.Cost):
+    """(x - 8)^2 on the terminal node, NaN beyond x = 1: a user's cost that breaks for large states."""
+
+    ndx = nu = 1
+
+    def value(self, x, u):
+        return float((x[0] - 8.0) ** 2) if x[0] <= 1.0 else float("nan")
+
+    def derivatives(self, x, u):
+        out = self._zero(self.value(x, u))
+        out.lx[0], out.lxx[0, 0] = 2.0 * (x[0] - 8.0), 2.0
+        return out
+
+
+@pytest.mark.parametrize("method", ["ddp", "ipopt"])
+def test_a_cost_that_is_nan_is_a_divergence_never_a_success(method):
+    dyn = rs_ocp.LinearDynamics(np.eye(1), np.eye(1))
+    problem = rs_ocp.Problem(
+        name="nan-cost", dynamics=dyn, running_cost=rs_ocp.ControlCost(1, 1, 1e-3),
+        terminal_cost=NaNBeyond(), x0=np.full(1, 2.0), horizon=3, dt=1.0, success_fn=lambda xs, us: True,
+        success_description="always", defaults=rs_ocp.SolverDefaults(eps0=0.1, alpha0=1e-3, eps_min=1e-3,
+                                                                     alpha_min=1e-6))
+    res = solve(problem, method=method, max_iter=5)
+    assert res.status == "diverged" and not res.success and not np.isfinite(res.cost)
+    assert "cost" in res.message

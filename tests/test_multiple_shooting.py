@@ -86,9 +86,9 @@ def test_dynamics_are_evaluated_once_per_iterate():
     ev = solver.last_evaluator
     iterations = len(records)
     assert iterations > 3 and outcome.status in ("converged", "max_iter")
-    # one Jacobian request per iterate (plus the initial point and the final statistics)
-    # (a repeated request at the same point is answered from the cache)
-    assert iterations + 1 <= len(ev.jacobian_log) <= iterations + 2
+    # one Jacobian request per iterate (plus the initial point and the final statistics; a repeated request at
+    # the same point is answered from the cache)
+    assert iterations + 1 <= model.jacobian_evals // (4 * problem.horizon) <= iterations + 2
     assert ev.calls["jacobian"] <= iterations + 3
     # each values request is one Python call for all 100 nodes, and a point is never simulated twice:
     # M = 4 step evaluations per node and per distinct point
@@ -146,3 +146,29 @@ def test_iterate_that_blows_up_the_true_dynamics_is_not_returned():
         res = solve(problem, method="ipopt", schedule=rs_ocp.NoSmoothing(1e-8), max_iter=1)
     assert res.status == "diverged" and "non-finite" in res.message
     assert np.all(np.isfinite(res.us)) and not np.isfinite(res.cost)
+
+
+def test_a_callback_stops_ipopt_within_the_iteration_and_keeps_its_iterate():
+    """The records are live (Ipopt's iteration callback): a callback that asks to stop at iteration 2 ends the
+    solve there, and the Result is that iterate (its true cost is the one the callback saw)."""
+    seen = []
+    res = solve(problems.make("pendulum"), method="ipopt", smoothing=Smoothing(4),
+                schedule=rs_ocp.FixedSchedule(0.3, 1e-10), seed=0, max_iter=50,
+                callback=lambda r: seen.append(r) or r.iteration == 2)
+    assert res.status == "stopped" and res.iterations == 3 and len(seen) == 3
+    assert res.cost == pytest.approx(seen[-1].true_cost, rel=1e-12)
+    assert [r.time for r in seen] == sorted(r.time for r in seen) and seen[0].dynamics_evals > 0
+
+
+def test_the_warm_up_is_taken_even_when_ipopt_stops_at_its_first_iterate():
+    """Hanging at rest is nearly stationary for the smoothed swing-up too: to a loose alpha Ipopt stops at
+    iteration 0 (the defect of the old backend, which ignored min_iter, on double-pendulum-friction). With
+    min_iter = 3 it takes three iterations, then resumes and stops at once."""
+    problem = problems.make("pendulum", horizon=100, dt=0.02)
+    model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(4), 0.3, problem.horizon, 0, 0)
+    for min_iter, iterations in [(0, 0), (3, 3)]:
+        records = []
+        outcome = IpoptSolver(problem).solve_level(0, model, 1.0, problem.initial_controls(), 20, min_iter,
+                                                   lambda f: records.append(f) or False)
+        assert outcome.status == "converged" and len(records) == iterations
+        assert [r["step"] > 0 for r in records] == [True] * iterations

@@ -105,3 +105,33 @@ def csc_pattern(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> t
     rows_s, cols_s = rows[order], cols[order]
     colind = np.searchsorted(cols_s, np.arange(shape[1] + 1))
     return ca.Sparsity(shape[0], shape[1], colind.astype(int).tolist(), rows_s.astype(int).tolist()), order
+
+
+class IterationCallback(ca.Callback):
+    """Ipopt's iteration_callback: after every iteration, ``on_iteration(w)`` with the iterate w (n,); a True
+    return stops Ipopt (User_Requested_Stop). The solver's statistics (nlpsol.stats()) already hold the
+    iteration then."""
+
+    def __init__(self, name: str, n: int, m: int, on_iteration):
+        ca.Callback.__init__(self)
+        self._n, self._m, self._on_iteration = n, m, on_iteration
+        self.construct(name, {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        size = {"x": self._n, "lam_x": self._n, "f": 1, "g": self._m, "lam_g": self._m}.get(ca.nlpsol_out(i), 0)
+        return ca.Sparsity.dense(size, 1)
+
+    def eval(self, args):
+        return [1 if self._on_iteration(np.asarray(args[0]).ravel()) else 0]

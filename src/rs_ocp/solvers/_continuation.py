@@ -67,15 +67,9 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
         return sum(m.dynamics_evals for m in models), sum(m.jacobian_evals for m in models)
 
     def log(fields: dict) -> bool:
-        """Record one iteration; fields may carry 'at' (its perf_counter time) and 'model_evals' (the current
-        sub-problem's dynamics evaluations then) when a backend reports its iterations after the fact."""
-        fields = dict(fields)
-        at = fields.pop("at", time.perf_counter())
-        total = evaluations()[0]
-        if "model_evals" in fields:
-            total += fields.pop("model_evals") - models[-1].dynamics_evals
-        fields["dynamics_evals"] = total
-        record = IterationRecord(iteration=len(history), time=at - start, **fields)
+        """Record one iteration, as it ends."""
+        record = IterationRecord(iteration=len(history), time=time.perf_counter() - start,
+                                 dynamics_evals=evaluations()[0], **fields)
         history.append(record)
         if verbose:
             if record.iteration % 20 == 0:
@@ -117,17 +111,19 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
     us = outcome.us
     xs = problem.rollout(us)
     cost = problem.true_cost(us, xs)
-    status = outcome.status
-    if not np.isfinite(cost):
+    status, message = outcome.status, outcome.message
+    if not np.isfinite(cost):   # a non-finite cost is never a success, whatever the task's test says
         status = "diverged"
-    message = outcome.message or f"{status}: {STATUSES.get(status, status)}"
+        message = (message + "; " if message else "") + f"the true cost of the returned controls is {cost}"
+    message = message or f"{status}: {STATUSES.get(status, status)}"
+    success = bool(np.isfinite(cost)) and problem.success(xs, us)
     dynamics_evals, jacobian_evals = evaluations()
     if verbose:
         printer(f"{method} / smoothing={schedule.name}: {message}; true cost {cost:.6e}; "
                 f"{len(history)} iterations; {dynamics_evals} dynamics evaluations; {wall:.2f} s")
     return Result(problem=problem.name, method=method, smoothing=schedule.name,
                   samples=smoothing.samples if schedule.smoothed else 0, seed=seed,
-                  status=status, success=problem.success(xs, us), message=message, cost=cost, xs=xs, us=us,
+                  status=status, success=success, message=message, cost=cost, xs=xs, us=us,
                   iterations=len(history), dynamics_evals=dynamics_evals, jacobian_evals=jacobian_evals,
                   wall_time=wall, history=history, estimator=smoothing.estimator,
                   max_gap=float(getattr(solver, "max_gap", 0.0)))

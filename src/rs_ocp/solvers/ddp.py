@@ -140,14 +140,15 @@ class DDPSolver:
         self._compiled = _CompiledPasses.build(problem)
 
     # -- passes ---------------------------------------------------------------------------------------------
-    def linearize(self, model: SmoothedDynamics, us) -> _Linearization | None:
-        """Roll us out on the smoothed dynamics with Jacobians and cost derivatives; None if non-finite."""
+    def linearize(self, model: SmoothedDynamics, us) -> _Linearization | str:
+        """Roll us out on the smoothed dynamics with Jacobians and cost derivatives; what is not finite ("the
+        rollout", "the cost") when something is not."""
         p = self.problem
         xs, est = model.rollout(p.x0, us, derivatives=True)
         if not np.all(np.isfinite(xs)):
-            return None
+            return "the rollout"
         costs = p.cost_derivatives(xs, us) if self._compiled is None else self._compiled.cost_derivatives(xs, us)
-        return _Linearization(xs, est.fx, est.fu, costs) if np.isfinite(costs.cost) else None
+        return _Linearization(xs, est.fx, est.fu, costs) if np.isfinite(costs.cost) else "the cost"
 
     def backward(self, lin: _Linearization, reg: float, us: np.ndarray) -> _Policy | None:
         """Gauss-Newton backward pass around the controls us (N, nu); None when Q_uu + reg I is not positive
@@ -229,9 +230,9 @@ class DDPSolver:
             if lin is None or model.resamples:
                 model.next_iteration()
                 lin = self.linearize(model, us)
-                if lin is None:
-                    return LevelOutcome(us, "diverged", f"sub-problem {level}: the rollout of the current "
-                                                        f"controls is not finite (eps={eps:.3g})")
+                if isinstance(lin, str):
+                    return LevelOutcome(us, "diverged", f"sub-problem {level}: {lin} of the current controls "
+                                                        f"is not finite (eps={eps:.3g})")
             policy = self.backward(lin, reg, us)
             while policy is None and reg < opt.reg_max:
                 reg = self._increase(reg)

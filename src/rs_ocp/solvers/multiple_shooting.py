@@ -10,13 +10,16 @@ free-flyer quaternions stay on their manifold), x_0 fixed, and w = (u_0, dx_1, u
 The defects of all nodes are ONE batched casadi.Callback whose block-sparse Jacobian is computed by the
 Pinocchio step and the smoothing estimator, cached per iterate; the Hessian is the Gauss-Newton Hessian of
 the cost (default) or Ipopt's limited-memory BFGS. The next sub-problem is warm-started from this one's
-solution. Per-iteration records come from Ipopt's statistics: smoothed_cost is Ipopt's objective, qu_inf its
-dual infeasibility, step its primal step length, reg its Hessian regularisation.
+solution. Every iteration is logged as it ends, from Ipopt's iteration callback and statistics: smoothed_cost
+is Ipopt's objective, qu_inf its dual infeasibility, step its primal step length, reg its Hessian
+regularisation, true_cost the iterate's controls rolled out on the true dynamics; a callback that returns
+True stops Ipopt within that iteration. Ipopt may stop at its first iterate (zero controls are stationary on
+average on a symmetric problem): a sub-problem's warm-up (min_iter) is then taken with Ipopt's tolerances out
+of reach before it resumes.
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -24,7 +27,7 @@ import numpy as np
 
 from ..problem import Problem
 from ..smoothing import SmoothedDynamics
-from ._casadi_bridge import HessianCallback, VectorCallback, csc_pattern
+from ._casadi_bridge import HessianCallback, IterationCallback, VectorCallback, csc_pattern
 from ._continuation import LevelOutcome
 
 HESSIANS = ("gauss-newton", "limited-memory")
@@ -71,7 +74,6 @@ class ShootingEvaluator:
         self.n = self.N * self.block
         self.m = self.N * self.ndx
         self.calls = {"constraints": 0, "jacobian": 0, "cost": 0, "gradient": 0, "hessian": 0}
-        self.jacobian_log: list[tuple[float, np.ndarray, int]] = []  # (time, us, evals) per Jacobian evaluation
         self._key = self._values = self._jac = None
         self._build_patterns()
 
@@ -147,7 +149,6 @@ class ShootingEvaluator:
                     values.append((dd @ est.fx[t] @ state.integrate_jacobian(self.xbar[t], dxs[t])).ravel())
                 values.append(-np.ones(self.ndx))
             self._jac = np.concatenate(values)[self._jac_order]
-            self.jacobian_log.append((time.perf_counter(), us, self.model.dynamics_evals))
 
     def constraints(self, w):
         self.calls["constraints"] += 1
@@ -209,23 +210,30 @@ class IpoptSolver:
         self.options = options or IpoptOptions()
         self.xbar: np.ndarray | None = None
         self.max_gap = float("nan")
-        self.last_evaluator: ShootingEvaluator | None = None
+        self.last_evaluator: ShootingEvaluator | None = None   # the latest sub-problem's, for inspection
 
     def _warm_start(self, model: SmoothedDynamics, us) -> np.ndarray:
         p = self.problem
         xs, _ = model.rollout(p.x0, us, derivatives=False)
         return xs if np.all(np.isfinite(xs)) else np.repeat(p.x0[None], p.horizon + 1, axis=0)
 
-    def build(self, evaluator: ShootingEvaluator, alpha: float, budget: int):
-        """The casadi nlpsol for one sub-problem and the callbacks it holds."""
+    def build(self, evaluator: ShootingEvaluator, alpha: float, budget: int, on_iteration, forced: bool = False):
+        """The casadi nlpsol for one sub-problem and the callbacks it holds; on_iteration(w) is called after
+        every iteration (True stops Ipopt). ``forced``: Ipopt's tolerances out of reach, so that it takes all
+        ``budget`` iterations (the warm-up)."""
         ev = evaluator
         g = VectorCallback("defects", ev, ev.m, ev.constraints, ev.constraints_jacobian, ev.jac_sparsity)
         dense_grad = ca.Sparsity.dense(1, ev.n)
         f = VectorCallback("cost", ev, 1, ev.cost, ev.cost_gradient, dense_grad)
+        iteration = IterationCallback("iteration", ev.n, ev.m, on_iteration)
         w = ca.MX.sym("w", ev.n)
+        tol = 1e-300 if forced else float(alpha)
         opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_iter": int(budget),
-                "ipopt.tol": float(alpha), "ipopt.acceptable_tol": 10.0 * float(alpha), "ipopt.acceptable_iter": 5}
-        callbacks = [g, f]
+                "ipopt.tol": tol, "ipopt.acceptable_tol": 10.0 * tol, "ipopt.acceptable_iter": 0 if forced else 5,
+                "iteration_callback": iteration}
+        if forced:
+            opts.update({"ipopt.constr_viol_tol": tol, "ipopt.dual_inf_tol": tol, "ipopt.compl_inf_tol": tol})
+        callbacks = [g, f, iteration]
         if self.options.hessian == "gauss-newton":
             hess = HessianCallback("hess_gn", ev, ev.m)
             callbacks.append(hess)
@@ -237,60 +245,73 @@ class IpoptSolver:
         return solver, callbacks
 
     def solve_level(self, level, model: SmoothedDynamics, alpha, us, budget, min_iter, log) -> LevelOutcome:
+        """One sub-problem: Ipopt from the warm start; if it stops (converged) before ``min_iter`` iterations,
+        it is made to take the rest of them with its tolerances out of reach, then resumes to alpha."""
         p = self.problem
         eps = model.eps
         xbar = self.xbar if self.xbar is not None else self._warm_start(model, us)
-        ev = ShootingEvaluator(p, model, xbar)
-        self.last_evaluator = ev
-        solver, _callbacks = self.build(ev, alpha, budget)
+        ev = self.last_evaluator = ShootingEvaluator(p, model, xbar)
         lbx, ubx = -np.inf * np.ones(ev.n), np.inf * np.ones(ev.n)
-        if p.u_lower is not None or p.u_upper is not None:
-            for t in range(p.horizon):
-                i = ev.u_index(t)
-                if p.u_lower is not None:
-                    lbx[i:i + p.nu] = p.u_lower
-                if p.u_upper is not None:
-                    ubx[i:i + p.nu] = p.u_upper
-        w0 = ev.pack(np.clip(us, lbx[:p.nu], ubx[:p.nu]), np.zeros((p.horizon + 1, ev.ndx)))
-        sol = solver(x0=w0, lbg=0.0, ubg=0.0, lbx=lbx, ubx=ubx)
-        stats = solver.stats()
-        w = np.asarray(sol["x"]).ravel()
-        status = _STATUS.get(stats.get("return_status", ""), "solver_error")
-        message = f"sub-problem {level} (eps={eps:.3g}): Ipopt {stats.get('return_status', '?')}"
+        for t in range(p.horizon):
+            i = ev.u_index(t)
+            if p.u_lower is not None:
+                lbx[i:i + p.nu] = p.u_lower
+            if p.u_upper is not None:
+                ubx[i:i + p.nu] = p.u_upper
+        run = _Run(self, ev, level, eps, alpha, log)
+        w = ev.pack(np.clip(us, lbx[:p.nu], ubx[:p.nu]), np.zeros((p.horizon + 1, ev.ndx)))
+        w, status_text = run.solve(w, lbx, ubx, budget)
+        if status_text in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and run.iterations < min(min_iter, budget):
+            w, _ = run.solve(w, lbx, ubx, min(min_iter, budget) - run.iterations, forced=True)
+            if not run.stopped and run.iterations < budget:
+                w, status_text = run.solve(w, lbx, ubx, budget - run.iterations)
+        status = "stopped" if run.stopped else _STATUS.get(status_text, "solver_error")
+        message = f"sub-problem {level} (eps={eps:.3g}): Ipopt {status_text}"
         us_new = ev.unpack(w)[0]
         if not (np.all(np.isfinite(w)) and np.isfinite(p.true_cost(us_new))):
             # the iterate blew up on the true dynamics: keep the last iterate that did not
-            status, us_new = "diverged", self._last_finite(ev, us)
+            status = "diverged"
+            us_new = run.last_finite if run.last_finite is not None else us
             message += ("; its controls make the true rollout non-finite: the last iterate with a finite rollout "
                         "(or the sub-problem's start) is returned")
             w = ev.pack(us_new, np.zeros((p.horizon + 1, ev.ndx)))
             ev.xbar = p.rollout(us_new)
         self.xbar = ev.states(w)
         self.max_gap = float(np.max(np.abs(ev.constraints(w)))) if ev.m else 0.0
-        stop = self._log_iterations(stats, ev, level, eps, alpha, log)
-        if stop:
-            return LevelOutcome(us_new, "stopped", message)
         return LevelOutcome(us_new, status, message)
 
-    def _last_finite(self, ev: ShootingEvaluator, fallback: np.ndarray) -> np.ndarray:
-        """The controls of the latest logged iterate whose true rollout is finite (else ``fallback``)."""
-        p = self.problem
-        for _, us_k, _ in reversed(ev.jacobian_log):
-            if np.isfinite(p.true_cost(us_k)):
-                return us_k
-        return fallback
 
-    def _log_iterations(self, stats, ev: ShootingEvaluator, level, eps, alpha, log) -> bool:
-        it = stats.get("iterations", {})
-        objs = list(it.get("obj", []))
-        p = self.problem
-        stop = False
-        for k in range(1, len(objs)):
-            fields = dict(level=level, eps=eps, alpha=alpha, smoothed_cost=float(objs[k]), true_cost=float("nan"),
-                          qu_inf=float(it["inf_du"][k]), step=float(it["alpha_pr"][k]),
-                          reg=float(it["regularization_size"][k]))
-            if ev.jacobian_log:   # the k-th Jacobian evaluation is at iterate k
-                at, us_k, evals = ev.jacobian_log[min(k, len(ev.jacobian_log) - 1)]
-                fields.update(true_cost=p.true_cost(us_k), at=at, model_evals=evals)
-            stop = log(fields) or stop
+class _Run:
+    """The Ipopt solves of one sub-problem (a warm-up is a solve of its own): their iterations, logged live
+    from Ipopt's iteration callback (one record per iteration, with the true cost of the iterate), the last
+    iterate whose true rollout is finite, and whether the user's callback asked to stop."""
+
+    def __init__(self, solver: IpoptSolver, ev: ShootingEvaluator, level: int, eps: float, alpha: float, log):
+        self.solver, self.ev, self.log = solver, ev, log
+        self.fields = dict(level=level, eps=eps, alpha=alpha)
+        self.iterations, self.stopped, self.last_finite = 0, False, None
+        self._nlp = None
+        self._calls = 0
+
+    def solve(self, w0, lbx, ubx, budget: int, forced: bool = False):
+        """Ipopt from w0 for at most ``budget`` iterations: (w, Ipopt's return status)."""
+        self._calls = 0
+        self._nlp, _keep = self.solver.build(self.ev, self.fields["alpha"], budget, self.on_iteration, forced)
+        sol = self._nlp(x0=w0, lbg=0.0, ubg=0.0, lbx=lbx, ubx=ubx)
+        return np.asarray(sol["x"]).ravel(), self._nlp.stats().get("return_status", "?")
+
+    def on_iteration(self, w) -> bool:
+        self._calls += 1
+        if self._calls == 1:   # the starting point, iteration 0
+            return False
+        it = self._nlp.stats()["iterations"]
+        us = self.ev.unpack(w)[0]
+        true_cost = self.solver.problem.true_cost(us)
+        if np.isfinite(true_cost):
+            self.last_finite = us
+        self.iterations += 1
+        stop = self.log(dict(self.fields, smoothed_cost=float(it["obj"][-1]), true_cost=true_cost,
+                             qu_inf=float(it["inf_du"][-1]), step=float(it["alpha_pr"][-1]),
+                             reg=float(it["regularization_size"][-1])))
+        self.stopped = self.stopped or stop
         return stop
