@@ -73,6 +73,9 @@ def test_cli_solve_writes_result_and_table(tmp_path, capsys):
     (["study", "schedule", "--problems", "cartpole-friction,cube-fly"], "unknown problem name"),
     (["study", "samples", "--samples", "1,0"], "--samples"),
     (["study", "samples", "--samples", "four"], "--samples"),
+    (["benchmark", "pendulum", "--rounds", "0"], "--rounds"),
+    (["benchmark", "pendulum", "--iterations", "-1"], "--iterations"),
+    (["benchmark", "pendulum", "--samples", "abc"], "--samples"),
 ])
 def test_cli_errors_are_clear_and_non_zero(argv, needle, capsys):
     assert main(argv) != 0

@@ -1,8 +1,18 @@
-"""Benchmarks measured side by side in one run (ratios, since absolute times drift on shared machines)."""
+"""Benchmarks measured side by side in one run (ratios, since absolute times drift on shared machines).
+
+- ``sample_times``: per sample, the compiled step and step + Jacobian against the bare Pinocchio kernels they
+  call, all timed from C++ (rs_ocp._core.Step.time_step), and the Python reference's step and Jacobian.
+- ``iteration_times``: one iteration of classical DDP and of RDDP at several sample counts M, on each backend.
+- ``crocoddyl_pendulum``: our classical DDP against Crocoddyl's native SolverDDP on the same smooth pendulum.
+- ``solve_times``: whole solves at the problem's defaults, compiled against the reference.
+- ``backend_iteration_times``: an Ipopt iteration against a DDP iteration on the same smoothed problem.
+"""
 
 from __future__ import annotations
 
+import os
 import time
+from contextlib import contextmanager
 from typing import Sequence
 
 import numpy as np
@@ -13,33 +23,27 @@ from .smoothing import Smoothing
 from .solvers import solve
 
 
-def iteration_times(problem: Problem, samples: Sequence[int] = (1, 4, 8, 16), iterations: int = 5,
-                    rounds: int = 3, seed: int = 0) -> list[dict]:
-    """Seconds per DDP iteration of classical DDP and of RDDP with each sample count M.
+@contextmanager
+def on_backend(backend: str):
+    """Dynamics built inside this block use ``backend`` ("compiled" or "reference"; see
+    rs_ocp.dynamics.compiled)."""
+    saved = os.environ.get("RS_OCP_BACKEND")
+    os.environ["RS_OCP_BACKEND"] = backend
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop("RS_OCP_BACKEND")
+        else:
+            os.environ["RS_OCP_BACKEND"] = saved
 
-    Every variant runs ``iterations`` iterations from the same controls (a short RDDP warm-up, so that the
-    line search has real work), ``rounds`` times, interleaved; the minimum over rounds is kept. Returns one
-    row per variant: {"variant", "samples", "seconds_per_iteration", "ratio_to_ddp"}.
-    """
-    d = problem.defaults
-    warm = solve(problem, smoothing=Smoothing(samples=4), schedule=FixedSchedule(d.eps0, d.alpha_min),
-                 seed=seed, max_iter=3)
-    variants = [("ddp", 0)] + [("rddp", m) for m in samples]
-    best = {v: np.inf for v in variants}
-    for _ in range(rounds):
-        for name, m in variants:
-            if name == "ddp":
-                kwargs = dict(schedule=NoSmoothing(1e-300))
-            else:
-                kwargs = dict(smoothing=Smoothing(samples=m), schedule=FixedSchedule(d.eps_min, 1e-300))
-            start = time.perf_counter()
-            res = solve(problem, us_init=warm.us, seed=seed, max_iter=iterations, max_iter_per_level=iterations,
-                        **kwargs)
-            elapsed = time.perf_counter() - start
-            best[(name, m)] = min(best[(name, m)], elapsed / max(res.iterations, 1))
-    base = best[("ddp", 0)]
-    return [dict(variant="DDP" if n == "ddp" else f"RDDP M={m}", samples=m, seconds_per_iteration=best[(n, m)],
-                 ratio_to_ddp=best[(n, m)] / base) for n, m in variants]
+
+def make_on(name: str, backend: str, **params) -> Problem:
+    """problems.make(name, **params) with its dynamics on ``backend``."""
+    import problems
+
+    with on_backend(backend):
+        return problems.make(name, **params)
 
 
 def _best_time(fn, number: int, rounds: int) -> float:
@@ -52,64 +56,132 @@ def _best_time(fn, number: int, rounds: int) -> float:
     return best
 
 
-def dynamics_times(problem: Problem, number: int = 200, rounds: int = 5, seed: int = 0) -> dict:
-    """Seconds per call of the problem's step and Jacobian at a state of its initial rollout under random
-    controls, next to the bare Pinocchio kernels they call and to a forward finite-difference Jacobian, all
-    measured in this run. Returns {"step", "jacobian", "fd_jacobian", "kernels_step", "kernels_jacobian"}."""
-    import pinocchio as pin
-
-    from .dynamics.numdiff import finite_difference_jacobians
-    from .dynamics.pinocchio_step import NCPDynamics
-
-    dyn = problem.dynamics
+def _node(problem: Problem, samples: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A state of the problem's rollout under smoothing-sized random controls (after 5 steps, so that contacts
+    are loaded) and ``samples`` controls around a control there: (x (nx,), us (samples, nu))."""
     rng = np.random.default_rng(seed)
-    u = problem.defaults.eps0 * rng.standard_normal(problem.nu)
+    eps = problem.defaults.eps0
+    u = problem.initial_controls()[0] + eps * rng.standard_normal(problem.nu)
     x = problem.x0
     for _ in range(5):
-        x = dyn.step(x, u)
-    out = {"step": _best_time(lambda: dyn.step(x, u), number, rounds),
-           "jacobian": _best_time(lambda: dyn.linearize(x, u), number, rounds),
-           "fd_jacobian": _best_time(lambda: finite_difference_jacobians(dyn, x, u, central=False),
-                                     max(number // 10, 5), rounds)}
-    model = dyn.model
-    data = model.createData()
-    q, v = x[:model.nq], x[model.nq:]
-    tau = dyn.B @ u
-    if isinstance(dyn, NCPDynamics) and dyn.nc:
-        cfg = dyn.configuration(x)
-        sol = dyn.solve_step(cfg, u)
-        guess = dyn._impulse_guess()   # what the next step would start from
-        g = cfg.J @ (v + dyn.dt * cfg.minv @ (tau - cfg.nle)) + cfg.b
+        x = problem.dynamics.step(x, u)
+    return x, u + eps * rng.standard_normal((samples, problem.nu))
 
-        def kernels_step():
-            pin.crba(model, data, q, pin.Convention.WORLD)
-            pin.nonLinearEffects(model, data, q, v)
-            for cm, cd in zip(dyn._cmodel_list, dyn._cdata_list):
-                cm.calc(model, data, cd)
-            pin.getConstraintsJacobian(model, data, dyn._cmodels, dyn._cdatas)
-            dyn._result.setConstraintImpulseGuess(guess)
-            dyn._solver.solve(cfg.delassus, g, dyn._cmodels, dyn._cdatas, dyn._settings, dyn._result)
-            pin.integrate(model, q, dyn.dt * sol.v_next)
 
-        def kernels_jacobian():
-            kernels_step()
-            pin.computeABADerivatives(model, data, q, v, tau)
-            if dyn.contacts:
-                pin.computeJointJacobians(model, data, q)
-                pin.computeForwardKinematicsDerivatives(model, data, q, sol.v_next, np.zeros(model.nv))
-            pin.dIntegrate(model, q, dyn.dt * sol.v_next, pin.ARG0)
-            pin.dIntegrate(model, q, dyn.dt * sol.v_next, pin.ARG1)
+def sample_times(compiled: Problem, reference: Problem, samples: int = 8, number: int = 200, rounds: int = 5,
+                 seed: int = 0) -> dict:
+    """Seconds per sample at one node of M = ``samples`` samples (the configuration kernels, CRBA, the
+    constraint Jacobians, shared by a node's samples as the smoothed layer shares them), for the same problem
+    on both backends: {"step", "step_and_jacobian", "kernels_step", "kernels_step_and_jacobian" (compiled, from
+    C++), "reference_step", "reference_step_and_jacobian" (the Python reference's step_batch and
+    linearize_batch)}."""
+    core = compiled.dynamics._core
+    if core is None:
+        raise ValueError("compiled: the problem's dynamics are not on the compiled backend")
+    x, us = _node(reference, samples, seed)
+    step, jac, k_step, k_jac = core.time_step(x, us, number, rounds)
+    slow = max(number // 20, 3)
+    ref = reference.dynamics
+    return dict(step=step, step_and_jacobian=jac, kernels_step=k_step, kernels_step_and_jacobian=k_jac,
+                reference_step=_best_time(lambda: ref.step_batch(x, us), slow, rounds) / samples,
+                reference_step_and_jacobian=_best_time(lambda: ref.linearize_batch(x, us), slow, rounds) / samples)
+
+
+def _iteration_time(problem: Problem, us_init, samples: int, iterations: int, seed: int) -> float:
+    """Seconds per iteration of DDP (samples == 0) or RDDP with M = samples at the problem's final noise."""
+    d = problem.defaults
+    if samples == 0:
+        kwargs = dict(schedule=NoSmoothing(1e-300))
     else:
-        def kernels_step():
-            pin.aba(model, data, q, v, tau)
-            pin.integrate(model, q, v)
+        kwargs = dict(smoothing=Smoothing(samples=samples), schedule=FixedSchedule(d.eps_min, 1e-300))
+    start = time.perf_counter()
+    res = solve(problem, us_init=us_init, seed=seed, max_iter=iterations, max_iter_per_level=iterations, **kwargs)
+    return (time.perf_counter() - start) / max(res.iterations, 1)
 
-        def kernels_jacobian():
-            pin.computeABADerivatives(model, data, q, v, tau)
-            pin.dIntegrate(model, q, v, pin.ARG0)
-            pin.dIntegrate(model, q, v, pin.ARG1)
-    out["kernels_step"] = _best_time(kernels_step, number, rounds)
-    out["kernels_jacobian"] = _best_time(kernels_jacobian, number, rounds)
+
+def iteration_times(problems_by_backend: dict[str, Problem], samples: Sequence[int] = (1, 4, 8, 16),
+                    iterations: int = 5, rounds: int = 3, seed: int = 0) -> list[dict]:
+    """Seconds per iteration of classical DDP and of RDDP at each sample count, for each backend's build of
+    one problem ({"compiled": p, "reference": p'}).
+
+    Every variant runs ``iterations`` iterations from the same controls (a short RDDP warm-up, so that the
+    line search has real work), ``rounds`` times, interleaved; the minimum over rounds is kept. Rows:
+    {"variant", "samples", backend: seconds per iteration, backend + "_ratio_to_ddp"}.
+    """
+    first = next(iter(problems_by_backend.values()))
+    d = first.defaults
+    warm = solve(first, smoothing=Smoothing(samples=4), schedule=FixedSchedule(d.eps0, d.alpha_min), seed=seed,
+                 max_iter=3)
+    counts = [0] + [int(m) for m in samples]
+    best = {(b, m): np.inf for b in problems_by_backend for m in counts}
+    for _ in range(rounds):
+        for b, problem in problems_by_backend.items():
+            for m in counts:
+                best[(b, m)] = min(best[(b, m)], _iteration_time(problem, warm.us, m, iterations, seed))
+    rows = []
+    for m in counts:
+        row = dict(variant="DDP" if m == 0 else f"RDDP M={m}", samples=m)
+        for b in problems_by_backend:
+            row[b] = best[(b, m)]
+            row[f"{b}_ratio_to_ddp"] = best[(b, m)] / best[(b, 0)]
+        rows.append(row)
+    return rows
+
+
+def crocoddyl_pendulum(iterations: int = 10, rounds: int = 3, horizon: int = 400) -> dict:
+    """Seconds per iteration of classical DDP on the smooth pendulum: ours (compiled dynamics and passes)
+    against Crocoddyl's SolverDDP on its native model of the same problem (free forward dynamics, semi-implicit
+    Euler, our control and terminal tip-position costs in Crocoddyl's 0.5 w ||r||^2 dt convention), both from
+    the same non-zero controls (zero is a stationary point: the pendulum hangs symmetric), interleaved over
+    ``rounds``: {"ours", "crocoddyl", "ours_iterations", "crocoddyl_iterations"}."""
+    import crocoddyl
+
+    import problems
+
+    problem = problems.make("pendulum", horizon=horizon)
+    model, dt = problem.dynamics.model, problem.dynamics.dt
+    terms = problem.running_cost.compiled_terms() + problem.terminal_cost.compiled_terms()
+    w_u = next(t[1] for t in terms if t[0] == "control")
+    frame_id, target, w_p = next((t[1], t[2], t[3]) for t in terms if t[0] == "frame")
+    state = crocoddyl.StateMultibody(model)
+    actuation = crocoddyl.ActuationModelFull(state)
+
+    def action(running: bool):
+        costs = crocoddyl.CostModelSum(state, actuation.nu)
+        if running:
+            residual = crocoddyl.ResidualModelControl(state, actuation.nu)
+            costs.addCost("u", crocoddyl.CostModelResidual(state, residual), 2.0 * w_u / dt)
+        else:
+            residual = crocoddyl.ResidualModelFrameTranslation(state, frame_id, np.asarray(target), actuation.nu)
+            costs.addCost("p", crocoddyl.CostModelResidual(state, residual), 2.0 * w_p)
+        diff = crocoddyl.DifferentialActionModelFreeFwdDynamics(state, actuation, costs)
+        return crocoddyl.IntegratedActionModelEuler(diff, dt if running else 0.0)
+
+    shooting = crocoddyl.ShootingProblem(problem.x0, [action(True)] * problem.horizon, action(False))
+    us0 = 0.5 * np.sin(0.01 * np.arange(problem.horizon))[:, None]
+    xs0 = list(shooting.rollout(list(us0)))
+    best = {"ours": (np.inf, 0), "crocoddyl": (np.inf, 0)}
+    for _ in range(rounds):
+        start = time.perf_counter()
+        res = solve(problem, us_init=us0, max_iter=iterations)
+        best["ours"] = min(best["ours"], ((time.perf_counter() - start) / max(res.iterations, 1), res.iterations))
+        solver = crocoddyl.SolverDDP(shooting)
+        start = time.perf_counter()
+        solver.solve(xs0, list(us0), iterations, False)
+        best["crocoddyl"] = min(best["crocoddyl"], ((time.perf_counter() - start) / max(solver.iter, 1),
+                                                    solver.iter))
+    return dict(ours=best["ours"][0], crocoddyl=best["crocoddyl"][0], ours_iterations=best["ours"][1],
+                crocoddyl_iterations=best["crocoddyl"][1])
+
+
+def solve_times(name: str, seed: int = 0, method: str = "ddp", params: dict | None = None) -> dict:
+    """A whole solve at the problem's defaults (adaptive noise, its M), compiled then reference, same seed:
+    {backend: (wall seconds, iterations, true cost, success)}."""
+    out = {}
+    for backend in ("compiled", "reference"):
+        problem = make_on(name, backend, **(params or {}))
+        res = solve(problem, method=method, smoothing=Smoothing(problem.defaults.samples), seed=seed)
+        out[backend] = (res.wall_time, res.iterations, res.cost, res.success)
     return out
 
 

@@ -5,7 +5,7 @@
     rs-ocp compare PROBLEM [--methods ddp,ipopt] [--seeds K] [--out DIR]
     rs-ocp study samples [--problem cartpole-friction] [--samples 1,2,4,8,16,32] [--seeds 10]
     rs-ocp study schedule|estimator|baselines [--problems a,b] [--seeds 10] [--out rs_ocp_out/studies]
-    rs-ocp benchmark PROBLEM [--samples 1,4,8,16]
+    rs-ocp benchmark PROBLEM [--samples 1,4,8,16] [--reference] [--backends] [--crocoddyl] [--solve]
 
 Bad input is reported as ``rs-ocp: error: ...`` on stderr with exit code 2, without a traceback.
 """
@@ -98,35 +98,58 @@ def _cmd_compare(args) -> int:
 
 
 def _cmd_benchmark(args) -> int:
-    from .bench import backend_iteration_times, dynamics_times, iteration_times
+    from . import bench
+    from .dynamics import compiled
 
-    problem = problems.make(args.problem, **parse_params(args.param))
-    t = dynamics_times(problem)
-    print(f"{args.problem}: one step and one Jacobian (best of 5 rounds), against the bare Pinocchio kernels "
-          f"they call and a forward finite-difference Jacobian, same run")
-    print(format_table(["what", "us per call", "ratio to kernels", "ratio to forward FD"], [
-        ["step", 1e6 * t["step"], t["step"] / t["kernels_step"], ""],
-        ["Jacobian (exact)", 1e6 * t["jacobian"], t["jacobian"] / t["kernels_jacobian"],
-         t["jacobian"] / t["fd_jacobian"]],
-        ["Jacobian (forward FD)", 1e6 * t["fd_jacobian"], t["fd_jacobian"] / t["kernels_jacobian"], 1.0],
-        ["kernels of the step", 1e6 * t["kernels_step"], 1.0, ""],
-        ["kernels of the Jacobian", 1e6 * t["kernels_jacobian"], 1.0, ""],
+    if not compiled.available():
+        raise ValueError("benchmark: the compiled core is not built (reinstall with `pip install .`)")
+    if args.rounds < 1:
+        raise ValueError(f"--rounds must be >= 1, got {args.rounds}")
+    if args.iterations < 0:
+        raise ValueError(f"--iterations must be >= 0, got {args.iterations}")
+    params = parse_params(args.param)
+    fast = bench.make_on(args.problem, "compiled", **params)
+    ref = bench.make_on(args.problem, "reference", **params)
+    m = max(_counts(args.samples))
+    t = bench.sample_times(fast, ref, samples=m)
+    print(f"{args.problem}: microseconds per sample at one node of M={m} samples (best of 5 rounds), the compiled "
+          f"step against the bare Pinocchio kernels it calls, both timed from C++, and the Python reference")
+    print(format_table(["what", "compiled [us]", "kernels [us]", "compiled / kernels", "reference [us]",
+                        "reference / compiled"], [
+        [name, 1e6 * t[key], 1e6 * t["kernels_" + key], t[key] / t["kernels_" + key], 1e6 * t["reference_" + key],
+         t["reference_" + key] / t[key]] for name, key in [("step", "step"), ("step + Jacobian", "step_and_jacobian")]
     ]))
+    if args.iterations > 0:
+        backends = {"compiled": fast, "reference": ref} if args.reference else {"compiled": fast}
+        rows = bench.iteration_times(backends, samples=_counts(args.samples), iterations=args.iterations,
+                                     rounds=args.rounds)
+        print(f"{args.problem}: milliseconds per iteration (min over {args.rounds} interleaved rounds of "
+              f"{args.iterations} iterations)")
+        head = ["variant"] + [h for b in backends for h in (f"{b} [ms]", f"{b} / DDP")]
+        if args.reference:
+            head.append("reference / compiled")
+        print(format_table(head, [
+            [r["variant"]] + [v for b in backends for v in (1e3 * r[b], r[f"{b}_ratio_to_ddp"])]
+            + ([r["reference"] / r["compiled"]] if args.reference else []) for r in rows]))
     if args.backends:
-        rows = backend_iteration_times(problem, iterations=max(args.iterations, 1))
+        rows = bench.backend_iteration_times(fast, iterations=max(args.iterations, 1))
         print(f"{args.problem}: time per iteration of RDDP and Ipopt on the same smoothed problem "
-              f"(M=4, eps={problem.defaults.eps0:g}, frozen samples), same run")
+              f"(M=4, eps={fast.defaults.eps0:g}, frozen samples), same run")
         print(format_table(["backend", "ms per iteration", "iterations", "ratio to DDP"],
                            [[r["backend"], 1e3 * r["seconds_per_iteration"], r["iterations"], r["ratio_to_ddp"]]
                             for r in rows]))
-    if args.iterations == 0:
-        return 0
-    samples = [int(s) for s in args.samples.split(",")]
-    rows = iteration_times(problem, samples=samples, iterations=args.iterations, rounds=args.rounds)
-    print(f"{args.problem}: time per iteration (min over {args.rounds} interleaved rounds of "
-          f"{args.iterations} iterations)")
-    print(format_table(["variant", "ms per iteration", "ratio to DDP"],
-                       [[r["variant"], 1e3 * r["seconds_per_iteration"], r["ratio_to_ddp"]] for r in rows]))
+    if args.crocoddyl:
+        c = bench.crocoddyl_pendulum(rounds=args.rounds)
+        print("pendulum (smooth, N=400): milliseconds per classical DDP iteration, ours against Crocoddyl's "
+              "SolverDDP on its native model, same run")
+        print(format_table(["solver", "ms per iteration", "iterations", "ratio to Crocoddyl"], [
+            ["rs_ocp DDP", 1e3 * c["ours"], c["ours_iterations"], c["ours"] / c["crocoddyl"]],
+            ["Crocoddyl SolverDDP", 1e3 * c["crocoddyl"], c["crocoddyl_iterations"], 1.0]]))
+    if args.solve:
+        r = bench.solve_times(args.problem, seed=args.seed, params=params)
+        print(f"{args.problem}: one whole RDDP solve at the problem's defaults (seed {args.seed}) on each backend")
+        print(format_table(["backend", "wall [s]", "iterations", "true cost", "success", "ratio to compiled"],
+                           [[b, w, it, c, ok, w / r["compiled"][0]] for b, (w, it, c, ok) in r.items()]))
     return 0
 
 
@@ -190,12 +213,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--out", default=None, help="the studies' folder (default rs_ocp_out/studies)")
 
-    p = sub.add_parser("benchmark", help="time per iteration: DDP vs RDDP with several M")
+    p = sub.add_parser("benchmark", help="timings measured side by side: the step against its kernels, DDP vs "
+                                         "RDDP iterations, compiled vs reference, against Crocoddyl")
     p.add_argument("problem")
-    p.add_argument("--samples", default="1,4,8,16")
-    p.add_argument("--iterations", type=int, default=5, help="iterations per variant (0: dynamics only)")
+    p.add_argument("--samples", default="1,4,8,16", help="the sample counts M of the RDDP iterations (the largest "
+                                                         "is the node of the per-sample timings)")
+    p.add_argument("--iterations", type=int, default=5, help="iterations per variant (0: per-sample timings only)")
     p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--reference", action="store_true", help="also time the iterations on the Python reference")
     p.add_argument("--backends", action="store_true", help="also time an Ipopt iteration against a DDP one")
+    p.add_argument("--crocoddyl", action="store_true", help="also time our DDP against Crocoddyl's SolverDDP "
+                                                            "on the smooth pendulum (needs crocoddyl)")
+    p.add_argument("--solve", action="store_true", help="also time one whole solve on each backend")
+    p.add_argument("--seed", type=int, default=0, help="the seed of --solve")
     p.add_argument("--param", action="append", metavar="KEY=VALUE")
     return parser
 
