@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import problems
-from rs_ocp import Result, Smoothing, solve
+from rs_ocp import Result, ResultFileError, Smoothing, solve
 from rs_ocp.cli import main
 
 
@@ -42,7 +42,7 @@ def test_result_json_schema(tmp_path, short_result):
 
 def test_load_rejects_foreign_json(tmp_path):
     (tmp_path / "result.json").write_text("{}")
-    with pytest.raises(ValueError, match="directory"):
+    with pytest.raises(ResultFileError, match="result.json"):
         Result.load(tmp_path)
 
 

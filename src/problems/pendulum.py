@@ -65,6 +65,12 @@ def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float =
 def make_friction(friction: float = 1.0, horizon: int = 200, dt: float = 1e-2, **params) -> Problem:
     """The swing-up with joint dry friction (default 1 N m: torques below it do not move the hanging
     pendulum, so classical DDP sees Fu = 0); the noise starts at 12x the friction level."""
+    if not friction > 0:
+        raise ValueError(f"pendulum-friction: parameter friction must be > 0 (the smooth swing-up is 'pendulum'), "
+                         f"got {friction}")
     defaults = SolverDefaults(eps0=12.0 * friction, alpha0=6e-3, eps_min=1e-2 * friction, alpha_min=5e-6,
                               samples=4, max_iter=150, max_iter_per_level=10, warmup_iters=12)
     return make(friction=friction, horizon=horizon, dt=dt, defaults=defaults, **params)
+
+
+make_friction.extends = make   # the parameters it forwards (problems.parameters)

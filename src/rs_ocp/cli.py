@@ -1,13 +1,17 @@
 """The ``rs-ocp`` command: list problems, solve one, compare solvers, benchmark iterations.
 
     rs-ocp list
-    rs-ocp solve PROBLEM [--method ddp] [--smoothing adaptive] [--samples M] [--seed S] [--out DIR]
+    rs-ocp solve PROBLEM [--method ddp] [--smoothing adaptive] [--samples M] [--seed S] [--out DIR] [--overwrite]
     rs-ocp compare PROBLEM [--methods ddp,ipopt] [--seeds K] [--out DIR]
     rs-ocp study samples [--problem cartpole-friction] [--samples 1,2,4,8,16,32] [--seeds 10]
     rs-ocp study schedule|estimator|baselines [--problems a,b] [--seeds 10] [--out rs_ocp_out/studies]
     rs-ocp benchmark PROBLEM [--samples 1,4,8,16] [--reference] [--backends] [--crocoddyl] [--solve]
 
-Bad input is reported as ``rs-ocp: error: ...`` on stderr with exit code 2, without a traceback.
+Bad input is reported as ``rs-ocp: error: ...`` on stderr with exit code 2, without a traceback, before any
+solve starts or any folder is written. A Ctrl-C stops the solve at the end of its iteration: ``solve`` saves the
+last iterate (status "stopped"), ``compare`` and ``study`` save the stopped run and exit; all exit with code 130,
+and running the same ``compare`` or ``study`` again loads the finished runs and re-solves the stopped one.
+``solve`` refuses an output folder that already holds a result unless ``--overwrite`` is given.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import argparse
 import ast
 import sys
+import tempfile
 from pathlib import Path
 
 
@@ -23,7 +28,7 @@ import problems
 from . import plotting
 from .smoothing import ESTIMATORS, Smoothing
 from .solvers import METHODS, SCHEDULES, solve
-from .studies import STUDIES, compare, format_table
+from .studies import STUDIES, StudyInterrupted, compare, format_table
 
 DEFAULT_OUT = Path("rs_ocp_out")
 
@@ -34,8 +39,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def parse_params(pairs: list[str] | None) -> dict:
-    """Problem parameters from KEY=VALUE strings (--param): values as Python literals (int, float, ...), else
-    the string itself."""
+    """Problem parameters from KEY=VALUE strings (--param): values as Python literals (int, float, tuple, ...),
+    else as a float (nan, inf), else the string itself; problems.make checks them by name."""
     out = {}
     for pair in pairs or []:
         key, sep, value = pair.partition("=")
@@ -44,7 +49,10 @@ def parse_params(pairs: list[str] | None) -> dict:
         try:
             out[key] = ast.literal_eval(value)
         except (ValueError, SyntaxError):
-            out[key] = value
+            try:
+                out[key] = float(value)   # nan, inf: refused by name by problems.make
+            except ValueError:
+                out[key] = value
     return out
 
 
@@ -59,19 +67,51 @@ def _smoothing_args(args, problem):
     return Smoothing(samples=samples, estimator=args.estimator) if args.smoothing != "none" else None
 
 
+_PICTURES = ("convergence.png", "trajectories.png", "filmstrip.png", "motion.gif")
+
+
+def writable_folder(path: Path, flag: str = "--out", overwrite: bool = True) -> Path:
+    """Check, before any solve and without creating anything, that ``path`` can hold results: an existing
+    folder in which a file can be written, or a new one under a writable folder; with ``overwrite`` False,
+    one without a saved result. ValueError naming ``flag``."""
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag}: {path} is a file, not a folder")
+    parent = path
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"{flag}: {path} is under {parent}, which is a file")
+    try:
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as exc:
+        raise ValueError(f"{flag}: cannot write into {parent} ({exc.strerror or exc})") from None
+    if not overwrite and (path / "result.json").exists():
+        raise ValueError(f"{flag}: {path} already holds a result; pass --overwrite to replace it, or choose "
+                         f"another folder")
+    return path
+
+
 def _cmd_solve(args) -> int:
     problem = problems.make(args.problem, **parse_params(args.param))
     smoothing = _smoothing_args(args, problem)
+    out = Path(args.out) if args.out else DEFAULT_OUT / args.problem / f"{args.method}-{args.smoothing}"
+    writable_folder(out, overwrite=args.overwrite)
+    if args.animate and getattr(problem.dynamics, "model", None) is None:
+        raise ValueError(f"--animate: problem {args.problem!r} has no Pinocchio model to draw")
     result = solve(problem, method=args.method, smoothing=smoothing, schedule=args.smoothing, seed=args.seed,
                    max_iter=args.max_iter, verbose=not args.quiet)
-    out = Path(args.out) if args.out else DEFAULT_OUT / args.problem / f"{args.method}-{args.smoothing}"
+    for name in _PICTURES:   # an earlier run's pictures must not stand beside this result
+        (out / name).unlink(missing_ok=True)
     result.save(out)
+    if result.extra.get("interrupted"):
+        print(f"interrupted (Ctrl-C): the last iterate saved in {out} (status stopped, "
+              f"{result.iterations} iterations, true cost {result.cost:.6g})")
+        return 130
     plotting.close(plotting.convergence([result], path=out / "convergence.png"),
                    plotting.trajectories([result], problem.dt, path=out / "trajectories.png"))
     if args.animate:
-        model = getattr(problem.dynamics, "model", None)
-        if model is None:
-            raise ValueError(f"--animate: problem {args.problem!r} has no Pinocchio model to draw")
+        model = problem.dynamics.model
         plotting.close(plotting.filmstrip(result, model, path=out / "filmstrip.png", target=problem.target,
                                           dt=problem.dt))
         plotting.animation(result, model, out / "motion.gif", target=problem.target)
@@ -92,7 +132,16 @@ def _cmd_compare(args) -> int:
     for v in variants:
         if v not in SCHEDULES:
             raise ValueError(f"--variants: unknown smoothing {v!r}; known: {', '.join(SCHEDULES)}")
-    compare(args.problem, out, args.seeds, args.samples, methods, parse_params(args.param), variants=variants)
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    if not methods:
+        raise ValueError(f"--methods: no method in {args.methods!r}")
+    if not variants:
+        raise ValueError(f"--variants: no smoothing in {args.variants!r}")
+    params = parse_params(args.param)
+    problems.make(args.problem, **params)   # bad parameters are refused before any folder is written
+    writable_folder(out)
+    compare(args.problem, out, args.seeds, args.samples, methods, params, variants=variants, resume=True)
     print(f"wrote {out}/summary.md, summary.json, convergence.png, trajectories.png and the results")
     return 0
 
@@ -157,6 +206,9 @@ def _cmd_study(args) -> int:
     if args.name not in STUDIES:
         raise ValueError(f"study: unknown study {args.name!r}; known: {', '.join(STUDIES)}")
     out = Path(args.out) if args.out else DEFAULT_OUT / "studies"
+    if args.seeds < 1:
+        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    writable_folder(out)
     if args.name == "samples":
         STUDIES["samples"](out, problem_name=args.problem, sample_counts=_counts(args.samples), seeds=args.seeds)
     else:
@@ -196,6 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-iter", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no per-iteration table")
     p.add_argument("--animate", action="store_true", help="also write filmstrip.png and motion.gif")
+    p.add_argument("--overwrite", action="store_true", help="replace a result already in the output folder")
 
     p = sub.add_parser("compare", help="classical vs fixed-noise vs adaptive-noise smoothing")
     common(p)
@@ -235,6 +288,9 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
         return {"list": _cmd_list, "solve": _cmd_solve, "compare": _cmd_compare, "study": _cmd_study,
                 "benchmark": _cmd_benchmark}[args.command](args)
+    except StudyInterrupted as exc:
+        print(f"rs-ocp: {exc}", file=sys.stderr)
+        return 130
     except (ValueError, TypeError) as exc:
         print(f"rs-ocp: error: {exc}", file=sys.stderr)
         return 2

@@ -84,11 +84,24 @@ class Problem:
     def __post_init__(self):
         self.horizon = positive_int("horizon", self.horizon)
         self.dt = real_number("dt", self.dt, minimum=0.0, strict=True)
+        self.validate()
+
+    def validate(self) -> None:
+        """Check x0 (finite, on the state manifold), the bounds (u_lower <= u_upper) and u_init, the costs'
+        dimensions; every solve calls it again, so a state assigned after construction is checked too."""
         self.x0 = as_finite_array("x0", self.x0, (self.nx,))
         self.dynamics.state.check("x0", self.x0)
         for name in ("u_lower", "u_upper", "u_init"):
             if getattr(self, name) is not None:
                 setattr(self, name, as_finite_array(name, getattr(self, name), (self.nu,)))
+        if self.u_lower is not None and self.u_upper is not None and np.any(self.u_lower > self.u_upper):
+            raise ValueError(f"u_lower must be <= u_upper, got u_lower={self.u_lower}, u_upper={self.u_upper}")
+        for name in ("running_cost", "terminal_cost"):
+            cost = getattr(self, name)
+            dims = (getattr(cost, "ndx", self.dynamics.ndx), getattr(cost, "nu", self.nu))
+            if dims != (self.dynamics.ndx, self.nu):
+                raise ValueError(f"{name} is for (ndx, nu) = {dims}, the dynamics have "
+                                 f"{(self.dynamics.ndx, self.nu)}")
 
     @property
     def nx(self) -> int:

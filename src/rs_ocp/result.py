@@ -5,15 +5,24 @@
 - ``result.json``: {"schema": "rs_ocp.result/1", "problem", "method", "smoothing", "estimator", "samples",
   "seed", "status", "success", "message", "cost", "iterations", "dynamics_evals", "jacobian_evals",
   "wall_time", "max_gap", "x_final" (list, nx), "history" (list of records: "iteration", "level", "eps",
-  "alpha", "smoothed_cost", "true_cost", "qu_inf", "step", "reg", "dynamics_evals", "time"), "extra" (dict)}.
-  Non-finite numbers are written as null.
+  "alpha", "smoothed_cost", "true_cost", "qu_inf", "step", "reg", "dynamics_evals", "time"), "extra" (dict:
+  "problem_params", the problem's parameters; "interrupted" after a Ctrl-C; what a study adds), "arrays"
+  (the shapes of xs and us and the SHA-256 of their bytes)}. Non-finite numbers are written as null.
 - ``trajectory.npz``: arrays xs (N+1, nx) and us (N, nu).
+
+Each file is written to a temporary file beside it and renamed into place (atomic on POSIX), the npz first and
+result.json last, so a folder whose result.json exists holds a complete result or a detectably inconsistent
+one; ``load`` checks the arrays against result.json and raises ResultFileError, naming the file, for anything
+missing, truncated or inconsistent.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import os
+import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -21,13 +30,20 @@ import numpy as np
 
 SCHEMA = "rs_ocp.result/1"
 
+
+
+class ResultFileError(ValueError):
+    """A result folder that cannot be loaded: missing, truncated, garbled or inconsistent files. The message
+    names the file and what is wrong."""
+
+
 STATUSES = {
     "converged": "the last sub-problem was solved to its precision",
     "max_iter": "the iteration budget ran out before the last sub-problem was solved",
     "stalled": "no descent step could be found even at the largest regularisation",
     "diverged": "the dynamics or the cost became non-finite",
     "solver_error": "the backend reported an error",
-    "stopped": "the user's callback asked to stop",
+    "stopped": "the user's callback or a Ctrl-C (SIGINT) asked to stop",
 }
 
 
@@ -96,27 +112,73 @@ class Result:
         return _finite_or_null(doc)
 
     def save(self, directory: str | Path) -> Path:
-        """Write result.json and trajectory.npz into ``directory`` (created if missing); returns it."""
+        """Write trajectory.npz, then result.json, into ``directory`` (created if missing), each atomically
+        (see the module docstring); returns the directory."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        (directory / "result.json").write_text(json.dumps(self.to_dict(), indent=1))
-        np.savez(directory / "trajectory.npz", xs=self.xs, us=self.us)
+        xs, us = np.ascontiguousarray(self.xs, float), np.ascontiguousarray(self.us, float)
+        doc = self.to_dict()
+        doc["arrays"] = {"xs": list(xs.shape), "us": list(us.shape), "sha256": _digest(xs, us)}
+        _write_atomic(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us))
+        _write_atomic(directory / "result.json", lambda f: f.write(json.dumps(doc, indent=1).encode()))
         return directory
 
     @classmethod
     def load(cls, directory: str | Path) -> "Result":
-        """Read a Result written by ``save``."""
+        """Read a Result written by ``save``; ResultFileError (naming the file) if it cannot."""
         directory = Path(directory)
-        doc = json.loads((directory / "result.json").read_text())
-        if doc.get("schema") != SCHEMA:
-            raise ValueError(f"directory: {directory / 'result.json'} is not a {SCHEMA} document")
-        arrays = np.load(directory / "trajectory.npz")
-        history = [IterationRecord(**{k: _nan_if_none(v) for k, v in r.items()}) for r in doc["history"]]
-        fields = {k: doc[k] for k in ("problem", "method", "smoothing", "estimator", "samples", "seed", "status",
-                                      "success", "message", "iterations", "dynamics_evals", "jacobian_evals",
-                                      "wall_time", "extra")}
-        fields.update(cost=_nan_if_none(doc["cost"]), max_gap=_nan_if_none(doc["max_gap"]))
-        return cls(xs=arrays["xs"], us=arrays["us"], history=history, **fields)
+        path = directory / "result.json"
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ResultFileError(f"{path}: cannot be read as a result ({type(exc).__name__}: {exc})") from None
+        if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
+            raise ResultFileError(f"{path}: not a {SCHEMA} document")
+        npz = directory / "trajectory.npz"
+        try:
+            with np.load(npz) as arrays:
+                xs, us = arrays["xs"], arrays["us"]
+        except Exception as exc:   # numpy raises OSError, EOFError, BadZipFile, KeyError, ValueError...
+            raise ResultFileError(f"{npz}: cannot be read ({type(exc).__name__}: {exc})") from None
+        expected = doc.get("arrays")
+        if expected is not None and (list(xs.shape) != expected.get("xs") or list(us.shape) != expected.get("us")
+                                     or _digest(xs, us) != expected.get("sha256")):
+            raise ResultFileError(f"{npz}: its arrays (xs {xs.shape}, us {us.shape}) are not the ones {path} "
+                                  f"was written with: the folder mixes two runs or a write was cut short")
+        try:
+            history = [IterationRecord(**{k: _nan_if_none(v) for k, v in r.items()}) for r in doc["history"]]
+            fields = {k: doc[k] for k in ("problem", "method", "smoothing", "estimator", "samples", "seed",
+                                          "status", "success", "message", "iterations", "dynamics_evals",
+                                          "jacobian_evals", "wall_time", "extra")}
+            fields.update(cost=_nan_if_none(doc["cost"]), max_gap=_nan_if_none(doc["max_gap"]))
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise ResultFileError(f"{path}: incomplete or malformed result ({type(exc).__name__}: {exc})") from None
+        return cls(xs=xs, us=us, history=history, **fields)
+
+
+def _digest(xs: np.ndarray, us: np.ndarray) -> str:
+    h = hashlib.sha256()
+    for a in (xs, us):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+def _write_atomic(path: Path, write) -> None:
+    """write(file) into a temporary file beside ``path``, flushed to disk, then renamed onto ``path``; on any
+    error the temporary file is removed and ``path`` is left as it was."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
 
 
 def summarize(results: list[Result]) -> dict:
@@ -140,6 +202,8 @@ def _finite_or_null(obj):
         return [_finite_or_null(v) for v in obj]
     if isinstance(obj, np.generic):
         return _finite_or_null(obj.item())
+    if isinstance(obj, np.ndarray):
+        return _finite_or_null(obj.tolist())
     return obj
 
 

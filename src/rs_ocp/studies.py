@@ -20,6 +20,8 @@ estimator), ``ddp-adaptive-M<m>`` (another M), ``ddp-adaptive-zero-order``, ``cr
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
 import json
 import time
 from pathlib import Path
@@ -30,7 +32,7 @@ import numpy as np
 import problems
 
 from .problem import Problem
-from .result import Result, summarize
+from .result import Result, ResultFileError, summarize
 from .smoothing import Smoothing
 from .solvers import SCHEDULES, solve
 
@@ -78,23 +80,62 @@ def variant_key(method: str, schedule: str, samples: int, default_samples: int,
     return key
 
 
-def run_variants(runs_dir: Path, problem_name: str, variants: Variants, progress: Progress,
-                 resume: bool = True) -> dict[str, list[Result]]:
-    """Run (or, with ``resume``, load) every seed of every variant; Results under runs_dir/<variant>/seed<k>/."""
+class StudyInterrupted(Exception):
+    """A Ctrl-C (SIGINT) stopped a run of a study or a comparison: that run was saved (status "stopped") and is
+    re-solved when the same command runs again; the finished runs are loaded."""
+
+
+def run_fingerprint(problem: Problem, variant: str, seed: int) -> str:
+    """What a saved run must match to be loaded instead of re-solved: the problem's name, parameters and solver
+    defaults, the variant (method, schedule, M, estimator) and the seed, hashed."""
+    doc = {"problem": problem.name, "params": problem.params, "defaults": dataclasses.asdict(problem.defaults),
+           "variant": variant, "seed": seed}
+    text = json.dumps(doc, sort_keys=True, default=lambda o: np.asarray(o).tolist())
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _saved_run(directory: Path, fingerprint: str) -> tuple[Result | None, str]:
+    """The Result saved in ``directory`` if it is complete and of these settings, else (None, why not)."""
+    if not (directory / "result.json").exists():
+        return None, ""
+    try:
+        result = Result.load(directory)
+    except ResultFileError as exc:
+        return None, f"re-solving {directory}: {exc}"
+    if result.extra.get("interrupted"):
+        return None, f"re-solving {directory}: that run was interrupted"
+    if result.extra.get("fingerprint") != fingerprint:
+        return None, f"re-solving {directory}: the saved run has other settings (problem parameters, defaults, " \
+                     f"variant or seed)"
+    return result, ""
+
+
+def run_variants(runs_dir: Path, problem: Problem, variants: Variants, progress: Progress,
+                 resume: bool = True, name: str | None = None) -> dict[str, list[Result]]:
+    """Run (or, with ``resume``, load) every seed of every variant; Results under runs_dir/<variant>/seed<k>/.
+    A saved run is loaded only if it is complete and its fingerprint (run_fingerprint) matches; otherwise it is
+    re-solved, saying why. StudyInterrupted after saving a run that a Ctrl-C stopped."""
     out = {}
-    for name, (n_seeds, run) in variants.items():
-        out[name] = []
+    name = name or problem.name
+    for variant, (n_seeds, run) in variants.items():
+        out[variant] = []
         for seed in range(n_seeds):
-            directory = runs_dir / name / f"seed{seed}"
-            loaded = resume and (directory / "result.json").exists()
+            directory = runs_dir / variant / f"seed{seed}"
+            fingerprint = run_fingerprint(problem, variant, seed)
+            result, why = _saved_run(directory, fingerprint) if resume else (None, "")
+            if why:
+                progress.log(why)
+            loaded = result is not None
             start = time.perf_counter()
-            if loaded:
-                result = Result.load(directory)
-            else:
+            if not loaded:
                 result = run(seed)
+                result.extra["fingerprint"] = fingerprint
                 result.save(directory)
-            progress.report(f"{problem_name} {name} seed={seed}", result, loaded, time.perf_counter() - start)
-            out[name].append(result)
+                if result.extra.get("interrupted"):
+                    raise StudyInterrupted(f"interrupted (Ctrl-C): {name} {variant} seed={seed} saved as stopped "
+                                           f"in {directory}; run the same command again to resume")
+            progress.report(f"{name} {variant} seed={seed}", result, loaded, time.perf_counter() - start)
+            out[variant].append(result)
     return out
 
 
@@ -127,7 +168,7 @@ def compare(problem_name: str, out: str | Path, seeds: int, samples: int | None 
     samples = samples if samples is not None else problem.defaults.samples
     specs = _schedule_variants(problem, methods, variants, seeds, samples)
     progress = Progress(sum(n for n, _ in specs.values()), log)
-    runs = run_variants(out, problem_name, specs, progress, resume)
+    runs = run_variants(out, problem, specs, progress, resume, name=problem_name)
     rows = []
     for results in runs.values():
         rows.append(dict(variant=plotting.label_of(results[0]), smoothing=results[0].smoothing, **summarize(results),
@@ -195,7 +236,7 @@ def samples_study(out: str | Path, problem_name: str = "cartpole-friction",
     specs = {variant_key("ddp", "adaptive", m, problem.defaults.samples):
              (seeds, lambda s, m=m: solve(problem, smoothing=Smoothing(samples=m), schedule="adaptive", seed=s))
              for m in sample_counts}
-    runs = run_variants(out / "runs" / problem_name, problem_name, specs, Progress(len(specs) * seeds, log))
+    runs = run_variants(out / "runs" / problem_name, problem, specs, Progress(len(specs) * seeds, log))
     rows = []
     for m, results in zip(sample_counts, runs.values()):
         costs = np.array([r.cost for r in results])
@@ -273,7 +314,7 @@ def schedule_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, s
     for name in problem_names:
         problem = problems.make(name)
         specs = _schedule_variants(problem, ("ddp",), SCHEDULES, seeds, problem.defaults.samples)
-        runs = run_variants(out / "runs" / name, name, specs, Progress(sum(n for n, _ in specs.values()), log))
+        runs = run_variants(out / "runs" / name, problem, specs, Progress(sum(n for n, _ in specs.values()), log))
         for variant, results in runs.items():
             rows.append(dict(problem=name, variant=variant, **summarize(results),
                              median_final_qu_inf=float(np.median([r.history[-1].qu_inf for r in results]))))
@@ -303,7 +344,7 @@ def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, 
                  "ddp-none": (1, lambda s: solve(problem)),
                  "ddp-adaptive": (seeds, lambda s: solve(problem, smoothing=Smoothing(problem.defaults.samples),
                                                          seed=s))}
-        runs = run_variants(out / "runs" / name, name, specs, Progress(3 + seeds, log))
+        runs = run_variants(out / "runs" / name, problem, specs, Progress(3 + seeds, log))
         rows += [dict(problem=name, variant=variant, **summarize(results)) for variant, results in runs.items()]
     lines = _write_summary(out / "baselines", "Crocoddyl DDP / FDDP baselines", rows, [
         ("problem", "problem", "s"), ("solver", "variant", "s"), *_COMMON_COLUMNS,
@@ -327,7 +368,7 @@ def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",
         specs = {variant_key("ddp", "adaptive", m, m, estimator):
                  (seeds, lambda s, e=estimator: solve(problem, smoothing=Smoothing(m, e), seed=s))
                  for estimator in ("first-order", "zero-order")}
-        runs = run_variants(out / "runs" / name, name, specs, Progress(2 * seeds, log))
+        runs = run_variants(out / "runs" / name, problem, specs, Progress(2 * seeds, log))
         for estimator, results in zip(("first-order", "zero-order"), runs.values()):
             rows.append(dict(problem=name, estimator=estimator, **summarize(results)))
     lines = _write_summary(out / "estimator", "First- vs zero-order estimator", rows, [

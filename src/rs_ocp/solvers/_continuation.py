@@ -15,7 +15,10 @@ budget and is never redrawn (it has no samples).
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Callable, Protocol
 
@@ -53,6 +56,33 @@ def _format_row(r: IterationRecord) -> str:
             f"{r.true_cost:12.6e} {r.qu_inf:10.3e} {r.step:8.4f} {r.reg:8.1e} {r.dynamics_evals:9d}")
 
 
+class _Interrupt:
+    """Whether SIGINT (Ctrl-C) asked the solve to stop; see sigint_stops."""
+
+    requested = False
+
+
+@contextmanager
+def sigint_stops():
+    """While a solve runs in the main thread, a first SIGINT asks it to stop at the end of the current iteration
+    (the Result keeps that iterate, with status "stopped"); a second one raises KeyboardInterrupt at once."""
+    interrupt = _Interrupt()
+    if threading.current_thread() is not threading.main_thread():
+        yield interrupt
+        return
+
+    def handler(signum, frame):
+        if interrupt.requested:
+            raise KeyboardInterrupt
+        interrupt.requested = True
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield interrupt
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, us: np.ndarray, *,
                      method: str, smoothing: Smoothing, seed: int | None, max_iter: int,
                      max_iter_per_level: int, callback: Callable | None = None, verbose: bool = False,
@@ -75,37 +105,40 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
             if record.iteration % 20 == 0:
                 printer(_TABLE_HEADER)
             printer(_format_row(record))
-        return bool(callback(record)) if callback is not None else False
+        asked = bool(callback(record)) if callback is not None else False
+        return asked or interrupt.requested
 
-    outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
-    start_cost = problem.true_cost(us) if schedule.redraws else float("nan")  # only a redraw reads it
-    levels = iter(schedule)
-    level_noise = next(levels, None)
-    level, redraws, redrawn = 0, 0, False
-    while level_noise is not None:
-        eps, alpha = level_noise
-        model = SmoothedDynamics.for_sub_problem(problem.dynamics, smoothing, eps, problem.horizon, seed, level, rng)
-        min_iter = schedule.warmup_iters if level == 0 or redrawn else 1
-        budget = max_iter - len(history)
-        if not model.is_true:
-            budget = min(max(max_iter_per_level, min_iter), budget)
-        if budget <= 0:
-            outcome = LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent "
-                                                           f"before sub-problem {level} (eps={eps:.3g})")
-            break
-        level_start = outcome.us
-        models.append(model)
-        outcome = solver.solve_level(level, model, alpha, level_start, budget, min_iter, log)
-        if outcome.status in ("diverged", "stopped", "solver_error"):
-            break
-        level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew
-        redrawn = bool(schedule.redraws) and not model.is_true and \
-            schedule.redraw(start_cost, problem.true_cost(outcome.us), redraws)
-        if redrawn:
-            redraws += 1
-            outcome = LevelOutcome(level_start, outcome.status, outcome.message)
-        else:
-            level_noise = next(levels, None)
+    with sigint_stops() as interrupt:
+        outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
+        start_cost = problem.true_cost(us) if schedule.redraws else float("nan")  # only a redraw reads it
+        levels = iter(schedule)
+        level_noise = next(levels, None)
+        level, redraws, redrawn = 0, 0, False
+        while level_noise is not None and not interrupt.requested:
+            eps, alpha = level_noise
+            model = SmoothedDynamics.for_sub_problem(problem.dynamics, smoothing, eps, problem.horizon, seed, level,
+                                                     rng)
+            min_iter = schedule.warmup_iters if level == 0 or redrawn else 1
+            budget = max_iter - len(history)
+            if not model.is_true:
+                budget = min(max(max_iter_per_level, min_iter), budget)
+            if budget <= 0:
+                outcome = LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent "
+                                                               f"before sub-problem {level} (eps={eps:.3g})")
+                break
+            level_start = outcome.us
+            models.append(model)
+            outcome = solver.solve_level(level, model, alpha, level_start, budget, min_iter, log)
+            if outcome.status in ("diverged", "stopped", "solver_error"):
+                break
+            level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew
+            redrawn = bool(schedule.redraws) and not model.is_true and \
+                schedule.redraw(start_cost, problem.true_cost(outcome.us), redraws)
+            if redrawn:
+                redraws += 1
+                outcome = LevelOutcome(level_start, outcome.status, outcome.message)
+            else:
+                level_noise = next(levels, None)
     wall = time.perf_counter() - start
 
     us = outcome.us
@@ -117,6 +150,10 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
         message = (message + "; " if message else "") + f"the true cost of the returned controls is {cost}"
     message = message or f"{status}: {STATUSES.get(status, status)}"
     success = bool(np.isfinite(cost)) and problem.success(xs, us)
+    extra = {"problem_params": problem.params}
+    if interrupt.requested:
+        status, extra["interrupted"] = "stopped", True
+        message = f"interrupted by SIGINT (Ctrl-C) after {len(history)} iterations: the last iterate is returned"
     dynamics_evals, jacobian_evals = evaluations()
     if verbose:
         printer(f"{method} / smoothing={schedule.name}: {message}; true cost {cost:.6e}; "
@@ -126,4 +163,4 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
                   status=status, success=success, message=message, cost=cost, xs=xs, us=us,
                   iterations=len(history), dynamics_evals=dynamics_evals, jacobian_evals=jacobian_evals,
                   wall_time=wall, history=history, estimator=smoothing.estimator,
-                  max_gap=float(getattr(solver, "max_gap", 0.0)))
+                  max_gap=float(getattr(solver, "max_gap", 0.0)), extra=extra)

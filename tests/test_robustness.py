@@ -1,0 +1,193 @@
+"""Nothing lost, every bad input named: the CLI's and the API's refusals, atomic saves, resumes that load only
+matching complete runs, and Ctrl-C that keeps the last iterate."""
+
+import json
+import os
+import signal
+
+import numpy as np
+import pytest
+
+import problems
+import rs_ocp
+from rs_ocp import Result, ResultFileError, Smoothing, solve
+from rs_ocp.cli import main
+from rs_ocp.studies import Progress, run_variants
+
+# (argv, what the message must name): each refused with exit code 2, no traceback, before any folder is written
+BAD_CLI = [
+    (["solve", "pendulum-friction", "--param", "mass=nan"], "mass"),
+    (["solve", "pendulum-friction", "--param", "mass=abc"], "mass"),
+    (["solve", "pendulum-friction", "--param", "length=nan"], "length"),
+    (["solve", "pendulum-friction", "--param", "friction=nan"], "friction"),
+    (["solve", "pendulum-friction", "--param", "mass=None"], "mass"),
+    (["solve", "pendulum-friction", "--param", "mass=1e999"], "mass"),
+    (["solve", "pendulum-friction", "--param", "length=1e999"], "length"),
+    (["solve", "pendulum-friction", "--param", "friction=1e999"], "friction"),
+    (["solve", "pendulum-friction", "--param", "friction=0"], "friction"),
+    (["solve", "pendulum", "--param", "masss=2"], "masss"),
+    (["solve", "pendulum", "--param", "horizon=2.5"], "horizon"),
+    (["solve", "pendulum", "--param", "w_u=-1"], "w_u"),
+    (["solve", "cube-lift", "--param", "mu=-0.1"], "mu"),
+    (["solve", "double-pendulum-friction", "--param", "masses=(1.0,)"], "masses"),
+    (["solve", "pendulum", "--seed", "-1"], "seed"),
+    (["solve", "pendulum", "--seed", "x"], "--seed"),
+    (["solve", "pendulum", "--max-iter", "0"], "max_iter"),
+    (["solve", "pendulum", "--samples", "-3"], "samples"),
+    (["solve", "pendulum", "--smoothing", "sometimes"], "--smoothing"),
+    (["solve", "pendulum", "--estimator", "third-order"], "--estimator"),
+    (["compare", "pendulum-friction", "--seeds", "0"], "--seeds"),
+    (["compare", "pendulum-friction", "--seeds", "-1"], "--seeds"),
+    (["compare", "pendulum-friction", "--methods", ","], "--methods"),
+    (["compare", "pendulum-friction", "--variants", ","], "--variants"),
+    (["compare", "pendulum-friction", "--methods", "sqp"], "--methods"),
+    (["compare", "pendulum", "--param", "mass=nan"], "mass"),
+    (["study", "schedule", "--seeds", "0"], "--seeds"),
+    (["study", "samples", "--seeds", "-1"], "--seeds"),
+    (["study", "samples", "--samples", "1,-2"], "--samples"),
+    (["benchmark", "pendulum", "--samples", "abc"], "--samples"),
+    (["benchmark", "pendulum", "--iterations", "-1"], "--iterations"),
+    (["benchmark", "pendulum", "--rounds", "0"], "--rounds"),
+    (["benchmark", "pendulum", "--rounds", "many"], "--rounds"),
+    (["benchmark", "pendulum", "--param", "dt=0"], "dt"),
+]
+
+
+@pytest.mark.parametrize("argv,needle", BAD_CLI)
+def test_bad_cli_input_is_refused_by_name(argv, needle, tmp_path, capsys):
+    out = tmp_path / "out"
+    code = main(argv + (["--out", str(out)] if argv[0] in ("solve", "compare", "study") else []))
+    err = capsys.readouterr().err
+    assert code == 2 and needle in err and "Traceback" not in err, err
+    assert not out.exists()
+
+
+def test_out_that_cannot_hold_results_is_refused_before_the_solve(tmp_path, capsys):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    for out in (a_file, a_file / "below"):
+        assert main(["solve", "pendulum", "--max-iter", "1", "--quiet", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "--out" in err and "Traceback" not in err
+
+
+def test_an_existing_result_is_kept_unless_overwrite_and_old_pictures_go(tmp_path, capsys):
+    argv = ["solve", "pendulum", "--param", "horizon=20", "--max-iter", "1", "--quiet", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    (tmp_path / "filmstrip.png").write_bytes(b"an earlier run's picture")
+    assert main(argv) == 2 and "--overwrite" in capsys.readouterr().err
+    assert main(argv + ["--overwrite"]) == 0
+    assert not (tmp_path / "filmstrip.png").exists() and Result.load(tmp_path).iterations == 1
+
+
+@pytest.mark.parametrize("name,params,needle", [
+    ("pendulum", dict(friction=float("nan")), "friction"),
+    ("cube-lift", dict(mass=float("nan")), "mass"),
+    ("pendulum", dict(mass="1"), "mass"),
+    ("quadrotor-takeoff", dict(horizon=True), "horizon"),
+])
+def test_problem_parameters_are_checked_by_name(name, params, needle):
+    with pytest.raises((ValueError, TypeError), match=needle):
+        problems.make(name, **params)
+
+
+def test_problem_checks_bounds_and_a_state_assigned_later():
+    p = problems.make("quadrotor-takeoff", horizon=5)
+    with pytest.raises(ValueError, match="u_lower"):
+        rs_ocp.Problem(**{**p.__dict__, "u_lower": p.u_upper + 1.0})
+    p.x0 = p.x0.copy()
+    p.x0[3:7] = [0.0, 0.0, 0.0, 2.0]   # not a unit quaternion
+    with pytest.raises(ValueError, match="x0"):
+        solve(p, max_iter=1)
+
+
+def small_result(seed=0):
+    return solve(problems.make("pendulum", horizon=20), smoothing=Smoothing(2), seed=seed, max_iter=2)
+
+
+def test_a_save_cut_short_leaves_the_previous_result_whole(tmp_path, monkeypatch):
+    """A disk that fills while trajectory.npz is written (a patched writer raises ENOSPC): the folder still
+    holds the earlier result, complete, and no temporary file."""
+    first = small_result(0)
+    first.save(tmp_path)
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "savez", full_disk)
+    with pytest.raises(OSError):
+        small_result(1).save(tmp_path)
+    monkeypatch.undo()
+    back = Result.load(tmp_path)
+    np.testing.assert_array_equal(back.us, first.us)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["result.json", "trajectory.npz"]
+
+
+@pytest.mark.parametrize("damage", ["truncated json", "empty npz", "garbled npz", "missing npz", "mixed runs",
+                                    "not a result"])
+def test_load_names_the_file_and_what_is_wrong(tmp_path, damage):
+    small_result(0).save(tmp_path)
+    js, npz = tmp_path / "result.json", tmp_path / "trajectory.npz"
+    if damage == "truncated json":
+        js.write_text(js.read_text()[:100])
+    elif damage == "empty npz":
+        npz.write_bytes(b"")
+    elif damage == "garbled npz":
+        npz.write_bytes(os.urandom(300))
+    elif damage == "missing npz":
+        npz.unlink()
+    elif damage == "mixed runs":
+        other = tmp_path / "other"
+        small_result(1).save(other)
+        (other / "trajectory.npz").replace(npz)
+    else:
+        js.write_text(json.dumps({"schema": "something/else"}))
+    with pytest.raises(ResultFileError) as info:
+        Result.load(tmp_path)
+    assert ("result.json" if "json" in damage or damage == "not a result" else "trajectory.npz") in str(info.value)
+
+
+def test_a_resume_loads_matching_complete_runs_and_re_solves_the_others(tmp_path):
+    """A foreign run (other problem parameters), a run killed mid-save (a result.json without its npz) and a
+    matching run: only the matching one is loaded, and the re-solved ones equal an uninterrupted run."""
+    problem = problems.make("pendulum", horizon=20)
+    calls = []
+
+    def run(seed):
+        calls.append(seed)
+        return solve(problem, smoothing=Smoothing(2), seed=seed, max_iter=2)
+
+    variants = {"ddp-adaptive": (3, run)}
+    messages = []
+    reference = run_variants(tmp_path / "a", problem, variants, Progress(3, messages.append))["ddp-adaptive"]
+    runs = tmp_path / "b" / "ddp-adaptive"
+    for seed, r in enumerate(reference):
+        r.save(runs / f"seed{seed}")
+    foreign = solve(problems.make("pendulum", horizon=20, mass=2.0), smoothing=Smoothing(2), seed=0, max_iter=2)
+    foreign.extra["fingerprint"] = reference[0].extra["fingerprint"][::-1]
+    foreign.save(runs / "seed0")
+    (runs / "seed1" / "trajectory.npz").unlink()            # a kill -9 between the two files
+    calls.clear()
+    resumed = run_variants(tmp_path / "b", problem, variants, Progress(3, messages.append))["ddp-adaptive"]
+    assert calls == [0, 1]
+    assert any("other settings" in m for m in messages) and any("trajectory.npz" in m for m in messages)
+    for a, b in zip(resumed, reference):
+        np.testing.assert_array_equal(a.us, b.us)
+        assert a.cost == b.cost
+
+
+def test_ctrl_c_stops_at_the_end_of_the_iteration_and_keeps_the_iterate(tmp_path):
+    seen = []
+
+    def press_ctrl_c(record):
+        seen.append(record)
+        if record.iteration == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    res = solve(problems.make("pendulum", horizon=50), smoothing=Smoothing(2), seed=0, max_iter=30,
+                callback=press_ctrl_c)
+    assert res.status == "stopped" and res.extra["interrupted"] and res.iterations == 3
+    assert res.cost == pytest.approx(seen[-1].true_cost, rel=1e-12)
+    res.save(tmp_path)
+    assert Result.load(tmp_path).status == "stopped"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # the handler is put back
