@@ -9,12 +9,10 @@
 #include <pinocchio/algorithm/aba-derivatives.hpp>
 #include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/rnea.hpp>
-#include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
 #include <pinocchio/algorithm/kinematics-derivatives.hpp>
 #include <pinocchio/algorithm/joint-configuration.hpp>
-#include <pinocchio/algorithm/delassus-operator.hpp>
 
 namespace rs_ocp {
 
@@ -57,22 +55,21 @@ StepTimings Step::time_step(const VectorXd& x, const Eigen::Ref<const RowMatrixX
   const int nq = model_.nq, nv = model_.nv;
   const VectorXd q = x.head(nq), v = x.tail(nv);
   configure(x, cfg);
-  std::vector<VectorXd> v_next(M), lam(M);
+  std::vector<VectorXd> v_next(M);
   for (Index i = 0; i < M; ++i) {
     solve(cfg, us.row(i).transpose(), sol);
     v_next[i] = sol.v_next;
-    lam[i] = sol.lam;
   }
-  const VectorXd zero = VectorXd::Zero(nv);
+  const VectorXd zero = VectorXd::Zero(nv), no_guess = VectorXd::Zero(nc_);
   pin::container::aligned_vector<pin::Force> fext(model_.njoints, pin::Force::Zero());
-  auto kernels_configuration = [&] {
+  MatrixXd J;
+  VectorXd gap, lam;
+  int iterations = 0;
+  auto kernels_configuration = [&] {   // the constraint kernels: the same calls as the step's (kernels.cpp)
     if (nc_ == 0) return;
     pin::crba(model_, data_, q, pin::Convention::WORLD);
     pin::nonLinearEffects(model_, data_, q, v);
-    data_.q_in = q;
-    if (has_contacts_) pin::framesForwardKinematics(model_, data_, q);
-    for (std::size_t i = 0; i < cmodels_.size(); ++i) cmodels_[i].calc(model_, data_, cdatas_[i]);
-    pin::getConstraintsJacobian(model_, data_, cmodels_, cdatas_, cfg.J);
+    constraints_at(q, J, gap);
   };
   auto kernels_sample = [&](Index i) {
     const VectorXd u = us.row(i).transpose();
@@ -80,9 +77,7 @@ StepTimings Step::time_step(const VectorXd& x, const Eigen::Ref<const RowMatrixX
       pin::aba(model_, data_, q, v, (B_ * u).eval());
     } else {
       const VectorXd g = cfg.J * (v + dt_ * cfg.minv * (B_ * u - cfg.nle)) + cfg.b;
-      pin::DelassusOperatorDense delassus(cfg.G_solver);
-      result_.setConstraintImpulseGuess(VectorXd::Zero(nc_));
-      solver_.solve(delassus, g, cmodels_, cdatas_, settings_, result_);
+      pgs(cfg.G_solver, g, no_guess, lam, iterations);
     }
     pin::integrate(model_, q, (dt_ * v_next[i]).eval());
   };

@@ -1,4 +1,5 @@
 #include "costs.hpp"
+#include "model_text.hpp"
 
 #include <stdexcept>
 
@@ -6,7 +7,6 @@
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
-#include <pinocchio/serialization/model.hpp>
 
 namespace rs_ocp {
 
@@ -14,7 +14,7 @@ namespace pin = pinocchio;
 
 CostModel::CostModel(const std::string& model_text, int nx, int nu) : nx_(nx), ndx_(nx), nu_(nu) {
   if (!model_text.empty()) {
-    model_.loadFromString(model_text);
+    model_ = model_from_text(model_text);
     data_ = std::make_unique<pin::Data>(model_);
     ndx_ = 2 * model_.nv;
     multibody_ = model_.nq != model_.nv;   // a vector state otherwise: difference is x1 - x0

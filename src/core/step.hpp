@@ -17,6 +17,7 @@
 #include <pinocchio/algorithm/solvers/pgs-solver.hpp>
 
 #include "bench.hpp"
+#include "model_text.hpp"
 
 namespace rs_ocp {
 
@@ -124,6 +125,10 @@ class Step {
   void violations(const VectorXd& lam, const VectorXd& c, const std::vector<int>& modes,
                   double lam_tol, double vel_tol, std::vector<std::string>& reasons) const;
   void polish(const Configuration& cfg, const VectorXd& g, Solution& sol);
+  // Pinocchio's constraint kernels (kernels.cpp, where their templates are compiled once): the constraint
+  // Jacobian J (nc, nv) and gaps (nc) at q; PGS on the Coulomb NCP of (G, g) from `guess` (converged?)
+  void constraints_at(const VectorXd& q, MatrixXd& J, VectorXd& gap);
+  bool pgs(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, VectorXd& lam, int& iterations);
   void velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out);
   void force_dq(const VectorXd& q, const VectorXd& w, MatrixXd& out);
   Index unit_of(int piece) const { return unit_start_[piece]; }
