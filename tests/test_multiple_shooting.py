@@ -172,3 +172,19 @@ def test_the_warm_up_is_taken_even_when_ipopt_stops_at_its_first_iterate():
                                                    lambda f: records.append(f) or False)
         assert outcome.status == "converged" and len(records) == iterations
         assert [r["step"] > 0 for r in records] == [True] * iterations
+
+
+def test_the_problem_chooses_ipopts_hessian_unless_the_caller_does(monkeypatch):
+    chosen = []
+    original = IpoptSolver.__init__
+
+    def spy(self, problem, options=None):
+        chosen.append(options.hessian)
+        original(self, problem, options)
+
+    monkeypatch.setattr(IpoptSolver, "__init__", spy)
+    cartpole = problems.make("cartpole-friction", horizon=10)
+    assert cartpole.defaults.ipopt_hessian == "limited-memory"
+    for options in (None, IpoptOptions(hessian="gauss-newton")):
+        solve(cartpole, method="ipopt", max_iter=1, options=options)
+    assert chosen == ["limited-memory", "gauss-newton"]

@@ -24,7 +24,8 @@ class SolverDefaults:
     eps < eps_min and alpha < alpha_min; warmup_iters is the least number of iterations of its first
     sub-problem, redraws the number of redrawn sub-problems it allows and polish whether it ends with the true
     problem (see AdaptiveSchedule); resample is when the DDP backend draws new samples, "iteration" (the
-    paper's RDDP) or "sub-problem" (see DDPOptions).
+    paper's RDDP) or "sub-problem" (see DDPOptions); ipopt_hessian is the Ipopt backend's Hessian,
+    "gauss-newton" (of the cost) or "limited-memory" (see IpoptOptions).
     """
 
     eps0: float
@@ -40,6 +41,7 @@ class SolverDefaults:
     redraws: int = 0
     polish: bool = False
     resample: str = "iteration"
+    ipopt_hessian: str = "gauss-newton"
 
 
 @dataclass

@@ -48,8 +48,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     max_iter, max_iter_per_level : the iteration budgets of the whole solve and of one sub-problem (problem
         defaults; a schedule of a single sub-problem gets all of max_iter).
     callback : called with each IterationRecord; returning True stops the solve (status "stopped").
-    options : backend options (DDPOptions for "ddp", IpoptOptions for "ipopt"); for "ddp" the default
-        resamples as ``problem.defaults.resample`` says.
+    options : backend options (DDPOptions for "ddp", IpoptOptions for "ipopt"); by default DDP resamples as
+        ``problem.defaults.resample`` says and Ipopt uses ``problem.defaults.ipopt_hessian``.
 
     Returns
     -------
@@ -90,7 +90,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     else:
         if options is not None and not isinstance(options, IpoptOptions):
             raise TypeError(f"options for method 'ipopt' must be IpoptOptions, got {type(options).__name__}")
-        solver = IpoptSolver(problem, options)
+        solver = IpoptSolver(problem, options or IpoptOptions(hessian=problem.defaults.ipopt_hessian))
     return run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
                             max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
                             verbose=verbose)
