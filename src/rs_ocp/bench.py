@@ -128,48 +128,62 @@ def iteration_times(problems_by_backend: dict[str, Problem], samples: Sequence[i
     return rows
 
 
+# Crocoddyl's SolverDDP on its native model of our pendulum (the same Pinocchio model, costs and weights), timed in
+# a fresh process: in one that had run our solves, Crocoddyl's native solve crashed at random (segmentation
+# faults in rollout and solve, not understood; a fresh process that imports casadi before crocoddyl never
+# did). argv: horizon, iterations; prints seconds per iteration and iterations.
+_CROCODDYL_WORKER = """
+import sys, time, numpy as np, problems, crocoddyl   # this order: crocoddyl before casadi crashes its solve
+n, iterations = int(sys.argv[1]), int(sys.argv[2])
+problem = problems.make("pendulum", horizon=n)
+model, dt = problem.dynamics.model, problem.dynamics.dt
+w_u, w_p = problem.params["w_u"], problem.params["w_p"]
+state = crocoddyl.StateMultibody(model)
+act = crocoddyl.ActuationModelFull(state)
+costs = crocoddyl.CostModelSum(state, act.nu)
+costs.addCost("u", crocoddyl.CostModelResidual(state, crocoddyl.ResidualModelControl(state, act.nu)), 2 * w_u / dt)
+run = crocoddyl.IntegratedActionModelEuler(crocoddyl.DifferentialActionModelFreeFwdDynamics(state, act, costs), dt)
+tcosts = crocoddyl.CostModelSum(state, act.nu)
+target = np.array(problem.terminal_cost.target, dtype=float)
+residual = crocoddyl.ResidualModelFrameTranslation(state, model.getFrameId("tip"), target, act.nu)
+tcosts.addCost("p", crocoddyl.CostModelResidual(state, residual), 2 * w_p)
+term = crocoddyl.IntegratedActionModelEuler(crocoddyl.DifferentialActionModelFreeFwdDynamics(state, act, tcosts), 0.0)
+prob = crocoddyl.ShootingProblem(np.zeros(2), [run] * n, term)
+us0 = [np.array([0.5 * np.sin(0.01 * t)]) for t in range(n)]
+xs0 = prob.rollout(us0)
+solver = crocoddyl.SolverDDP(prob)
+solver.th_stop = 1e-300
+solver.solve(list(xs0), us0, 1, False)   # allocations
+done, start = 0, time.perf_counter()
+for _ in range(max(iterations // 5, 1)):   # solves of 5 iterations from the same start (longer ones crashed)
+    solver.solve(list(xs0), us0, 5, False)
+    done += solver.iter
+print((time.perf_counter() - start) / max(done, 1), done)
+"""
+
+
 def crocoddyl_pendulum(iterations: int = 10, rounds: int = 3, horizon: int = 400) -> dict:
     """Seconds per iteration of classical DDP on the smooth pendulum: ours (compiled dynamics and passes)
-    against Crocoddyl's SolverDDP on its native model of the same problem (free forward dynamics, semi-implicit
-    Euler, our control and terminal tip-position costs in Crocoddyl's 0.5 w ||r||^2 dt convention), both from
-    the same non-zero controls (zero is a stationary point: the pendulum hangs symmetric), interleaved over
-    ``rounds``: {"ours", "crocoddyl", "ours_iterations", "crocoddyl_iterations"}."""
-    import crocoddyl
+    against Crocoddyl's SolverDDP on its native model of the same problem (the same Pinocchio model, free
+    forward dynamics, semi-implicit Euler, our control and terminal tip-position costs in Crocoddyl's
+    0.5 w ||r||^2 dt convention; Crocoddyl timed in a fresh process, see _CROCODDYL_WORKER), both from the same
+    non-zero controls (zero is a stationary point: the pendulum hangs symmetric) and taking every iteration,
+    interleaved over ``rounds``: {"ours", "crocoddyl", "ours_iterations", "crocoddyl_iterations"}."""
+    import subprocess
+    import sys
 
     import problems
 
     problem = problems.make("pendulum", horizon=horizon)
-    model, dt = problem.dynamics.model, problem.dynamics.dt
-    terms = problem.running_cost.compiled_terms() + problem.terminal_cost.compiled_terms()
-    w_u = next(t[1] for t in terms if t[0] == "control")
-    frame_id, target, w_p = next((t[1], t[2], t[3]) for t in terms if t[0] == "frame")
-    state = crocoddyl.StateMultibody(model)
-    actuation = crocoddyl.ActuationModelFull(state)
-
-    def action(running: bool):
-        costs = crocoddyl.CostModelSum(state, actuation.nu)
-        if running:
-            residual = crocoddyl.ResidualModelControl(state, actuation.nu)
-            costs.addCost("u", crocoddyl.CostModelResidual(state, residual), 2.0 * w_u / dt)
-        else:
-            residual = crocoddyl.ResidualModelFrameTranslation(state, frame_id, np.asarray(target), actuation.nu)
-            costs.addCost("p", crocoddyl.CostModelResidual(state, residual), 2.0 * w_p)
-        diff = crocoddyl.DifferentialActionModelFreeFwdDynamics(state, actuation, costs)
-        return crocoddyl.IntegratedActionModelEuler(diff, dt if running else 0.0)
-
-    shooting = crocoddyl.ShootingProblem(problem.x0, [action(True)] * problem.horizon, action(False))
     us0 = 0.5 * np.sin(0.01 * np.arange(problem.horizon))[:, None]
-    xs0 = list(shooting.rollout(list(us0)))
     best = {"ours": (np.inf, 0), "crocoddyl": (np.inf, 0)}
+    argv = [sys.executable, "-c", _CROCODDYL_WORKER, str(problem.horizon), str(iterations)]
     for _ in range(rounds):
         start = time.perf_counter()
-        res = solve(problem, us_init=us0, max_iter=iterations)
+        res = solve(problem, us_init=us0, max_iter=iterations, schedule=NoSmoothing(1e-300))
         best["ours"] = min(best["ours"], ((time.perf_counter() - start) / max(res.iterations, 1), res.iterations))
-        solver = crocoddyl.SolverDDP(shooting)
-        start = time.perf_counter()
-        solver.solve(xs0, list(us0), iterations, False)
-        best["crocoddyl"] = min(best["crocoddyl"], ((time.perf_counter() - start) / max(solver.iter, 1),
-                                                    solver.iter))
+        out = subprocess.run(argv, capture_output=True, text=True, check=True).stdout.split()
+        best["crocoddyl"] = min(best["crocoddyl"], (float(out[0]), int(out[1])))
     return dict(ours=best["ours"][0], crocoddyl=best["crocoddyl"][0], ours_iterations=best["ours"][1],
                 crocoddyl_iterations=best["crocoddyl"][1])
 
