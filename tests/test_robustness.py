@@ -191,3 +191,19 @@ def test_ctrl_c_stops_at_the_end_of_the_iteration_and_keeps_the_iterate(tmp_path
     res.save(tmp_path)
     assert Result.load(tmp_path).status == "stopped"
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # the handler is put back
+
+
+def test_ctrl_c_in_a_benchmark_ends_it_cleanly(monkeypatch, capsys):
+    """A Ctrl-C that stops one of the benchmark's solves ends the benchmark (exit 130, one line), instead of
+    timing a cut-short solve."""
+    from rs_ocp import bench
+
+    def interrupted(problem, **kwargs):
+        res = small_result()
+        res.extra["interrupted"] = True
+        return res
+
+    monkeypatch.setattr(bench, "solve", interrupted)
+    assert main(["benchmark", "pendulum", "--param", "horizon=20", "--iterations", "1", "--rounds", "1"]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "Traceback" not in err

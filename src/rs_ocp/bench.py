@@ -46,6 +46,15 @@ def make_on(name: str, backend: str, **params) -> Problem:
         return problems.make(name, **params)
 
 
+def _timed_solve(problem: Problem, **kwargs):
+    """rs_ocp.solve for a timing: a Ctrl-C that stopped the solve (its Result says interrupted) ends the
+    benchmark (KeyboardInterrupt) instead of timing a cut-short solve."""
+    result = solve(problem, **kwargs)
+    if result.extra.get("interrupted"):
+        raise KeyboardInterrupt
+    return result
+
+
 def _best_time(fn, number: int, rounds: int) -> float:
     best = np.inf
     for _ in range(rounds):
@@ -95,7 +104,8 @@ def _iteration_time(problem: Problem, us_init, samples: int, iterations: int, se
     else:
         kwargs = dict(smoothing=Smoothing(samples=samples), schedule=FixedSchedule(d.eps_min, 1e-300))
     start = time.perf_counter()
-    res = solve(problem, us_init=us_init, seed=seed, max_iter=iterations, max_iter_per_level=iterations, **kwargs)
+    res = _timed_solve(problem, us_init=us_init, seed=seed, max_iter=iterations, max_iter_per_level=iterations,
+                       **kwargs)
     return (time.perf_counter() - start) / max(res.iterations, 1)
 
 
@@ -110,8 +120,8 @@ def iteration_times(problems_by_backend: dict[str, Problem], samples: Sequence[i
     """
     first = next(iter(problems_by_backend.values()))
     d = first.defaults
-    warm = solve(first, smoothing=Smoothing(samples=4), schedule=FixedSchedule(d.eps0, d.alpha_min), seed=seed,
-                 max_iter=3)
+    warm = _timed_solve(first, smoothing=Smoothing(samples=4), schedule=FixedSchedule(d.eps0, d.alpha_min),
+                        seed=seed, max_iter=3)
     counts = [0] + [int(m) for m in samples]
     best = {(b, m): np.inf for b in problems_by_backend for m in counts}
     for _ in range(rounds):
@@ -180,7 +190,7 @@ def crocoddyl_pendulum(iterations: int = 10, rounds: int = 3, horizon: int = 400
     argv = [sys.executable, "-c", _CROCODDYL_WORKER, str(problem.horizon), str(iterations)]
     for _ in range(rounds):
         start = time.perf_counter()
-        res = solve(problem, us_init=us0, max_iter=iterations, schedule=NoSmoothing(1e-300))
+        res = _timed_solve(problem, us_init=us0, max_iter=iterations, schedule=NoSmoothing(1e-300))
         best["ours"] = min(best["ours"], ((time.perf_counter() - start) / max(res.iterations, 1), res.iterations))
         out = subprocess.run(argv, capture_output=True, text=True, check=True).stdout.split()
         best["crocoddyl"] = min(best["crocoddyl"], (float(out[0]), int(out[1])))
@@ -194,7 +204,7 @@ def solve_times(name: str, seed: int = 0, method: str = "ddp", params: dict | No
     out = {}
     for backend in ("compiled", "reference"):
         problem = make_on(name, backend, **(params or {}))
-        res = solve(problem, method=method, smoothing=Smoothing(problem.defaults.samples), seed=seed)
+        res = _timed_solve(problem, method=method, smoothing=Smoothing(problem.defaults.samples), seed=seed)
         out[backend] = (res.wall_time, res.iterations, res.cost, res.success)
     return out
 
@@ -213,7 +223,7 @@ def backend_iteration_times(problem: Problem, samples: int = 4, iterations: int 
     for _ in range(rounds):
         for method in ("ddp", "ipopt"):
             options = DDPOptions(resample="sub-problem") if method == "ddp" else None
-            res = solve(problem, method=method, smoothing=smoothing, schedule=schedule, seed=seed,
+            res = _timed_solve(problem, method=method, smoothing=smoothing, schedule=schedule, seed=seed,
                         max_iter=iterations, options=options)
             per = res.wall_time / max(res.iterations, 1)
             if per < best[method][0]:

@@ -291,6 +291,9 @@ def main(argv: list[str] | None = None) -> int:
     except StudyInterrupted as exc:
         print(f"rs-ocp: {exc}", file=sys.stderr)
         return 130
+    except KeyboardInterrupt:
+        print("rs-ocp: interrupted (Ctrl-C)", file=sys.stderr)
+        return 130
     except (ValueError, TypeError) as exc:
         print(f"rs-ocp: error: {exc}", file=sys.stderr)
         return 2
