@@ -50,6 +50,19 @@ BAD_CLI = [
     (["benchmark", "pendulum", "--rounds", "0"], "--rounds"),
     (["benchmark", "pendulum", "--rounds", "many"], "--rounds"),
     (["benchmark", "pendulum", "--param", "dt=0"], "dt"),
+    (["solve", "pendulum", "--max-iter", "x"], "--max-iter"),
+    (["solve", "pendulum", "--samples", "x"], "--samples"),
+    (["solve", "pendulum", "--method", "ddp", "--estimator", "7"], "--estimator"),
+    (["compare", "pendulum", "--seeds", "x"], "--seeds"),
+    (["compare", "pendulum", "--samples", "0"], "samples"),
+    (["compare", "pendulum", "--variants", "sometimes"], "--variants"),
+    (["study", "samples", "--problem", "cube-fly"], "cube-fly"),
+    (["study", "samples", "--seeds", "x"], "--seeds"),
+    (["study", "schedule", "--problems", "cube-fly"], "cube-fly"),
+    (["benchmark", "cube-fly"], "cube-fly"),
+    (["benchmark", "pendulum", "--iterations", "x"], "--iterations"),
+    (["benchmark", "pendulum", "--samples", "0"], "--samples"),
+    (["benchmark", "pendulum", "--seed", "x"], "--seed"),
 ]
 
 
