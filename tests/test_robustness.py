@@ -190,6 +190,8 @@ def test_a_resume_loads_matching_complete_runs_and_re_solves_the_others(tmp_path
 
 
 def test_ctrl_c_stops_at_the_end_of_the_iteration_and_keeps_the_iterate(tmp_path):
+    # as in a terminal (a job started in the background by a shell has SIGINT ignored, which solve respects)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     seen = []
 
     def press_ctrl_c(record):
@@ -204,6 +206,7 @@ def test_ctrl_c_stops_at_the_end_of_the_iteration_and_keeps_the_iterate(tmp_path
     res.save(tmp_path)
     assert Result.load(tmp_path).status == "stopped"
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # the handler is put back
+    signal.signal(signal.SIGINT, previous)
 
 
 def test_ctrl_c_in_a_benchmark_ends_it_cleanly(monkeypatch, capsys):

@@ -67,7 +67,8 @@ def sigint_stops():
     """While a solve runs in the main thread, a first SIGINT asks it to stop at the end of the current iteration
     (the Result keeps that iterate, with status "stopped"); a second one raises KeyboardInterrupt at once."""
     interrupt = _Interrupt()
-    if threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread() or \
+            signal.getsignal(signal.SIGINT) is signal.SIG_IGN:   # a background job: SIGINT stays ignored
         yield interrupt
         return
 
