@@ -223,3 +223,41 @@ def test_ctrl_c_in_a_benchmark_ends_it_cleanly(monkeypatch, capsys):
     assert main(["benchmark", "pendulum", "--param", "horizon=20", "--iterations", "1", "--rounds", "1"]) == 130
     err = capsys.readouterr().err
     assert "interrupted" in err and "Traceback" not in err
+
+
+def test_kill_9_during_a_save_then_a_resume_gives_the_uninterrupted_results(tmp_path):
+    """A study process killed (SIGKILL) while it writes its first run's trajectory.npz: the folder holds no
+    result.json for that run, and the resume completes with the results of an uninterrupted study."""
+    import subprocess
+    import sys
+    import time
+
+    ready, killed_dir = tmp_path / "ready", tmp_path / "killed"
+    script = f"""
+import time, numpy as np, problems, rs_ocp
+from pathlib import Path
+from rs_ocp.studies import Progress, run_variants
+problem = problems.make("pendulum", horizon=20)
+real = np.savez
+def stalled(f, **arrays):   # writes half the file, then hangs until killed
+    real(f, **arrays); f.truncate(f.tell() // 2); open({str(ready)!r}, "w").close(); time.sleep(120)
+np.savez = stalled
+run = lambda s: rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(2), seed=s, max_iter=2)
+run_variants(Path({str(killed_dir)!r}), problem, {{"ddp-adaptive": (2, run)}}, Progress(2, print))
+"""
+    proc = subprocess.Popen([sys.executable, "-c", script])
+    deadline = time.time() + 120
+    while not ready.exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    assert ready.exists()
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (killed_dir / "ddp-adaptive" / "seed0" / "result.json").exists()
+    problem = problems.make("pendulum", horizon=20)
+    variants = {"ddp-adaptive": (2, lambda s: solve(problem, smoothing=Smoothing(2), seed=s, max_iter=2))}
+    resumed = run_variants(killed_dir, problem, variants, Progress(2, lambda m: None))["ddp-adaptive"]
+    reference = run_variants(tmp_path / "whole", problem, variants, Progress(2, lambda m: None))["ddp-adaptive"]
+    for a, b in zip(resumed, reference):
+        np.testing.assert_array_equal(a.us, b.us)
+        assert a.cost == b.cost
+    assert Result.load(killed_dir / "ddp-adaptive" / "seed0").iterations == 2
