@@ -168,8 +168,7 @@ class SmoothedDynamics:
     def _samples(self, nodes: slice) -> tuple[np.ndarray, int, float]:
         """(Z stacked (K * M, nu), M, eps) of the nodes for the compiled core; one zero sample when true."""
         if self.is_true:
-            count = len(range(*nodes.indices(10**9)))
-            return np.zeros((count, self.dynamics.nu)), 1, 0.0
+            return np.zeros((nodes.stop - nodes.start, self.dynamics.nu)), 1, 0.0
         z = self.samples[nodes]
         return z.reshape(-1, z.shape[-1]), z.shape[1], self.eps
 
@@ -207,13 +206,12 @@ class SmoothedDynamics:
     def _estimate(self, t, x, u, derivatives: bool, stderr: bool, keep_samples: bool = False) -> Estimate:
         """One node's estimate (unbatched shapes), by the reference loop over samples (or by the compiled core,
         unless the per-sample next states are asked for)."""
+        self._count(1, derivatives)
         if self._compiled is not None and not keep_samples and not self.is_true:
-            self._count(1, derivatives)
             z, m, eps = self._samples(slice(t, t + 1))
             e = self._unstack(self._compiled.smoothed_node(x, u, z, eps, self._zero_order(), derivatives, stderr),
                               1, derivatives, stderr)
             return Estimate(*(None if v is None else v[0] for v in (e.x_next, e.fx, e.fu, e.x_stderr, e.fu_stderr)))
-        self._count(1, derivatives)
         dyn, state = self.dynamics, self.dynamics.state
         if self.is_true:
             if derivatives:

@@ -111,12 +111,12 @@ def _saved_run(directory: Path, fingerprint: str) -> tuple[Result | None, str]:
 
 
 def run_variants(runs_dir: Path, problem: Problem, variants: Variants, progress: Progress,
-                 resume: bool = True, name: str | None = None) -> dict[str, list[Result]]:
+                 resume: bool = True) -> dict[str, list[Result]]:
     """Run (or, with ``resume``, load) every seed of every variant; Results under runs_dir/<variant>/seed<k>/.
     A saved run is loaded only if it is complete and its fingerprint (run_fingerprint) matches; otherwise it is
     re-solved, saying why. StudyInterrupted after saving a run that a Ctrl-C stopped."""
     out = {}
-    name = name or problem.name
+    name = problem.name
     for variant, (n_seeds, run) in variants.items():
         out[variant] = []
         for seed in range(n_seeds):
@@ -168,7 +168,7 @@ def compare(problem_name: str, out: str | Path, seeds: int, samples: int | None 
     samples = samples if samples is not None else problem.defaults.samples
     specs = _schedule_variants(problem, methods, variants, seeds, samples)
     progress = Progress(sum(n for n, _ in specs.values()), log)
-    runs = run_variants(out, problem, specs, progress, resume, name=problem_name)
+    runs = run_variants(out, problem, specs, progress, resume)
     rows = []
     for results in runs.values():
         rows.append(dict(variant=plotting.label_of(results[0]), smoothing=results[0].smoothing, **summarize(results),

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..dynamics import compiled
 from ..problem import Problem, TrajectoryCostDerivatives
 from ..smoothing import RESAMPLING, SmoothedDynamics
 from ._continuation import LevelOutcome
@@ -85,8 +86,6 @@ class _CompiledPasses:
 
     @classmethod
     def build(cls, problem: Problem) -> "_CompiledPasses | None":
-        from ..dynamics import compiled
-
         core = getattr(problem.dynamics, "_core", None)
         costs = [problem.running_cost.compiled_terms(), problem.terminal_cost.compiled_terms()]
         if core is None or any(c is None for c in costs):
@@ -98,18 +97,14 @@ class _CompiledPasses:
 
     def cost_derivatives(self, xs, us) -> TrajectoryCostDerivatives:
         n, ndx, nu = self.problem.horizon, self.problem.dynamics.ndx, self.problem.nu
-        from .. import _core
-
-        cost, lx, lu, lxx, luu, lux = _core.trajectory_costs(self.running, self.terminal, xs, us)
+        cost, lx, lu, lxx, luu, lux = compiled._core.trajectory_costs(self.running, self.terminal, xs, us)
         return TrajectoryCostDerivatives(cost, lx, lu, lxx.reshape(n + 1, ndx, ndx), luu.reshape(n, nu, nu),
                                          lux.reshape(n, nu, ndx))
 
     def backward(self, solver: "DDPSolver", lin: "_Linearization", reg: float, us) -> "_Policy | None":
-        from .. import _core
-
         n, ndx, nu = self.problem.horizon, self.problem.dynamics.ndx, self.problem.nu
         c = lin.costs
-        ok, k, K, dv1, dv2, qu_inf = _core.ddp_backward(
+        ok, k, K, dv1, dv2, qu_inf = compiled._core.ddp_backward(
             lin.fx.reshape(n * ndx, ndx), lin.fu.reshape(n * ndx, nu), c.lx, c.lu, c.lxx.reshape(-1, ndx),
             c.luu.reshape(-1, nu), c.lux.reshape(-1, ndx), reg, us, solver.bounded, solver.lower, solver.upper)
         return _Policy(k, K.reshape(n, nu, ndx), dv1, dv2, qu_inf) if ok else None
