@@ -4,6 +4,7 @@ matching complete runs, and Ctrl-C that keeps the last iterate."""
 import json
 import os
 import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ import problems
 import rs_ocp
 from rs_ocp import Result, ResultFileError, Smoothing, solve
 from rs_ocp.cli import main
-from rs_ocp.studies import Progress, run_variants
+from rs_ocp.runs import Run, execute_runs
 
 # (argv, what the message must name): each refused with exit code 2, no traceback, before any folder is written
 BAD_CLI = [
@@ -63,6 +64,10 @@ BAD_CLI = [
     (["benchmark", "pendulum", "--iterations", "x"], "--iterations"),
     (["benchmark", "pendulum", "--samples", "0"], "--samples"),
     (["benchmark", "pendulum", "--seed", "x"], "--seed"),
+    (["compare", "pendulum", "--workers", "0"], "--workers"),
+    (["study", "schedule", "--workers", "-2"], "--workers"),
+    (["compare", "pendulum", "--dask", "--scheduler", "tcp://127.0.0.1:8786"], "--dask"),
+    (["compare", "pendulum", "--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "1"], "--scheduler"),
 ]
 
 
@@ -160,19 +165,17 @@ def test_load_names_the_file_and_what_is_wrong(tmp_path, damage):
     assert ("result.json" if "json" in damage or damage == "not a result" else "trajectory.npz") in str(info.value)
 
 
+def small_runs(seeds: int, root):
+    """(run, folder) jobs of a 2-iteration RDDP on a 20-node pendulum, one per seed."""
+    return [(Run.of("pendulum", "ddp-adaptive", seed, {"horizon": 20}, samples=2, max_iter=2),
+             root / "ddp-adaptive" / f"seed{seed}") for seed in range(seeds)]
+
+
 def test_a_resume_loads_matching_complete_runs_and_re_solves_the_others(tmp_path):
     """A foreign run (other problem parameters), a run killed mid-save (a result.json without its npz) and a
     matching run: only the matching one is loaded, and the re-solved ones equal an uninterrupted run."""
-    problem = problems.make("pendulum", horizon=20)
-    calls = []
-
-    def run(seed):
-        calls.append(seed)
-        return solve(problem, smoothing=Smoothing(2), seed=seed, max_iter=2)
-
-    variants = {"ddp-adaptive": (3, run)}
     messages = []
-    reference = run_variants(tmp_path / "a", problem, variants, Progress(3, messages.append))["ddp-adaptive"]
+    reference = execute_runs(small_runs(3, tmp_path / "a"), log=messages.append)
     runs = tmp_path / "b" / "ddp-adaptive"
     for seed, r in enumerate(reference):
         r.save(runs / f"seed{seed}")
@@ -180,9 +183,10 @@ def test_a_resume_loads_matching_complete_runs_and_re_solves_the_others(tmp_path
     foreign.extra["fingerprint"] = reference[0].extra["fingerprint"][::-1]
     foreign.save(runs / "seed0")
     (runs / "seed1" / "trajectory.npz").unlink()            # a kill -9 between the two files
-    calls.clear()
-    resumed = run_variants(tmp_path / "b", problem, variants, Progress(3, messages.append))["ddp-adaptive"]
-    assert calls == [0, 1]
+    messages.clear()
+    resumed = execute_runs(small_runs(3, tmp_path / "b"), log=messages.append)
+    outcomes = [m.split(": ")[0].split()[-1] + " " + m.split(": ")[1].split()[0] for m in messages if m[0] == "["]
+    assert outcomes == ["seed=2 loaded", "seed=0 solved", "seed=1 solved"]
     assert any("other settings" in m for m in messages) and any("trajectory.npz" in m for m in messages)
     for a, b in zip(resumed, reference):
         np.testing.assert_array_equal(a.us, b.us)
@@ -234,18 +238,17 @@ def test_kill_9_during_a_save_then_a_resume_gives_the_uninterrupted_results(tmp_
 
     ready, killed_dir = tmp_path / "ready", tmp_path / "killed"
     script = f"""
-import time, numpy as np, problems, rs_ocp
+import time, numpy as np
 from pathlib import Path
-from rs_ocp.studies import Progress, run_variants
-problem = problems.make("pendulum", horizon=20)
+from tests.test_robustness import small_runs
+from rs_ocp.runs import execute_runs
 real = np.savez
 def stalled(f, **arrays):   # writes half the file, then hangs until killed
     real(f, **arrays); f.truncate(f.tell() // 2); open({str(ready)!r}, "w").close(); time.sleep(120)
 np.savez = stalled
-run = lambda s: rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(2), seed=s, max_iter=2)
-run_variants(Path({str(killed_dir)!r}), problem, {{"ddp-adaptive": (2, run)}}, Progress(2, print))
+execute_runs(small_runs(2, Path({str(killed_dir)!r})), log=print)
 """
-    proc = subprocess.Popen([sys.executable, "-c", script])
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=Path(__file__).resolve().parents[1])
     deadline = time.time() + 120
     while not ready.exists() and time.time() < deadline and proc.poll() is None:
         time.sleep(0.1)
@@ -253,10 +256,8 @@ run_variants(Path({str(killed_dir)!r}), problem, {{"ddp-adaptive": (2, run)}}, P
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert not (killed_dir / "ddp-adaptive" / "seed0" / "result.json").exists()
-    problem = problems.make("pendulum", horizon=20)
-    variants = {"ddp-adaptive": (2, lambda s: solve(problem, smoothing=Smoothing(2), seed=s, max_iter=2))}
-    resumed = run_variants(killed_dir, problem, variants, Progress(2, lambda m: None))["ddp-adaptive"]
-    reference = run_variants(tmp_path / "whole", problem, variants, Progress(2, lambda m: None))["ddp-adaptive"]
+    resumed = execute_runs(small_runs(2, killed_dir), log=lambda m: None)
+    reference = execute_runs(small_runs(2, tmp_path / "whole"), log=lambda m: None)
     for a, b in zip(resumed, reference):
         np.testing.assert_array_equal(a.us, b.us)
         assert a.cost == b.cost

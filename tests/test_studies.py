@@ -5,7 +5,8 @@ import json
 import pytest
 
 from rs_ocp import Result
-from rs_ocp.studies import Progress, estimator_study, samples_study, schedule_study, variant_key
+from rs_ocp.runs import Progress
+from rs_ocp.studies import estimator_study, samples_study, schedule_study, variant_key
 
 
 def test_samples_study_saves_and_resumes(tmp_path):
@@ -61,16 +62,20 @@ def test_variant_keys_name_what_differs_from_the_default():
     assert variant_key("ddp", "adaptive", 4, 4, "zero-order") == "ddp-adaptive-zero-order"
 
 
-def test_progress_estimates_the_time_left_from_solved_runs():
+def test_progress_estimates_the_time_left_from_solved_runs_and_workers():
     class Fake:
-        success, cost, iterations, status, wall_time = True, 1.0, 3, "converged", 2.0
+        success, cost, iterations, status, wall_time = True, 1.0, 3, "converged", 60.0
 
     lines = []
-    progress = Progress(3, lines.append)
-    progress.report("a", Fake(), loaded=True, seconds=0.0)
-    progress.report("b", Fake(), loaded=False, seconds=60.0)
-    assert lines[0].startswith("[1/3] a: loaded") and "about 0s left" in lines[0]
-    assert lines[1].startswith("[2/3] b: solved") and "about 1m00s left" in lines[1]
+    progress = Progress(4, lines.append)
+    progress.report("a", Fake(), loaded=True)
+    progress.report("b", Fake(), loaded=False)
+    assert lines[0].startswith("[1/4] a: loaded") and "about 0s left" in lines[0]
+    assert lines[1].startswith("[2/4] b: solved") and "about 2m00s left" in lines[1]
+    lines.clear()
+    progress = Progress(3, lines.append, workers=2)    # two runs left, two at a time
+    progress.report("a", Fake(), loaded=False)
+    assert "about 1m00s left" in lines[0]
 
 
 @pytest.mark.parametrize("study", [schedule_study, estimator_study])

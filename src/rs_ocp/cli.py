@@ -2,7 +2,7 @@
 
     rs-ocp list
     rs-ocp solve PROBLEM [--method ddp] [--smoothing adaptive] [--samples M] [--seed S] [--out DIR] [--overwrite]
-    rs-ocp compare PROBLEM [--methods ddp,ipopt] [--seeds K] [--out DIR]
+    rs-ocp compare PROBLEM [--methods ddp,ipopt] [--seeds K] [--out DIR] [--workers N | --dask | --scheduler ADDR]
     rs-ocp study samples [--problem cartpole-friction] [--samples 1,2,4,8,16,32] [--seeds 10]
     rs-ocp study schedule|estimator|baselines [--problems a,b] [--seeds 10] [--out rs_ocp_out/studies]
     rs-ocp benchmark PROBLEM [--samples 1,4,8,16] [--reference] [--backends] [--crocoddyl] [--solve]
@@ -12,12 +12,18 @@ solve starts or any folder is written. A Ctrl-C stops the solve at the end of it
 last iterate (status "stopped"), ``compare`` and ``study`` save the stopped run and exit; all exit with code 130,
 and running the same ``compare`` or ``study`` again loads the finished runs and re-solves the stopped one.
 ``solve`` refuses an output folder that already holds a result unless ``--overwrite`` is given.
+
+``compare`` and ``study`` run their runs on ``--workers`` local processes (default: the machine's cores; 1: one
+after another in this process), or on a Dask cluster: ``--dask`` starts a LocalCluster of ``--workers``
+processes, ``--scheduler ADDRESS`` connects to a running scheduler (see rs_ocp.runs and docs/parallel.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -28,7 +34,8 @@ import problems
 from . import plotting
 from .smoothing import ESTIMATORS, Smoothing
 from .solvers import METHODS, SCHEDULES, solve
-from .studies import STUDIES, StudyInterrupted, compare, format_table
+from .runs import StudyInterrupted
+from .studies import STUDIES, compare, format_table
 
 DEFAULT_OUT = Path("rs_ocp_out")
 
@@ -141,7 +148,9 @@ def _cmd_compare(args) -> int:
     params = parse_params(args.param)
     problems.make(args.problem, **params)   # bad parameters are refused before any folder is written
     writable_folder(out)
-    compare(args.problem, out, args.seeds, args.samples, methods, params, variants=variants, resume=True)
+    with _executor(args) as (workers, executor):
+        compare(args.problem, out, args.seeds, args.samples, methods, params, variants=variants, resume=True,
+                workers=workers, executor=executor)
     print(f"wrote {out}/summary.md, summary.json, convergence.png, trajectories.png and the results")
     return 0
 
@@ -210,12 +219,55 @@ def _cmd_study(args) -> int:
         raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
     writable_folder(out)
     if args.name == "samples":
-        STUDIES["samples"](out, problem_name=args.problem, sample_counts=_counts(args.samples), seeds=args.seeds)
+        kwargs = dict(problem_name=args.problem, sample_counts=_counts(args.samples))
     else:
         names = [n.strip() for n in args.problems.split(",") if n.strip()] if args.problems else None
-        STUDIES[args.name](out, seeds=args.seeds, **({"problem_names": names} if names else {}))
+        kwargs = {"problem_names": names} if names else {}
+    with _executor(args) as (workers, executor):
+        STUDIES[args.name](out, seeds=args.seeds, workers=workers, executor=executor, **kwargs)
     print(f"wrote {out / args.name}/summary.md, summary.json, the figures; every Result under {out / 'runs'}")
     return 0
+
+
+def machine_cores() -> int:
+    """The cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def _check_workers(args) -> int:
+    workers = machine_cores() if args.workers is None else args.workers
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    if args.dask and args.scheduler:
+        raise ValueError("--dask and --scheduler: give one (--dask starts a local cluster, --scheduler connects to "
+                         "a running one)")
+    return workers
+
+
+@contextlib.contextmanager
+def _executor(args):
+    """(workers, executor) for execute_runs from --workers, --dask and --scheduler; a Dask client (and the
+    LocalCluster of --dask) is closed on exit."""
+    workers = _check_workers(args)
+    if not (args.dask or args.scheduler):
+        yield workers, None
+        return
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise ValueError("--dask / --scheduler need dask.distributed: pip install 'rs_ocp[cluster]'") from None
+    with contextlib.ExitStack() as stack:
+        if args.dask:
+            cluster = stack.enter_context(LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                                       dashboard_address=None))
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(args.scheduler, timeout=args.connect_timeout))
+            except (OSError, TimeoutError, ValueError) as exc:
+                raise ValueError(f"--scheduler: cannot connect to {args.scheduler!r} ({exc})") from None
+        print(f"running on the Dask cluster of {client.scheduler_info()['address']}")
+        yield 1, client
 
 
 def _counts(text: str) -> list[int]:
@@ -239,6 +291,14 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--param", action="append", metavar="KEY=VALUE", help="problem parameter (repeatable)")
         p.add_argument("--out", default=None, help="output folder")
 
+    def parallel(p):
+        p.add_argument("--workers", type=int, default=None,
+                       help="local processes running the runs (default: the machine's cores; 1: in this process)")
+        p.add_argument("--dask", action="store_true", help="run on a Dask LocalCluster of --workers processes")
+        p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="run on the Dask cluster of this scheduler, e.g. tcp://host:8786")
+        p.add_argument("--connect-timeout", type=float, default=20.0, help="seconds to wait for --scheduler")
+
     p = sub.add_parser("solve", help="solve one problem and write its Result")
     common(p)
     p.add_argument("--method", default="ddp", choices=METHODS)
@@ -255,6 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", default="ddp", help="comma-separated backends, e.g. ddp,ipopt")
     p.add_argument("--variants", default="none,fixed,adaptive", help="comma-separated smoothing schedules")
     p.add_argument("--seeds", type=int, default=10, help="seeds for the smoothed variants")
+    parallel(p)
 
     p = sub.add_parser("study", help="one of the paper's studies: samples, schedule, estimator, baselines "
                                      "(resumable: saved Results are loaded, not re-solved)")
@@ -265,6 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                     "(default: every non-smooth problem)")
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--out", default=None, help="the studies' folder (default rs_ocp_out/studies)")
+    parallel(p)
 
     p = sub.add_parser("benchmark", help="timings measured side by side: the step against its kernels, DDP vs "
                                          "RDDP iterations, compiled vs reference, against Crocoddyl")

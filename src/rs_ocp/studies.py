@@ -4,7 +4,9 @@ Every run is saved as a Result under runs/<problem>/<variant>/seed<k>/ and, in t
 re-solved when it is already there: an interrupted study resumes where it stopped, a figure is redrawn from
 the saved Results, and studies that need the same run (the adaptive RDDP with the problem's default M is in
 the schedule, estimator and baselines studies) solve it once. A study called NAME writes NAME/summary.md,
-NAME/summary.json and its figure next to runs/.
+NAME/summary.json and its figure next to runs/. Each job submits all its runs (every problem's) at once to
+rs_ocp.runs.execute_runs, which runs them in this process, on ``workers`` local processes or on a Dask cluster
+(``executor``); the tables are built from the saved Results afterwards, so they do not depend on which.
 
 - ``samples``: RDDP with M in {1, 2, 4, 8, 16, 32} on a problem (default the cart-pole), success rate and
   true final cost over seeds (the paper's cart-pole figure).
@@ -20,10 +22,8 @@ estimator), ``ddp-adaptive-M<m>`` (another M), ``ddp-adaptive-zero-order``, ``cr
 
 from __future__ import annotations
 
-import dataclasses
-import hashlib
 import json
-import time
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -31,42 +31,13 @@ import numpy as np
 
 import problems
 
-from .problem import Problem
-from .result import Result, ResultFileError, summarize
-from .smoothing import Smoothing
-from .solvers import SCHEDULES, solve
+from .result import Result, summarize
+from .runs import Run, execute_runs
+from .solvers import SCHEDULES
 
 NON_SMOOTH = ("pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift", "cube-slide")
 
-Variants = dict[str, tuple[int, Callable[[int], Result]]]   # name -> (number of seeds, run(seed))
-
-
-class Progress:
-    """Reports each run of a job of ``total`` runs as one line: [k/total], the run, its outcome, the time
-    elapsed and an estimate of the time left (from the runs solved so far, not the ones loaded)."""
-
-    def __init__(self, total: int, log: Callable[[str], None] = print):
-        self.total, self.log = total, log
-        self.done = self.solved = 0
-        self.start = time.perf_counter()
-        self.solve_time = 0.0
-
-    def report(self, what: str, result: Result, loaded: bool, seconds: float) -> None:
-        self.done += 1
-        if not loaded:
-            self.solved += 1
-            self.solve_time += seconds
-        elapsed = time.perf_counter() - self.start
-        left = (self.total - self.done) * (self.solve_time / self.solved if self.solved else 0.0)
-        self.log(f"[{self.done}/{self.total}] {what}: {'loaded' if loaded else 'solved'} "
-                 f"success={result.success!s:5s} cost={result.cost:.6g} iterations={result.iterations} "
-                 f"status={result.status} ({result.wall_time:.1f} s); elapsed {_clock(elapsed)}, "
-                 f"about {_clock(left)} left")
-
-
-def _clock(seconds: float) -> str:
-    minutes, secs = divmod(int(round(seconds)), 60)
-    return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
+Grouped = dict[str, dict[str, list[Result]]]   # problem -> variant -> Results in seed order
 
 
 def variant_key(method: str, schedule: str, samples: int, default_samples: int,
@@ -80,97 +51,47 @@ def variant_key(method: str, schedule: str, samples: int, default_samples: int,
     return key
 
 
-class StudyInterrupted(Exception):
-    """A Ctrl-C (SIGINT) stopped a run of a study or a comparison: that run was saved (status "stopped") and is
-    re-solved when the same command runs again; the finished runs are loaded."""
+def _execute(root: Path, runs: list[Run], by_problem: bool, log, workers: int, executor,
+             resume: bool = True) -> Grouped:
+    """execute_runs on ``runs``, each in root/[<problem>/]<variant>/seed<k>/; the Results grouped."""
+    jobs = [(run, (root / run.problem if by_problem else root) / run.variant / f"seed{run.seed}") for run in runs]
+    grouped: Grouped = {}
+    for run, result in zip(runs, execute_runs(jobs, resume=resume, workers=workers, executor=executor, log=log)):
+        grouped.setdefault(run.problem, {}).setdefault(run.variant, []).append(result)
+    return grouped
 
 
-def run_fingerprint(problem: Problem, variant: str, seed: int) -> str:
-    """What a saved run must match to be loaded instead of re-solved: the problem's name, parameters and solver
-    defaults, the variant (method, schedule, M, estimator) and the seed, hashed."""
-    doc = {"problem": problem.name, "params": problem.params, "defaults": dataclasses.asdict(problem.defaults),
-           "variant": variant, "seed": seed}
-    text = json.dumps(doc, sort_keys=True, default=lambda o: np.asarray(o).tolist())
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _saved_run(directory: Path, fingerprint: str) -> tuple[Result | None, str]:
-    """The Result saved in ``directory`` if it is complete and of these settings, else (None, why not)."""
-    if not (directory / "result.json").exists():
-        return None, ""
-    try:
-        result = Result.load(directory)
-    except ResultFileError as exc:
-        return None, f"re-solving {directory}: {exc}"
-    if result.extra.get("interrupted"):
-        return None, f"re-solving {directory}: that run was interrupted"
-    if result.extra.get("fingerprint") != fingerprint:
-        return None, f"re-solving {directory}: the saved run has other settings (problem parameters, defaults, " \
-                     f"variant or seed)"
-    return result, ""
-
-
-def run_variants(runs_dir: Path, problem: Problem, variants: Variants, progress: Progress,
-                 resume: bool = True) -> dict[str, list[Result]]:
-    """Run (or, with ``resume``, load) every seed of every variant; Results under runs_dir/<variant>/seed<k>/.
-    A saved run is loaded only if it is complete and its fingerprint (run_fingerprint) matches; otherwise it is
-    re-solved, saying why. StudyInterrupted after saving a run that a Ctrl-C stopped."""
-    out = {}
-    name = problem.name
-    for variant, (n_seeds, run) in variants.items():
-        out[variant] = []
-        for seed in range(n_seeds):
-            directory = runs_dir / variant / f"seed{seed}"
-            fingerprint = run_fingerprint(problem, variant, seed)
-            result, why = _saved_run(directory, fingerprint) if resume else (None, "")
-            if why:
-                progress.log(why)
-            loaded = result is not None
-            start = time.perf_counter()
-            if not loaded:
-                result = run(seed)
-                result.extra["fingerprint"] = fingerprint
-                result.save(directory)
-                if result.extra.get("interrupted"):
-                    raise StudyInterrupted(f"interrupted (Ctrl-C): {name} {variant} seed={seed} saved as stopped "
-                                           f"in {directory}; run the same command again to resume")
-            progress.report(f"{name} {variant} seed={seed}", result, loaded, time.perf_counter() - start)
-            out[variant].append(result)
-    return out
-
-
-def _schedule_variants(problem: Problem, methods: Sequence[str], schedules: Sequence[str], seeds: int,
-                       samples: int) -> Variants:
-    variants = {}
-    for method in methods:
-        for kind in schedules:
-            smoothing = Smoothing(samples=samples) if kind != "none" else None
-            variants[variant_key(method, kind, samples, problem.defaults.samples)] = (
-                1 if kind == "none" else seeds,   # the classical solver is deterministic
-                lambda s, m=method, k=kind, sm=smoothing: solve(problem, method=m, smoothing=sm, schedule=k, seed=s))
-    return variants
+def _schedule_runs(name: str, params: dict | None, methods: Sequence[str], schedules: Sequence[str], seeds: int,
+                   samples: int | None = None) -> list[Run]:
+    """For each method and schedule, its runs: one for the classical solver (deterministic), ``seeds`` for the
+    smoothed ones, with M = ``samples`` (default: the problem's)."""
+    default = Run.of(name, "", 0, params).make_problem().defaults.samples
+    samples = samples if samples is not None else default
+    return [Run.of(name, variant_key(method, kind, samples, default), seed, params, method=method, schedule=kind,
+                   samples=samples)
+            for method in methods for kind in schedules for seed in range(1 if kind == "none" else seeds)]
 
 
 def compare(problem_name: str, out: str | Path, seeds: int, samples: int | None = None, methods=("ddp",),
-            params: dict | None = None, log=print, variants: Sequence[str] = SCHEDULES,
-            resume: bool = False) -> list[dict]:
+            params: dict | None = None, log: Callable[[str], None] | None = None,
+            variants: Sequence[str] = SCHEDULES, resume: bool = False, workers: int = 1,
+            executor: Executor | None = None) -> list[dict]:
     """For each method: the classical solver vs smoothing with fixed and with adaptive noise, all from the
     problem's initial guess under its default schedules, the smoothed variants over ``seeds`` seeds.
 
     Writes every Result under out/<variant>/seed<k>/, summary.md, summary.json, convergence.png and
     convergence_time.png (seed 0 of each variant: true cost and ||Q_u|| against iterations and against wall
     time) and trajectories.png; returns the summary rows. ``resume`` loads the Results already saved there
-    instead of solving again."""
+    instead of solving again. ``workers`` / ``executor``: where the runs execute (rs_ocp.runs.execute_runs);
+    ``log``: the progress lines' destination (default stdout)."""
     from . import plotting
 
     out = Path(out)
-    problem = problems.make(problem_name, **(params or {}))
-    samples = samples if samples is not None else problem.defaults.samples
-    specs = _schedule_variants(problem, methods, variants, seeds, samples)
-    progress = Progress(sum(n for n, _ in specs.values()), log)
-    runs = run_variants(out, problem, specs, progress, resume)
+    runs = _schedule_runs(problem_name, params, methods, variants, seeds, samples)
+    problem = runs[0].make_problem()
+    grouped = _execute(out, runs, False, log, workers, executor, resume)[problem_name]
     rows = []
-    for results in runs.values():
+    for results in grouped.values():
         rows.append(dict(variant=plotting.label_of(results[0]), smoothing=results[0].smoothing, **summarize(results),
                          first_qu_inf=results[0].history[0].qu_inf if results[0].history else float("nan")))
     headers = list(rows[0])
@@ -179,13 +100,13 @@ def compare(problem_name: str, out: str | Path, seeds: int, samples: int | None 
     (out / "summary.md").write_text(f"# {problem_name}: success = {problem.success_description}\n\n"
                                     f"```\n{table}\n```\n")
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
-    first = [results[0] for results in runs.values()]
+    first = [results[0] for results in grouped.values()]
     plotting.close(
         plotting.convergence(first, path=out / "convergence.png", title=f"{problem_name} (seed 0)"),
         plotting.convergence(first, path=out / "convergence_time.png", x_axis="time",
                              title=f"{problem_name} (seed 0)"),
         plotting.trajectories(first, problem.dt, path=out / "trajectories.png"))
-    log(table)
+    (log or print)(table)
     return rows
 
 
@@ -227,18 +148,16 @@ _COMMON_COLUMNS = [("seeds", "seeds", "d"), ("success", "success_rate", ".0%"),
 
 def samples_study(out: str | Path, problem_name: str = "cartpole-friction",
                   sample_counts: Sequence[int] = (1, 2, 4, 8, 16, 32), seeds: int = 10,
-                  log: Callable[[str], None] = print) -> list[dict]:
+                  log: Callable[[str], None] | None = None, workers: int = 1,
+                  executor: Executor | None = None) -> list[dict]:
     """RDDP (adaptive schedule, first-order estimator) for each M over ``seeds`` seeds. Writes
     out/samples/{summary.md, summary.json, samples.png} (success rate and true final cost against M);
-    returns one row per M."""
+    returns one row per M. ``workers`` / ``executor``: where the runs execute (rs_ocp.runs.execute_runs)."""
     out = Path(out)
-    problem = problems.make(problem_name)
-    specs = {variant_key("ddp", "adaptive", m, problem.defaults.samples):
-             (seeds, lambda s, m=m: solve(problem, smoothing=Smoothing(samples=m), schedule="adaptive", seed=s))
-             for m in sample_counts}
-    runs = run_variants(out / "runs" / problem_name, problem, specs, Progress(len(specs) * seeds, log))
+    runs = [run for m in sample_counts for run in _schedule_runs(problem_name, None, ["ddp"], ["adaptive"], seeds, m)]
+    grouped = _execute(out / "runs", runs, True, log, workers, executor)[problem_name]
     rows = []
-    for m, results in zip(sample_counts, runs.values()):
+    for m, results in zip(sample_counts, grouped.values()):
         costs = np.array([r.cost for r in results])
         rows.append(dict(samples=m, **summarize(results), q25_cost=float(np.quantile(costs, 0.25)),
                          q75_cost=float(np.quantile(costs, 0.75))))
@@ -248,7 +167,7 @@ def samples_study(out: str | Path, problem_name: str = "cartpole-friction",
         ("median iterations", "median_iterations", ".0f"), ("median dynamics evals", "median_dynamics_evals", ".3g"),
         ("median wall [s]", "median_wall_time", ".3g")])
     _plot_samples(rows, problem_name, out / "samples" / "samples.png")
-    log("\n".join(lines))
+    (log or print)("\n".join(lines))
     return rows
 
 
@@ -303,74 +222,64 @@ def _plot_bars(rows: list[dict], variant_key: str, metrics: list[tuple[str, str,
 
 
 def schedule_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: int = 10,
-                   log: Callable[[str], None] = print) -> list[dict]:
+                   log: Callable[[str], None] | None = None, workers: int = 1,
+                   executor: Executor | None = None) -> list[dict]:
     """Classical DDP vs RDDP with fixed noise (eps0) vs RDDP with adaptive noise on each problem, the smoothed
     variants over ``seeds`` seeds. Writes out/schedule/{summary.md, summary.json, schedule.png} (one row of
     true cost and ||Q_u||_inf against iterations per problem, seed 0)."""
     from . import plotting
 
     out, problem_names = Path(out), _known(problem_names)
-    rows, panels = [], []
-    for name in problem_names:
-        problem = problems.make(name)
-        specs = _schedule_variants(problem, ("ddp",), SCHEDULES, seeds, problem.defaults.samples)
-        runs = run_variants(out / "runs" / name, problem, specs, Progress(sum(n for n, _ in specs.values()), log))
-        for variant, results in runs.items():
-            rows.append(dict(problem=name, variant=variant, **summarize(results),
-                             median_final_qu_inf=float(np.median([r.history[-1].qu_inf for r in results]))))
-        panels.append((name, [results[0] for results in runs.values()]))
+    runs = [run for name in problem_names for run in _schedule_runs(name, None, ["ddp"], SCHEDULES, seeds)]
+    grouped = _execute(out / "runs", runs, True, log, workers, executor)
+    rows = [dict(problem=name, variant=variant, **summarize(results),
+                 median_final_qu_inf=float(np.median([r.history[-1].qu_inf for r in results])))
+            for name, by_variant in grouped.items() for variant, results in by_variant.items()]
+    panels = [(name, [results[0] for results in by_variant.values()]) for name, by_variant in grouped.items()]
     lines = _write_summary(out / "schedule", f"Noise schedule: none vs fixed vs adaptive ({seeds} seeds)", rows, [
         ("problem", "problem", "s"), ("variant", "variant", "s"), *_COMMON_COLUMNS,
         ("median final ||Q_u||", "median_final_qu_inf", ".2g"), ("median wall [s]", "median_wall_time", ".3g")])
     plotting.close(plotting.convergence_grid(panels, out / "schedule" / "schedule.png",
                                              title="Classical DDP vs RDDP with fixed and adaptive noise (seed 0)"))
-    log("\n".join(lines))
+    (log or print)("\n".join(lines))
     return rows
 
 
 def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: int = 10,
-                    log: Callable[[str], None] = print) -> list[dict]:
+                    log: Callable[[str], None] | None = None, workers: int = 1,
+                    executor: Executor | None = None) -> list[dict]:
     """Crocoddyl's SolverDDP and SolverFDDP (unsmoothed, through the action-model adapter) next to our
     classical DDP and RDDP (adaptive, ``seeds`` seeds) on each problem, all from its initial guess. Writes
     out/baselines/{summary.md, summary.json, baselines.png}."""
-    from .baselines import solve_crocoddyl
-
     out, problem_names = Path(out), _known(problem_names)
-    rows = []
-    for name in problem_names:
-        problem = problems.make(name)
-        specs = {"crocoddyl-ddp": (1, lambda s: solve_crocoddyl(problem, "ddp")),
-                 "crocoddyl-fddp": (1, lambda s: solve_crocoddyl(problem, "fddp")),
-                 "ddp-none": (1, lambda s: solve(problem)),
-                 "ddp-adaptive": (seeds, lambda s: solve(problem, smoothing=Smoothing(problem.defaults.samples),
-                                                         seed=s))}
-        runs = run_variants(out / "runs" / name, problem, specs, Progress(3 + seeds, log))
-        rows += [dict(problem=name, variant=variant, **summarize(results)) for variant, results in runs.items()]
+    runs = [run for name in problem_names for run in
+            [Run.of(name, method, 0, method=method) for method in ("crocoddyl-ddp", "crocoddyl-fddp")]
+            + _schedule_runs(name, None, ["ddp"], ["none", "adaptive"], seeds)]
+    grouped = _execute(out / "runs", runs, True, log, workers, executor)
+    rows = [dict(problem=name, variant=variant, **summarize(results))
+            for name, by_variant in grouped.items() for variant, results in by_variant.items()]
     lines = _write_summary(out / "baselines", "Crocoddyl DDP / FDDP baselines", rows, [
         ("problem", "problem", "s"), ("solver", "variant", "s"), *_COMMON_COLUMNS,
         ("median wall [s]", "median_wall_time", ".3g")])
     _plot_bars(rows, "variant", [("success_rate", "success rate", False), ("median_cost", "median true cost", True)],
                out / "baselines" / "baselines.png", "Crocoddyl DDP / FDDP vs our DDP and RDDP, from the initial guess")
-    log("\n".join(lines))
+    (log or print)("\n".join(lines))
     return rows
 
 
 def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",) + NON_SMOOTH, seeds: int = 10,
-                    log: Callable[[str], None] = print) -> list[dict]:
+                    log: Callable[[str], None] | None = None, workers: int = 1,
+                    executor: Executor | None = None) -> list[dict]:
     """RDDP (adaptive, the problem's default M) with the first-order and with the zero-order estimator on each
     problem over ``seeds`` seeds: success, true final cost, dynamics and Jacobian evaluations. Writes
     out/estimator/{summary.md, summary.json, estimator.png}."""
     out, problem_names = Path(out), _known(problem_names)
-    rows = []
-    for name in problem_names:
-        problem = problems.make(name)
-        m = problem.defaults.samples
-        specs = {variant_key("ddp", "adaptive", m, m, estimator):
-                 (seeds, lambda s, e=estimator: solve(problem, smoothing=Smoothing(m, e), seed=s))
-                 for estimator in ("first-order", "zero-order")}
-        runs = run_variants(out / "runs" / name, problem, specs, Progress(2 * seeds, log))
-        for estimator, results in zip(("first-order", "zero-order"), runs.values()):
-            rows.append(dict(problem=name, estimator=estimator, **summarize(results)))
+    estimators = ("first-order", "zero-order")
+    runs = [Run.of(name, variant_key("ddp", "adaptive", 0, 0, estimator), seed, estimator=estimator)
+            for name in problem_names for estimator in estimators for seed in range(seeds)]
+    grouped = _execute(out / "runs", runs, True, log, workers, executor)
+    rows = [dict(problem=name, estimator=estimator, **summarize(results))
+            for name, by_variant in grouped.items() for estimator, results in zip(estimators, by_variant.values())]
     lines = _write_summary(out / "estimator", "First- vs zero-order estimator", rows, [
         ("problem", "problem", "s"), ("estimator", "estimator", "s"), *_COMMON_COLUMNS,
         ("median dynamics evals", "median_dynamics_evals", ".3g"),
@@ -378,7 +287,7 @@ def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",
     _plot_bars(rows, "estimator", [("success_rate", "success rate", False), ("median_cost", "median true cost", True),
                                    ("median_dynamics_evals", "median dynamics evaluations", True)],
                out / "estimator" / "estimator.png", f"RDDP adaptive: first- vs zero-order estimator ({seeds} seeds)")
-    log("\n".join(lines))
+    (log or print)("\n".join(lines))
     return rows
 
 

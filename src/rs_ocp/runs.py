@@ -1,0 +1,342 @@
+"""The runs of a multi-run job (``compare``, the studies) and where they execute.
+
+A run is one solve: a registered problem with its parameters, a variant (solver, schedule, M, estimator) and a
+seed, described by a picklable ``Run`` so that it can execute in this process, in a pool of local processes or
+on a Dask cluster. Wherever it executes, its Result is returned to this process, which saves it in the run's
+folder as soon as it arrives (atomically, see Result.save): the workers need no shared file system, a job
+killed at any point keeps every run that had come back, and the same job run again loads the saved runs
+(complete, and of the same settings: run_fingerprint) and solves only the others. The summaries are built
+from the Results afterwards, so a job gives the same tables whatever executed it and in whatever order the runs
+ended (wall times aside: they are measured).
+
+Where the runs execute (``execute_runs``):
+
+- ``workers=1``: in this process, one after another. A Ctrl-C stops the solve at the end of its iteration;
+  that run is saved as stopped and the job ends (StudyInterrupted).
+- ``workers=N > 1``: a pool of N local processes (concurrent.futures.ProcessPoolExecutor, started with
+  "spawn": forking a process that has loaded Pinocchio, CasADi and their threads is unsafe). A Ctrl-C reaches
+  the workers too: each stops its solve at the end of the iteration, the runs not started are cancelled, the
+  stopped runs are saved, and the job ends. A worker that dies (killed, out of memory) breaks the pool: the
+  finished runs are kept and a fresh pool re-runs the unfinished ones, at most ``MAX_POOL_RESTARTS`` times.
+- ``executor=``: any concurrent.futures.Executor, or a dask.distributed Client (its executor is used). Dask's
+  scheduler re-runs the task of a worker that dies on another worker; a Ctrl-C cancels the runs on the
+  cluster that have not come back (they are solved again by the next run of the job).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import multiprocessing
+import signal
+import sys
+import threading
+import time
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+import problems
+
+from ._validation import positive_int
+from .problem import Problem
+from .result import Result, ResultFileError
+from .smoothing import ESTIMATORS, Smoothing
+from .solvers import METHODS, SCHEDULES, solve
+
+MAX_POOL_RESTARTS = 3
+CROCODDYL_METHODS = ("crocoddyl-ddp", "crocoddyl-fddp")
+
+
+def _frozen(value):
+    """Lists as tuples, recursively: problem parameters as hashable values."""
+    return tuple(_frozen(v) for v in value) if isinstance(value, (list, tuple)) else value
+
+
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One solve of a job. ``method``: "ddp", "ipopt", "crocoddyl-ddp" or "crocoddyl-fddp" (unsmoothed);
+    ``schedule``: "none", "fixed" or "adaptive" (the problem's defaults); ``samples``: M (None: the problem's
+    default); ``params``: the problem's parameters as sorted (name, value) pairs (``Run.of`` takes a dict);
+    ``max_iter``: the iteration budget (None: the problem's default)."""
+
+    problem: str
+    variant: str
+    seed: int
+    method: str = "ddp"
+    schedule: str = "adaptive"
+    samples: int | None = None
+    estimator: str = "first-order"
+    params: tuple = ()
+    max_iter: int | None = None
+
+    def __post_init__(self):
+        if self.method not in METHODS + CROCODDYL_METHODS:
+            raise ValueError(f"method must be one of {METHODS + CROCODDYL_METHODS}, got {self.method!r}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        if self.samples is not None:
+            positive_int("samples", self.samples)
+        positive_int("seed", self.seed, minimum=0)
+
+    @classmethod
+    def of(cls, problem: str, variant: str, seed: int, params: dict | None = None, **fields) -> "Run":
+        return cls(problem, variant, seed, params=tuple(sorted((k, _frozen(v)) for k, v in (params or {}).items())),
+                   **fields)
+
+    @property
+    def label(self) -> str:
+        return f"{self.problem} {self.variant} seed={self.seed}"
+
+    def make_problem(self) -> Problem:
+        """The run's problem, built once per process (runs of one problem share it, as a sequential job does)."""
+        return _problem(self.problem, self.params)
+
+    def execute(self) -> Result:
+        """Solve the run here and return its Result (also for a failed solve: its status says why)."""
+        problem = self.make_problem()
+        if self.method in CROCODDYL_METHODS:
+            from .baselines import solve_crocoddyl
+
+            return solve_crocoddyl(problem, self.method.removeprefix("crocoddyl-"))
+        smoothing = None if self.schedule == "none" else \
+            Smoothing(samples=self.samples or problem.defaults.samples, estimator=self.estimator)
+        return solve(problem, method=self.method, smoothing=smoothing, schedule=self.schedule, seed=self.seed,
+                     max_iter=self.max_iter)
+
+
+@functools.lru_cache(maxsize=16)
+def _problem(name: str, params: tuple) -> Problem:
+    return problems.make(name, **dict(params))
+
+
+class StudyInterrupted(Exception):
+    """A Ctrl-C (SIGINT) stopped a study or a comparison: the runs in flight were saved as stopped (or, on a
+    cluster, cancelled) and are solved again when the same command runs again; the finished runs are loaded."""
+
+
+def run_fingerprint(problem: Problem, variant: str, seed: int) -> str:
+    """What a saved run must match to be loaded instead of re-solved: the problem's name, parameters and solver
+    defaults, the variant (method, schedule, M, estimator) and the seed, hashed."""
+    doc = {"problem": problem.name, "params": problem.params, "defaults": dataclasses.asdict(problem.defaults),
+           "variant": variant, "seed": seed}
+    text = json.dumps(doc, sort_keys=True, default=lambda o: np.asarray(o).tolist())
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _saved_run(directory: Path, fingerprint: str) -> tuple[Result | None, str]:
+    """The Result saved in ``directory`` if it is complete and of these settings, else (None, why not)."""
+    if not (directory / "result.json").exists():
+        return None, ""
+    try:
+        result = Result.load(directory)
+    except ResultFileError as exc:
+        return None, f"re-solving {directory}: {exc}"
+    if result.extra.get("interrupted"):
+        return None, f"re-solving {directory}: that run was interrupted"
+    if result.extra.get("fingerprint") != fingerprint:
+        return None, f"re-solving {directory}: the saved run has other settings (problem parameters, defaults, " \
+                     f"variant or seed)"
+    return result, ""
+
+
+class Progress:
+    """Reports each run of a job of ``total`` runs as one line: [k/total], the run, its outcome, the time
+    elapsed and an estimate of the time left (from the solve times of the runs solved so far, not the ones
+    loaded, shared among ``workers``); on a terminal, also a progress bar (tqdm) on stderr."""
+
+    def __init__(self, total: int, log: Callable[[str], None] | None = None, workers: int = 1):
+        from tqdm import tqdm
+
+        self.total, self.workers = total, max(1, workers)
+        self.done = self.solved = 0
+        self.solve_time = 0.0
+        self.start = time.perf_counter()
+        self.bar = tqdm(total=total, unit="run", file=sys.stderr, disable=True if log is not None else None,
+                        leave=False, dynamic_ncols=True)
+        self.log = log if log is not None else self.bar.write
+
+    def report(self, what: str, result: Result, loaded: bool) -> None:
+        self.done += 1
+        if not loaded:
+            self.solved += 1
+            self.solve_time += result.wall_time
+        elapsed = time.perf_counter() - self.start
+        per_run = self.solve_time / self.solved if self.solved else 0.0
+        left = (self.total - self.done) * per_run / self.workers
+        self.log(f"[{self.done}/{self.total}] {what}: {'loaded' if loaded else 'solved'} "
+                 f"success={result.success!s:5s} cost={result.cost:.6g} iterations={result.iterations} "
+                 f"status={result.status} ({result.wall_time:.1f} s); elapsed {_clock(elapsed)}, "
+                 f"about {_clock(left)} left")
+        self.bar.update(1)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _clock(seconds: float) -> str:
+    minutes, secs = divmod(int(round(seconds)), 60)
+    return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
+
+
+def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, workers: int = 1,
+                 executor: Executor | None = None, log: Callable[[str], None] | None = None) -> list[Result]:
+    """Execute (or, with ``resume``, load) every run, saving each Result in its folder; returns the Results in
+    the order of ``jobs``. ``jobs``: (run, folder) pairs. ``workers``: 1 runs them in this process, N > 1 in a
+    pool of N processes; ``executor``: a concurrent.futures.Executor or a dask.distributed Client instead (see
+    the module docstring). ``log``: where the progress lines go (default: stdout, with a progress bar on a
+    terminal). StudyInterrupted after a Ctrl-C, once the runs in flight are saved; a run's exception is raised
+    once the runs in flight are saved; RuntimeError when the local pool broke more than MAX_POOL_RESTARTS
+    times."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    if executor is not None and not isinstance(executor, Executor):
+        if not hasattr(executor, "get_executor"):
+            raise TypeError(f"executor must be a concurrent.futures.Executor or a dask.distributed Client, got "
+                            f"{type(executor).__name__}")
+        executor = executor.get_executor()
+    parallel = executor is not None or workers > 1
+    progress = Progress(len(jobs), log, workers=_executor_workers(executor) if executor is not None else workers)
+    results: list[Result | None] = [None] * len(jobs)
+    todo: list[tuple[int, str]] = []
+    for index, (run, directory) in enumerate(jobs):
+        fingerprint = run_fingerprint(run.make_problem(), run.variant, run.seed)
+        saved, why = _saved_run(directory, fingerprint) if resume else (None, "")
+        if why:
+            progress.log(why)
+        if saved is not None:
+            results[index] = saved
+            progress.report(run.label, saved, loaded=True)
+        else:
+            todo.append((index, fingerprint))
+
+    def keep(index: int, fingerprint: str, result: Result) -> None:
+        run, directory = jobs[index]
+        result.extra["fingerprint"] = fingerprint
+        result.save(directory)
+        results[index] = result
+        progress.report(run.label, result, loaded=False)
+        if result.extra.get("interrupted"):
+            raise StudyInterrupted(f"interrupted (Ctrl-C): {run.label} saved as stopped in {directory}; run the "
+                                   f"same command again to resume")
+
+    try:
+        if not parallel:
+            for index, fingerprint in todo:
+                keep(index, fingerprint, jobs[index][0].execute())
+        elif executor is not None:
+            _run_on(executor, jobs, todo, keep)
+        else:
+            _run_on_local_pool(workers, jobs, todo, keep, results, progress.log)
+    finally:
+        progress.close()
+    return results   # type: ignore[return-value]
+
+
+def _executor_workers(executor: Executor) -> int:
+    """The number of workers of an executor, for the time estimate (1 if it does not say)."""
+    client = getattr(executor, "_client", None)   # dask.distributed's ClientExecutor
+    if client is not None:
+        return max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values()))
+    return getattr(executor, "_max_workers", 1)
+
+
+def _run_on(executor: Executor, jobs, todo, keep, cancel=None) -> None:
+    """Submit the runs of ``todo`` to ``executor`` and keep each Result as it comes back. On an exception (a
+    Ctrl-C, a run's error, an interrupted run) the runs not started are cancelled and, on a pool of our own
+    (``cancel``: the Event that tells its workers not to start another run), the runs in flight (which a Ctrl-C
+    stops at the end of their iteration) are waited for and kept; then it is raised, a KeyboardInterrupt as
+    StudyInterrupted."""
+    futures: dict[Future, tuple[int, str]] = {executor.submit(_execute, jobs[i][0]): (i, fp) for i, fp in todo}
+    finished: set[Future] = set()
+    try:
+        for future in as_completed(futures):
+            finished.add(future)
+            keep(*futures[future], future.result())
+    except BrokenProcessPool:   # a worker died: keep what had finished before, the caller starts a new pool
+        for future in futures:
+            if future not in finished and future.done() and future.exception() is None:
+                keep(*futures[future], future.result())
+        raise
+    except BaseException as exc:
+        for future in futures:
+            future.cancel()
+        in_flight = [f for f in futures if f not in finished and not f.cancelled()]
+        if cancel is not None and in_flight:
+            cancel.set()
+            try:
+                for future in as_completed(in_flight):
+                    if future.exception() is None:
+                        try:
+                            keep(*futures[future], future.result())
+                        except StudyInterrupted:
+                            pass
+            except KeyboardInterrupt:   # a second Ctrl-C: stop waiting
+                pass
+        if isinstance(exc, KeyboardInterrupt):
+            raise StudyInterrupted("interrupted (Ctrl-C): the finished runs are saved, the runs in flight saved as "
+                                   "stopped or cancelled; run the same command again to resume") from None
+        raise
+
+
+def _run_on_local_pool(workers: int, jobs, todo, keep, results, log) -> None:
+    """_run_on a fresh pool of ``workers`` processes; when a worker dies, the finished runs are kept and a new
+    pool re-runs the others, at most MAX_POOL_RESTARTS times."""
+    context = multiprocessing.get_context("spawn")
+    for attempt in range(MAX_POOL_RESTARTS + 1):
+        cancel = context.Event()
+        pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
+                                   initargs=(_sigint_ignored(), cancel))
+        try:
+            _run_on(pool, jobs, todo, keep, cancel)
+            return
+        except BrokenProcessPool as exc:
+            todo = [(i, fp) for i, fp in todo if results[i] is None]
+            if attempt == MAX_POOL_RESTARTS:
+                raise RuntimeError(f"the process pool broke {attempt + 1} times (a worker died: {exc}); "
+                                   f"{len(todo)} runs unfinished, first {jobs[todo[0][0]][0].label}; the finished "
+                                   f"runs are saved") from None
+            log(f"a worker process died ({exc}); re-running the {len(todo)} unfinished runs on a fresh pool")
+        finally:
+            pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _sigint_ignored() -> bool:
+    return threading.current_thread() is threading.main_thread() and \
+        signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+
+
+_WORKER: dict = {"sigint": False, "cancel": None}   # in a pool worker: see _init_worker
+
+
+class RunCancelled(Exception):
+    """A run that a pool worker did not start because the job was ending (a Ctrl-C, another run's error)."""
+
+
+def _init_worker(sigint_ignored: bool, cancel) -> None:
+    """A pool worker ignores SIGINT between runs (so that a Ctrl-C does not kill it while idle), lets its solves
+    stop on it at the end of their iteration unless the job itself ignores it, and starts no run once the job
+    sets ``cancel`` (a multiprocessing Event)."""
+    _WORKER.update(sigint=not sigint_ignored, cancel=cancel)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _execute(run: Run) -> Result:
+    """Run.execute in a worker (a pool process, a Dask worker)."""
+    if _WORKER["cancel"] is not None and _WORKER["cancel"].is_set():
+        raise RunCancelled(run.label)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    if not (_WORKER["sigint"] and in_main_thread):
+        return run.execute()
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return run.execute()
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
