@@ -22,6 +22,7 @@ nav:
       - A new problem from a URDF: tutorials/new_problem.md
       - Direct vs DDP: tutorials/direct_vs_ddp.md
   - Performance: performance.md
+  - Many cores and Dask: parallel.md
   - API reference: api.md
 plugins:
   - search

@@ -24,10 +24,12 @@ def label_of(result: Result) -> str:
 
 
 def _save(fig, path):
-    """Write the figure to ``path`` (if given) and return it; close it with ``close`` once done."""
+    """Write the figure to ``path`` (if given) and return it; close it with ``close`` once done. Every figure
+    is laid out by tight_layout before, so no bbox_inches="tight" (which draws the figure once more: it took
+    half the time of a convergence figure's savefig)."""
     if path is not None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=120, bbox_inches="tight")
+        fig.savefig(path, dpi=120)
     return fig
 
 

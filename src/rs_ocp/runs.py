@@ -302,7 +302,10 @@ def _run_on_local_pool(workers: int, jobs, todo, keep, results, log) -> None:
             if attempt == MAX_POOL_RESTARTS:
                 raise RuntimeError(f"the process pool broke {attempt + 1} times (a worker died: {exc}); "
                                    f"{len(todo)} runs unfinished, first {jobs[todo[0][0]][0].label}; the finished "
-                                   f"runs are saved") from None
+                                   f"runs are saved. If no run ever finished, the workers may have failed to "
+                                   f"start: they are spawned and import the main module, so a script that starts "
+                                   f"a job needs `if __name__ == \"__main__\":` (and cannot be read from stdin)"
+                                   ) from None
             log(f"a worker process died ({exc}); re-running the {len(todo)} unfinished runs on a fresh pool")
         finally:
             pool.shutdown(wait=False, cancel_futures=True)
