@@ -84,7 +84,7 @@ def test_compiled_ddp_passes_equal_the_python_passes(name):
     problem = problems.make(name)
     fast, slow = DDPSolver(problem), DDPSolver(problem)
     assert fast._compiled is not None
-    slow._compiled = None
+    slow._compiled, slow._compiled_backward = None, False
     eps = problem.defaults.eps0
     model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(4), eps, problem.horizon, 3, 0)
     model.next_iteration()

@@ -27,7 +27,8 @@ def _crocoddyl():
 
 
 def action_models(problem: Problem):
-    """(running, terminal) crocoddyl action models that call the problem's dynamics and costs."""
+    """(running models, one per node, terminal) crocoddyl action models that call the problem's dynamics and
+    costs (the running cost of node t: running_cost.at(t))."""
     crocoddyl = _crocoddyl()
     dyn = problem.dynamics
     if isinstance(dyn.state, MultibodyStateSpace):
@@ -36,16 +37,17 @@ def action_models(problem: Problem):
         state = crocoddyl.StateVector(dyn.nx)
 
     class Running(crocoddyl.ActionModelAbstract):
-        def __init__(self):
+        def __init__(self, cost):
             crocoddyl.ActionModelAbstract.__init__(self, state, dyn.nu, 0)
+            self.cost = cost
 
         def calc(self, data, x, u=None):
             data.xnext[:] = dyn.step(x, u)
-            data.cost = problem.running_cost.value(x, u)
+            data.cost = self.cost.value(x, u)
 
         def calcDiff(self, data, x, u=None):
             _, fx, fu = dyn.linearize(x, u)
-            d = problem.running_cost.derivatives(x, u)
+            d = self.cost.derivatives(x, u)
             data.Fx[:, :] = fx
             data.Fu[:] = fu.reshape(np.shape(data.Fu))      # a 1-D view when nu = 1
             data.Lx[:], data.Lu[:] = d.lx, d.lu
@@ -65,7 +67,10 @@ def action_models(problem: Problem):
             data.Lx[:] = d.lx
             data.Lxx[:, :] = d.lxx
 
-    return Running(), Terminal()
+    shared = Running(problem.running_cost)
+    running = [shared if problem.running_cost.at(t) is problem.running_cost else Running(problem.running_cost.at(t))
+               for t in range(problem.horizon)]
+    return running, Terminal()
 
 
 def solve_crocoddyl(problem: Problem, solver: str = "ddp", max_iter: int = 100, us_init=None) -> Result:
@@ -75,7 +80,7 @@ def solve_crocoddyl(problem: Problem, solver: str = "ddp", max_iter: int = 100, 
         raise ValueError(f"solver must be one of {SOLVERS}, got {solver!r}")
     crocoddyl = _crocoddyl()
     running, terminal = action_models(problem)
-    shooting = crocoddyl.ShootingProblem(problem.x0, [running] * problem.horizon, terminal)
+    shooting = crocoddyl.ShootingProblem(problem.x0, running, terminal)
     croc = crocoddyl.SolverDDP(shooting) if solver == "ddp" else crocoddyl.SolverFDDP(shooting)
     history: list[IterationRecord] = []
     start = time.perf_counter()

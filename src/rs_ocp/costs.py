@@ -1,6 +1,7 @@
 """Costs l(x, u) with first and (Gauss-Newton) second derivatives in the tangent space.
 
-Every cost answers ``value(x, u)`` and ``derivatives(x, u)``; a terminal cost is called with ``u=None``.
+Every cost answers ``value(x, u)`` and ``derivatives(x, u)``; a terminal cost is called with ``u=None``; a
+running cost that varies along the horizon gives the cost of node t as ``at(t)``.
 Derivatives come as a CostDerivatives tuple: l (float), lx (ndx,), lu (nu,), lxx (ndx, ndx), luu (nu, nu),
 lux (nu, ndx). Residual costs w ||r||^2 use the Gauss-Newton Hessian 2 w J^T J, as Crocoddyl does.
 """
@@ -42,6 +43,18 @@ class Cost:
         return CostDerivatives(l, np.zeros(ndx), np.zeros(nu), np.zeros((ndx, ndx)), np.zeros((nu, nu)),
                                np.zeros((nu, ndx)))
 
+    def at(self, t: int) -> "Cost":
+        """The cost of node t: itself, unless it varies along the horizon (rs_ocp.symbolic.SymbolicCost)."""
+        return self
+
+    def trajectory_value(self, xs: np.ndarray, us: np.ndarray) -> float:
+        """sum_t l_t(x_t, u_t) over the running nodes, xs (N, nx) and us (N, nu)."""
+        return float(sum(self.at(t).value(x, u) for t, (x, u) in enumerate(zip(xs, us))))
+
+    def trajectory_derivatives(self, xs: np.ndarray, us: np.ndarray) -> list[CostDerivatives]:
+        """The derivatives of l_t at every running node, xs (N, nx) and us (N, nu)."""
+        return [self.at(t).derivatives(x, u) for t, (x, u) in enumerate(zip(xs, us))]
+
     def __add__(self, other: "Cost") -> "SumCost":
         return SumCost([self, other])
 
@@ -64,6 +77,10 @@ class SumCost(Cost):
             raise ValueError("terms must share ndx and nu")
         self.terms = flat
         self.ndx, self.nu = flat[0].ndx, flat[0].nu
+
+    def at(self, t):
+        terms = [term.at(t) for term in self.terms]
+        return self if all(a is b for a, b in zip(terms, self.terms)) else SumCost(terms)
 
     def value(self, x, u):
         return sum(t.value(x, u) for t in self.terms)

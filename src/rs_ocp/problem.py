@@ -65,6 +65,8 @@ class Problem:
     ``u_lower`` / ``u_upper`` (nu,) are optional control bounds (used by the backends that support them).
     ``u_init`` (nu,) is the control the default initial guess holds at every node (zeros when None), as
     Crocoddyl's quasi-static guess holds the torques that keep a robot standing; every solver starts from it.
+    ``horizon`` N counts the controls (N + 1 states); the running cost of node t is ``running_cost.at(t)``.
+    ``defaults`` None: ``solve`` derives them (rs_ocp.defaults.derive_defaults).
     """
 
     name: str
@@ -76,12 +78,14 @@ class Problem:
     dt: float
     success_fn: Callable[[np.ndarray, np.ndarray], bool]
     success_description: str
-    defaults: SolverDefaults
+    defaults: SolverDefaults | None
     u_lower: np.ndarray | None = None
     u_upper: np.ndarray | None = None
     params: dict = field(default_factory=dict)
     target: np.ndarray | None = None   # the task's target point in the world (3,), for pictures
     u_init: np.ndarray | None = None
+    state_names: tuple[str, ...] | None = None     # labels of plots and tables (default x[i], u[j])
+    control_names: tuple[str, ...] | None = None
 
     def __post_init__(self):
         self.horizon = positive_int("horizon", self.horizon)
@@ -133,8 +137,7 @@ class Problem:
 
     def cost(self, xs: np.ndarray, us: np.ndarray) -> float:
         """J(xs, us) = l_N(x_N) + sum_t l_t(x_t, u_t)."""
-        running = sum(self.running_cost.value(x, u) for x, u in zip(xs[:-1], us))
-        return float(running + self.terminal_cost.value(xs[-1], None))
+        return float(self.running_cost.trajectory_value(xs[:-1], us) + self.terminal_cost.value(xs[-1], None))
 
     def cost_derivatives(self, xs: np.ndarray, us: np.ndarray) -> "TrajectoryCostDerivatives":
         """The cost and its derivatives along a trajectory xs (N+1, nx), us (N, nu) (see
@@ -143,8 +146,7 @@ class Problem:
         out = TrajectoryCostDerivatives(0.0, np.empty((n + 1, ndx)), np.empty((n, nu)), np.empty((n + 1, ndx, ndx)),
                                         np.empty((n, nu, nu)), np.empty((n, nu, ndx)))
         cost = 0.0
-        for t in range(n):
-            d = self.running_cost.derivatives(xs[t], us[t])
+        for t, d in enumerate(self.running_cost.trajectory_derivatives(xs[:n], us)):
             cost += d.l
             out.lx[t], out.lu[t], out.lxx[t], out.luu[t], out.lux[t] = d.lx, d.lu, d.lxx, d.luu, d.lux
         d = self.terminal_cost.derivatives(xs[n], None)

@@ -64,6 +64,10 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     if not isinstance(problem, Problem):
         raise TypeError(f"problem must be a rs_ocp.Problem, got {type(problem).__name__}")
     problem.validate()
+    if problem.defaults is None:
+        from ..defaults import derive_defaults
+
+        problem.defaults = derive_defaults(problem)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if smoothing is not None and not isinstance(smoothing, Smoothing):

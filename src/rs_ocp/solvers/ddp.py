@@ -77,9 +77,10 @@ class _Policy:
 
 
 class _CompiledPasses:
-    """DDP's inner loops in the compiled core (src/core/ddp.cpp): the trajectory's cost derivatives, the
-    backward pass and the line-search rollout, for a problem whose dynamics and costs all have compiled twins
-    (``build`` returns None otherwise). DDPSolver's own methods are the reference they follow."""
+    """DDP's inner loops in the compiled core (src/core/ddp.cpp): the trajectory's cost derivatives and the
+    line-search rollout, for a problem whose dynamics and costs all have compiled twins (``build`` returns
+    None otherwise); the backward pass is _compiled_backward, for every problem. DDPSolver's own methods are
+    the reference they follow."""
 
     def __init__(self, problem: Problem, core, running, terminal):
         self.problem, self.core, self.running, self.terminal = problem, core, running, terminal
@@ -101,14 +102,6 @@ class _CompiledPasses:
         return TrajectoryCostDerivatives(cost, lx, lu, lxx.reshape(n + 1, ndx, ndx), luu.reshape(n, nu, nu),
                                          lux.reshape(n, nu, ndx))
 
-    def backward(self, solver: "DDPSolver", lin: "_Linearization", reg: float, us) -> "_Policy | None":
-        n, ndx, nu = self.problem.horizon, self.problem.dynamics.ndx, self.problem.nu
-        c = lin.costs
-        ok, k, K, dv1, dv2, qu_inf = compiled._core.ddp_backward(
-            lin.fx.reshape(n * ndx, ndx), lin.fu.reshape(n * ndx, nu), c.lx, c.lu, c.lxx.reshape(-1, ndx),
-            c.luu.reshape(-1, nu), c.lux.reshape(-1, ndx), reg, us, solver.bounded, solver.lower, solver.upper)
-        return _Policy(k, K.reshape(n, nu, ndx), dv1, dv2, qu_inf) if ok else None
-
     def forward(self, solver: "DDPSolver", model: SmoothedDynamics, lin: "_Linearization", us, policy: "_Policy",
                 step: float):
         n, ndx, nu = self.problem.horizon, self.problem.dynamics.ndx, self.problem.nu
@@ -118,6 +111,18 @@ class _CompiledPasses:
             z, m, eps, solver.bounded, solver.lower, solver.upper)
         model._count(stepped, False)
         return xs, us_new, cost
+
+
+def _compiled_backward(solver: "DDPSolver", lin: _Linearization, reg: float, us) -> "_Policy | None":
+    """DDPSolver.backward in the compiled core (ddp_backward): it needs only the linearization's arrays, so
+    it serves every problem, whatever its dynamics and costs are written in."""
+    n, ndx, nu = solver.problem.horizon, solver.problem.dynamics.ndx, solver.problem.nu
+    c = lin.costs
+    ok, k, K, dv1, dv2, qu_inf = compiled._core.ddp_backward(
+        lin.fx.reshape(n * ndx, ndx), lin.fu.reshape(n * ndx, nu), c.lx, c.lu, c.lxx.reshape(-1, ndx),
+        c.luu.reshape(-1, nu), c.lux.reshape(-1, ndx), reg, us, solver.bounded, solver.lower, solver.upper)
+    return _Policy(k, K.reshape(n, nu, ndx), dv1, dv2, qu_inf) if ok else None
+
 
 
 class DDPSolver:
@@ -133,6 +138,7 @@ class DDPSolver:
         self.lower = problem.u_lower if problem.u_lower is not None else np.full(nu, -np.inf)
         self.upper = problem.u_upper if problem.u_upper is not None else np.full(nu, np.inf)
         self._compiled = _CompiledPasses.build(problem)
+        self._compiled_backward = compiled.available()
 
     # -- passes ---------------------------------------------------------------------------------------------
     def linearize(self, model: SmoothedDynamics, us) -> _Linearization | str:
@@ -148,8 +154,8 @@ class DDPSolver:
     def backward(self, lin: _Linearization, reg: float, us: np.ndarray) -> _Policy | None:
         """Gauss-Newton backward pass around the controls us (N, nu); None when Q_uu + reg I is not positive
         definite at some node."""
-        if self._compiled is not None:
-            return self._compiled.backward(self, lin, reg, us)
+        if self._compiled_backward:
+            return _compiled_backward(self, lin, reg, us)
         n, nu = self.problem.horizon, self.problem.nu
         c = lin.costs
         k, K = np.empty((n, nu)), np.empty((n, nu, lin.fx.shape[1]))
@@ -195,6 +201,15 @@ class DDPSolver:
         if self._compiled is not None:
             return self._compiled.forward(self, model, lin, us, policy, step)
         p = self.problem
+        layer = getattr(p.dynamics, "_core", None)
+        if hasattr(layer, "policy_rollout"):   # dynamics that roll a policy out in one call (rs_ocp.symbolic)
+            z, m, eps = model._samples(slice(0, p.horizon))
+            with np.errstate(over="ignore", invalid="ignore"):
+                xs, us_new = layer.policy_rollout(p.x0, lin.xs, us, policy.k, policy.K, step, z, m, eps, self.lower,
+                                                  self.upper)
+                cost = p.cost(xs, us_new) if np.all(np.isfinite(xs)) else float("inf")
+            model._count(p.horizon, False)
+            return xs, us_new, float(cost) if np.isfinite(cost) else float("inf")
         state = p.dynamics.state
         xs, us_new = np.empty_like(lin.xs), np.empty_like(us)
         xs[0] = p.x0
@@ -203,7 +218,7 @@ class DDPSolver:
             us_new[t] = us[t] + step * policy.k[t] + policy.K[t] @ state.difference(lin.xs[t], xs[t])
             if self.bounded:
                 us_new[t] = np.clip(us_new[t], self.lower, self.upper)
-            cost += p.running_cost.value(xs[t], us_new[t])
+            cost += p.running_cost.at(t).value(xs[t], us_new[t])
             xs[t + 1] = model.step(t, xs[t], us_new[t])
             if not (np.isfinite(cost) and np.all(np.isfinite(xs[t + 1]))):
                 return xs, us_new, float("inf")
