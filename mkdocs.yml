@@ -21,6 +21,7 @@ nav:
   - Tutorials:
       - A new problem from a URDF: tutorials/new_problem.md
       - Direct vs DDP: tutorials/direct_vs_ddp.md
+      - Problems as CasADi expressions: tutorials/symbolic.md
   - Performance: performance.md
   - Many cores and Dask: parallel.md
   - API reference: api.md
@@ -37,6 +38,9 @@ plugins:
             heading_level: 3
 markdown_extensions:
   - admonition
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
   - tables
   - toc:
       permalink: true

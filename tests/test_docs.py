@@ -11,7 +11,7 @@ import pytest
 import problems
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = ["index.md", "tutorials/new_problem.md", "tutorials/direct_vs_ddp.md"]
+PAGES = ["index.md", "tutorials/new_problem.md", "tutorials/direct_vs_ddp.md", "tutorials/symbolic.md"]
 
 
 @pytest.mark.parametrize("page", PAGES)
@@ -19,6 +19,7 @@ def test_page_code_runs(page, tmp_path, monkeypatch, capsys):
     blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / page).read_text(), re.S)
     assert blocks, f"{page} has no code"
     monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(ROOT / "examples"))   # the symbolic tutorial's friction_systems.py
     namespace = {}
     for block in blocks:   # in order, sharing one namespace, as a reader would run them
         exec(compile(block, page, "exec"), namespace)
@@ -27,6 +28,11 @@ def test_page_code_runs(page, tmp_path, monkeypatch, capsys):
         assert out.startswith("False 8.0 True")
     if page == "tutorials/new_problem.md":
         assert "classical DDP: False" in out and "RDDP: True" in out
+    if page == "tutorials/symbolic.md":
+        assert "classical DDP: False 1 iteration(s)" in out and "RDDP: True" in out and "R-Ipopt: True" in out
+        assert "pendulum classical DDP: False RDDP on seeds 0-2: [True, True, True]" in out
+        wins = re.search(r"cartpole classical DDP: False RDDP on seeds 0-2: \[(.*)\]", out).group(1)
+        assert wins.count("True") >= 2
     if page == "tutorials/direct_vs_ddp.md":
         costs = [float(c) for c in re.findall(r"same frozen smoothing: DDP ([\d.]+), Ipopt ([\d.]+)", out)[0]]
         assert abs(costs[0] - costs[1]) < 1e-2 * costs[0]

@@ -1,8 +1,19 @@
-"""The benchmark problems: ``make(name, **params)`` builds a rs_ocp.Problem; ``names()`` lists them."""
+"""The benchmark problems: ``make(name, **params)`` builds a rs_ocp.Problem; ``names()`` lists them.
+
+Besides the registered names, ``name`` may be a user's factory (a function returning a Problem, its keyword
+parameters the problem's): ``path/to/file.py:function`` or ``package.module:function``; and a package can
+register its own problems under the entry-point group ``rs_ocp.problems`` (name = "module:function").
+"""
 
 from __future__ import annotations
 
+import hashlib
+import importlib
+import importlib.metadata
+import importlib.util
 import inspect
+import sys
+from pathlib import Path
 from typing import Callable
 
 from rs_ocp import Problem
@@ -23,9 +34,12 @@ _REGISTRY: dict[str, tuple[Callable[..., Problem], str]] = {
 }
 
 
+ENTRY_POINTS = "rs_ocp.problems"
+
+
 def names() -> list[str]:
-    """The registered problem names."""
-    return sorted(_REGISTRY)
+    """The registered problem names (with those of the entry-point group rs_ocp.problems)."""
+    return sorted(set(_REGISTRY) | {ep.name for ep in importlib.metadata.entry_points(group=ENTRY_POINTS)})
 
 
 def describe(name: str) -> str:
@@ -34,9 +48,66 @@ def describe(name: str) -> str:
 
 
 def _entry(name: str) -> tuple[Callable[..., Problem], str]:
-    if name not in _REGISTRY:
-        raise ValueError(f"problem: unknown problem name {name!r}; known: {', '.join(names())}")
-    return _REGISTRY[name]
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINTS):
+        if ep.name == name:
+            return _described(ep.load(), name)
+    if ":" in name:
+        return _described(_user_factory(name), name)
+    raise ValueError(f"problem: unknown problem name {name!r}; known: {', '.join(names())} (or a factory: "
+                     f"path/to/file.py:function or package.module:function)")
+
+
+def _described(factory, name: str) -> tuple[Callable[..., Problem], str]:
+    if not callable(factory):
+        raise ValueError(f"problem: {name!r} is not a function (a factory that returns a Problem)")
+    doc = inspect.getdoc(factory) or ""
+    return _checked(factory, name), doc.splitlines()[0] if doc else f"the problem of {name}"
+
+
+def _checked(factory, name: str) -> Callable[..., Problem]:
+    """The factory, checking that what it returns is a Problem."""
+    def make(**params):
+        problem = factory(**params)
+        if not isinstance(problem, Problem):
+            raise TypeError(f"problem: {name} returned a {type(problem).__name__}, not a rs_ocp.Problem")
+        return problem
+
+    make.__signature__ = inspect.signature(factory)
+    return make
+
+
+def _user_factory(spec: str):
+    """The function of ``file.py:function`` (a path, relative to the working directory) or
+    ``package.module:function``; ValueError naming what is missing."""
+    where, _, function = spec.rpartition(":")
+    if not where or not function:
+        raise ValueError(f"problem: {spec!r} must be path/to/file.py:function or package.module:function")
+    if where.endswith(".py"):
+        path = Path(where).resolve()
+        if not path.is_file():
+            raise ValueError(f"problem: no file {where!r} (from {spec!r})")
+        module_name = f"rs_ocp_user_{path.stem}_{hashlib.sha1(str(path).encode()).hexdigest()[:8]}"
+        module = sys.modules.get(module_name)
+        if module is None:
+            loader = importlib.util.spec_from_file_location(module_name, path)
+            module = importlib.util.module_from_spec(loader)
+            sys.modules[module_name] = module
+            try:
+                loader.loader.exec_module(module)
+            except Exception as exc:
+                del sys.modules[module_name]
+                raise ValueError(f"problem: {where} failed to load ({type(exc).__name__}: {exc})") from exc
+    else:
+        try:
+            module = importlib.import_module(where)
+        except ImportError as exc:
+            raise ValueError(f"problem: cannot import module {where!r} (from {spec!r}: {exc})") from None
+    if not hasattr(module, function):
+        functions = sorted(n for n, v in vars(module).items() if inspect.isfunction(v) and not n.startswith("_"))
+        raise ValueError(f"problem: {where} has no function {function!r}; its functions: {', '.join(functions)}")
+    return getattr(module, function)
 
 
 # the valid ranges of the parameters that have one (weights w_* are >= 0; the others: any finite number of the

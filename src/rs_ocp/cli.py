@@ -7,6 +7,9 @@
     rs-ocp study schedule|estimator|baselines [--problems a,b] [--seeds 10] [--out rs_ocp_out/studies]
     rs-ocp benchmark PROBLEM [--samples 1,4,8,16] [--reference] [--backends] [--crocoddyl] [--solve]
 
+PROBLEM is a registered name (``rs-ocp list``) or a user's factory, ``path/to/file.py:function`` or
+``package.module:function`` (its keyword parameters set with ``--param``); see problems.make.
+
 Bad input is reported as ``rs-ocp: error: ...`` on stderr with exit code 2, without a traceback, before any
 solve starts or any folder is written. A Ctrl-C stops the solve at the end of its iteration: ``solve`` saves the
 last iterate (status "stopped"), ``compare`` and ``study`` save the stopped run and exit; all exit with code 130,
@@ -102,7 +105,7 @@ def writable_folder(path: Path, flag: str = "--out", overwrite: bool = True) -> 
 def _cmd_solve(args) -> int:
     problem = problems.make(args.problem, **parse_params(args.param))
     smoothing = _smoothing_args(args, problem)
-    out = Path(args.out) if args.out else DEFAULT_OUT / args.problem / f"{args.method}-{args.smoothing}"
+    out = Path(args.out) if args.out else DEFAULT_OUT / problem.name / f"{args.method}-{args.smoothing}"
     writable_folder(out, overwrite=args.overwrite)
     if args.animate and getattr(problem.dynamics, "model", None) is None:
         raise ValueError(f"--animate: problem {args.problem!r} has no Pinocchio model to draw")
@@ -116,7 +119,8 @@ def _cmd_solve(args) -> int:
               f"{result.iterations} iterations, true cost {result.cost:.6g})")
         return 130
     plotting.close(plotting.convergence([result], path=out / "convergence.png"),
-                   plotting.trajectories([result], problem.dt, path=out / "trajectories.png"))
+                   plotting.trajectories([result], problem.dt, path=out / "trajectories.png",
+                                         state_names=problem.state_names, control_names=problem.control_names))
     if args.animate:
         model = problem.dynamics.model
         plotting.close(plotting.filmstrip(result, model, path=out / "filmstrip.png", target=problem.target,
@@ -130,7 +134,6 @@ def _cmd_solve(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    out = Path(args.out) if args.out else DEFAULT_OUT / args.problem
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     for m in methods:
         if m not in METHODS:
@@ -146,7 +149,8 @@ def _cmd_compare(args) -> int:
     if not variants:
         raise ValueError(f"--variants: no smoothing in {args.variants!r}")
     params = parse_params(args.param)
-    problems.make(args.problem, **params)   # bad parameters are refused before any folder is written
+    problem = problems.make(args.problem, **params)   # bad parameters are refused before any folder is written
+    out = Path(args.out) if args.out else DEFAULT_OUT / problem.name
     writable_folder(out)
     with _executor(args) as (workers, executor):
         compare(args.problem, out, args.seeds, args.samples, methods, params, variants=variants, resume=True,

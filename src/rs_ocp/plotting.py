@@ -100,8 +100,10 @@ def _draw_convergence(ax_cost, ax_grad, results, labels, x_axis):
 
 
 def trajectories(results: Sequence[Result], dt: float, labels: Sequence[str] | None = None,
-                 path: str | Path | None = None, state_names: Sequence[str] | None = None):
-    """State and control trajectories against time for one or more results of the same problem."""
+                 path: str | Path | None = None, state_names: Sequence[str] | None = None,
+                 control_names: Sequence[str] | None = None):
+    """State and control trajectories against time for one or more results of the same problem, the axes
+    labelled by state_names (nx) and control_names (nu), x[i] and u[j] when None."""
     labels = list(labels) if labels is not None else [label_of(r) for r in results]
     nx, nu = results[0].xs.shape[1], results[0].us.shape[1]
     fig, axes = plt.subplots(nx + nu, 1, figsize=(8, 1.8 * (nx + nu)), sharex=True, squeeze=False)
@@ -113,8 +115,9 @@ def trajectories(results: Sequence[Result], dt: float, labels: Sequence[str] | N
         for j in range(nu):
             axes[nx + j].step(t[:-1], result.us[:, j], where="post", label=label)
     names = list(state_names) if state_names is not None else [f"x[{i}]" for i in range(nx)]
+    names += list(control_names) if control_names is not None else [f"u[{j}]" for j in range(nu)]
     for i, ax in enumerate(axes):
-        ax.set_ylabel(names[i] if i < nx else f"u[{i - nx}]")
+        ax.set_ylabel(names[i], fontsize=8)
         ax.grid(True, alpha=0.3)
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel("time [s]")

@@ -88,6 +88,10 @@ class Run:
 
     @classmethod
     def of(cls, problem: str, variant: str, seed: int, params: dict | None = None, **fields) -> "Run":
+        """A Run with ``params`` as a dict; a user's factory ``file.py:function`` by its absolute path."""
+        where, sep, function = problem.rpartition(":")
+        if sep and where.endswith(".py"):
+            problem = f"{Path(where).resolve()}:{function}"
         return cls(problem, variant, seed, params=tuple(sorted((k, _frozen(v)) for k, v in (params or {}).items())),
                    **fields)
 

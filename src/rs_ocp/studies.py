@@ -54,7 +54,8 @@ def variant_key(method: str, schedule: str, samples: int, default_samples: int,
 def _execute(root: Path, runs: list[Run], by_problem: bool, log, workers: int, executor,
              resume: bool = True) -> Grouped:
     """execute_runs on ``runs``, each in root/[<problem>/]<variant>/seed<k>/; the Results grouped."""
-    jobs = [(run, (root / run.problem if by_problem else root) / run.variant / f"seed{run.seed}") for run in runs]
+    jobs = [(run, (root / run.make_problem().name if by_problem else root) / run.variant / f"seed{run.seed}")
+            for run in runs]
     grouped: Grouped = {}
     for run, result in zip(runs, execute_runs(jobs, resume=resume, workers=workers, executor=executor, log=log)):
         grouped.setdefault(run.problem, {}).setdefault(run.variant, []).append(result)
@@ -97,7 +98,7 @@ def compare(problem_name: str, out: str | Path, seeds: int, samples: int | None 
     headers = list(rows[0])
     table = format_table(headers, [[row[h] for h in headers] for row in rows])
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.md").write_text(f"# {problem_name}: success = {problem.success_description}\n\n"
+    (out / "summary.md").write_text(f"# {problem.name}: success = {problem.success_description}\n\n"
                                     f"```\n{table}\n```\n")
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
     first = [results[0] for results in grouped.values()]
@@ -105,7 +106,8 @@ def compare(problem_name: str, out: str | Path, seeds: int, samples: int | None 
         plotting.convergence(first, path=out / "convergence.png", title=f"{problem_name} (seed 0)"),
         plotting.convergence(first, path=out / "convergence_time.png", x_axis="time",
                              title=f"{problem_name} (seed 0)"),
-        plotting.trajectories(first, problem.dt, path=out / "trajectories.png"))
+        plotting.trajectories(first, problem.dt, path=out / "trajectories.png", state_names=problem.state_names,
+                              control_names=problem.control_names))
     (log or print)(table)
     return rows
 

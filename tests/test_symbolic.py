@@ -1,0 +1,225 @@
+"""Problems written as CasADi expressions: exact Jacobians in every friction mode, the batched smoothing layer
+against the reference loop, the shipped Pinocchio pendulum reproduced, node-varying costs, derived defaults,
+user factories on the command line, and bad input named."""
+
+import sys
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+
+import problems
+import rs_ocp
+from rs_ocp import Smoothing
+from rs_ocp.cli import main
+from rs_ocp.defaults import control_budget
+from rs_ocp.smoothing import SmoothedDynamics
+from rs_ocp.symbolic import Residual, SymbolicCost, SymbolicDynamics, symbolic_problem
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+sys.path.insert(0, str(EXAMPLES))
+import friction_systems  # noqa: E402
+
+SYSTEMS = {"pendulum": (friction_systems.pendulum, dict(horizon=40)),
+           "block": (friction_systems.block, dict(horizon=40)),
+           "cartpole": (friction_systems.cartpole, dict(horizon=40))}
+
+
+def central_differences(dynamics, x, u, h=1e-6):
+    fx = np.column_stack([(dynamics.step(x + h * e, u) - dynamics.step(x - h * e, u)) / (2 * h)
+                          for e in np.eye(len(x))])
+    fu = np.column_stack([(dynamics.step(x, u + h * e) - dynamics.step(x, u - h * e)) / (2 * h)
+                          for e in np.eye(len(u))])
+    return fx, fu
+
+
+@pytest.mark.parametrize("name", SYSTEMS)
+def test_symbolic_jacobians_equal_central_differences_in_every_mode(name):
+    """Random states and controls, some stuck and some slipping: where a central difference of step h does
+    not cross the stick/slip boundary (the step stuck, or slipping, at x +- h and u +- h alike), the CasADi
+    Jacobian equals it to 1e-6 relative (the differences' own truncation error is O(h^2) ~ 1e-12 of the
+    second derivatives, rounding O(1e-16 / h) = 1e-10)."""
+    factory, params = SYSTEMS[name]
+    dyn = factory(**params).dynamics
+    rng = np.random.default_rng(7)
+    modes, checked = set(), 0
+    for _ in range(300):
+        x = rng.normal(0, 1.5, dyn.nx)
+        if name == "block":
+            x[1] = rng.choice([0.0, rng.normal(0, 1)])   # at rest (may stick) or moving
+        u = rng.normal(0, rng.choice([0.3, 3.0, 10.0]), dyn.nu)
+        v_index = 1 if name != "cartpole" else 3
+        x_next, fx, fu = dyn.linearize(x, u)
+        stuck = x_next[v_index] == 0.0
+        near = [dyn.step(x + 1e-6 * d, u + 1e-6 * e)[v_index] == 0.0
+                for d, e in zip(rng.normal(size=(8, dyn.nx)), rng.normal(size=(8, dyn.nu)))]
+        if any(n != stuck for n in near):
+            continue                                       # on the boundary: no derivative
+        modes.add(bool(stuck))
+        nfx, nfu = central_differences(dyn, x, u)
+        scale = max(1.0, np.abs(nfx).max(), np.abs(nfu).max())
+        np.testing.assert_allclose(fx, nfx, atol=1e-6 * scale)
+        np.testing.assert_allclose(fu, nfu, atol=1e-6 * scale)
+        checked += 1
+    assert modes == {True, False} and checked > 200
+
+
+def test_the_symbolic_friction_pendulum_is_the_pinocchio_one():
+    """The same physics written in 15 lines of CasADi: the same rollout to 1e-12 from random controls, and the
+    same RDDP solve (costs, iterations) as the shipped NCP pendulum with friction."""
+    sym, pin_problem = friction_systems.pendulum(), problems.make("pendulum-friction")
+    us = np.random.default_rng(0).normal(0, 3, (pin_problem.horizon, 1))
+    np.testing.assert_allclose(sym.rollout(us), pin_problem.rollout(us), atol=1e-12)
+    sym.defaults = pin_problem.defaults
+    a = rs_ocp.solve(sym, smoothing=Smoothing(4), seed=0)
+    b = rs_ocp.solve(pin_problem, smoothing=Smoothing(4), seed=0)
+    assert a.success and b.success and a.iterations == b.iterations
+    assert a.cost == pytest.approx(b.cost, rel=1e-9)
+
+
+@pytest.mark.parametrize("estimator", ["first-order", "zero-order"])
+def test_the_batched_casadi_smoothing_layer_equals_the_reference_loop(estimator):
+    """The node estimates, the N-node evaluation and the rollout as one CasADi call each (the dynamics'
+    _core) against SmoothedDynamics' reference loop over samples (the same dynamics without it)."""
+    fast_dyn, slow_dyn = (friction_systems.cartpole(horizon=30).dynamics for _ in range(2))
+    slow_dyn._core = None
+    rng = np.random.default_rng(2)
+    z = rng.standard_normal((30, 5, 1))
+    us = rng.normal(0, 2, (30, 1))
+    fast = SmoothedDynamics(fast_dyn, Smoothing(5, estimator), 3.0, z)
+    slow = SmoothedDynamics(slow_dyn, Smoothing(5, estimator), 3.0, z)
+    xa, ea = fast.rollout(np.zeros(4), us, stderr=True)
+    xb, eb = slow.rollout(np.zeros(4), us, stderr=True)
+    np.testing.assert_allclose(xa, xb, atol=1e-12)
+    for field in ("x_next", "fx", "fu", "x_stderr", "fu_stderr"):
+        np.testing.assert_allclose(getattr(ea, field), getattr(eb, field), atol=1e-10, err_msg=field)
+    ga, gb = fast.evaluate(xa[:-1], us, stderr=True), slow.evaluate(xa[:-1], us, stderr=True)
+    np.testing.assert_allclose(ga.fu, gb.fu, atol=1e-10)
+    np.testing.assert_allclose(fast.step(3, xa[3], us[3]), slow.step(3, xa[3], us[3]), atol=1e-12)
+    assert fast.dynamics_evals == slow.dynamics_evals
+
+
+def test_ddp_line_search_rollout_in_casadi_equals_the_python_one():
+    from rs_ocp.solvers.ddp import DDPSolver
+
+    problem = friction_systems.block(horizon=30)
+    problem.u_lower, problem.u_upper = np.array([-0.8]), np.array([1.2])
+    solver = DDPSolver(problem)
+    model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(3), 2.0, 30, 0, 0)
+    us = np.random.default_rng(1).normal(0, 5, (30, 1))
+    lin = solver.linearize(model, us)
+    policy = solver.backward(lin, 1e-6, us)
+    fast = solver.forward(model, lin, us, policy, 0.5)
+    core = problem.dynamics._core
+    problem.dynamics._core = None
+    try:
+        slow = solver.forward(model, lin, us, policy, 0.5)
+    finally:
+        problem.dynamics._core = core
+    np.testing.assert_allclose(fast[0], slow[0], atol=1e-12)
+    np.testing.assert_allclose(fast[1], slow[1], atol=1e-12)
+    assert np.any(fast[1] == 1.2) and np.any(fast[1] == -0.8)      # the clip is exercised
+    assert fast[2] == pytest.approx(slow[2], rel=1e-12)
+
+
+def test_costs_exact_hessian_residual_gauss_newton_and_node_varying():
+    x, u, t = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("t")
+    exact = SymbolicCost(x, u, ca.sin(x[0]) * u[0] ** 2)
+    d = exact.derivatives(np.array([0.3, 0.0]), np.array([2.0]))
+    assert d.l == pytest.approx(np.sin(0.3) * 4)
+    np.testing.assert_allclose(d.lxx, [[-np.sin(0.3) * 4, 0], [0, 0]])
+    np.testing.assert_allclose(d.lux, [[2 * np.cos(0.3) * 2, 0]])
+    residual = SymbolicCost(x, u, Residual(ca.vertcat(ca.sin(x[0]), u[0]), 3.0))
+    d = residual.derivatives(np.array([0.3, 0.0]), np.array([2.0]))
+    np.testing.assert_allclose(d.lxx, [[6 * np.cos(0.3) ** 2, 0], [0, 0]])   # 2 w J^T J, no curvature term
+    tracking = SymbolicCost(x, u, Residual(x[0] - 0.1 * t, 1.0), t=t)
+    xs, us = np.zeros((5, 2)), np.zeros((5, 1))
+    assert [tracking.at(k).value(xs[k], us[k]) for k in range(5)] == pytest.approx([(0.1 * k) ** 2 for k in range(5)])
+    assert tracking.trajectory_value(xs, us) == pytest.approx(sum((0.1 * k) ** 2 for k in range(5)))
+    per_node = tracking.trajectory_derivatives(xs, us)
+    assert per_node[3].lx == pytest.approx([2 * (0 - 0.3), 0.0])
+
+
+def test_a_time_varying_reference_is_tracked():
+    """A double integrator told to follow p_ref(t) = sin(t dt): DDP tracks it (cost per node by t)."""
+    x, u, t = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("t")
+    dt = 0.05
+    prob = symbolic_problem("tracking", x, u, step=lambda x, u, dt: ca.vertcat(x[0] + dt * x[1], x[1] + dt * u[0]),
+                            dt=dt, horizon=60, x0=[0, 1], t=t,
+                            running=[Residual(x[0] - ca.sin(t * dt), 10.0), Residual(u, 1e-4)],
+                            terminal=Residual(x[0] - np.sin(60 * dt), 10.0),
+                            defaults=rs_ocp.SolverDefaults(1.0, 1e-3, 1e-3, 1e-8))
+    res = rs_ocp.solve(prob, max_iter=20)
+    assert res.status == "converged"
+    assert np.abs(res.xs[:, 0] - np.sin(dt * np.arange(61))).max() < 0.02
+
+
+def test_derived_defaults_follow_the_documented_rule():
+    prob = friction_systems.block()
+    # J0 = 10 (1 m short), N = 100, d2l/du2 = 2e-4: u_budget = sqrt(2 J0 / (N luu)) = sqrt(1000) N
+    assert control_budget(prob) == pytest.approx(np.sqrt(1000.0))
+    assert prob.defaults.eps0 == pytest.approx(np.sqrt(1000.0) / 4)
+    assert prob.defaults.alpha_min == pytest.approx(prob.defaults.alpha0 / 1000)
+    bounded = friction_systems.block()
+    bounded.u_lower, bounded.u_upper = np.array([-2.0]), np.array([2.0])
+    from rs_ocp.defaults import derive_defaults
+    assert derive_defaults(bounded).eps0 == 2.0       # half the control range
+
+
+@pytest.mark.parametrize("name", ["pendulum", "block"])
+def test_classical_ddp_is_stuck_and_rddp_and_r_ipopt_reach_the_goal(name):
+    factory, _ = SYSTEMS[name]
+    prob = factory()
+    assert not rs_ocp.solve(prob).success
+    for method in ("ddp", "ipopt"):
+        res = rs_ocp.solve(prob, method=method, smoothing=Smoothing(4), seed=0)
+        assert res.success, (method, res.status, res.cost)
+        assert res.max_gap < 1e-6
+
+
+BAD = [
+    (lambda x, u: SymbolicDynamics(x, u, ca.vertcat(x[0], x[1], u[0])), "the step x_next must have 2 entries"),
+    (lambda x, u: SymbolicDynamics(x, u, x + ca.SX.sym("w", 2)), "depends on symbols other than x, u"),
+    (lambda x, u: SymbolicDynamics(np.zeros(2), u, x), "x must be a casadi SX or MX symbol"),
+    (lambda x, u: SymbolicDynamics(2 * x, u, x), "x must be a column of symbols"),
+    (lambda x, u: SymbolicCost(x, u, ca.vertcat(u[0], u[0])), "cost must have 1 entries"),
+    (lambda x, u: SymbolicCost(x, u, u[0] * ca.SX.sym("k")), "depends on symbols other than x, u"),
+    (lambda x, u: SymbolicCost(x, None, u[0] ** 2), "depends on symbols other than x"),
+    (lambda x, u: SymbolicDynamics.from_ode(x, u, x, 0.1, "leapfrog"), "integrator must be one of"),
+    (lambda x, u: symbolic_problem("p", x, u, step=x, ode=x, dt=0.1, horizon=5, x0=[0, 0], running=u[0] ** 2,
+                                   terminal=x[0] ** 2), "either step"),
+    (lambda x, u: symbolic_problem("p", x, u, step=x, dt=0.1, horizon=5, x0=[0, 0, 0], running=u[0] ** 2,
+                                   terminal=x[0] ** 2), "x0"),
+    (lambda x, u: symbolic_problem("p", x, u, step=x, dt=0.1, horizon=5, x0=[0, 0], running=u[0] ** 2,
+                                   terminal=x[0] ** 2, state_names=("a",)), "state_names must name all 2"),
+]
+
+
+@pytest.mark.parametrize("build,needle", BAD)
+def test_bad_symbolic_input_is_named(build, needle):
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
+    with pytest.raises((ValueError, TypeError), match=needle):
+        build(x, u)
+
+
+def test_user_problems_on_the_command_line(tmp_path, capsys):
+    spec = f"{EXAMPLES / 'friction_systems.py'}:block"
+    assert main(["solve", spec, "--param", "mu=0.8", "--param", "horizon=60", "--out", str(tmp_path / "s"),
+                 "--quiet"]) == 0
+    result = rs_ocp.Result.load(tmp_path / "s")
+    assert result.extra["problem_params"]["mu"] == 0.8 and result.us.shape == (60, 1)
+    assert main(["compare", spec, "--param", "horizon=40", "--seeds", "2", "--workers", "2",
+                 "--out", str(tmp_path / "c")]) == 0
+    assert "within 5 cm of the target" in (tmp_path / "c" / "summary.md").read_text()
+    assert main(["study", "samples", "--problem", spec, "--samples", "1,2", "--seeds", "2", "--workers", "1",
+                 "--out", str(tmp_path / "st")]) == 0
+    assert (tmp_path / "st" / "runs" / "block" / "ddp-adaptive-M1" / "seed1" / "result.json").exists()
+    capsys.readouterr()
+    for argv, needle in [(["solve", "nothere.py:make"], "no file 'nothere.py'"),
+                         (["solve", f"{EXAMPLES / 'friction_systems.py'}:blok"], "has no function 'blok'"),
+                         (["solve", spec, "--param", "mu=-1"], "parameter mu must be >= 0"),
+                         (["solve", spec, "--param", "friction=1"], "unknown parameter 'friction'"),
+                         (["compare", "no_such_module:make"], "cannot import module 'no_such_module'")]:
+        assert main(argv) == 2
+        assert needle in capsys.readouterr().err
