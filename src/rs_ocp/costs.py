@@ -95,10 +95,11 @@ class SumCost(Cost):
 
 
 class ControlCost(Cost):
-    """w ||u - u_ref||^2 (zero on the terminal node, where u is None)."""
+    """w ||u - u_ref||^2 (zero on the terminal node, where u is None): no factor 1/2, no dt (a running cost is
+    summed over the nodes as it is). ``state``: the StateSpace (or its tangent size ndx)."""
 
-    def __init__(self, ndx: int, nu: int, weight: float, reference: np.ndarray | None = None):
-        self.ndx, self.nu = ndx, nu
+    def __init__(self, state: StateSpace | int, nu: int, weight: float, reference: np.ndarray | None = None):
+        self.ndx, self.nu = (state.ndx if isinstance(state, StateSpace) else int(state)), nu
         self.weight = real_number("weight", weight, minimum=0.0)
         self.reference = np.zeros(nu) if reference is None else as_finite_array("reference", reference, (nu,))
 
@@ -121,7 +122,8 @@ class ControlCost(Cost):
 
 
 class StateCost(Cost):
-    """||x (-) x_ref||^2_W with a diagonal weight W (ndx,), the difference taken on the state manifold."""
+    """||x (-) x_ref||^2_W with a diagonal weight W (ndx,), the difference taken on the state manifold; no
+    factor 1/2, no dt. For a full weight matrix or any other expression: rs_ocp.symbolic.SymbolicCost."""
 
     def __init__(self, state: StateSpace, nu: int, weights: np.ndarray, reference: np.ndarray):
         self.state, self.ndx, self.nu = state, state.ndx, nu

@@ -102,6 +102,9 @@ class Problem:
                 setattr(self, name, as_finite_array(name, getattr(self, name), (self.nu,)))
         if self.u_lower is not None and self.u_upper is not None and np.any(self.u_lower > self.u_upper):
             raise ValueError(f"u_lower must be <= u_upper, got u_lower={self.u_lower}, u_upper={self.u_upper}")
+        own_dt = getattr(self.dynamics, "dt", None)
+        if own_dt is not None and abs(own_dt - self.dt) > 1e-12 * self.dt:
+            raise ValueError(f"dt: the problem's dt ({self.dt}) is not its dynamics' ({own_dt}); give one value")
         for name in ("running_cost", "terminal_cost"):
             cost = getattr(self, name)
             dims = (getattr(cost, "ndx", self.dynamics.ndx), getattr(cost, "nu", self.nu))

@@ -33,15 +33,17 @@ class Smoothing:
 
     Parameters
     ----------
-    samples : M >= 1, Monte-Carlo samples per node.
+    samples : M >= 1, Monte-Carlo samples per node; None (the default): the problem's (SolverDefaults.samples),
+        filled in by ``solve``.
     estimator : "first-order" (mean of sample Jacobians) or "zero-order" (variance-reduced, eq. MC_RS).
     """
 
-    samples: int = 4
+    samples: int | None = None
     estimator: str = "first-order"
 
     def __post_init__(self):
-        positive_int("samples", self.samples)
+        if self.samples is not None:
+            positive_int("samples", self.samples)
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
 
@@ -99,6 +101,8 @@ class SmoothedDynamics:
         self.dynamics, self.smoothing, self.eps = dynamics, smoothing, float(eps)
         if self.eps < 0 or not np.isfinite(self.eps):
             raise ValueError(f"eps must be finite and >= 0, got {eps}")
+        if smoothing.samples is None:
+            raise ValueError("smoothing.samples is None: give M (solve fills in the problem's default)")
         if self.eps > 0 and samples is None and rng is None:
             raise ValueError("samples (or an rng to draw them from) are needed when eps > 0")
         self.samples = samples

@@ -380,6 +380,7 @@ def symbolic_problem(name: str, x, u, *, step=None, ode=None, integrator: str = 
         dynamics = SymbolicDynamics.from_ode(x, u, ode, dt, integrator)
     else:
         dynamics = SymbolicDynamics(x, u, step(x, u, dt) if callable(step) else step)
+    dynamics.dt = dt
     running_cost = SymbolicCost(x, u, running, t=t, name="running cost")
     terminal_cost = SymbolicCost(x, None, terminal, name="terminal cost", nu=u.size1())
     for label, names, size in (("state_names", state_names, x.size1()), ("control_names", control_names,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable
 
 from .._validation import positive_int
@@ -40,7 +41,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     ----------
     method : "ddp" (randomized DDP) or "ipopt" (multiple shooting, CasADi / Ipopt).
     smoothing : samples and estimator; None means no smoothing (classical solver) unless ``schedule``
-        smooths, in which case the problem's default sample count and the first-order estimator are used.
+        smooths, in which case the problem's default sample count and the first-order estimator are used;
+        ``Smoothing()`` (samples None) smooths with the problem's default sample count.
     schedule : a Schedule, or "none" / "fixed" / "adaptive" built from ``problem.defaults``; default
         "adaptive" when smoothing is given, else "none".
     seed : seeds the numpy Generator that draws every sample; same seed, same result.
@@ -80,6 +82,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         raise TypeError(f"schedule must be a Schedule or a string, got {type(schedule).__name__}")
     if smoothing is None:
         smoothing = Smoothing(samples=problem.defaults.samples) if schedule.smoothed else Smoothing(samples=1)
+    elif smoothing.samples is None:
+        smoothing = dataclasses.replace(smoothing, samples=problem.defaults.samples)
     us = problem.initial_controls() if us_init is None else problem.check_controls(us_init, "us_init")
     max_iter = positive_int("max_iter", problem.defaults.max_iter if max_iter is None else max_iter)
     if max_iter_per_level is None:  # a single sub-problem (fixed noise, none) gets the whole budget

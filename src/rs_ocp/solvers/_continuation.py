@@ -91,6 +91,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
     """Solve the schedule's sub-problems in order and return the Result of the last iterate."""
     history: list[IterationRecord] = []
     start = time.perf_counter()
+    us_start = np.array(us, copy=True)
     rng = np.random.default_rng(seed) if solver.resample == "iteration" else None
     models: list[SmoothedDynamics] = []
 
@@ -150,6 +151,10 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
         status = "diverged"
         message = (message + "; " if message else "") + f"the true cost of the returned controls is {cost}"
     message = message or f"{status}: {STATUSES.get(status, status)}"
+    if status == "converged" and np.array_equal(us, us_start) and history:
+        message = (f"converged at the initial guess, no step taken: ||Q_u||_inf = {history[0].qu_inf:.3g} there, "
+                   f"below the precision. On non-smooth dynamics that is a stationary point of stuck friction or "
+                   f"inactive contacts (zero Jacobians), not necessarily an optimum; smoothing moves away from it")
     success = bool(np.isfinite(cost)) and problem.success(xs, us)
     extra = {"problem_params": problem.params}
     if interrupt.requested:
