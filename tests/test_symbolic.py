@@ -223,3 +223,24 @@ def test_user_problems_on_the_command_line(tmp_path, capsys):
                          (["compare", "no_such_module:make"], "cannot import module 'no_such_module'")]:
         assert main(argv) == 2
         assert needle in capsys.readouterr().err
+
+
+def test_a_numpy_step_falls_back_to_finite_differences_with_a_warning():
+    """A step written with numpy (it cannot take CasADi symbols) runs as PythonDynamics: a warning that says
+    what it costs, Jacobians equal to the symbolic block's to 1e-7 away from the stick/slip switch."""
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
+
+    def numpy_step(x, u, dt):
+        v_free = x[1] + dt * u[0]
+        v = 0.0 if abs(v_free) <= dt * 0.5 * 9.81 else v_free - np.sign(v_free) * dt * 0.5 * 9.81
+        return np.array([x[0] + dt * v, v])
+
+    with pytest.warns(RuntimeWarning, match="central differences, 6 extra steps"):
+        prob = symbolic_problem("np-block", x, u, step=numpy_step, dt=0.01, horizon=100, x0=[0, 0],
+                                running=Residual(u, 1e-4), terminal=Residual(x - ca.vertcat(1, 0), 10.0),
+                                defaults=friction_systems.block().defaults)
+    reference = friction_systems.block().dynamics
+    for xv, uv in [([0.1, 0.0], [1.0]), ([0.1, 0.5], [8.0]), ([0.0, -0.3], [-2.0])]:
+        a, b = prob.dynamics.linearize(np.array(xv), np.array(uv)), reference.linearize(np.array(xv), np.array(uv))
+        for got, want in zip(a, b):
+            np.testing.assert_allclose(got, want, atol=1e-7)

@@ -20,6 +20,7 @@ Not thread-safe: one evaluation buffer per function (a Dask worker should run on
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -361,7 +362,9 @@ def symbolic_problem(name: str, x, u, *, step=None, ode=None, integrator: str = 
     ----------
     x, u : casadi symbols (nx, 1) and (nu, 1).
     step : the next state: a function (x, u, dt) -> expression (nx entries), so that dt is given once, or an
-        expression in x and u; or ``ode`` with ``integrator`` ("euler", "rk4") instead.
+        expression in x and u; or ``ode`` with ``integrator`` ("euler", "rk4") instead. A function that only
+        works on numpy arrays runs as rs_ocp.dynamics.PythonDynamics (finite-difference Jacobians, with a
+        warning).
     dt : the step length [s]; horizon: N, the number of controls (N + 1 states).
     x0 : the initial state (nx,).
     running : l(x, u[, t]): a scalar expression (exact Hessian), a Residual (Gauss-Newton Hessian) or a list
@@ -378,8 +381,22 @@ def symbolic_problem(name: str, x, u, *, step=None, ode=None, integrator: str = 
         raise ValueError("give either step (the next state) or ode (xdot, with integrator), not both or neither")
     if ode is not None:
         dynamics = SymbolicDynamics.from_ode(x, u, ode, dt, integrator)
+    elif callable(step):
+        try:
+            expression = step(x, u, dt)
+        except Exception as exc:   # numpy code on numpy arrays only: the finite-difference fallback
+            from .dynamics.numdiff import PythonDynamics
+
+            expression = None
+            why = f"{type(exc).__name__}: {exc}"
+        if expression is not None:
+            dynamics = SymbolicDynamics(x, u, expression)
+        else:
+            warnings.warn(f"{name}: the step cannot be called on CasADi symbols ({why}); it runs as plain Python "
+                          f"with finite-difference Jacobians", RuntimeWarning, stacklevel=2)
+            dynamics = PythonDynamics(lambda xv, uv: step(xv, uv, dt), x.size1(), u.size1())
     else:
-        dynamics = SymbolicDynamics(x, u, step(x, u, dt) if callable(step) else step)
+        dynamics = SymbolicDynamics(x, u, step)
     dynamics.dt = dt
     running_cost = SymbolicCost(x, u, running, t=t, name="running cost")
     terminal_cost = SymbolicCost(x, None, terminal, name="terminal cost", nu=u.size1())

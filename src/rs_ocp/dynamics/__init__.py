@@ -2,9 +2,9 @@
 
 from .base import Dynamics, StateSpace
 from .linear import LinearDynamics
-from .numdiff import finite_difference_jacobians
+from .numdiff import PythonDynamics, finite_difference_jacobians
 from .pinocchio_step import ContactPoint, NCPDynamics
 from .pinocchio_smooth import MultibodyStateSpace, PinocchioDynamics, actuation_matrix
 
 __all__ = ["ContactPoint", "Dynamics", "LinearDynamics", "MultibodyStateSpace", "NCPDynamics", "PinocchioDynamics",
-           "StateSpace", "actuation_matrix", "finite_difference_jacobians"]
+           "PythonDynamics", "StateSpace", "actuation_matrix", "finite_difference_jacobians"]
