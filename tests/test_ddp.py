@@ -225,3 +225,15 @@ def test_a_cost_that_is_nan_is_a_divergence_never_a_success(method):
     res = solve(problem, method=method, max_iter=5)
     assert res.status == "diverged" and not res.success and not np.isfinite(res.cost)
     assert "cost" in res.message
+
+
+
+def test_the_result_says_how_each_sub_problem_ended():
+    """Result.extra["sub_problems"]: per sub-problem its noise, precision and end; a converged one below its
+    alpha, a budget-limited one at the per-level budget."""
+    res = rs_ocp.solve(problems.make("pendulum-friction", horizon=60), smoothing=rs_ocp.Smoothing(4), seed=0)
+    ends = res.extra["sub_problems"]
+    assert [e["level"] for e in ends] == list(range(len(ends))) and ends[-1]["iterations"] == res.iterations
+    assert all(e["qu_inf"] < e["alpha"] for e in ends if e["status"] == "converged")
+    assert any(e["status"] == "converged" for e in ends)
+    assert [e["eps"] for e in ends] == sorted((e["eps"] for e in ends), reverse=True)

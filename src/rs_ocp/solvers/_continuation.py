@@ -38,6 +38,7 @@ class LevelOutcome:
     us: np.ndarray
     status: str
     message: str = ""
+    detail: dict | None = None     # what the backend adds to Result.extra["sub_problems"] (DDP: qu_inf)
 
 
 class LevelSolver(Protocol):
@@ -92,6 +93,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
     history: list[IterationRecord] = []
     start = time.perf_counter()
     us_start = np.array(us, copy=True)
+    ends: list[dict] = []   # how each sub-problem ended (Result.extra["sub_problems"])
     rng = np.random.default_rng(seed) if solver.resample == "iteration" else None
     models: list[SmoothedDynamics] = []
 
@@ -131,6 +133,8 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
             level_start = outcome.us
             models.append(model)
             outcome = solver.solve_level(level, model, alpha, level_start, budget, min_iter, log)
+            ends.append(dict(level=level, eps=eps, alpha=alpha, status=outcome.status, iterations=len(history),
+                             **(outcome.detail or {})))
             if outcome.status in ("diverged", "stopped", "solver_error"):
                 break
             level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew
@@ -156,7 +160,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
                    f"below the precision. On non-smooth dynamics that is a stationary point of stuck friction or "
                    f"inactive contacts (zero Jacobians), not necessarily an optimum; smoothing moves away from it")
     success = bool(np.isfinite(cost)) and problem.success(xs, us)
-    extra = {"problem_params": problem.params}
+    extra = {"problem_params": problem.params, "sub_problems": ends}
     if interrupt.requested:
         status, extra["interrupted"] = "stopped", True
         message = f"interrupted by SIGINT (Ctrl-C) after {len(history)} iterations: the last iterate is returned"

@@ -251,7 +251,7 @@ class DDPSolver:
                 return LevelOutcome(us, "stalled", f"sub-problem {level}: Q_uu not positive definite at "
                                                    f"reg={reg:.1e}")
             if done >= min_iter and policy.qu_inf < alpha:  # Algorithm 1's repeat-until: one step at least
-                return LevelOutcome(us, "converged")
+                return LevelOutcome(us, "converged", detail=dict(qu_inf=policy.qu_inf))
             accepted = None
             for a in opt.steps:
                 with np.errstate(over="ignore", invalid="ignore"):
