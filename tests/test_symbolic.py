@@ -244,3 +244,16 @@ def test_a_numpy_step_falls_back_to_finite_differences_with_a_warning():
         a, b = prob.dynamics.linearize(np.array(xv), np.array(uv)), reference.linearize(np.array(xv), np.array(uv))
         for got, want in zip(a, b):
             np.testing.assert_allclose(got, want, atol=1e-7)
+
+
+def test_a_package_registers_problems_under_the_entry_point_group(monkeypatch, capsys):
+    import importlib.metadata
+
+    point = importlib.metadata.EntryPoint(name="user-block", value="friction_systems:block", group="rs_ocp.problems")
+    real = importlib.metadata.entry_points
+    monkeypatch.setattr(importlib.metadata, "entry_points",
+                        lambda **kw: [point] if kw.get("group") == "rs_ocp.problems" else real(**kw))
+    assert "user-block" in problems.names()
+    assert problems.make("user-block", horizon=30).horizon == 30
+    assert problems.describe("user-block").startswith("Push a block")
+    assert main(["list"]) == 0 and "user-block" in capsys.readouterr().out

@@ -6,7 +6,8 @@
   "seed", "status", "success", "message", "cost", "iterations", "dynamics_evals", "jacobian_evals",
   "wall_time", "max_gap", "x_final" (list, nx), "history" (list of records: "iteration", "level", "eps",
   "alpha", "smoothed_cost", "true_cost", "qu_inf", "step", "reg", "dynamics_evals", "time"), "extra" (dict:
-  "problem_params", the problem's parameters; "sub_problems", how each sub-problem ended (level, eps, alpha,
+  "problem_params", the problem's parameters; "defaults", the solver defaults it ran with (derived
+  ones included); "sub_problems", how each sub-problem ended (level, eps, alpha,
   status: "converged" when ||Q_u||_inf < alpha, with that qu_inf, or "max_iter"..., and the iterations so far);
   "interrupted" after a Ctrl-C; what a study adds), "arrays"
   (the shapes of xs and us and the SHA-256 of their bytes)}. Non-finite numbers are written as null.
