@@ -20,7 +20,6 @@ Not thread-safe: one evaluation buffer per function (a Dask worker should run on
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -392,9 +391,8 @@ def symbolic_problem(name: str, x, u, *, step=None, ode=None, integrator: str = 
         if expression is not None:
             dynamics = SymbolicDynamics(x, u, expression)
         else:
-            warnings.warn(f"{name}: the step cannot be called on CasADi symbols ({why}); it runs as plain Python "
-                          f"with finite-difference Jacobians", RuntimeWarning, stacklevel=2)
-            dynamics = PythonDynamics(lambda xv, uv: step(xv, uv, dt), x.size1(), u.size1())
+            dynamics = PythonDynamics(lambda xv, uv: step(xv, uv, dt), x.size1(), u.size1(),
+                                      why=f"{name}: the step cannot be called on CasADi symbols ({why})")
     else:
         dynamics = SymbolicDynamics(x, u, step)
     dynamics.dt = dt

@@ -34,13 +34,13 @@ class PythonDynamics(Dynamics):
     state; Jacobians by central differences (step h), which costs 2 (nx + nu) extra steps per Jacobian and an
     O(h^2) error, and straddles a stick/slip or contact switch within h of it. The fallback for dynamics that
     cannot be written as CasADi expressions (rs_ocp.symbolic gives exact Jacobians at a fraction of the cost);
-    constructing one warns."""
+    constructing one warns (``why``: the reason, said in the warning)."""
 
-    def __init__(self, step, nx: int, nu: int, h: float = 1e-6):
+    def __init__(self, step, nx: int, nu: int, h: float = 1e-6, why: str = ""):
         self._step, self.state, self.nu, self.h = step, StateSpace(nx), int(nu), float(h)
-        warnings.warn(f"PythonDynamics: Jacobians by central differences, {2 * (nx + nu)} extra steps each (and an "
-                      f"O(h^2) error); write the step as a CasADi expression (rs_ocp.symbolic) for exact ones",
-                      RuntimeWarning, stacklevel=2)
+        warnings.warn(f"PythonDynamics{': ' + why if why else ''}: Jacobians by central differences, "
+                      f"{2 * (nx + nu)} extra steps each (and an O(h^2) error); write the step as a CasADi "
+                      f"expression (rs_ocp.symbolic) for exact ones", RuntimeWarning, stacklevel=3)
 
     def step(self, x, u):
         out = np.asarray(self._step(np.asarray(x, float), np.asarray(u, float)), dtype=float).reshape(-1)
