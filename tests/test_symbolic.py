@@ -257,3 +257,20 @@ def test_a_package_registers_problems_under_the_entry_point_group(monkeypatch, c
     assert problems.make("user-block", horizon=30).horizon == 30
     assert problems.describe("user-block").startswith("Push a block")
     assert main(["list"]) == 0 and "user-block" in capsys.readouterr().out
+
+
+def test_mx_symbols_give_the_sx_problem():
+    """Problems may be written with MX symbols (expanded to SX inside): the same solve as with SX, for a step
+    and for an ODE."""
+    def build(kind, ode):
+        x, u = kind.sym("x", 2), kind.sym("u", 1)
+        dynamics = dict(ode=ca.vertcat(x[1], u[0])) if ode else \
+            dict(step=lambda x, u, dt: ca.vertcat(x[0] + dt * x[1], x[1] + dt * u[0]))
+        return symbolic_problem("double-integrator", x, u, dt=0.1, horizon=10, x0=[0, 0], running=Residual(u, 1e-3),
+                                terminal=[Residual(x - ca.vertcat(1, 0), 1.0), ca.sin(x[0]) ** 2], **dynamics)
+
+    for ode in (False, True):
+        a = rs_ocp.solve(build(ca.MX, ode), smoothing=Smoothing(2), seed=0)
+        b = rs_ocp.solve(build(ca.SX, ode), smoothing=Smoothing(2), seed=0)
+        np.testing.assert_array_equal(a.us, b.us)
+        assert a.cost == b.cost and a.iterations > 1

@@ -64,6 +64,11 @@ def _expression(name: str, value, rows: int, symbols: list[tuple[str, ca.SX]]) -
     return value
 
 
+def _as_sx(function: ca.Function) -> ca.Function:
+    """An MX-built function expanded to SX (scalar operations): what the batched layers are built from."""
+    return function.expand() if function.is_a("MXFunction") else function
+
+
 class _Evaluator:
     """A CasADi Function evaluated through its zero-copy buffer: inputs and outputs as flat numpy arrays
     (column-major, CasADi's order)."""
@@ -188,10 +193,10 @@ class SymbolicDynamics(Dynamics):
         expr = _expression("the step x_next", x_next, nx, [("x", x), ("u", u)])
         self.state, self.nu = StateSpace(nx), nu
         dense = ca.densify   # the buffers hold every entry, structural zeros included
-        self.step_function = ca.Function("step", [x, u], [dense(expr)], ["x", "u"], ["x_next"])
-        self.linearize_function = ca.Function(
+        self.step_function = _as_sx(ca.Function("step", [x, u], [dense(expr)], ["x", "u"], ["x_next"]))
+        self.linearize_function = _as_sx(ca.Function(
             "linearize", [x, u], [dense(expr), dense(ca.jacobian(expr, x)), dense(ca.jacobian(expr, u))],
-            ["x", "u"], ["x_next", "fx", "fu"])
+            ["x", "u"], ["x_next", "fx", "fu"]))
         self._step = _Evaluator(self.step_function)
         self._linearize = _Evaluator(self.linearize_function)
         self._batched: dict[tuple[str, int], _Evaluator] = {}
@@ -293,12 +298,14 @@ class SymbolicCost(Cost):
                 value += expr
                 grad += ca.gradient(expr, z)
                 hess += ca.hessian(expr, z)[0]
-        inputs = [x, u if u is not None else ca.SX.sym("u", 0), t if t is not None else ca.SX.sym("t", 1)]
+        placeholder = type(x).sym
+        inputs = [x, u if u is not None else placeholder("u", 0), t if t is not None else placeholder("t", 1)]
         dense = ca.densify   # the buffers hold every entry, structural zeros included
         hess = hess + ca.DM.zeros(z.size1(), z.size1())
-        self.function = ca.Function(name.replace(" ", "_"), inputs, [dense(value), dense(grad), dense(hess)])
+        label = name.replace(" ", "_")
+        self.function = _as_sx(ca.Function(label, inputs, [dense(value), dense(grad), dense(hess)]))
         self._eval = _Evaluator(self.function)
-        self._value = _Evaluator(ca.Function(name.replace(" ", "_") + "_value", inputs, [dense(value)]))
+        self._value = _Evaluator(_as_sx(ca.Function(label + "_value", inputs, [dense(value)])))
         self._mapped: dict[tuple[str, int], _Evaluator] = {}
         self.node = 0.0
 
