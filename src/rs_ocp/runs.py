@@ -46,7 +46,7 @@ import problems
 from ._validation import positive_int
 from .problem import Problem
 from .result import Result, ResultFileError
-from .smoothing import ESTIMATORS, Smoothing
+from .smoothing import Smoothing
 from .solvers import METHODS, SCHEDULES, solve
 
 MAX_POOL_RESTARTS = 3
@@ -80,10 +80,7 @@ class Run:
             raise ValueError(f"method must be one of {METHODS + CROCODDYL_METHODS}, got {self.method!r}")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
-        if self.estimator not in ESTIMATORS:
-            raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
-        if self.samples is not None:
-            positive_int("samples", self.samples)
+        Smoothing(self.samples, self.estimator)   # checks samples and estimator
         positive_int("seed", self.seed, minimum=0)
 
     @classmethod
@@ -110,8 +107,7 @@ class Run:
             from .baselines import solve_crocoddyl
 
             return solve_crocoddyl(problem, self.method.removeprefix("crocoddyl-"))
-        smoothing = None if self.schedule == "none" else \
-            Smoothing(samples=self.samples or problem.defaults.samples, estimator=self.estimator)
+        smoothing = None if self.schedule == "none" else Smoothing(self.samples, self.estimator)
         return solve(problem, method=self.method, smoothing=smoothing, schedule=self.schedule, seed=self.seed,
                      max_iter=self.max_iter)
 
