@@ -60,24 +60,3 @@ def test_cli_solve_writes_result_and_table(tmp_path, capsys):
     res = Result.load(tmp_path)
     assert res.iterations == 3 and res.samples == 2 and res.smoothing == "adaptive"
     assert (tmp_path / "convergence.png").stat().st_size > 1000
-
-
-@pytest.mark.parametrize("argv,needle", [
-    (["solve", "cube-fly"], "unknown problem name"),
-    (["solve", "pendulum", "--samples", "0"], "samples"),
-    (["solve", "pendulum", "--method", "sqp"], "method"),
-    (["solve", "pendulum", "--param", "mass=-2"], "mass"),
-    (["solve", "pendulum", "--param", "nonsense"], "--param"),
-    (["compare", "pendulum", "--param", "horizon=0"], "horizon"),
-    (["study", "noise"], "unknown study"),
-    (["study", "schedule", "--problems", "cartpole-friction,cube-fly"], "unknown problem name"),
-    (["study", "samples", "--samples", "1,0"], "--samples"),
-    (["study", "samples", "--samples", "four"], "--samples"),
-    (["benchmark", "pendulum", "--rounds", "0"], "--rounds"),
-    (["benchmark", "pendulum", "--iterations", "-1"], "--iterations"),
-    (["benchmark", "pendulum", "--samples", "abc"], "--samples"),
-])
-def test_cli_errors_are_clear_and_non_zero(argv, needle, capsys):
-    assert main(argv) != 0
-    err = capsys.readouterr().err
-    assert needle in err and "Traceback" not in err

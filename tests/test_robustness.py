@@ -68,6 +68,16 @@ BAD_CLI = [
     (["study", "schedule", "--workers", "-2"], "--workers"),
     (["compare", "pendulum", "--dask", "--scheduler", "tcp://127.0.0.1:8786"], "--dask"),
     (["compare", "pendulum", "--scheduler", "tcp://127.0.0.1:9", "--connect-timeout", "1"], "--scheduler"),
+    (["solve", "cube-fly"], "unknown problem name"),
+    (["solve", "pendulum", "--samples", "0"], "samples"),
+    (["solve", "pendulum", "--method", "sqp"], "method"),
+    (["solve", "pendulum", "--param", "mass=-2"], "mass"),
+    (["solve", "pendulum", "--param", "nonsense"], "--param"),
+    (["compare", "pendulum", "--param", "horizon=0"], "horizon"),
+    (["study", "noise"], "unknown study"),
+    (["study", "schedule", "--problems", "cartpole-friction,cube-fly"], "unknown problem name"),
+    (["study", "samples", "--samples", "four"], "--samples"),
+    (["study", "samples", "--samples", "1,0"], "--samples"),
 ]
 
 
