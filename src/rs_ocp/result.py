@@ -53,7 +53,9 @@ STATUSES = {
 @dataclass
 class IterationRecord:
     """One solver iteration. Costs are J of the iterate after the step: smoothed under the iteration's
-    samples, and true (rolled out on the unsmoothed dynamics). dynamics_evals and time are cumulative."""
+    samples, and true (rolled out on the unsmoothed dynamics). dynamics_evals and time are cumulative.
+    samples: the M of the iteration (0 where the backend does not say); noise_floor: the Monte-Carlo noise
+    floor of ||Q_u||_inf when the DDP backend estimated it at this iteration (else NaN)."""
 
     iteration: int
     level: int
@@ -66,6 +68,8 @@ class IterationRecord:
     reg: float
     dynamics_evals: int
     time: float
+    samples: int = 0
+    noise_floor: float = float("nan")
 
 
 @dataclass

@@ -36,16 +36,30 @@ class Smoothing:
     samples : M >= 1, Monte-Carlo samples per node; None (the default): the problem's (SolverDefaults.samples),
         filled in by ``solve``.
     estimator : "first-order" (mean of sample Jacobians) or "zero-order" (variance-reduced, eq. MC_RS).
+    max_samples : None (the default): M is fixed. An integer > samples: a variance-driven sample count (DDP
+        backend): M starts at ``samples`` in every sub-problem and doubles, up to max_samples, while the
+        gradient's Monte-Carlo noise floor is above the sub-problem's precision (see rs_ocp.solvers.ddp).
     """
 
     samples: int | None = None
     estimator: str = "first-order"
+    max_samples: int | None = None
 
     def __post_init__(self):
         if self.samples is not None:
             positive_int("samples", self.samples)
         if self.estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        if self.max_samples is not None:
+            positive_int("max_samples", self.max_samples, minimum=2)
+            if self.samples is not None and self.max_samples <= self.samples:
+                raise ValueError(f"max_samples must be > samples (or None for a fixed M), got max_samples="
+                                 f"{self.max_samples} and samples={self.samples}")
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether M is variance-driven (max_samples given)."""
+        return self.max_samples is not None
 
     def draw(self, rng: np.random.Generator, horizon: int, nu: int) -> np.ndarray:
         """Standard normal samples (horizon, M, nu) from ``rng``."""
@@ -108,6 +122,7 @@ class SmoothedDynamics:
         self.samples = samples
         self.rng = rng if self.eps > 0 else None
         self.horizon = None if samples is None else samples.shape[0]
+        self.extra_rng: np.random.Generator | None = None
         self.dynamics_evals = 0
         self.jacobian_evals = 0
 
@@ -121,15 +136,18 @@ class SmoothedDynamics:
     def for_sub_problem(cls, dynamics: Dynamics, smoothing: Smoothing, eps: float, horizon: int,
                         seed: int | None, level: int, rng: np.random.Generator | None = None
                         ) -> "SmoothedDynamics":
-        """Sub-problem ``level`` at noise eps: its frozen samples from default_rng((seed, level)), or, with
-        ``rng``, samples drawn from it and redrawn at every iteration; the true dynamics when eps = 0."""
+        """Sub-problem ``level`` at noise eps: its frozen samples from default_rng((seed, level)) (more, when
+        ``resize`` grows M, from default_rng((seed, level, 1))), or, with ``rng``, samples drawn from it and
+        redrawn at every iteration; the true dynamics when eps = 0."""
         if eps == 0.0:
             return cls.true(dynamics)
         if rng is not None:
             model = cls(dynamics, smoothing, eps, None, rng)
             model.horizon = horizon
             return model
-        return cls(dynamics, smoothing, eps, smoothing.sub_problem_samples(seed, level, horizon, dynamics.nu))
+        model = cls(dynamics, smoothing, eps, smoothing.sub_problem_samples(seed, level, horizon, dynamics.nu))
+        model.extra_rng = np.random.default_rng(None if seed is None else (seed, level, 1))   # resize's samples
+        return model
 
     @property
     def is_true(self) -> bool:
@@ -145,6 +163,40 @@ class SmoothedDynamics:
         """A solver's new iteration: draw new samples if this layer resamples, else nothing."""
         if self.rng is not None:
             self.samples = self.smoothing.draw(self.rng, self.horizon, self.dynamics.nu)
+
+    def halves(self) -> tuple["SmoothedDynamics", "SmoothedDynamics"] | None:
+        """Two layers on disjoint halves of the current samples (the first M // 2 and the rest), frozen, for
+        an estimate of the Monte-Carlo noise by independent replicas; None for the true dynamics or M < 2. Their
+        evaluations are added to this layer's counts by ``absorb_counts``."""
+        if self.is_true or self.samples is None or self.samples.shape[1] < 2:
+            return None
+        m = self.samples.shape[1] // 2
+        return tuple(SmoothedDynamics(self.dynamics, Smoothing(z.shape[1], self.smoothing.estimator), self.eps, z)
+                     for z in (self.samples[:, :m], self.samples[:, m:]))
+
+    def absorb_counts(self, *layers: "SmoothedDynamics") -> None:
+        """Add the evaluations of other layers (halves) to this one's counts."""
+        for layer in layers:
+            self.dynamics_evals += layer.dynamics_evals
+            self.jacobian_evals += layer.jacobian_evals
+
+    def resize(self, samples: int) -> None:
+        """Use M = ``samples`` from now on (the layer's Smoothing becomes a fixed one): a resampling layer draws
+        that many at its next iteration; a frozen one keeps its first samples and draws the others from
+        ``extra_rng`` (set by for_sub_problem)."""
+        positive_int("samples", samples)
+        if self.is_true or samples == self.smoothing.samples:
+            return
+        old = self.smoothing.samples
+        self.smoothing = Smoothing(samples, self.smoothing.estimator)
+        if self.rng is None:
+            if samples < old:
+                self.samples = self.samples[:, :samples]
+            elif self.extra_rng is None:
+                raise ValueError("a frozen layer without extra_rng cannot grow its samples")
+            else:
+                extra = self.extra_rng.standard_normal((self.horizon, samples - old, self.dynamics.nu))
+                self.samples = np.concatenate([self.samples, extra], axis=1)
 
     @property
     def state(self):

@@ -96,6 +96,9 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
             raise TypeError(f"options for method 'ddp' must be DDPOptions, got {type(options).__name__}")
         solver = DDPSolver(problem, options or DDPOptions(resample=problem.defaults.resample))
     else:
+        if smoothing.adaptive:
+            raise ValueError("smoothing.max_samples (a variance-driven sample count) is implemented by the DDP "
+                             "backend only; give method='ddp' or a fixed M (max_samples=None)")
         if options is not None and not isinstance(options, IpoptOptions):
             raise TypeError(f"options for method 'ipopt' must be IpoptOptions, got {type(options).__name__}")
         solver = IpoptSolver(problem, options or IpoptOptions(hessian=problem.defaults.ipopt_hessian))

@@ -161,7 +161,8 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
                    f"below the precision. On non-smooth dynamics that is a stationary point of stuck friction or "
                    f"inactive contacts (zero Jacobians), not necessarily an optimum; smoothing moves away from it")
     success = bool(np.isfinite(cost)) and problem.success(xs, us)
-    extra = {"problem_params": problem.params, "defaults": dataclasses.asdict(problem.defaults), "sub_problems": ends}
+    extra = {"problem_params": problem.params, "defaults": dataclasses.asdict(problem.defaults), "sub_problems": ends,
+             "max_samples": smoothing.max_samples if schedule.smoothed else None}
     if interrupt.requested:
         status, extra["interrupted"] = "stopped", True
         message = f"interrupted by SIGINT (Ctrl-C) after {len(history)} iterations: the last iterate is returned"

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .._validation import positive_int, real_number
 from ..dynamics import compiled
 from ..problem import Problem, TrajectoryCostDerivatives
 from ..smoothing import RESAMPLING, SmoothedDynamics
@@ -39,7 +40,9 @@ class DDPOptions:
     step must achieve; steps are the line-search step lengths tried in order; resample: "iteration" (new
     samples every iteration, the paper's RDDP) or "sub-problem" (one frozen sample set per sub-problem, drawn
     from default_rng((seed, k)) exactly as the Ipopt backend does, so both solve the same smoothed problem);
-    bounds: keep the problem's control bounds (box-QP backward pass), or ignore them (False)."""
+    bounds: keep the problem's control bounds (box-QP backward pass), or ignore them (False); noise_stop: z of
+    the noise-aware stop, a sub-problem also ends when ||Q_u||_inf < z * its noise floor (0: never);
+    noise_every: iterations between two estimates of the noise floor in a sub-problem (see noise_floor)."""
 
     reg_init: float = 1e-9
     reg_min: float = 1e-9
@@ -49,10 +52,14 @@ class DDPOptions:
     steps: tuple[float, ...] = tuple(2.0 ** -i for i in range(11))
     resample: str = "iteration"
     bounds: bool = True
+    noise_stop: float = 0.0
+    noise_every: int = 5
 
     def __post_init__(self):
         if self.resample not in RESAMPLING:
             raise ValueError(f"resample must be one of {RESAMPLING}, got {self.resample!r}")
+        real_number("noise_stop", self.noise_stop, minimum=0.0)
+        positive_int("noise_every", self.noise_every)
 
 
 @dataclass
@@ -74,6 +81,7 @@ class _Policy:
     dv1: float            # sum_t k^T Q_u   (predicted change is a dv1 + a^2 dv2)
     dv2: float            # sum_t k^T Q_uu k / 2
     qu_inf: float
+    qu: np.ndarray | None = None   # (N, nu) Q_u, zero where a bound holds the control (when asked for)
 
 
 class _CompiledPasses:
@@ -139,6 +147,7 @@ class DDPSolver:
         self.upper = problem.u_upper if problem.u_upper is not None else np.full(nu, np.inf)
         self._compiled = _CompiledPasses.build(problem)
         self._compiled_backward = compiled.available()
+        self._samples_carried: int | None = None   # a variance-driven M, from one sub-problem to the next
 
     # -- passes ---------------------------------------------------------------------------------------------
     def linearize(self, model: SmoothedDynamics, us) -> _Linearization | str:
@@ -151,14 +160,15 @@ class DDPSolver:
         costs = p.cost_derivatives(xs, us) if self._compiled is None else self._compiled.cost_derivatives(xs, us)
         return _Linearization(xs, est.fx, est.fu, costs) if np.isfinite(costs.cost) else "the cost"
 
-    def backward(self, lin: _Linearization, reg: float, us: np.ndarray) -> _Policy | None:
+    def backward(self, lin: _Linearization, reg: float, us: np.ndarray, keep_qu: bool = False) -> _Policy | None:
         """Gauss-Newton backward pass around the controls us (N, nu); None when Q_uu + reg I is not positive
-        definite at some node."""
-        if self._compiled_backward:
+        definite at some node. ``keep_qu``: also return Q_u (N, nu) (by this reference pass)."""
+        if self._compiled_backward and not keep_qu:
             return _compiled_backward(self, lin, reg, us)
         n, nu = self.problem.horizon, self.problem.nu
         c = lin.costs
         k, K = np.empty((n, nu)), np.empty((n, nu, lin.fx.shape[1]))
+        qus = np.zeros((n, nu)) if keep_qu else None
         vx, vxx = c.lx[n].copy(), c.lxx[n].copy()
         dv1 = dv2 = 0.0
         qu_inf = 0.0
@@ -181,11 +191,16 @@ class DDPSolver:
                 k[t], K[t] = box.x, 0.0
                 if box.free.any():
                     K[t][box.free] = -np.linalg.solve(box.h_free, qux[box.free])
-                qu_free = qu[~clamped_at(np.zeros(nu), qu, lower, upper)]
+                free = ~clamped_at(np.zeros(nu), qu, lower, upper)
+                qu_free = qu[free]
+                if keep_qu:
+                    qus[t][free] = qu_free
             else:
                 sol = np.linalg.solve(quu + eye, np.column_stack([qu, qux]))
                 k[t], K[t] = -sol[:, 0], -sol[:, 1:]
                 qu_free = qu
+                if keep_qu:
+                    qus[t] = qu
             quu_k = quu @ k[t]
             vx = qx + K[t].T @ (quu_k + qu) + qux.T @ k[t]
             vxx = qxx + K[t].T @ (quu @ K[t] + qux) + qux.T @ K[t]
@@ -194,7 +209,28 @@ class DDPSolver:
             dv2 += 0.5 * k[t] @ quu_k
             if qu_free.size:
                 qu_inf = max(qu_inf, float(np.max(np.abs(qu_free))))
-        return _Policy(k, K, float(dv1), float(dv2), qu_inf)
+        return _Policy(k, K, float(dv1), float(dv2), qu_inf, qus)
+
+    def noise_floor(self, model: SmoothedDynamics, us: np.ndarray, reg: float) -> float:
+        """The Monte-Carlo noise of ||Q_u||_inf at the controls us, by independent replicas: Q_u^A, Q_u^B (N, nu)
+        of the backward pass (regularisation reg) on the objective smoothed with each half of the current
+        samples (SmoothedDynamics.halves), and ||Q_u^A - Q_u^B||_inf / 2 over the controls not held at a bound.
+        With M samples Q_u ~ (Q_u^A + Q_u^B) / 2, and Q_u^A - Q_u^B has the noise of Q_u^A + Q_u^B (exactly,
+        when Q_u is linear in the samples' noise): the floor is what the largest |noise(Q_u)| looks like, the
+        level below which ||Q_u||_inf cannot be told from zero. NaN for the true dynamics or M < 2, inf when a
+        half's rollout or pass fails. Costs one more linearization (M samples in all), counted in ``model``."""
+        halves = model.halves()
+        if halves is None:
+            return float("nan")
+        qus = []
+        for half in halves:
+            lin = self.linearize(half, us)
+            policy = None if isinstance(lin, str) else self.backward(lin, reg, us, keep_qu=True)
+            if policy is None:
+                break
+            qus.append(policy.qu)
+        model.absorb_counts(*halves)
+        return float(np.max(np.abs(0.5 * (qus[0] - qus[1])))) if len(qus) == 2 else float("inf")
 
     def forward(self, model: SmoothedDynamics, lin: _Linearization, us, policy: _Policy, step: float):
         """Roll out u = u_bar + step k + K (x - x_bar) on the smoothed dynamics: (xs, us, cost)."""
@@ -236,6 +272,10 @@ class DDPSolver:
         eps = model.eps
         if self.bounded:
             us = np.clip(us, self.lower, self.upper)
+        m_least, m_most = model.smoothing.samples, model.smoothing.max_samples
+        watch = not model.is_true and (m_most is not None or opt.noise_stop > 0)
+        if m_most is not None and self._samples_carried is not None:   # the M the last sub-problem ended with
+            model.resize(self._samples_carried)
         for done in range(budget):
             if lin is None or model.resamples:
                 model.next_iteration()
@@ -251,7 +291,18 @@ class DDPSolver:
                 return LevelOutcome(us, "stalled", f"sub-problem {level}: Q_uu not positive definite at "
                                                    f"reg={reg:.1e}")
             if done >= min_iter and policy.qu_inf < alpha:  # Algorithm 1's repeat-until: one step at least
-                return LevelOutcome(us, "converged", detail=dict(qu_inf=policy.qu_inf))
+                return LevelOutcome(us, "converged", detail=dict(qu_inf=policy.qu_inf, end="alpha",
+                                                                 samples=model.smoothing.samples))
+            floor, resize_to, m = float("nan"), None, model.smoothing.samples
+            if watch and done >= min_iter and (done - min_iter) % opt.noise_every == 0:
+                floor = self.noise_floor(model, us, reg)
+                if m_most is not None and floor > 0.5 * alpha and m < m_most:
+                    resize_to = min(2 * m, m_most)      # too noisy for alpha: more samples from the next iteration
+                elif m_most is not None and floor < alpha / 8 and m > m_least:
+                    resize_to = max(m // 2, m_least)    # far below alpha: fewer
+                elif opt.noise_stop > 0 and policy.qu_inf < opt.noise_stop * floor:
+                    return LevelOutcome(us, "converged", detail=dict(qu_inf=policy.qu_inf, end="noise",
+                                                                     noise_floor=floor, samples=m))
             accepted = None
             for a in opt.steps:
                 with np.errstate(over="ignore", invalid="ignore"):
@@ -269,10 +320,16 @@ class DDPSolver:
                 reg = max(reg / opt.reg_factor, opt.reg_min)
             true_cost = record_cost if model.is_true else self.problem.true_cost(us)
             stop = log(dict(level=level, eps=eps, alpha=alpha, smoothed_cost=record_cost, true_cost=true_cost,
-                            qu_inf=policy.qu_inf, step=step, reg=reg))
+                            qu_inf=policy.qu_inf, step=step, reg=reg, noise_floor=floor,
+                            samples=0 if model.is_true else m))
             if stop:
                 return LevelOutcome(us, "stopped")
+            if resize_to is not None:
+                model.resize(resize_to)
+                self._samples_carried = resize_to
+                lin = None
             if accepted is None and reg >= opt.reg_max:
                 return LevelOutcome(us, "stalled", f"sub-problem {level}: no descent step at reg={opt.reg_max:.0e}")
         return LevelOutcome(us, "max_iter", f"sub-problem {level} (eps={eps:.3g}) not solved to alpha={alpha:.3g} "
-                                            f"within {budget} iterations")
+                                            f"within {budget} iterations",
+                            detail=dict(end="budget", samples=0 if model.is_true else model.smoothing.samples))
