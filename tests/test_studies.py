@@ -6,7 +6,9 @@ import pytest
 
 from rs_ocp import Result
 from rs_ocp.runs import Progress
-from rs_ocp.studies import estimator_study, samples_study, schedule_study, variant_key
+from rs_ocp.cli import parse_seeds
+from rs_ocp.studies import estimator_study, sample_count_study, samples_study, schedule_study, seed_list, \
+    variant_key
 
 
 def test_samples_study_saves_and_resumes(tmp_path):
@@ -23,6 +25,29 @@ def test_samples_study_saves_and_resumes(tmp_path):
     again = samples_study(tmp_path, "pendulum", sample_counts=(1, 4), seeds=2, log=lines.append)
     assert again == rows                                    # loaded, not re-solved: identical wall times
     assert sum("loaded" in line for line in lines) == 4
+
+
+def test_sample_count_study_on_held_out_seeds(tmp_path):
+    rows = sample_count_study(tmp_path, ["pendulum-friction"], sample_counts=(1,), max_samples=8, seeds=[10, 12],
+                              log=lambda s: None)
+    assert [r["samples"] for r in rows] == ["M=1", "M=4..8"] and all(r["seeds"] == 2 for r in rows)
+    adaptive = Result.load(tmp_path / "runs" / "pendulum-friction" / "ddp-adaptive-M4-8" / "seed12")
+    assert adaptive.seed == 12 and adaptive.extra["max_samples"] == 8
+    assert {h.samples for h in adaptive.history} <= {4, 8} and rows[1]["median_largest_m"] in (4, 6, 8)
+    assert (tmp_path / "sample-count" / "sample-count.png").stat().st_size > 10000
+
+
+@pytest.mark.parametrize("text, seeds", [("3", [0, 1, 2]), ("10-12", [10, 11, 12]), ("4,7", [4, 7])])
+def test_seeds_are_a_count_a_range_or_a_list(text, seeds):
+    assert seed_list(parse_seeds(text)) == seeds
+
+
+@pytest.mark.parametrize("text", ["0", "-2", "5-3", "x", "1,1", "2,-1", "1-x"])
+def test_bad_seeds_named(text):
+    with pytest.raises(ValueError, match="--seeds"):
+        parse_seeds(text)
+    with pytest.raises(ValueError, match="seeds"):
+        seed_list([1, 1] if text == "1,1" else 0)
 
 
 def test_studies_share_the_adaptive_runs(tmp_path):

@@ -1,10 +1,12 @@
 """The ``rs-ocp`` command: list problems, solve one, compare solvers, benchmark iterations.
 
     rs-ocp list
-    rs-ocp solve PROBLEM [--method ddp] [--smoothing adaptive] [--samples M] [--seed S] [--out DIR] [--overwrite]
+    rs-ocp solve PROBLEM [--method ddp] [--smoothing adaptive] [--samples M] [--max-samples M'] [--seed S] [--out DIR]
+                 [--overwrite]
     rs-ocp compare PROBLEM [--methods ddp,ipopt] [--seeds K] [--out DIR] [--workers N | --dask | --scheduler ADDR]
     rs-ocp study samples [--problem cartpole-friction] [--samples 1,2,4,8,16,32] [--seeds 10]
     rs-ocp study schedule|estimator|baselines [--problems a,b] [--seeds 10] [--out rs_ocp_out/studies]
+    rs-ocp study sample-count [--problems a,b] [--samples 1,4,8,16] [--max-samples 32] [--seeds 10-19]
     rs-ocp benchmark PROBLEM [--samples 1,4,8,16] [--reference] [--backends] [--crocoddyl] [--solve]
 
 PROBLEM is a registered name (``rs-ocp list``) or a user's factory, ``path/to/file.py:function`` or
@@ -66,6 +68,30 @@ def parse_params(pairs: list[str] | None) -> dict:
     return out
 
 
+def parse_seeds(text: str) -> int | list[int]:
+    """--seeds: a count K (seeds 0..K-1), a range A-B (A..B, both included) or a list a,b,c; ValueError naming
+    the flag."""
+    try:
+        if "-" in text.strip()[1:]:
+            first, last = (int(v) for v in text.split("-", 1))
+            seeds = list(range(first, last + 1))
+            if first < 0 or not seeds:
+                raise ValueError
+            return seeds
+        if "," in text:
+            values = [int(v) for v in text.split(",") if v.strip()]
+            if not values or min(values) < 0 or len(set(values)) != len(values):
+                raise ValueError
+            return values
+        count = int(text)
+    except ValueError:
+        raise ValueError(f"--seeds must be a count K, a range A-B or a list a,b,c of distinct seeds >= 0, got "
+                         f"{text!r}") from None
+    if count < 1:
+        raise ValueError(f"--seeds must be >= 1, got {count}")
+    return count
+
+
 def _cmd_list(args) -> int:
     for name in problems.names():
         print(f"{name:28s} {problems.describe(name)}")
@@ -74,7 +100,12 @@ def _cmd_list(args) -> int:
 
 def _smoothing_args(args, problem):
     samples = args.samples if args.samples is not None else problem.defaults.samples
-    return Smoothing(samples=samples, estimator=args.estimator) if args.smoothing != "none" else None
+    if args.max_samples is not None and args.max_samples <= samples:
+        raise ValueError(f"--max-samples must be above the sample count M={samples}, got {args.max_samples}")
+    if args.max_samples is not None and args.method != "ddp":
+        raise ValueError("--max-samples (a variance-driven M) needs --method ddp")
+    return Smoothing(samples=samples, estimator=args.estimator, max_samples=args.max_samples) \
+        if args.smoothing != "none" else None
 
 
 _PICTURES = ("convergence.png", "trajectories.png", "filmstrip.png", "motion.gif")
@@ -142,8 +173,7 @@ def _cmd_compare(args) -> int:
     for v in variants:
         if v not in SCHEDULES:
             raise ValueError(f"--variants: unknown smoothing {v!r}; known: {', '.join(SCHEDULES)}")
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    seeds = parse_seeds(args.seeds)
     if not methods:
         raise ValueError(f"--methods: no method in {args.methods!r}")
     if not variants:
@@ -153,7 +183,7 @@ def _cmd_compare(args) -> int:
     out = Path(args.out) if args.out else DEFAULT_OUT / problem.name
     writable_folder(out)
     with _executor(args) as (workers, executor):
-        compare(args.problem, out, args.seeds, args.samples, methods, params, variants=variants, resume=True,
+        compare(args.problem, out, seeds, args.samples, methods, params, variants=variants, resume=True,
                 workers=workers, executor=executor)
     print(f"wrote {out}/summary.md, summary.json, convergence.png, trajectories.png and the results")
     return 0
@@ -219,16 +249,20 @@ def _cmd_study(args) -> int:
     if args.name not in STUDIES:
         raise ValueError(f"study: unknown study {args.name!r}; known: {', '.join(STUDIES)}")
     out = Path(args.out) if args.out else DEFAULT_OUT / "studies"
-    if args.seeds < 1:
-        raise ValueError(f"--seeds must be >= 1, got {args.seeds}")
+    seeds = parse_seeds(args.seeds)
     writable_folder(out)
     if args.name == "samples":
-        kwargs = dict(problem_name=args.problem, sample_counts=_counts(args.samples))
+        kwargs = dict(problem_name=args.problem, sample_counts=_counts(args.samples or "1,2,4,8,16,32"))
     else:
         names = [n.strip() for n in args.problems.split(",") if n.strip()] if args.problems else None
         kwargs = {"problem_names": names} if names else {}
+    if args.name == "sample-count":
+        counts = _counts(args.samples or "1,4,8,16")
+        if args.max_samples < 2:
+            raise ValueError(f"--max-samples must be >= 2, got {args.max_samples}")
+        kwargs.update(sample_counts=counts, max_samples=args.max_samples)
     with _executor(args) as (workers, executor):
-        STUDIES[args.name](out, seeds=args.seeds, workers=workers, executor=executor, **kwargs)
+        STUDIES[args.name](out, seeds=seeds, workers=workers, executor=executor, **kwargs)
     print(f"wrote {out / args.name}/summary.md, summary.json, the figures; every Result under {out / 'runs'}")
     return 0
 
@@ -308,6 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="ddp", choices=METHODS)
     p.add_argument("--smoothing", default="adaptive", choices=SCHEDULES)
     p.add_argument("--estimator", default="first-order", choices=ESTIMATORS)
+    p.add_argument("--max-samples", type=int, default=None,
+                   help="a variance-driven M: from --samples up to this many while the noise is above alpha (ddp)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-iter", type=int, default=None)
     p.add_argument("--quiet", action="store_true", help="no per-iteration table")
@@ -318,17 +354,20 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.add_argument("--methods", default="ddp", help="comma-separated backends, e.g. ddp,ipopt")
     p.add_argument("--variants", default="none,fixed,adaptive", help="comma-separated smoothing schedules")
-    p.add_argument("--seeds", type=int, default=10, help="seeds for the smoothed variants")
+    p.add_argument("--seeds", default="10", help="seeds of the smoothed variants: a count K (0..K-1), a range "
+                                                 "A-B or a list a,b,c")
     parallel(p)
 
-    p = sub.add_parser("study", help="one of the paper's studies: samples, schedule, estimator, baselines "
+    p = sub.add_parser("study", help="one of the studies: samples, schedule, estimator, baselines, sample-count "
                                      "(resumable: saved Results are loaded, not re-solved)")
     p.add_argument("name")
     p.add_argument("--problem", default="cartpole-friction", help="the problem of the samples study")
-    p.add_argument("--samples", default="1,2,4,8,16,32", help="the sample counts of the samples study")
+    p.add_argument("--samples", default=None, help="the sample counts of the samples study (1,2,4,8,16,32) and "
+                                                   "the fixed ones of sample-count (1,4,8,16)")
+    p.add_argument("--max-samples", type=int, default=32, help="the cap of sample-count's variance-driven M")
     p.add_argument("--problems", default=None, help="comma-separated problems of the other studies "
                                                     "(default: every non-smooth problem)")
-    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--seeds", default="10", help="a count K (0..K-1), a range A-B or a list a,b,c")
     p.add_argument("--out", default=None, help="the studies' folder (default rs_ocp_out/studies)")
     parallel(p)
 

@@ -63,7 +63,8 @@ class Run:
     """One solve of a job. ``method``: "ddp", "ipopt", "crocoddyl-ddp" or "crocoddyl-fddp" (unsmoothed);
     ``schedule``: "none", "fixed" or "adaptive" (the problem's defaults); ``samples``: M (None: the problem's
     default); ``params``: the problem's parameters as sorted (name, value) pairs (``Run.of`` takes a dict);
-    ``max_iter``: the iteration budget (None: the problem's default)."""
+    ``max_iter``: the iteration budget (None: the problem's default); ``max_samples``: a variance-driven M up
+    to that many (Smoothing.max_samples; None: M fixed)."""
 
     problem: str
     variant: str
@@ -74,13 +75,14 @@ class Run:
     estimator: str = "first-order"
     params: tuple = ()
     max_iter: int | None = None
+    max_samples: int | None = None
 
     def __post_init__(self):
         if self.method not in METHODS + CROCODDYL_METHODS:
             raise ValueError(f"method must be one of {METHODS + CROCODDYL_METHODS}, got {self.method!r}")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
-        Smoothing(self.samples, self.estimator)   # checks samples and estimator
+        Smoothing(self.samples, self.estimator, self.max_samples)   # checks samples, estimator and max_samples
         positive_int("seed", self.seed, minimum=0)
 
     @classmethod
@@ -107,7 +109,7 @@ class Run:
             from .baselines import solve_crocoddyl
 
             return solve_crocoddyl(problem, self.method.removeprefix("crocoddyl-"))
-        smoothing = None if self.schedule == "none" else Smoothing(self.samples, self.estimator)
+        smoothing = None if self.schedule == "none" else Smoothing(self.samples, self.estimator, self.max_samples)
         return solve(problem, method=self.method, smoothing=smoothing, schedule=self.schedule, seed=self.seed,
                      max_iter=self.max_iter)
 

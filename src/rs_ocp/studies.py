@@ -14,10 +14,17 @@ rs_ocp.runs.execute_runs, which runs them in this process, on ``workers`` local 
   ||Q_u||_inf against iterations (the paper's figure of cube / double pendulum / cart-pole).
 - ``estimator``: first- vs zero-order estimator (success, cost, dynamics evaluations).
 - ``baselines``: Crocoddyl's DDP and FDDP next to our DDP and RDDP on the non-smooth problems.
+- ``sample-count``: RDDP with fixed M in {1, 4, 8, 16} against the variance-driven M (from the problem's M up to
+  ``max_samples``, Smoothing.max_samples) on each problem: success, true cost, dynamics evaluations,
+  iterations.
+
+``seeds`` is a count K (seeds 0..K-1) or the seeds themselves (a range or a list: held-out seeds such as
+range(10, 20), on which nothing was tuned).
 
 Variant names: ``ddp-none`` (classical), ``ddp-fixed``, ``ddp-adaptive`` (the problem's default M, first-order
-estimator), ``ddp-adaptive-M<m>`` (another M), ``ddp-adaptive-zero-order``, ``crocoddyl-ddp``,
-``crocoddyl-fddp``; with ``ipopt`` in place of ``ddp`` for the other backend.
+estimator), ``ddp-adaptive-M<m>`` (another M), ``ddp-adaptive-M<m>-<max>`` (a variance-driven M),
+``ddp-adaptive-zero-order``, ``crocoddyl-ddp``, ``crocoddyl-fddp``; with ``ipopt`` in place of ``ddp`` for the
+other backend.
 """
 
 from __future__ import annotations
@@ -38,14 +45,28 @@ from .solvers import SCHEDULES
 NON_SMOOTH = ("pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift", "cube-slide")
 
 Grouped = dict[str, dict[str, list[Result]]]   # problem -> variant -> Results in seed order
+Seeds = int | Sequence[int]
+
+
+def seed_list(seeds: Seeds) -> list[int]:
+    """The seeds of a job: a count K gives 0..K-1; a sequence gives itself (distinct integers >= 0)."""
+    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
+        if seeds < 1:
+            raise ValueError(f"seeds must be >= 1, got {seeds}")
+        return list(range(int(seeds)))
+    values = list(seeds)
+    if not values or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0 for v in values) \
+            or len(set(values)) != len(values):
+        raise ValueError(f"seeds must be a count or distinct integers >= 0, got {seeds!r}")
+    return [int(v) for v in values]
 
 
 def variant_key(method: str, schedule: str, samples: int, default_samples: int,
-                estimator: str = "first-order") -> str:
+                estimator: str = "first-order", max_samples: int | None = None) -> str:
     """The folder name of a variant (see the module docstring)."""
     key = f"{method}-{schedule}"
-    if schedule != "none" and samples != default_samples:
-        key += f"-M{samples}"
+    if schedule != "none" and (samples != default_samples or max_samples is not None):
+        key += f"-M{samples}" + (f"-{max_samples}" if max_samples is not None else "")
     if schedule != "none" and estimator != "first-order":
         key += f"-{estimator}"
     return key
@@ -62,18 +83,18 @@ def _execute(root: Path, runs: list[Run], by_problem: bool, log, workers: int, e
     return grouped
 
 
-def _schedule_runs(name: str, params: dict | None, methods: Sequence[str], schedules: Sequence[str], seeds: int,
-                   samples: int | None = None) -> list[Run]:
-    """For each method and schedule, its runs: one for the classical solver (deterministic), ``seeds`` for the
-    smoothed ones, with M = ``samples`` (default: the problem's)."""
+def _schedule_runs(name: str, params: dict | None, methods: Sequence[str], schedules: Sequence[str], seeds: Seeds,
+                   samples: int | None = None, max_samples: int | None = None) -> list[Run]:
+    """For each method and schedule, its runs: one for the classical solver (deterministic, seed 0), one per
+    seed for the smoothed ones, with M = ``samples`` (default: the problem's) and ``max_samples``."""
     default = Run.of(name, "", 0, params).make_problem().defaults.samples
     samples = samples if samples is not None else default
-    return [Run.of(name, variant_key(method, kind, samples, default), seed, params, method=method, schedule=kind,
-                   samples=samples)
-            for method in methods for kind in schedules for seed in range(1 if kind == "none" else seeds)]
+    return [Run.of(name, variant_key(method, kind, samples, default, max_samples=max_samples), seed, params,
+                   method=method, schedule=kind, samples=samples, max_samples=max_samples)
+            for method in methods for kind in schedules for seed in ([0] if kind == "none" else seed_list(seeds))]
 
 
-def compare(problem_name: str, out: str | Path, seeds: int, samples: int | None = None, methods=("ddp",),
+def compare(problem_name: str, out: str | Path, seeds: Seeds, samples: int | None = None, methods=("ddp",),
             params: dict | None = None, log: Callable[[str], None] | None = None,
             variants: Sequence[str] = SCHEDULES, resume: bool = False, workers: int = 1,
             executor: Executor | None = None) -> list[dict]:
@@ -102,10 +123,11 @@ def compare(problem_name: str, out: str | Path, seeds: int, samples: int | None 
                                     f"```\n{table}\n```\n")
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
     first = [results[0] for results in grouped.values()]
+    first_seed = seed_list(seeds)[0]
     plotting.close(
-        plotting.convergence(first, path=out / "convergence.png", title=f"{problem_name} (seed 0)"),
+        plotting.convergence(first, path=out / "convergence.png", title=f"{problem_name} (seed {first_seed})"),
         plotting.convergence(first, path=out / "convergence_time.png", x_axis="time",
-                             title=f"{problem_name} (seed 0)"),
+                             title=f"{problem_name} (seed {first_seed})"),
         plotting.trajectories(first, problem.dt, path=out / "trajectories.png", state_names=problem.state_names,
                               control_names=problem.control_names))
     (log or print)(table)
@@ -149,7 +171,7 @@ _COMMON_COLUMNS = [("seeds", "seeds", "d"), ("success", "success_rate", ".0%"),
 
 
 def samples_study(out: str | Path, problem_name: str = "cartpole-friction",
-                  sample_counts: Sequence[int] = (1, 2, 4, 8, 16, 32), seeds: int = 10,
+                  sample_counts: Sequence[int] = (1, 2, 4, 8, 16, 32), seeds: Seeds = 10,
                   log: Callable[[str], None] | None = None, workers: int = 1,
                   executor: Executor | None = None) -> list[dict]:
     """RDDP (adaptive schedule, first-order estimator) for each M over ``seeds`` seeds. Writes
@@ -163,7 +185,8 @@ def samples_study(out: str | Path, problem_name: str = "cartpole-friction",
         costs = np.array([r.cost for r in results])
         rows.append(dict(samples=m, **summarize(results), q25_cost=float(np.quantile(costs, 0.25)),
                          q75_cost=float(np.quantile(costs, 0.75))))
-    lines = _write_summary(out / "samples", f"Sample count study on {problem_name} ({seeds} seeds)", rows, [
+    title = f"Sample count study on {problem_name} ({len(seed_list(seeds))} seeds)"
+    lines = _write_summary(out / "samples", title, rows, [
         ("M", "samples", "d"), ("success", "success_rate", ".0%"), ("median cost", "median_cost", ".4g"),
         ("cost q25", "q25_cost", ".4g"), ("cost q75", "q75_cost", ".4g"),
         ("median iterations", "median_iterations", ".0f"), ("median dynamics evals", "median_dynamics_evals", ".3g"),
@@ -223,7 +246,7 @@ def _plot_bars(rows: list[dict], variant_key: str, metrics: list[tuple[str, str,
     plotting.close(plotting._save(fig, path))
 
 
-def schedule_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: int = 10,
+def schedule_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: Seeds = 10,
                    log: Callable[[str], None] | None = None, workers: int = 1,
                    executor: Executor | None = None) -> list[dict]:
     """Classical DDP vs RDDP with fixed noise (eps0) vs RDDP with adaptive noise on each problem, the smoothed
@@ -238,7 +261,8 @@ def schedule_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, s
                  median_final_qu_inf=float(np.median([r.history[-1].qu_inf for r in results])))
             for name, by_variant in grouped.items() for variant, results in by_variant.items()]
     panels = [(name, [results[0] for results in by_variant.values()]) for name, by_variant in grouped.items()]
-    lines = _write_summary(out / "schedule", f"Noise schedule: none vs fixed vs adaptive ({seeds} seeds)", rows, [
+    title = f"Noise schedule: none vs fixed vs adaptive ({len(seed_list(seeds))} seeds)"
+    lines = _write_summary(out / "schedule", title, rows, [
         ("problem", "problem", "s"), ("variant", "variant", "s"), *_COMMON_COLUMNS,
         ("median final ||Q_u||", "median_final_qu_inf", ".2g"), ("median wall [s]", "median_wall_time", ".3g")])
     plotting.close(plotting.convergence_grid(panels, out / "schedule" / "schedule.png",
@@ -247,7 +271,7 @@ def schedule_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, s
     return rows
 
 
-def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: int = 10,
+def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, seeds: Seeds = 10,
                     log: Callable[[str], None] | None = None, workers: int = 1,
                     executor: Executor | None = None) -> list[dict]:
     """Crocoddyl's SolverDDP and SolverFDDP (unsmoothed, through the action-model adapter) next to our
@@ -269,7 +293,7 @@ def baselines_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, 
     return rows
 
 
-def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",) + NON_SMOOTH, seeds: int = 10,
+def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",) + NON_SMOOTH, seeds: Seeds = 10,
                     log: Callable[[str], None] | None = None, workers: int = 1,
                     executor: Executor | None = None) -> list[dict]:
     """RDDP (adaptive, the problem's default M) with the first-order and with the zero-order estimator on each
@@ -278,7 +302,7 @@ def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",
     out, problem_names = Path(out), _known(problem_names)
     estimators = ("first-order", "zero-order")
     runs = [Run.of(name, variant_key("ddp", "adaptive", 0, 0, estimator), seed, estimator=estimator)
-            for name in problem_names for estimator in estimators for seed in range(seeds)]
+            for name in problem_names for estimator in estimators for seed in seed_list(seeds)]
     grouped = _execute(out / "runs", runs, True, log, workers, executor)
     rows = [dict(problem=name, estimator=estimator, **summarize(results))
             for name, by_variant in grouped.items() for estimator, results in zip(estimators, by_variant.values())]
@@ -288,10 +312,47 @@ def estimator_study(out: str | Path, problem_names: Sequence[str] = ("pendulum",
         ("median Jacobian evals", "median_jacobian_evals", ".3g"), ("median wall [s]", "median_wall_time", ".3g")])
     _plot_bars(rows, "estimator", [("success_rate", "success rate", False), ("median_cost", "median true cost", True),
                                    ("median_dynamics_evals", "median dynamics evaluations", True)],
-               out / "estimator" / "estimator.png", f"RDDP adaptive: first- vs zero-order estimator ({seeds} seeds)")
+               out / "estimator" / "estimator.png",
+               f"RDDP adaptive: first- vs zero-order estimator ({len(seed_list(seeds))} seeds)")
+    (log or print)("\n".join(lines))
+    return rows
+
+
+def sample_count_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH,
+                       sample_counts: Sequence[int] = (1, 4, 8, 16), max_samples: int = 32, seeds: Seeds = 10,
+                       log: Callable[[str], None] | None = None, workers: int = 1,
+                       executor: Executor | None = None) -> list[dict]:
+    """RDDP (adaptive schedule, first-order estimator) with each fixed M against the variance-driven M (from the
+    problem's default M up to ``max_samples``) on each problem. Writes out/sample-count/{summary.md,
+    summary.json, sample-count.png} (success, median true cost, dynamics evaluations and iterations per
+    variant)."""
+    out, problem_names = Path(out), _known(problem_names)
+    runs = [run for name in problem_names
+            for run in [r for m in sample_counts for r in _schedule_runs(name, None, ["ddp"], ["adaptive"], seeds, m)]
+            + _schedule_runs(name, None, ["ddp"], ["adaptive"], seeds, max_samples=max_samples)]
+    grouped = _execute(out / "runs", runs, True, log, workers, executor)
+    rows = []
+    for name, by_variant in grouped.items():
+        for results in by_variant.values():
+            first = results[0]
+            adaptive = first.extra.get("max_samples") is not None
+            label = f"M={first.samples}..{first.extra['max_samples']}" if adaptive else f"M={first.samples}"
+            final = [max((h.samples for h in r.history), default=0) for r in results]
+            rows.append(dict(problem=name, samples=label, **summarize(results),
+                             median_largest_m=float(np.median(final))))
+    title = f"Fixed vs variance-driven sample count ({len(seed_list(seeds))} seeds)"
+    lines = _write_summary(out / "sample-count", title, rows, [
+        ("problem", "problem", "s"), ("M", "samples", "s"), *_COMMON_COLUMNS,
+        ("median dynamics evals", "median_dynamics_evals", ".3g"), ("median largest M", "median_largest_m", ".0f"),
+        ("median wall [s]", "median_wall_time", ".3g")])
+    _plot_bars(rows, "samples", [("success_rate", "success rate", False), ("median_cost", "median true cost", True),
+                                 ("median_dynamics_evals", "median dynamics evaluations", True),
+                                 ("median_iterations", "median iterations", False)],
+               out / "sample-count" / "sample-count.png",
+               f"RDDP adaptive: fixed M vs variance-driven M ({len(seed_list(seeds))} seeds)")
     (log or print)("\n".join(lines))
     return rows
 
 
 STUDIES = {"samples": samples_study, "schedule": schedule_study, "estimator": estimator_study,
-           "baselines": baselines_study}
+           "baselines": baselines_study, "sample-count": sample_count_study}
