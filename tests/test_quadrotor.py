@@ -4,7 +4,10 @@ import numpy as np
 import pytest
 
 import problems
+from problems import quadrotor
 from problems.quadrotor import ARM, thrust_map
+from rs_ocp import solve
+from rs_ocp.schedule import NoSmoothing
 from tests.test_ncp_step import fd_check
 
 
@@ -62,3 +65,19 @@ def test_classical_ddp_stays_on_the_ground(drone):
     res = rs_ocp.solve(drone)
     assert res.history[0].qu_inf < 1e-12 and not res.success
     np.testing.assert_allclose(res.xs[-1, :3], drone.x0[:3], atol=1e-9)
+
+
+@pytest.mark.parametrize("params", [{}, dict(mass=0.7), dict(height=0.6, horizon=80)])
+def test_vertical_optimum_is_the_true_cost_of_its_controls_and_a_local_optimum(params):
+    """The closed form's cost is the true cost of its thrusts rolled out on the full contact dynamics, and
+    classical DDP from there (flight: the true problem has its gradient) finds no lower cost."""
+    drone = quadrotor.make(**params)
+    opt = quadrotor.vertical_optimum(drone)
+    assert drone.true_cost(opt["us"]) == pytest.approx(opt["cost"], rel=1e-9)
+    xs = drone.rollout(opt["us"])
+    lifted = np.nonzero(xs[:, 2] > xs[0, 2] + 1e-9)[0]
+    assert lifted[0] == opt["liftoff_node"] + 1                      # on the ground until its lift-off node
+    polished = solve(drone, "ddp", schedule=NoSmoothing(1e-9), us_init=opt["us"], max_iter=30)
+    assert polished.cost >= opt["cost"] * (1 - 1e-6)
+    if not params:
+        assert opt["liftoff_time"] == pytest.approx(1.24) and opt["cost"] == pytest.approx(0.312023, abs=1e-6)

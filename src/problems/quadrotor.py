@@ -22,7 +22,8 @@ not change that optimum, nor the zero gradient at rest. Regularising the thrusts
 Success: ||p(q_N) - p*|| < 0.05 m.
 
 The ground carries the drone's weight for free, so the optimum waits on the ground and lifts off with a burst
-that decreases to zero (for N = 100, dt = 20 ms: lift-off near t = 1.2 s, true cost 0.31, 2 cm short). Once
+that decreases to zero (for N = 100, dt = 20 ms: lift-off at t = 1.24 s, true cost 0.312023, 2.0 cm short;
+``vertical_optimum`` computes it). Once
 the noise is below a hover thrust, the nodes before lift-off stick to the ground and the lift-off can no longer
 move: it is set while the noise is large. Hence the gentler schedule (rho = gamma = 1.5, 15 iterations per
 level): with Algorithm 1's rho = gamma = 2 (20 per level; measured unbounded, w_w = 0) the lift-off froze late
@@ -64,6 +65,36 @@ def thrust_map() -> np.ndarray:
     d, c = ARM, DRAG_RATIO
     return np.array([[0, 0, 0, 0], [0, 0, 0, 0], [1, 1, 1, 1], [0, d, 0, -d], [-d, 0, d, 0], [-c, c, -c, c]],
                     dtype=float)
+
+
+def vertical_optimum(problem: Problem) -> dict:
+    """The optimum of the take-off among vertical ones (equal thrusts), in closed form up to a 1-D search: with
+    zero thrust until lift-off node k the drone rests on the ground, and from k on it flies as a double
+    integrator under the semi-implicit Euler step (v+ = v + dt (F / m - g), z+ = z + dt v+), so that
+    z_N = sum_t dt^2 (N - t) (F_t / m - g) and the cost w_p (z_N - h)^2 + (w_u / 4) sum_t F_t^2 is a bounded
+    linear least-squares problem in the total thrusts F_t (0 <= F_t <= 4 max_thrust), solved for every k whose
+    first thrust exceeds the weight; the best k wins. Returns dict(cost, liftoff_node, liftoff_time [s],
+    us (N, 4) [N] the rotor thrusts). Valid for the problem's parameters as built by ``make`` (w_w plays no
+    part: a vertical flight does not rotate)."""
+    from scipy.optimize import lsq_linear
+
+    prm = problem.params
+    m, n, dt, g = prm["mass"], prm["horizon"], prm["dt"], 9.81
+    best = None
+    for k in range(n):
+        c = dt**2 * (n - np.arange(k, n))
+        a = np.vstack([np.sqrt(prm["w_p"]) * c / m, np.sqrt(prm["w_u"]) / 2 * np.eye(n - k)])
+        b = np.concatenate([[np.sqrt(prm["w_p"]) * (prm["height"] + g * c.sum())], np.zeros(n - k)])
+        thrust = lsq_linear(a, b, bounds=(0.0, 4 * prm["max_thrust"])).x
+        if thrust[0] <= m * g:     # does not leave the ground at node k
+            continue
+        cost = float(np.sum((a @ thrust - b) ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, k, thrust)
+    cost, k, thrust = best
+    us = np.zeros((n, 4))
+    us[k:] = thrust[:, None] / 4
+    return dict(cost=cost, liftoff_node=k, liftoff_time=k * dt, us=us)
 
 
 def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 1.0, horizon: int = 100,
