@@ -240,9 +240,10 @@ def _plot_bars(rows: list[dict], variant_key: str, metrics: list[tuple[str, str,
         if log:
             ax.set_yscale("log")
         ax.grid(True, axis="y", alpha=0.3)
-    axes[0][0].legend(fontsize=8)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(variants), fontsize=8)   # below, over no bar
     fig.suptitle(title)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     plotting.close(plotting._save(fig, path))
 
 
