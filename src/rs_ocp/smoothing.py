@@ -37,8 +37,9 @@ class Smoothing:
         filled in by ``solve``.
     estimator : "first-order" (mean of sample Jacobians) or "zero-order" (variance-reduced, eq. MC_RS).
     max_samples : None (the default): M is fixed. An integer > samples: a variance-driven sample count (DDP
-        backend): M starts at ``samples`` in every sub-problem and doubles, up to max_samples, while the
-        gradient's Monte-Carlo noise floor is above the sub-problem's precision (see rs_ocp.solvers.ddp).
+        backend): M starts at ``samples``, doubles (up to max_samples) while the Monte-Carlo noise floor of
+        ||Q_u|| is above the sub-problem's precision, halves (down to samples) when far below it, and each
+        sub-problem starts with the M the last one ended with (see rs_ocp.solvers.ddp).
     """
 
     samples: int | None = None

@@ -13,6 +13,12 @@ repeat-until takes one step at least), otherwise line-search u = u_bar + a k + K
 dynamics with the same samples (common random numbers), accepting the first step length a in 1, 1/2, ... with
 an Armijo decrease. With eps = 0 it is classical DDP on the true dynamics.
 
+The Monte-Carlo noise floor of ||Q_u||_inf (noise_floor: two independent half-sample replicas of the
+iteration's backward pass, every DDPOptions.noise_every iterations once a sub-problem's warm-up is done) feeds
+two options: the noise-aware stop (DDPOptions.noise_stop = z: a sub-problem also ends when ||Q_u||_inf < z
+times the floor) and the variance-driven sample count (Smoothing.max_samples: M doubles while the floor is above
+alpha / 2, halves below alpha / 8). See docs/concepts.md for the equations and the measurements.
+
 Control bounds (problem.u_lower / u_upper) are kept as Crocoddyl's SolverBoxDDP keeps them (Tassa et al.
 2014): the feed-forward k solves the box QP of Q_uu, Q_u at each node (box_qp), the feedback rows of the
 clamped controls are zero, the rollouts clip u to the box, and ||Q_u||_inf is measured on the controls that
@@ -300,7 +306,7 @@ class DDPSolver:
                     resize_to = min(2 * m, m_most)      # too noisy for alpha: more samples from the next iteration
                 elif m_most is not None and floor < alpha / 8 and m > m_least:
                     resize_to = max(m // 2, m_least)    # far below alpha: fewer
-                elif opt.noise_stop > 0 and policy.qu_inf < opt.noise_stop * floor:
+                elif opt.noise_stop > 0 and np.isfinite(floor) and policy.qu_inf < opt.noise_stop * floor:
                     return LevelOutcome(us, "converged", detail=dict(qu_inf=policy.qu_inf, end="noise",
                                                                      noise_floor=floor, samples=m))
             accepted = None
