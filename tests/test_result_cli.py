@@ -60,3 +60,13 @@ def test_cli_solve_writes_result_and_table(tmp_path, capsys):
     res = Result.load(tmp_path)
     assert res.iterations == 3 and res.samples == 2 and res.smoothing == "adaptive"
     assert (tmp_path / "convergence.png").stat().st_size > 1000
+
+
+def test_iteration_records_compare_nan_equal_to_nan():
+    from rs_ocp.result import IterationRecord
+
+    fields = dict(iteration=0, level=0, eps=0.1, alpha=1e-3, smoothed_cost=1.0, true_cost=float("nan"), qu_inf=0.5,
+                  step=1.0, reg=1e-9, dynamics_evals=8, time=0.0)
+    assert IterationRecord(**fields) == IterationRecord(**fields)          # NaN true cost, NaN noise floor
+    assert IterationRecord(**fields) != IterationRecord(**{**fields, "qu_inf": 0.4})
+    assert IterationRecord(**fields) != IterationRecord(**fields, noise_floor=0.1)

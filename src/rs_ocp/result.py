@@ -26,6 +26,7 @@ import json
 import math
 import os
 import tempfile
+import dataclasses
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -50,7 +51,7 @@ STATUSES = {
 }
 
 
-@dataclass
+@dataclass(eq=False)
 class IterationRecord:
     """One solver iteration. Costs are J of the iterate after the step: smoothed under the iteration's
     samples, and true (rolled out on the unsmoothed dynamics). dynamics_evals and time are cumulative.
@@ -70,6 +71,13 @@ class IterationRecord:
     time: float
     samples: int = 0
     noise_floor: float = float("nan")
+
+    def __eq__(self, other) -> bool:
+        """Field by field, a NaN equal to a NaN (a quantity not estimated, a cost that diverged)."""
+        if not isinstance(other, IterationRecord):
+            return NotImplemented
+        return all(a == b or (a != a and b != b) for a, b in
+                   zip(dataclasses.astuple(self), dataclasses.astuple(other)))
 
 
 @dataclass
