@@ -58,7 +58,7 @@ class Smoothing:
                                  f"{self.max_samples} and samples={self.samples}")
 
     @property
-    def adaptive(self) -> bool:
+    def variance_driven(self) -> bool:
         """Whether M is variance-driven (max_samples given)."""
         return self.max_samples is not None
 

@@ -336,8 +336,8 @@ def sample_count_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOT
     for name, by_variant in grouped.items():
         for results in by_variant.values():
             first = results[0]
-            adaptive = first.extra.get("max_samples") is not None
-            label = f"M={first.samples}..{first.extra['max_samples']}" if adaptive else f"M={first.samples}"
+            variance_driven = first.extra.get("max_samples") is not None
+            label = f"M={first.samples}..{first.extra['max_samples']}" if variance_driven else f"M={first.samples}"
             final = [max((h.samples for h in r.history), default=0) for r in results]
             rows.append(dict(problem=name, samples=label, **summarize(results),
                              median_largest_m=float(np.median(final))))

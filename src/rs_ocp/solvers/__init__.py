@@ -96,7 +96,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
             raise TypeError(f"options for method 'ddp' must be DDPOptions, got {type(options).__name__}")
         solver = DDPSolver(problem, options or DDPOptions(resample=problem.defaults.resample))
     else:
-        if smoothing.adaptive:
+        if smoothing.variance_driven:
             raise ValueError("smoothing.max_samples (a variance-driven sample count) is implemented by the DDP "
                              "backend only; give method='ddp' or a fixed M (max_samples=None)")
         if options is not None and not isinstance(options, IpoptOptions):
