@@ -25,6 +25,7 @@ BAD_CLI = [
     (["solve", "pendulum-friction", "--max-samples", "2"], "--max-samples"),
     (["solve", "pendulum-friction", "--method", "ipopt", "--max-samples", "8"], "--max-samples"),
     (["solve", "pendulum-friction", "--max-samples", "many"], "--max-samples"),
+    (["solve", "pendulum-friction", "--smoothing", "none", "--max-samples", "8"], "--max-samples"),
     (["solve", "pendulum-friction", "--param", "mass=1e999"], "mass"),
     (["solve", "pendulum-friction", "--param", "length=1e999"], "length"),
     (["solve", "pendulum-friction", "--param", "friction=1e999"], "friction"),

@@ -104,6 +104,8 @@ def _smoothing_args(args, problem):
         raise ValueError(f"--max-samples must be above the sample count M={samples}, got {args.max_samples}")
     if args.max_samples is not None and args.method != "ddp":
         raise ValueError("--max-samples (a variance-driven M) needs --method ddp")
+    if args.max_samples is not None and args.smoothing == "none":
+        raise ValueError("--max-samples (a variance-driven M) needs a smoothing schedule, not --smoothing none")
     return Smoothing(samples=samples, estimator=args.estimator, max_samples=args.max_samples) \
         if args.smoothing != "none" else None
 
