@@ -40,7 +40,7 @@ from . import plotting
 from .smoothing import ESTIMATORS, Smoothing
 from .solvers import METHODS, SCHEDULES, solve
 from .runs import StudyInterrupted
-from .studies import STUDIES, compare, format_table
+from .studies import STUDIES, compare, format_table, seed_list
 
 DEFAULT_OUT = Path("rs_ocp_out")
 
@@ -69,27 +69,21 @@ def parse_params(pairs: list[str] | None) -> dict:
 
 
 def parse_seeds(text: str) -> int | list[int]:
-    """--seeds: a count K (seeds 0..K-1), a range A-B (A..B, both included) or a list a,b,c; ValueError naming
-    the flag."""
+    """--seeds: a count K (seeds 0..K-1), a range A-B (A..B, both included) or a list a,b,c, checked by
+    studies.seed_list; ValueError naming the flag."""
     try:
         if "-" in text.strip()[1:]:
             first, last = (int(v) for v in text.split("-", 1))
             seeds = list(range(first, last + 1))
-            if first < 0 or not seeds:
-                raise ValueError
-            return seeds
-        if "," in text:
-            values = [int(v) for v in text.split(",") if v.strip()]
-            if not values or min(values) < 0 or len(set(values)) != len(values):
-                raise ValueError
-            return values
-        count = int(text)
+        elif "," in text:
+            seeds = [int(v) for v in text.split(",") if v.strip()]
+        else:
+            seeds = int(text)
+        seed_list(seeds)
     except ValueError:
-        raise ValueError(f"--seeds must be a count K, a range A-B or a list a,b,c of distinct seeds >= 0, got "
-                         f"{text!r}") from None
-    if count < 1:
-        raise ValueError(f"--seeds must be >= 1, got {count}")
-    return count
+        raise ValueError(f"--seeds must be a count K >= 1, a range A-B or a list a,b,c of distinct seeds >= 0, "
+                         f"got {text!r}") from None
+    return seeds
 
 
 def _cmd_list(args) -> int:

@@ -26,8 +26,7 @@ import json
 import math
 import os
 import tempfile
-import dataclasses
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, astuple, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -77,7 +76,7 @@ class IterationRecord:
         if not isinstance(other, IterationRecord):
             return NotImplemented
         return all(a == b or (a != a and b != b) for a, b in
-                   zip(dataclasses.astuple(self), dataclasses.astuple(other)))
+                   zip(astuple(self), astuple(other)))
 
 
 @dataclass
