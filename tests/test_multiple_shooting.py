@@ -11,7 +11,7 @@ from rs_ocp.solvers.multiple_shooting import IpoptSolver, ShootingEvaluator
 from tests.conftest import lq_problem
 
 
-@pytest.mark.parametrize("hessian,tol", [("gauss-newton", 1e-10), ("limited-memory", 1e-8)])
+@pytest.mark.parametrize("hessian,tol", [("gauss-newton", 1e-10), ("block-bfgs", 1e-10), ("limited-memory", 1e-8)])
 def test_linear_quadratic_optimum_matches_ddp(hessian, tol):
     problem = lq_problem()
     ddp = solve(problem, schedule=rs_ocp.NoSmoothing(1e-7), options=rs_ocp.DDPOptions(reg_init=0.0, reg_min=0.0))
@@ -53,6 +53,42 @@ def evaluator(name, eps, horizon=6, seed=0, **params):
     if problem.nu == 3:  # the cube: keep it flat on the ground (perturb x, y and their rates) so that every
         dxs[:, [2, 3, 4, 5, 8, 9, 10, 11]] = 0.0   # contact slides and differences cannot cross a mode
     return ev, ev.pack(us, dxs)
+
+
+def test_block_bfgs_satisfies_the_secant_equation_and_stays_positive_semi_definite():
+    """Two steps on the friction pendulum's smoothed defects: after each, every block B_k of the dynamics'
+    curvature maps its step s_k to y_k = ((J(w) - J(w_prev))^T lam)_k (the damped r_k where s^T y < 0.2 s^T B s),
+    J from the evaluator's own Jacobian, densified; and B_k has no negative eigenvalue."""
+    ev, w0 = evaluator("pendulum-friction", 0.5, horizon=8)
+    rng = np.random.default_rng(3)
+    lam = rng.standard_normal(ev.m)
+    ev.curvature = [np.zeros((size, size)) for _, size in ev._hessian_blocks()]
+
+    def dense_jacobian(w):
+        ev.constraints_jacobian(w)
+        return ev._jacobian_matrix().toarray()
+
+    ev.curvature_update(w0, lam)
+    w = w0
+    for _ in range(2):
+        w_next = w + 1e-2 * rng.standard_normal(ev.n)
+        before = [b.copy() for b in ev.curvature]
+        y_all = (dense_jacobian(w_next) - dense_jacobian(w)).T @ lam
+        ev.curvature_update(w_next, lam)
+        for k, (start, size) in enumerate(ev._hessian_blocks()):
+            s_k, y_k, b_k = w_next[start:start + size] - w[start:start + size], y_all[start:start + size], before[k]
+            sbs, sy = s_k @ b_k @ s_k, s_k @ y_k
+            if sbs > 1e-12 * (s_k @ s_k):
+                theta = 1.0 if sy >= 0.2 * sbs else 0.8 * sbs / (sbs - sy)
+                expected = theta * y_k + (1 - theta) * b_k @ s_k
+            elif sy > 0:
+                expected = y_k
+            else:
+                expected = b_k @ s_k   # skipped
+            np.testing.assert_allclose(ev.curvature[k] @ s_k, expected, rtol=1e-9, atol=1e-12)
+            assert np.linalg.eigvalsh(ev.curvature[k]).min() >= -1e-10 * max(1.0, np.abs(ev.curvature[k]).max())
+        w = w_next
+    assert any(np.abs(b).max() > 0 for b in ev.curvature)
 
 
 @pytest.mark.parametrize("name,eps", [("pendulum", 0.5), ("cube-slide", 0.5), ("cube-slide", 0.0)])
@@ -115,6 +151,40 @@ def test_bad_options():
         IpoptOptions(hessian="exact")
     with pytest.raises(TypeError, match="options"):
         solve(lq_problem(), method="ipopt", options=rs_ocp.DDPOptions())
+    for bad in (0.0, -1e-8, "1e-8"):
+        with pytest.raises(ValueError, match="feasibility_tol"):
+            IpoptOptions(feasibility_tol=bad)
+
+
+def test_ipopt_stops_only_where_the_gaps_are_within_the_feasibility_tolerance():
+    """From shooting states far from the rollout (the hanging pendulum's xbar moved by 0.3) and to a loose alpha,
+    Ipopt stops at the first iterate whose gaps are within feasibility_tol: a tighter tolerance, more
+    iterations and a smaller gap (measured: 1e-2 -> 4.7e-3 in 6 iterations, 1e-9 -> 4.3e-10 in 24)."""
+    problem = problems.make("pendulum", horizon=60, dt=0.05)
+    gaps, iterations = [], []
+    for tol in (1e-2, 1e-9):
+        solver = IpoptSolver(problem, IpoptOptions(feasibility_tol=tol))
+        solver.xbar = problem.rollout(problem.initial_controls()) + 0.3
+        model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(4), 0.3, problem.horizon, 0, 0)
+        records = []
+        outcome = solver.solve_level(0, model, 10.0, problem.initial_controls(), 50, 1,
+                                     lambda f: records.append(f) or False)
+        assert outcome.status == "converged" and solver.max_gap <= tol
+        gaps.append(solver.max_gap)
+        iterations.append(len(records))
+    assert gaps[0] > 1e-6 and iterations[1] > iterations[0]
+
+
+def test_the_last_sub_problem_gets_the_rest_of_ipopts_budget_not_ddps():
+    """Two sub-problems, 3 iterations each: Ipopt's last one may run on (to 40 in all), DDP's stops at 3."""
+    problem = problems.make("pendulum", horizon=100, dt=0.02)
+    schedule = rs_ocp.AdaptiveSchedule(eps0=0.3, alpha0=1e-12, eps_min=0.2, alpha_min=3e-13, warmup_iters=1)
+    assert len(list(schedule)) == 2
+    for method, last_level in (("ipopt", lambda n: 3 < n <= 37), ("ddp", lambda n: n == 3)):
+        res = solve(problem, method=method, smoothing=Smoothing(4), schedule=schedule, seed=0, max_iter=40,
+                    max_iter_per_level=3)
+        per_level = [sum(r.level == k for r in res.history) for k in (0, 1)]
+        assert per_level[0] == 3 and last_level(per_level[1]), (method, per_level)
 
 
 class UnstableSine(rs_ocp.LinearDynamics):
@@ -163,13 +233,16 @@ def test_a_callback_stops_ipopt_within_the_iteration_and_keeps_its_iterate():
 def test_the_warm_up_is_taken_even_when_ipopt_stops_at_its_first_iterate():
     """Hanging at rest is nearly stationary for the smoothed swing-up too: to a loose alpha Ipopt stops at
     iteration 0 (the defect of the old backend, which ignored min_iter, on double-pendulum-friction). With
-    min_iter = 3 it takes three iterations, then resumes and stops at once."""
+    min_iter = 3 it takes three iterations, then resumes and stops at once (its largest gap after three full steps,
+    6e-6, within a feasibility tolerance as loose as alpha; at the default 1e-8 it would go on until
+    they close)."""
     problem = problems.make("pendulum", horizon=100, dt=0.02)
     model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(4), 0.3, problem.horizon, 0, 0)
     for min_iter, iterations in [(0, 0), (3, 3)]:
         records = []
-        outcome = IpoptSolver(problem).solve_level(0, model, 1.0, problem.initial_controls(), 20, min_iter,
-                                                   lambda f: records.append(f) or False)
+        solver = IpoptSolver(problem, IpoptOptions(feasibility_tol=1e-2))
+        outcome = solver.solve_level(0, model, 1.0, problem.initial_controls(), 20, min_iter,
+                                     lambda f: records.append(f) or False)
         assert outcome.status == "converged" and len(records) == iterations
         assert [r["step"] > 0 for r in records] == [True] * iterations
 
@@ -184,7 +257,25 @@ def test_the_problem_chooses_ipopts_hessian_unless_the_caller_does(monkeypatch):
 
     monkeypatch.setattr(IpoptSolver, "__init__", spy)
     cartpole = problems.make("cartpole-friction", horizon=10)
-    assert cartpole.defaults.ipopt_hessian == "limited-memory"
+    assert cartpole.defaults.ipopt_hessian == "block-bfgs"
     for options in (None, IpoptOptions(hessian="gauss-newton")):
         solve(cartpole, method="ipopt", max_iter=1, options=options)
-    assert chosen == ["limited-memory", "gauss-newton"]
+    assert chosen == ["block-bfgs", "gauss-newton"]
+
+
+def test_ipopt_gets_its_own_budgets_and_redraws_from_the_problem(monkeypatch):
+    cube = problems.make("cube-lift")
+    d = cube.defaults
+    assert rs_ocp.make_schedule(cube, "adaptive", "ipopt").redraws == d.ipopt_redraws == 3
+    assert rs_ocp.make_schedule(cube, "adaptive").redraws == d.redraws == 0
+    pendulum = problems.make("pendulum", horizon=20)
+    assert pendulum.defaults.ipopt_redraws is None
+    assert rs_ocp.make_schedule(pendulum, "adaptive", "ipopt").redraws == pendulum.defaults.redraws
+    budgets = {}
+    monkeypatch.setattr(rs_ocp.solvers, "run_continuation",
+                        lambda *a, method, max_iter, max_iter_per_level, **k: budgets.update(
+                            {method: (max_iter, max_iter_per_level)}))
+    for method in ("ddp", "ipopt"):
+        solve(cube, method=method, smoothing=Smoothing(2))
+    assert budgets == {"ddp": (d.max_iter, d.max_iter_per_level),
+                       "ipopt": (d.ipopt_max_iter, d.ipopt_max_iter_per_level)} and d.max_iter != d.ipopt_max_iter

@@ -60,7 +60,7 @@ def make(cart_mass: float = 1.0, pole_mass: float = 0.2, length: float = 0.5, ca
         # M = 4, 10/10 at 8; docs/results/study-sample-count)
         defaults=SolverDefaults(eps0=eps0, alpha0=8e-2, eps_min=5e-2 * eps0 / 12, alpha_min=1e-4, samples=8,
                                 max_iter=150, max_iter_per_level=10, warmup_iters=12,
-                                ipopt_hessian="limited-memory"),
+                                ipopt_hessian="block-bfgs"),
         params=dict(cart_mass=cart_mass, pole_mass=pole_mass, length=length, cart_friction=cart_friction,
                     pole_friction=pole_friction, horizon=horizon, dt=dt, w_u=w_u, w_position=w_position,
                     w_angle=w_angle, w_velocity=w_velocity),

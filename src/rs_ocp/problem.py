@@ -25,7 +25,12 @@ class SolverDefaults:
     sub-problem, redraws the number of redrawn sub-problems it allows and polish whether it ends with the true
     problem (see AdaptiveSchedule); resample is when the DDP backend draws new samples, "iteration" (the
     paper's RDDP) or "sub-problem" (see DDPOptions); ipopt_hessian is the Ipopt backend's Hessian,
-    "gauss-newton" (of the cost) or "limited-memory" (see IpoptOptions).
+    "gauss-newton" (of the cost), "block-bfgs" or "limited-memory" (see IpoptOptions); ipopt_max_iter and
+    ipopt_max_iter_per_level are its iteration budgets (a direct method's iterates are infeasible until they
+    converge, so it gets budgets of its own) and ipopt_redraws its schedule's redraws (None: redraws): Ipopt
+    keeps one draw of the samples per sub-problem, where RDDP draws anew at every iteration, so a draw whose
+    sub-problem does not leave the start is more often its end (the measurements are in
+    docs/tutorials/direct_vs_ddp.md).
     """
 
     eps0: float
@@ -42,6 +47,9 @@ class SolverDefaults:
     polish: bool = False
     resample: str = "iteration"
     ipopt_hessian: str = "gauss-newton"
+    ipopt_max_iter: int = 400
+    ipopt_max_iter_per_level: int = 30
+    ipopt_redraws: int | None = None
 
 
 @dataclass

@@ -18,16 +18,18 @@ METHODS = ("ddp", "ipopt")
 SCHEDULES = ("none", "fixed", "adaptive")
 
 
-def make_schedule(problem: Problem, kind: str) -> Schedule:
-    """The problem's default schedule of a kind: 'none', 'fixed' (eps0, alpha_min) or 'adaptive'."""
+def make_schedule(problem: Problem, kind: str, method: str = "ddp") -> Schedule:
+    """The problem's default schedule of a kind, 'none', 'fixed' (eps0, alpha_min) or 'adaptive', for a
+    backend (its redraws: ipopt_redraws for "ipopt" where the problem gives them)."""
     d = problem.defaults
+    redraws = d.ipopt_redraws if method == "ipopt" and d.ipopt_redraws is not None else d.redraws
     if kind == "none":
         return NoSmoothing(d.alpha_min)
     if kind == "fixed":
         return FixedSchedule(d.eps0, d.alpha_min)
     if kind == "adaptive":
         return AdaptiveSchedule(d.eps0, d.alpha0, d.eps_min, d.alpha_min, rho=d.rho, gamma=d.gamma,
-                                warmup_iters=d.warmup_iters, redraws=d.redraws, polish=d.polish)
+                                warmup_iters=d.warmup_iters, redraws=redraws, polish=d.polish)
     raise ValueError(f"schedule must be one of {SCHEDULES} or a Schedule, got {kind!r}")
 
 
@@ -48,7 +50,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     seed : seeds the numpy Generator that draws every sample; same seed, same result.
     us_init : initial controls (N, nu); zeros when None.
     max_iter, max_iter_per_level : the iteration budgets of the whole solve and of one sub-problem (problem
-        defaults; a schedule of a single sub-problem gets all of max_iter).
+        defaults, Ipopt's own for method "ipopt"; a schedule of a single sub-problem gets all of max_iter).
     callback : called with each IterationRecord; returning True stops the solve (status "stopped").
     options : backend options (DDPOptions for "ddp", IpoptOptions for "ipopt"); by default DDP resamples as
         ``problem.defaults.resample`` says and Ipopt uses ``problem.defaults.ipopt_hessian``.
@@ -77,7 +79,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     if schedule is None:
         schedule = "adaptive" if smoothing is not None else "none"
     if isinstance(schedule, str):
-        schedule = make_schedule(problem, schedule)
+        schedule = make_schedule(problem, schedule, method)
     if not isinstance(schedule, Schedule):
         raise TypeError(f"schedule must be a Schedule or a string, got {type(schedule).__name__}")
     if smoothing is None:
@@ -85,9 +87,11 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     elif smoothing.samples is None:
         smoothing = dataclasses.replace(smoothing, samples=problem.defaults.samples)
     us = problem.initial_controls() if us_init is None else problem.check_controls(us_init, "us_init")
-    max_iter = positive_int("max_iter", problem.defaults.max_iter if max_iter is None else max_iter)
+    d = problem.defaults
+    budgets = (d.max_iter, d.max_iter_per_level) if method == "ddp" else (d.ipopt_max_iter, d.ipopt_max_iter_per_level)
+    max_iter = positive_int("max_iter", budgets[0] if max_iter is None else max_iter)
     if max_iter_per_level is None:  # a single sub-problem (fixed noise, none) gets the whole budget
-        max_iter_per_level = problem.defaults.max_iter_per_level if len(list(schedule)) > 1 else max_iter
+        max_iter_per_level = budgets[1] if len(list(schedule)) > 1 else max_iter
     max_iter_per_level = positive_int("max_iter_per_level", max_iter_per_level)
     if seed is not None:
         seed = positive_int("seed", seed, minimum=0)

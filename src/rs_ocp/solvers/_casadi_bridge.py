@@ -95,7 +95,8 @@ class HessianCallback(_Base):
 
     def eval(self, args):
         w = np.asarray(args[0]).ravel()
-        return [ca.DM(self.evaluator.hess_sparsity, float(args[2]) * self.evaluator.cost_hessian(w))]
+        return [ca.DM(self.evaluator.hess_sparsity,
+                      self.evaluator.lagrangian_hessian(w, float(args[2]), np.asarray(args[3]).ravel()))]
 
 
 def csc_pattern(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int]) -> tuple[ca.Sparsity, np.ndarray]:

@@ -118,6 +118,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
         start_cost = problem.true_cost(us) if schedule.redraws else float("nan")  # only a redraw reads it
         levels = iter(schedule)
         level_noise = next(levels, None)
+        following = next(levels, None)   # None: level_noise is the schedule's last sub-problem
         level, redraws, redrawn = 0, 0, False
         while level_noise is not None and not interrupt.requested:
             eps, alpha = level_noise
@@ -125,7 +126,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
                                                      rng)
             min_iter = schedule.warmup_iters if level == 0 or redrawn else 1
             budget = max_iter - len(history)
-            if not model.is_true:
+            if not model.is_true and not (following is None and getattr(solver, "finish_last", False)):
                 budget = min(max(max_iter_per_level, min_iter), budget)
             if budget <= 0:
                 outcome = LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent "
@@ -145,7 +146,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
                 redraws += 1
                 outcome = LevelOutcome(level_start, outcome.status, outcome.message)
             else:
-                level_noise = next(levels, None)
+                level_noise, following = following, next(levels, None)
     wall = time.perf_counter() - start
 
     us = outcome.us

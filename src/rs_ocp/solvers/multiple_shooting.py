@@ -8,14 +8,17 @@ so Ipopt sees a deterministic NLP:
 with x_t = integrate(xbar_t, dx_t) (states in the tangent chart around the warm-start trajectory xbar, so
 free-flyer quaternions stay on their manifold), x_0 fixed, and w = (u_0, dx_1, u_1, ..., u_{N-1}, dx_N).
 The defects of all nodes are ONE batched casadi.Callback whose block-sparse Jacobian is computed by the
-Pinocchio step and the smoothing estimator, cached per iterate; the Hessian is the Gauss-Newton Hessian of
-the cost (default) or Ipopt's limited-memory BFGS. The next sub-problem is warm-started from this one's
-solution. Every iteration is logged as it ends, from Ipopt's iteration callback and statistics: smoothed_cost
-is Ipopt's objective, qu_inf its dual infeasibility, step its primal step length, reg its Hessian
-regularisation, true_cost the iterate's controls rolled out on the true dynamics; a callback that returns
-True stops Ipopt within that iteration. Ipopt may stop at its first iterate (zero controls are stationary on
-average on a symmetric problem): a sub-problem's warm-up (min_iter) is then taken with Ipopt's tolerances out
-of reach before it resumes.
+Pinocchio step and the smoothing estimator, cached per iterate; the Hessian is the Gauss-Newton Hessian of the
+cost (default), that plus a damped BFGS block per node for the dynamics' curvature ("block-bfgs", the
+partitioned updates of multiple shooting), or Ipopt's limited-memory BFGS. Ipopt stops only where the largest
+gap is below feasibility_tol (1e-8). The next sub-problem is warm-started from this one's solution; the
+schedule's last sub-problem gets the rest of the iteration budget (finish_last), so that the returned iterate
+is a converged, feasible one wherever the budget allows. Every iteration is logged as it ends, from Ipopt's
+iteration callback and statistics: smoothed_cost is Ipopt's objective, qu_inf its dual infeasibility, step its
+primal step length, reg its Hessian regularisation, true_cost the iterate's controls rolled out on the true
+dynamics; a callback that returns True stops Ipopt within that iteration. Ipopt may stop at its first iterate
+(zero controls are stationary on average on a symmetric problem): a sub-problem's warm-up (min_iter) is then
+taken with Ipopt's tolerances out of reach before it resumes.
 """
 
 from __future__ import annotations
@@ -24,13 +27,14 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
+import scipy.sparse as sp
 
 from ..problem import Problem
 from ..smoothing import SmoothedDynamics
 from ._casadi_bridge import HessianCallback, IterationCallback, VectorCallback, csc_pattern
 from ._continuation import LevelOutcome
 
-HESSIANS = ("gauss-newton", "limited-memory")
+HESSIANS = ("gauss-newton", "limited-memory", "block-bfgs")
 
 _STATUS = {
     "Solve_Succeeded": "converged",
@@ -50,15 +54,21 @@ _STATUS = {
 
 @dataclass(frozen=True)
 class IpoptOptions:
-    """hessian: "gauss-newton" (of the cost) or "limited-memory"; ipopt: extra Ipopt options by name
-    (e.g. {"mu_strategy": "adaptive"}), applied last."""
+    """hessian: "gauss-newton" (of the cost, the dynamics' curvature dropped), "block-bfgs" (that plus one damped
+    BFGS block per node for the dynamics' curvature, see ShootingEvaluator.curvature_update) or
+    "limited-memory" (Ipopt's L-BFGS of the whole Lagrangian); feasibility_tol: the largest shooting gap (units
+    of the states' tangent space) at which Ipopt may stop, also at its "acceptable" level; ipopt: extra Ipopt
+    options by name (e.g. {"mu_strategy": "adaptive"}), applied last."""
 
     hessian: str = "gauss-newton"
+    feasibility_tol: float = 1e-8
     ipopt: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.hessian not in HESSIANS:
             raise ValueError(f"hessian must be one of {HESSIANS}, got {self.hessian!r}")
+        if not (isinstance(self.feasibility_tol, (int, float)) and self.feasibility_tol > 0):
+            raise ValueError(f"feasibility_tol must be a positive number, got {self.feasibility_tol!r}")
         if not isinstance(self.ipopt, dict):
             raise TypeError(f"ipopt must be a dict of Ipopt options, got {type(self.ipopt).__name__}")
 
@@ -75,6 +85,8 @@ class ShootingEvaluator:
         self.m = self.N * self.ndx
         self.calls = {"constraints": 0, "jacobian": 0, "cost": 0, "gradient": 0, "hessian": 0}
         self._key = self._values = self._jac = None
+        self.curvature: list[np.ndarray] | None = None   # per Hessian block (hessian "block-bfgs"), else None
+        self._curvature_point = None   # (w, J(w)) of the latest update
         self._build_patterns()
 
     # -- layout ---------------------------------------------------------------------------------------------
@@ -184,19 +196,63 @@ class ShootingEvaluator:
             grad[self.dx_index(t):self.dx_index(t) + self.ndx] += jint[t].T @ d.lx[t]
         return grad
 
-    def cost_hessian(self, w):
-        """Nonzeros of the upper-triangular Gauss-Newton Hessian of the cost, CasADi order."""
+    def _cost_hessian_blocks(self, w) -> list[np.ndarray]:
+        """The Gauss-Newton Hessian of the cost, one dense block per Hessian block (see _hessian_blocks)."""
         self.calls["hessian"] += 1
         us, xs, jint = self._cost_terms(w)
         d = self.problem.cost_derivatives(xs, us)
-        values = [d.luu[0][np.triu_indices(self.nu)]]
+        blocks = [d.luu[0]]
         for t in range(1, self.N):
             j = jint[t]
-            h = np.block([[j.T @ d.lxx[t] @ j, j.T @ d.lux[t].T], [d.lux[t] @ j, d.luu[t]]])
-            values.append(h[np.triu_indices(self.ndx + self.nu)])
-        h = jint[self.N].T @ d.lxx[self.N] @ jint[self.N]
-        values.append(h[np.triu_indices(self.ndx)])
-        return np.concatenate(values)[self._hess_order]
+            blocks.append(np.block([[j.T @ d.lxx[t] @ j, j.T @ d.lux[t].T], [d.lux[t] @ j, d.luu[t]]]))
+        blocks.append(jint[self.N].T @ d.lxx[self.N] @ jint[self.N])
+        return blocks
+
+    def _hessian_values(self, blocks) -> np.ndarray:
+        return np.concatenate([b[np.triu_indices(len(b))] for b in blocks])[self._hess_order]
+
+    def cost_hessian(self, w):
+        """Nonzeros of the upper-triangular Gauss-Newton Hessian of the cost, CasADi order."""
+        return self._hessian_values(self._cost_hessian_blocks(w))
+
+    def lagrangian_hessian(self, w, lam_f: float, lam_g: np.ndarray) -> np.ndarray:
+        """Nonzeros (CasADi order) of lam_f H_GN(w), plus B, the block BFGS approximation of the defects'
+        curvature sum_t lam_g,t d2 g_t (one block per node, see curvature_update), with hessian "block-bfgs"."""
+        blocks = [lam_f * b for b in self._cost_hessian_blocks(w)]
+        if self.curvature is not None:
+            self.curvature_update(w, lam_g)
+            blocks = [b + c for b, c in zip(blocks, self.curvature)]
+        return self._hessian_values(blocks)
+
+    def curvature_update(self, w, lam_g):
+        """One damped BFGS update (Powell) per Hessian block of the defects' curvature, from the step
+        s = w - w_prev and the change of the constraints' part of the Lagrangian gradient,
+        y = (J(w) - J(w_prev))^T lam_g, on that block: the partitioned quasi-Newton updates of multiple shooting
+        (Bock & Plitt 1984). Each block starts at zero (the first Hessian is the Gauss-Newton one), takes
+        y y^T / s^T y while it is zero along s, and stays positive semi-definite."""
+        self._evaluate(w, derivatives=True)
+        jac = self._jacobian_matrix()
+        if self._curvature_point is not None and not np.array_equal(w, self._curvature_point[0]):
+            w_prev, jac_prev = self._curvature_point
+            y_all, s_all = (jac - jac_prev).T @ lam_g, w - w_prev
+            for k, (start, size) in enumerate(self._hessian_blocks()):
+                s_k, y_k, b_k = s_all[start:start + size], y_all[start:start + size], self.curvature[k]
+                bs = b_k @ s_k
+                sbs, sy = s_k @ bs, s_k @ y_k
+                if not (np.isfinite(sbs) and np.isfinite(sy)):
+                    continue
+                if sbs > 1e-12 * (s_k @ s_k):
+                    theta = 1.0 if sy >= 0.2 * sbs else 0.8 * sbs / (sbs - sy)
+                    r = theta * y_k + (1.0 - theta) * bs
+                    self.curvature[k] = b_k - np.outer(bs, bs) / sbs + np.outer(r, r) / (s_k @ r)
+                elif sy > 1e-12 * np.linalg.norm(s_k) * np.linalg.norm(y_k):
+                    self.curvature[k] = b_k + np.outer(y_k, y_k) / sy
+        self._curvature_point = (np.array(w, copy=True), jac)
+
+    def _jacobian_matrix(self) -> sp.csc_matrix:
+        """The defects' Jacobian at the cached iterate, (m, n) sparse."""
+        sparsity = self.jac_sparsity
+        return sp.csc_matrix((self._jac, np.array(sparsity.row()), np.array(sparsity.colind())), shape=(self.m, self.n))
 
 
 class IpoptSolver:
@@ -204,6 +260,7 @@ class IpoptSolver:
     NLP is deterministic: the smoothed dynamics of a sub-problem keep one frozen sample set."""
 
     resample = "sub-problem"
+    finish_last = True   # the schedule's last sub-problem gets the rest of the iteration budget
 
     def __init__(self, problem: Problem, options: IpoptOptions | None = None):
         self.problem = problem
@@ -230,11 +287,14 @@ class IpoptSolver:
         tol = 1e-300 if forced else float(alpha)
         opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_iter": int(budget),
                 "ipopt.tol": tol, "ipopt.acceptable_tol": 10.0 * tol, "ipopt.acceptable_iter": 0 if forced else 5,
-                "iteration_callback": iteration}
+                "ipopt.constr_viol_tol": self.options.feasibility_tol,
+                "ipopt.acceptable_constr_viol_tol": self.options.feasibility_tol, "iteration_callback": iteration}
         if forced:
             opts.update({"ipopt.constr_viol_tol": tol, "ipopt.dual_inf_tol": tol, "ipopt.compl_inf_tol": tol})
         callbacks = [g, f, iteration]
-        if self.options.hessian == "gauss-newton":
+        if self.options.hessian in ("gauss-newton", "block-bfgs"):
+            if self.options.hessian == "block-bfgs" and ev.curvature is None:
+                ev.curvature = [np.zeros((size, size)) for _, size in ev._hessian_blocks()]
             hess = HessianCallback("hess_gn", ev, ev.m)
             callbacks.append(hess)
             opts["hess_lag"] = hess
