@@ -273,9 +273,16 @@ def test_ipopt_gets_its_own_budgets_and_redraws_from_the_problem(monkeypatch):
     assert rs_ocp.make_schedule(pendulum, "adaptive", "ipopt").redraws == pendulum.defaults.redraws
     budgets = {}
     monkeypatch.setattr(rs_ocp.solvers, "run_continuation",
-                        lambda *a, method, max_iter, max_iter_per_level, **k: budgets.update(
-                            {method: (max_iter, max_iter_per_level)}))
+                        lambda *a, method, max_iter, max_iter_per_level, smoothing, **k: budgets.update(
+                            {method: (max_iter, max_iter_per_level, smoothing.samples)}))
     for method in ("ddp", "ipopt"):
-        solve(cube, method=method, smoothing=Smoothing(2))
-    assert budgets == {"ddp": (d.max_iter, d.max_iter_per_level),
-                       "ipopt": (d.ipopt_max_iter, d.ipopt_max_iter_per_level)} and d.max_iter != d.ipopt_max_iter
+        solve(cube, method=method, smoothing=Smoothing())
+    assert budgets == {"ddp": (d.max_iter, d.max_iter_per_level, d.samples),
+                       "ipopt": (d.ipopt_max_iter, d.ipopt_max_iter_per_level, d.ipopt_samples)}
+    assert d.max_iter != d.ipopt_max_iter and d.samples != d.ipopt_samples
+    solve(cube, method="ipopt", smoothing=Smoothing(2))
+    assert budgets["ipopt"][2] == 2   # the caller's M wins
+    from rs_ocp.studies import _schedule_runs
+    runs = _schedule_runs("cube-lift", None, ["ddp", "ipopt"], ["adaptive"], 1)
+    assert [(r.method, r.samples, r.variant) for r in runs] == [("ddp", 4, "ddp-adaptive"),
+                                                                  ("ipopt", 8, "ipopt-adaptive")]

@@ -60,7 +60,8 @@ def _make(name: str, target_offset: np.ndarray, mass: float, half_side: float, m
         horizon=horizon, dt=dt, success_fn=success,
         success_description="cube centre within 5 cm of the target at the final time",
         defaults=SolverDefaults(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500, samples=4,
-                                max_iter=120, max_iter_per_level=10, warmup_iters=warmup, ipopt_redraws=3),
+                                max_iter=120, max_iter_per_level=10, warmup_iters=warmup, ipopt_redraws=3,
+                                ipopt_samples=8),
         params=params,
         target=target,
     )

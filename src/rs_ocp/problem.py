@@ -27,9 +27,10 @@ class SolverDefaults:
     paper's RDDP) or "sub-problem" (see DDPOptions); ipopt_hessian is the Ipopt backend's Hessian,
     "gauss-newton" (of the cost), "block-bfgs" or "limited-memory" (see IpoptOptions); ipopt_max_iter and
     ipopt_max_iter_per_level are its iteration budgets (a direct method's iterates are infeasible until they
-    converge, so it gets budgets of its own) and ipopt_redraws its schedule's redraws (None: redraws): Ipopt
-    keeps one draw of the samples per sub-problem, where RDDP draws anew at every iteration, so a draw whose
-    sub-problem does not leave the start is more often its end (the measurements are in
+    converge, so it gets budgets of its own), ipopt_redraws its schedule's redraws (None: redraws) and
+    ipopt_samples its M (None: samples): Ipopt keeps one draw of the samples per sub-problem, where RDDP draws
+    anew at every iteration, so a draw whose sub-problem does not leave the start, or whose few samples make
+    a spurious stationary point, is more often its end (the measurements are in
     docs/tutorials/direct_vs_ddp.md).
     """
 
@@ -50,6 +51,11 @@ class SolverDefaults:
     ipopt_max_iter: int = 400
     ipopt_max_iter_per_level: int = 30
     ipopt_redraws: int | None = None
+    ipopt_samples: int | None = None
+
+    def samples_for(self, method: str) -> int:
+        """The default M of a backend ("ddp" or "ipopt")."""
+        return self.ipopt_samples if method == "ipopt" and self.ipopt_samples is not None else self.samples
 
 
 @dataclass

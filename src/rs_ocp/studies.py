@@ -86,12 +86,17 @@ def _execute(root: Path, runs: list[Run], by_problem: bool, log, workers: int, e
 def _schedule_runs(name: str, params: dict | None, methods: Sequence[str], schedules: Sequence[str], seeds: Seeds,
                    samples: int | None = None, max_samples: int | None = None) -> list[Run]:
     """For each method and schedule, its runs: one for the classical solver (deterministic, seed 0), one per
-    seed for the smoothed ones, with M = ``samples`` (default: the problem's) and ``max_samples``."""
-    default = Run.of(name, "", 0, params).make_problem().defaults.samples
-    samples = samples if samples is not None else default
-    return [Run.of(name, variant_key(method, kind, samples, default, max_samples=max_samples), seed, params,
-                   method=method, schedule=kind, samples=samples, max_samples=max_samples)
-            for method in methods for kind in schedules for seed in ([0] if kind == "none" else seed_list(seeds))]
+    seed for the smoothed ones, with M = ``samples`` (default: the problem's for that method) and
+    ``max_samples``."""
+    defaults = Run.of(name, "", 0, params).make_problem().defaults
+    runs = []
+    for method in methods:
+        default = defaults.samples_for(method)
+        m = samples if samples is not None else default
+        runs += [Run.of(name, variant_key(method, kind, m, default, max_samples=max_samples), seed, params,
+                        method=method, schedule=kind, samples=m, max_samples=max_samples)
+                 for kind in schedules for seed in ([0] if kind == "none" else seed_list(seeds))]
+    return runs
 
 
 def compare(problem_name: str, out: str | Path, seeds: Seeds, samples: int | None = None, methods=("ddp",),

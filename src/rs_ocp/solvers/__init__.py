@@ -43,8 +43,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     ----------
     method : "ddp" (randomized DDP) or "ipopt" (multiple shooting, CasADi / Ipopt).
     smoothing : samples and estimator; None means no smoothing (classical solver) unless ``schedule``
-        smooths, in which case the problem's default sample count and the first-order estimator are used;
-        ``Smoothing()`` (samples None) smooths with the problem's default sample count.
+        smooths, in which case the problem's default sample count (Ipopt's own where it has one) and the
+        first-order estimator are used; ``Smoothing()`` (samples None) smooths with that sample count.
     schedule : a Schedule, or "none" / "fixed" / "adaptive" built from ``problem.defaults``; default
         "adaptive" when smoothing is given, else "none".
     seed : seeds the numpy Generator that draws every sample; same seed, same result.
@@ -82,12 +82,13 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         schedule = make_schedule(problem, schedule, method)
     if not isinstance(schedule, Schedule):
         raise TypeError(f"schedule must be a Schedule or a string, got {type(schedule).__name__}")
-    if smoothing is None:
-        smoothing = Smoothing(samples=problem.defaults.samples) if schedule.smoothed else Smoothing(samples=1)
-    elif smoothing.samples is None:
-        smoothing = dataclasses.replace(smoothing, samples=problem.defaults.samples)
-    us = problem.initial_controls() if us_init is None else problem.check_controls(us_init, "us_init")
     d = problem.defaults
+    samples = d.samples_for(method)
+    if smoothing is None:
+        smoothing = Smoothing(samples=samples) if schedule.smoothed else Smoothing(samples=1)
+    elif smoothing.samples is None:
+        smoothing = dataclasses.replace(smoothing, samples=samples)
+    us = problem.initial_controls() if us_init is None else problem.check_controls(us_init, "us_init")
     budgets = (d.max_iter, d.max_iter_per_level) if method == "ddp" else (d.ipopt_max_iter, d.ipopt_max_iter_per_level)
     max_iter = positive_int("max_iter", budgets[0] if max_iter is None else max_iter)
     if max_iter_per_level is None:  # a single sub-problem (fixed noise, none) gets the whole budget
