@@ -151,7 +151,7 @@ def test_bad_options():
         IpoptOptions(hessian="exact")
     with pytest.raises(TypeError, match="options"):
         solve(lq_problem(), method="ipopt", options=rs_ocp.DDPOptions())
-    for bad in (0.0, -1e-8, "1e-8"):
+    for bad in (0.0, -1e-8, "1e-8", True, float("nan")):
         with pytest.raises(ValueError, match="feasibility_tol"):
             IpoptOptions(feasibility_tol=bad)
 

@@ -67,7 +67,8 @@ class IpoptOptions:
     def __post_init__(self):
         if self.hessian not in HESSIANS:
             raise ValueError(f"hessian must be one of {HESSIANS}, got {self.hessian!r}")
-        if not (isinstance(self.feasibility_tol, (int, float)) and self.feasibility_tol > 0):
+        if isinstance(self.feasibility_tol, bool) or not (isinstance(self.feasibility_tol, (int, float))
+                                                          and self.feasibility_tol > 0):
             raise ValueError(f"feasibility_tol must be a positive number, got {self.feasibility_tol!r}")
         if not isinstance(self.ipopt, dict):
             raise TypeError(f"ipopt must be a dict of Ipopt options, got {type(self.ipopt).__name__}")
