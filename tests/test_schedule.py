@@ -70,6 +70,7 @@ class ScriptedSolver:
     """Stands in for a backend: records the sub-problems it is asked to solve, takes `iters[k]` iterations."""
 
     resample = "sub-problem"
+    finish_last = False
 
     def __init__(self, iters, statuses):
         self.iters, self.statuses, self.calls = iters, statuses, []

@@ -5,7 +5,7 @@ Shapes: x0 (nx,), xs (N+1, nx), us (N, nu).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -53,9 +53,14 @@ class SolverDefaults:
     ipopt_redraws: int | None = None
     ipopt_samples: int | None = None
 
-    def samples_for(self, method: str) -> int:
-        """The default M of a backend ("ddp" or "ipopt")."""
-        return self.ipopt_samples if method == "ipopt" and self.ipopt_samples is not None else self.samples
+    def for_method(self, method: str) -> SolverDefaults:
+        """These defaults as a backend ("ddp" or "ipopt") uses them: for Ipopt its own budgets, and its redraws
+        and M where the problem gives them."""
+        if method != "ipopt":
+            return self
+        return replace(self, max_iter=self.ipopt_max_iter, max_iter_per_level=self.ipopt_max_iter_per_level,
+                       redraws=self.redraws if self.ipopt_redraws is None else self.ipopt_redraws,
+                       samples=self.samples if self.ipopt_samples is None else self.ipopt_samples)
 
 
 @dataclass

@@ -91,7 +91,7 @@ def _schedule_runs(name: str, params: dict | None, methods: Sequence[str], sched
     defaults = Run.of(name, "", 0, params).make_problem().defaults
     runs = []
     for method in methods:
-        default = defaults.samples_for(method)
+        default = defaults.for_method(method).samples
         m = samples if samples is not None else default
         runs += [Run.of(name, variant_key(method, kind, m, default, max_samples=max_samples), seed, params,
                         method=method, schedule=kind, samples=m, max_samples=max_samples)

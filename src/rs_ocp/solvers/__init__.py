@@ -20,16 +20,15 @@ SCHEDULES = ("none", "fixed", "adaptive")
 
 def make_schedule(problem: Problem, kind: str, method: str = "ddp") -> Schedule:
     """The problem's default schedule of a kind, 'none', 'fixed' (eps0, alpha_min) or 'adaptive', for a
-    backend (its redraws: ipopt_redraws for "ipopt" where the problem gives them)."""
-    d = problem.defaults
-    redraws = d.ipopt_redraws if method == "ipopt" and d.ipopt_redraws is not None else d.redraws
+    backend (SolverDefaults.for_method: Ipopt's redraws where the problem gives them)."""
+    d = problem.defaults.for_method(method)
     if kind == "none":
         return NoSmoothing(d.alpha_min)
     if kind == "fixed":
         return FixedSchedule(d.eps0, d.alpha_min)
     if kind == "adaptive":
         return AdaptiveSchedule(d.eps0, d.alpha0, d.eps_min, d.alpha_min, rho=d.rho, gamma=d.gamma,
-                                warmup_iters=d.warmup_iters, redraws=redraws, polish=d.polish)
+                                warmup_iters=d.warmup_iters, redraws=d.redraws, polish=d.polish)
     raise ValueError(f"schedule must be one of {SCHEDULES} or a Schedule, got {kind!r}")
 
 
@@ -82,17 +81,15 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         schedule = make_schedule(problem, schedule, method)
     if not isinstance(schedule, Schedule):
         raise TypeError(f"schedule must be a Schedule or a string, got {type(schedule).__name__}")
-    d = problem.defaults
-    samples = d.samples_for(method)
+    d = problem.defaults.for_method(method)
     if smoothing is None:
-        smoothing = Smoothing(samples=samples) if schedule.smoothed else Smoothing(samples=1)
+        smoothing = Smoothing(samples=d.samples) if schedule.smoothed else Smoothing(samples=1)
     elif smoothing.samples is None:
-        smoothing = dataclasses.replace(smoothing, samples=samples)
+        smoothing = dataclasses.replace(smoothing, samples=d.samples)
     us = problem.initial_controls() if us_init is None else problem.check_controls(us_init, "us_init")
-    budgets = (d.max_iter, d.max_iter_per_level) if method == "ddp" else (d.ipopt_max_iter, d.ipopt_max_iter_per_level)
-    max_iter = positive_int("max_iter", budgets[0] if max_iter is None else max_iter)
+    max_iter = positive_int("max_iter", d.max_iter if max_iter is None else max_iter)
     if max_iter_per_level is None:  # a single sub-problem (fixed noise, none) gets the whole budget
-        max_iter_per_level = budgets[1] if len(list(schedule)) > 1 else max_iter
+        max_iter_per_level = d.max_iter_per_level if len(list(schedule)) > 1 else max_iter
     max_iter_per_level = positive_int("max_iter_per_level", max_iter_per_level)
     if seed is not None:
         seed = positive_int("seed", seed, minimum=0)

@@ -10,7 +10,8 @@ dynamics: noise eps from the schedule, samples frozen from default_rng((seed, le
 ``resample`` is "iteration", redrawn at every iteration from one default_rng(seed) for the whole solve.
 ``level`` numbers the sub-problems solved, redrawn ones included, so a redrawn sub-problem's frozen samples
 are new. A sub-problem on the true problem (eps = 0, a schedule's last) gets the rest of the whole solve's
-budget and is never redrawn (it has no samples).
+budget and is never redrawn (it has no samples); so does the schedule's last sub-problem for a backend whose
+``finish_last`` is True (Ipopt: its last sub-problem is solved to convergence where the budget allows).
 """
 
 from __future__ import annotations
@@ -43,7 +44,8 @@ class LevelOutcome:
 
 
 class LevelSolver(Protocol):
-    resample: str     # "iteration" or "sub-problem"
+    resample: str       # "iteration" or "sub-problem"
+    finish_last: bool   # the schedule's last sub-problem gets the rest of the whole solve's budget
 
     def solve_level(self, level: int, model: SmoothedDynamics, alpha: float, us: np.ndarray, budget: int,
                     min_iter: int, log: Callable[[dict], bool]) -> LevelOutcome: ...
@@ -126,7 +128,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
                                                      rng)
             min_iter = schedule.warmup_iters if level == 0 or redrawn else 1
             budget = max_iter - len(history)
-            if not model.is_true and not (following is None and getattr(solver, "finish_last", False)):
+            if not model.is_true and not (following is None and solver.finish_last):
                 budget = min(max(max_iter_per_level, min_iter), budget)
             if budget <= 0:
                 outcome = LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent "

@@ -143,6 +143,8 @@ class DDPSolver:
     """Solves the sub-problems of a schedule by (randomized) DDP; see the module docstring. ``resample`` is the
     sampling the continuation gives its smoothed dynamics (DDPOptions.resample)."""
 
+    finish_last = False   # the schedule's last sub-problem keeps its per-level budget
+
     def __init__(self, problem: Problem, options: DDPOptions | None = None):
         self.problem = problem
         self.options = options or DDPOptions()

@@ -127,6 +127,7 @@ class ShootingEvaluator:
             cols.append(self.dx_index(t + 1) + np.arange(ndx))
         self.jac_sparsity, self._jac_order = csc_pattern(np.concatenate(rows), np.concatenate(cols),
                                                          (self.m, self.n))
+        self._jac_csc = (np.array(self.jac_sparsity.row()), np.array(self.jac_sparsity.colind()))
         hrows, hcols = [], []
         for start, size in self._hessian_blocks():
             i, j = np.triu_indices(size)
@@ -252,8 +253,12 @@ class ShootingEvaluator:
 
     def _jacobian_matrix(self) -> sp.csc_matrix:
         """The defects' Jacobian at the cached iterate, (m, n) sparse."""
-        sparsity = self.jac_sparsity
-        return sp.csc_matrix((self._jac, np.array(sparsity.row()), np.array(sparsity.colind())), shape=(self.m, self.n))
+        return sp.csc_matrix((self._jac, *self._jac_csc), shape=(self.m, self.n))
+
+    def track_curvature(self):
+        """Start the block BFGS approximation of the defects' curvature (hessian "block-bfgs"): zero blocks."""
+        self.curvature = [np.zeros((size, size)) for _, size in self._hessian_blocks()]
+        self._curvature_point = None
 
 
 class IpoptSolver:
@@ -294,8 +299,6 @@ class IpoptSolver:
             opts.update({"ipopt.constr_viol_tol": tol, "ipopt.dual_inf_tol": tol, "ipopt.compl_inf_tol": tol})
         callbacks = [g, f, iteration]
         if self.options.hessian in ("gauss-newton", "block-bfgs"):
-            if self.options.hessian == "block-bfgs" and ev.curvature is None:
-                ev.curvature = [np.zeros((size, size)) for _, size in ev._hessian_blocks()]
             hess = HessianCallback("hess_gn", ev, ev.m)
             callbacks.append(hess)
             opts["hess_lag"] = hess
@@ -312,6 +315,8 @@ class IpoptSolver:
         eps = model.eps
         xbar = self.xbar if self.xbar is not None else self._warm_start(model, us)
         ev = self.last_evaluator = ShootingEvaluator(p, model, xbar)
+        if self.options.hessian == "block-bfgs":
+            ev.track_curvature()
         lbx, ubx = -np.inf * np.ones(ev.n), np.inf * np.ones(ev.n)
         for t in range(p.horizon):
             i = ev.u_index(t)
