@@ -62,7 +62,7 @@ def test_block_bfgs_satisfies_the_secant_equation_and_stays_positive_semi_defini
     ev, w0 = evaluator("pendulum-friction", 0.5, horizon=8)
     rng = np.random.default_rng(3)
     lam = rng.standard_normal(ev.m)
-    ev.curvature = [np.zeros((size, size)) for _, size in ev._hessian_blocks()]
+    ev.track_curvature()
 
     def dense_jacobian(w):
         ev.constraints_jacobian(w)
@@ -286,3 +286,24 @@ def test_ipopt_gets_its_own_budgets_and_redraws_from_the_problem(monkeypatch):
     runs = _schedule_runs("cube-lift", None, ["ddp", "ipopt"], ["adaptive"], 1)
     assert [(r.method, r.samples, r.variant) for r in runs] == [("ddp", 4, "ddp-adaptive"),
                                                                   ("ipopt", 8, "ipopt-adaptive")]
+
+
+def test_the_cli_and_the_benchmark_take_each_backends_default_m(monkeypatch):
+    """`rs-ocp solve` and `rs-ocp benchmark --solve` fill M in as `solve` does: Ipopt's own on the cubes."""
+    import argparse
+
+    from rs_ocp import bench, cli
+    cube = problems.make("cube-lift")
+    for method, expected in (("ddp", cube.defaults.samples), ("ipopt", cube.defaults.ipopt_samples)):
+        args = argparse.Namespace(samples=None, max_samples=None, method=method, smoothing="adaptive",
+                                  estimator="first-order")
+        assert cli._smoothing_args(args, cube).samples == expected
+    seen = []
+
+    def timed_solve(problem, smoothing, **kwargs):
+        seen.append(smoothing.samples)
+        return argparse.Namespace(wall_time=0.0, iterations=0, cost=0.0, success=False)
+
+    monkeypatch.setattr(bench, "_timed_solve", timed_solve)
+    bench.solve_times("cube-lift", method="ipopt")
+    assert seen == [cube.defaults.ipopt_samples] * 2   # compiled, then reference

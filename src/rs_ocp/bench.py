@@ -204,7 +204,8 @@ def solve_times(name: str, seed: int = 0, method: str = "ddp", params: dict | No
     out = {}
     for backend in ("compiled", "reference"):
         problem = make_on(name, backend, **(params or {}))
-        res = _timed_solve(problem, method=method, smoothing=Smoothing(problem.defaults.samples), seed=seed)
+        res = _timed_solve(problem, method=method, smoothing=Smoothing(problem.defaults.for_method(method).samples),
+                           seed=seed)
         out[backend] = (res.wall_time, res.iterations, res.cost, res.success)
     return out
 

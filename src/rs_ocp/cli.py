@@ -93,7 +93,7 @@ def _cmd_list(args) -> int:
 
 
 def _smoothing_args(args, problem):
-    samples = args.samples if args.samples is not None else problem.defaults.samples
+    samples = args.samples if args.samples is not None else problem.defaults.for_method(args.method).samples
     if args.max_samples is not None and args.max_samples <= samples:
         raise ValueError(f"--max-samples must be above the sample count M={samples}, got {args.max_samples}")
     if args.max_samples is not None and args.method != "ddp":
