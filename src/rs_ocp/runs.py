@@ -310,7 +310,9 @@ def _run_on_local_pool(workers: int, jobs, todo, keep, results, log) -> None:
                                    ) from None
             log(f"a worker process died ({exc}); re-running the {len(todo)} unfinished runs on a fresh pool")
         finally:
-            pool.shutdown(wait=False, cancel_futures=True)
+            # wait=True: with wait=False the pool's manager thread can still be closing its wake-up pipe when the
+            # interpreter exits, and concurrent.futures' exit hook then writes to it (an EBADF traceback)
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _sigint_ignored() -> bool:
