@@ -128,27 +128,35 @@ def test_ctrl_c_stops_the_workers_runs_keeps_them_as_stopped_and_a_re_run_resume
 @dataclasses.dataclass(frozen=True)
 class DyingRun(Run):
     """A run whose worker process is killed (SIGKILL) the first ``deaths`` times it starts; the starts are
-    counted in files under ``marker``."""
+    counted in files under ``marker``. With ``others`` > 0 it dies only once that many results are saved under
+    ``saved`` (at most 60 s later), so that which runs finish before the pool breaks does not depend on how
+    fast the other worker starts."""
 
     marker: str = ""
     deaths: int = 1
+    saved: str = ""
+    others: int = 0
 
     def execute(self) -> Result:
         started = len(list(Path(self.marker).glob("start*")))
         if started < self.deaths:
+            deadline = time.monotonic() + 60.0
+            while len(list(Path(self.saved).rglob("result.json"))) < self.others and time.monotonic() < deadline:
+                time.sleep(0.05)
             (Path(self.marker) / f"start{started}").touch()
             os.kill(os.getpid(), signal.SIGKILL)
         return super().execute()
 
 
-def small_jobs(root: Path, dying_seed: int | None = None, deaths: int = 1, marker: Path | None = None):
+def small_jobs(root: Path, dying_seed: int | None = None, deaths: int = 1, marker: Path | None = None,
+               others: int = 0):
     jobs = []
     for seed in range(4):
         fields = dict(samples=2, max_iter=3)
         run = Run.of("pendulum", "ddp-adaptive", seed, {"horizon": 20}, **fields)
         if seed == dying_seed:
             run = DyingRun(**{f.name: getattr(run, f.name) for f in dataclasses.fields(Run)}, marker=str(marker),
-                           deaths=deaths)
+                           deaths=deaths, saved=str(root), others=others)
         jobs.append((run, root / f"seed{seed}"))
     return jobs
 
@@ -168,7 +176,8 @@ def test_a_run_that_always_kills_its_worker_ends_the_job_with_the_others_saved(t
     monkeypatch.setattr(runs, "MAX_POOL_RESTARTS", 1)
     (tmp_path / "marker").mkdir()
     with pytest.raises(RuntimeError, match="the process pool broke 2 times.*pendulum ddp-adaptive seed=0"):
-        execute_runs(small_jobs(tmp_path / "pool", 0, 10, tmp_path / "marker"), workers=2, log=lambda line: None)
+        execute_runs(small_jobs(tmp_path / "pool", 0, 10, tmp_path / "marker", others=3), workers=2,
+                     log=lambda line: None)
     assert sorted(saved_runs(tmp_path / "pool")) == ["seed1", "seed2", "seed3"]
 
 
