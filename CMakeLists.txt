@@ -29,7 +29,7 @@ endif()
 nanobind_add_module(_core NOMINSIZE ${RS_OCP_STRIP} src/core/module.cpp src/core/step.cpp src/core/derivatives.cpp
                     src/core/smoothing.cpp src/core/costs.cpp src/core/ddp.cpp
                     src/core/bench.cpp src/core/model_text.cpp src/core/mode_system.cpp
-                    src/core/kernels.cpp)
+                    src/core/kernels.cpp src/core/algorithms.cpp)
 target_link_libraries(_core PRIVATE pinocchio::pinocchio)
 target_compile_options(_core PRIVATE -O3)
 # installed, the module lands in site-packages/rs_ocp/ and libpinocchio_default.so in site-packages/cmeel.prefix/lib;

@@ -1,18 +1,11 @@
 // Timings from C++ (no Python in the loop) of the step, its Jacobian and the bare Pinocchio kernels they call,
 // for `rs-ocp benchmark` (src/rs_ocp/bench.py): ratios measured side by side in one run.
 #include "step.hpp"
+#include "algorithms.hpp"
 
 #include <chrono>
 #include <limits>
 
-#include <pinocchio/algorithm/aba.hpp>
-#include <pinocchio/algorithm/aba-derivatives.hpp>
-#include <pinocchio/algorithm/crba.hpp>
-#include <pinocchio/algorithm/rnea.hpp>
-#include <pinocchio/algorithm/jacobian.hpp>
-#include <pinocchio/algorithm/kinematics.hpp>
-#include <pinocchio/algorithm/kinematics-derivatives.hpp>
-#include <pinocchio/algorithm/joint-configuration.hpp>
 
 namespace rs_ocp {
 
@@ -61,25 +54,25 @@ StepTimings Step::time_step(const VectorXd& x, const Eigen::Ref<const RowMatrixX
     v_next[i] = sol.v_next;
   }
   const VectorXd zero = VectorXd::Zero(nv), no_guess = VectorXd::Zero(nc_);
-  pin::container::aligned_vector<pin::Force> fext(model_.njoints, pin::Force::Zero());
+  algorithms::Forces fext(model_.njoints, pin::Force::Zero());
   MatrixXd J;
   VectorXd gap, lam;
   int iterations = 0;
   auto kernels_configuration = [&] {   // the constraint kernels: the same calls as the step's (kernels.cpp)
     if (nc_ == 0) return;
-    pin::crba(model_, data_, q, pin::Convention::WORLD);
-    pin::nonLinearEffects(model_, data_, q, v);
+    algorithms::crba_world(model_, data_, q);
+    algorithms::non_linear_effects(model_, data_, q, v);
     constraints_at(q, J, gap);
   };
   auto kernels_sample = [&](Index i) {
     const VectorXd u = us.row(i).transpose();
     if (nc_ == 0) {
-      pin::aba(model_, data_, q, v, (B_ * u).eval());
+      algorithms::aba(model_, data_, q, v, B_ * u);
     } else {
       const VectorXd g = cfg.J * (v + dt_ * cfg.minv * (B_ * u - cfg.nle)) + cfg.b;
       pgs(cfg.G_solver, g, no_guess, lam, iterations);
     }
-    pin::integrate(model_, q, (dt_ * v_next[i]).eval());
+    algorithms::integrate(model_, q, dt_ * v_next[i]);
   };
   out.kernels_step = best_time([&] {
     kernels_configuration();
@@ -90,13 +83,13 @@ StepTimings Step::time_step(const VectorXd& x, const Eigen::Ref<const RowMatrixX
     kernels_configuration();
     for (Index i = 0; i < M; ++i) {
       kernels_sample(i);
-      pin::computeABADerivatives(model_, data_, q, v, (B_ * us.row(i).transpose()).eval(), fext);
+      algorithms::aba_derivatives(model_, data_, q, v, B_ * us.row(i).transpose(), fext);
       if (has_contacts_) {
-        pin::computeJointJacobians(model_, data_, q);
-        pin::computeForwardKinematicsDerivatives(model_, data_, q, v_next[i], zero);
+        algorithms::joint_jacobians(model_, data_, q);
+        algorithms::forward_kinematics_derivatives(model_, data_, q, v_next[i], zero);
       }
-      pin::dIntegrate(model_, q, (dt_ * v_next[i]).eval(), jq, pin::ARG0);
-      pin::dIntegrate(model_, q, (dt_ * v_next[i]).eval(), jv, pin::ARG1);
+      algorithms::d_integrate(model_, q, dt_ * v_next[i], jq, pin::ARG0);
+      algorithms::d_integrate(model_, q, dt_ * v_next[i], jv, pin::ARG1);
     }
   }, number, rounds) / M;
   return out;

@@ -1,12 +1,8 @@
 #include "costs.hpp"
+#include "algorithms.hpp"
 #include "model_text.hpp"
 
 #include <stdexcept>
-
-#include <pinocchio/algorithm/frames.hpp>
-#include <pinocchio/algorithm/jacobian.hpp>
-#include <pinocchio/algorithm/joint-configuration.hpp>
-#include <pinocchio/algorithm/kinematics.hpp>
 
 namespace rs_ocp {
 
@@ -52,7 +48,7 @@ VectorXd CostModel::difference(const VectorXd& x0, const VectorXd& x1) const {
   if (!multibody_) return x1 - x0;
   const int nq = model_.nq, nv = model_.nv;
   VectorXd out(2 * nv);
-  out.head(nv) = pin::difference(model_, x0.head(nq), x1.head(nq));
+  out.head(nv) = algorithms::difference(model_, x0.head(nq), x1.head(nq));
   out.tail(nv) = x1.tail(nv) - x0.tail(nv);
   return out;
 }
@@ -66,8 +62,8 @@ double CostModel::value(const VectorXd& x, const VectorXd* u) {
       const VectorXd r = difference(t.reference, x);
       l += r.dot(t.weights.cwiseProduct(r));
     } else {
-      pin::forwardKinematics(model_, *data_, x.head(model_.nq));
-      const Eigen::Vector3d p = pin::updateFramePlacement(model_, *data_, t.frame_id).translation();
+      algorithms::forward_kinematics(model_, *data_, x.head(model_.nq));
+      const Eigen::Vector3d p = algorithms::update_frame_placement(model_, *data_, t.frame_id).translation();
       l += t.weight * t.axes.cwiseProduct(p - t.target).squaredNorm();
     }
   }
@@ -94,7 +90,7 @@ void CostModel::derivatives(const VectorXd& x, const VectorXd* u, CostDerivative
       if (multibody_) {
         const int nq = model_.nq, nv = model_.nv;
         MatrixXd jq = MatrixXd::Zero(nv, nv);
-        pin::dDifference(model_, t.reference.head(nq), x.head(nq), jq, pin::ARG1);
+        algorithms::d_difference(model_, t.reference.head(nq), x.head(nq), jq, pin::ARG1);
         jac.topLeftCorner(nv, nv) = jq;
       }
       d.l += r.dot(t.weights.cwiseProduct(r));
@@ -103,11 +99,11 @@ void CostModel::derivatives(const VectorXd& x, const VectorXd* u, CostDerivative
     } else {
       const int nv = model_.nv;
       const VectorXd q = x.head(model_.nq);
-      pin::forwardKinematics(model_, *data_, q);
-      const Eigen::Vector3d p = pin::updateFramePlacement(model_, *data_, t.frame_id).translation();
+      algorithms::forward_kinematics(model_, *data_, q);
+      const Eigen::Vector3d p = algorithms::update_frame_placement(model_, *data_, t.frame_id).translation();
       const Eigen::Vector3d r = t.axes.cwiseProduct(p - t.target);
       pin::Data::Matrix6x J6 = pin::Data::Matrix6x::Zero(6, nv);
-      pin::computeFrameJacobian(model_, *data_, q, t.frame_id, pin::LOCAL_WORLD_ALIGNED, J6);
+      algorithms::frame_jacobian(model_, *data_, q, t.frame_id, pin::LOCAL_WORLD_ALIGNED, J6);
       const MatrixXd jac = t.axes.asDiagonal() * J6.topRows(3);
       d.l += t.weight * r.squaredNorm();
       d.lx.head(nv) += 2.0 * t.weight * jac.transpose() * r;

@@ -1,15 +1,8 @@
 // Jacobians of the NCP step by implicit differentiation of its mode system (reference:
 // src/rs_ocp/dynamics/derivatives.py and mode_system.impulse_derivatives).
 #include "step.hpp"
+#include "algorithms.hpp"
 
-#include <pinocchio/algorithm/aba-derivatives.hpp>
-#include <pinocchio/algorithm/rnea-derivatives.hpp>
-#include <pinocchio/algorithm/frames.hpp>
-#include <pinocchio/algorithm/frames-derivatives.hpp>
-#include <pinocchio/algorithm/jacobian.hpp>
-#include <pinocchio/algorithm/kinematics.hpp>
-#include <pinocchio/algorithm/kinematics-derivatives.hpp>
-#include <pinocchio/algorithm/joint-configuration.hpp>
 
 namespace rs_ocp {
 
@@ -28,17 +21,17 @@ void Step::velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& ou
   const int nv = model_.nv;
   out.setZero(nc_, nv);
   if (!has_contacts_) return;
-  pin::computeForwardKinematicsDerivatives(model_, data_, q, velocity, VectorXd::Zero(nv));
-  pin::updateFramePlacements(model_, data_);
+  algorithms::forward_kinematics_derivatives(model_, data_, q, velocity, VectorXd::Zero(nv));
+  algorithms::update_frame_placements(model_, data_);
   pin::Data::Matrix6x dv_dq(6, nv), dv_dv(6, nv), jac(6, nv);
   for (const Piece& p : pieces_) {
     if (p.kind != Kind::contact) continue;
     dv_dq.setZero();
     dv_dv.setZero();
     jac.setZero();
-    pin::getFrameVelocityDerivatives(model_, data_, p.frame_id, pin::LOCAL, dv_dq, dv_dv);
-    const Eigen::Vector3d v_local = pin::getFrameVelocity(model_, data_, p.frame_id, pin::LOCAL).linear();
-    pin::getFrameJacobian(model_, data_, p.frame_id, pin::LOCAL, jac);
+    algorithms::frame_velocity_derivatives(model_, data_, p.frame_id, pin::LOCAL, dv_dq, dv_dv);
+    const Eigen::Vector3d v_local = algorithms::frame_velocity(model_, data_, p.frame_id, pin::LOCAL).linear();
+    algorithms::frame_jacobian(model_, data_, p.frame_id, pin::LOCAL, jac);
     out.middleRows(p.start, 3) =
         data_.oMf[p.frame_id].rotation() * (dv_dq.topRows(3) - skew(v_local) * jac.bottomRows(3));
   }
@@ -50,8 +43,8 @@ void Step::force_dq(const VectorXd& q, const VectorXd& w, MatrixXd& out) {
   out.setZero(nv, nv);
   if (!has_contacts_) return;
   const VectorXd zero = VectorXd::Zero(nv);
-  pin::computeJointJacobians(model_, data_, q);
-  pin::container::aligned_vector<pin::Force> fext(model_.njoints, pin::Force::Zero());
+  algorithms::joint_jacobians(model_, data_, q);
+  algorithms::Forces fext(model_.njoints, pin::Force::Zero());
   pin::Data::Matrix6x jac(6, nv);
   for (const Piece& p : pieces_) {
     if (p.kind != Kind::contact) continue;
@@ -59,15 +52,15 @@ void Step::force_dq(const VectorXd& q, const VectorXd& w, MatrixXd& out) {
     const Eigen::Vector3d p_local = p.placement.translation();
     fext[p.joint_id] += pin::Force(f_local, p_local.cross(f_local));
     jac.setZero();
-    pin::getJointJacobian(model_, data_, p.joint_id, pin::LOCAL, jac);
+    algorithms::joint_jacobian(model_, data_, p.joint_id, pin::LOCAL, jac);
     Eigen::Matrix<double, 6, Eigen::Dynamic> dforce(6, nv);
     dforce.topRows(3) = skew(f_local) * jac.bottomRows(3);
     dforce.bottomRows(3) = skew(p_local) * dforce.topRows(3);
     out += jac.transpose() * dforce;
   }
-  pin::computeRNEADerivatives(model_, data_, q, zero, zero, fext);
+  algorithms::rnea_derivatives(model_, data_, q, zero, zero, fext);
   MatrixXd with_forces = data_.dtau_dq;
-  pin::computeRNEADerivatives(model_, data_, q, zero, zero);
+  algorithms::rnea_derivatives(model_, data_, q, zero, zero);
   out += data_.dtau_dq - with_forces;
 }
 
@@ -78,14 +71,14 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
   const VectorXd& q = cfg.q;
   const VectorXd& lam = sol.lam;
   VectorXd tau = B_ * u;
-  pin::container::aligned_vector<pin::Force> fext(model_.njoints, pin::Force::Zero());
+  algorithms::Forces fext(model_.njoints, pin::Force::Zero());
   struct Term {
     int joint;
     Eigen::Vector3d p_local, f_local;
     pin::Data::Matrix6x jac;
   };
   std::vector<Term> terms;
-  if (has_contacts_) pin::computeJointJacobians(model_, data_, q);
+  if (has_contacts_) algorithms::joint_jacobians(model_, data_, q);
   for (const Piece& p : pieces_) {
     if (p.kind == Kind::contact) {
       Term t;
@@ -94,13 +87,13 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
       t.p_local = p.placement.translation();
       fext[p.joint_id] += pin::Force(t.f_local, skew(t.p_local) * t.f_local);
       t.jac.setZero(6, nv);
-      pin::getJointJacobian(model_, data_, p.joint_id, pin::LOCAL, t.jac);
+      algorithms::joint_jacobian(model_, data_, p.joint_id, pin::LOCAL, t.jac);
       terms.push_back(std::move(t));
     } else {
       tau += cfg.J.middleRows(p.start, p.size).transpose() * lam.segment(p.start, p.size) / dt_;
     }
   }
-  pin::computeABADerivatives(model_, data_, q, cfg.v, tau, fext);
+  algorithms::aba_derivatives(model_, data_, q, cfg.v, tau, fext);
   MatrixXd da_dq = data_.ddq_dq;
   MatrixXd minv_storage;
   if (nc_ == 0) {   // no configuration was prepared: M^-1 from ABA's derivatives (upper triangle)
@@ -194,8 +187,8 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
 
   MatrixXd jq = MatrixXd::Zero(nv, nv), jv = MatrixXd::Zero(nv, nv);   // dIntegrate writes joint blocks only
   const VectorXd step = dt_ * sol.v_next;
-  pin::dIntegrate(model_, q, step, jq, pin::ARG0);
-  pin::dIntegrate(model_, q, step, jv, pin::ARG1);
+  algorithms::d_integrate(model_, q, step, jq, pin::ARG0);
+  algorithms::d_integrate(model_, q, step, jv, pin::ARG1);
   MatrixXd dq_next = dt_ * jv * dv_next;
   dq_next.leftCols(nv) += jq;
   d.fx.resize(2 * nv, 2 * nv);

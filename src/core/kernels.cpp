@@ -3,8 +3,8 @@
 // constraint models) are the slowest part of the build: step.cpp and bench.cpp call them instead of
 // instantiating them again.
 #include "step.hpp"
+#include "algorithms.hpp"
 
-#include <pinocchio/algorithm/frames.hpp>
 #include <pinocchio/algorithm/delassus-operator.hpp>
 
 namespace rs_ocp {
@@ -13,7 +13,7 @@ namespace pin = pinocchio;
 
 void Step::constraints_at(const VectorXd& q, MatrixXd& J, VectorXd& gap) {
   data_.q_in = q;
-  if (has_contacts_) pin::framesForwardKinematics(model_, data_, q);
+  if (has_contacts_) algorithms::frames_forward_kinematics(model_, data_, q);
   for (std::size_t i = 0; i < cmodels_.size(); ++i) cmodels_[i].calc(model_, data_, cdatas_[i]);
   J.setZero(nc_, model_.nv);
   pin::getConstraintsJacobian(model_, data_, cmodels_, cdatas_, J);

@@ -1,17 +1,13 @@
 // The NCP step: the model, its constraint pieces, configuration and the PGS solve (see step.hpp; the reference is
 // src/rs_ocp/dynamics/pinocchio_step.py). The mode system that polishes the impulses is in mode_system.cpp.
 #include "step.hpp"
+#include "algorithms.hpp"
 
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <stdexcept>
 
-#include <pinocchio/algorithm/aba.hpp>
-#include <pinocchio/algorithm/crba.hpp>
-#include <pinocchio/algorithm/rnea.hpp>
-#include <pinocchio/algorithm/kinematics.hpp>
-#include <pinocchio/algorithm/joint-configuration.hpp>
 
 namespace rs_ocp {
 
@@ -94,7 +90,7 @@ void Step::add_limits(const std::vector<int>& joints) {
 VectorXd Step::integrate(const VectorXd& x, const VectorXd& dx) const {
   const int nq = model_.nq, nv = model_.nv;
   VectorXd out(nq + nv);
-  out.head(nq) = pin::integrate(model_, x.head(nq), dx.head(nv));
+  out.head(nq) = algorithms::integrate(model_, x.head(nq), dx.head(nv));
   out.tail(nv) = x.tail(nv) + dx.tail(nv);
   return out;
 }
@@ -102,7 +98,7 @@ VectorXd Step::integrate(const VectorXd& x, const VectorXd& dx) const {
 VectorXd Step::difference(const VectorXd& x0, const VectorXd& x1) const {
   const int nq = model_.nq, nv = model_.nv;
   VectorXd out(2 * nv);
-  out.head(nv) = pin::difference(model_, x0.head(nq), x1.head(nq));
+  out.head(nv) = algorithms::difference(model_, x0.head(nq), x1.head(nq));
   out.tail(nv) = x1.tail(nv) - x0.tail(nv);
   return out;
 }
@@ -119,11 +115,11 @@ void Step::configure(const VectorXd& x, Configuration& cfg) {
     cfg.db_dgap.resize(0);
     return;
   }
-  pin::crba(model_, data_, cfg.q, pin::Convention::WORLD);
+  algorithms::crba_world(model_, data_, cfg.q);
   MatrixXd mass = data_.M;
   mass.triangularView<Eigen::StrictlyLower>() = mass.transpose().triangularView<Eigen::StrictlyLower>();
   cfg.minv = mass.inverse();
-  cfg.nle = pin::nonLinearEffects(model_, data_, cfg.q, cfg.v);
+  cfg.nle = algorithms::non_linear_effects(model_, data_, cfg.q, cfg.v);
   VectorXd gap;
   constraints_at(cfg.q, cfg.J, gap);
   cfg.G = cfg.J * cfg.minv * cfg.J.transpose();
@@ -154,7 +150,7 @@ void Step::configure(const VectorXd& x, Configuration& cfg) {
 void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
   const int nq = model_.nq, nv = model_.nv;
   VectorXd v_free = nc_ ? VectorXd(cfg.v + dt_ * cfg.minv * (B_ * u - cfg.nle))
-                        : VectorXd(cfg.v + dt_ * pin::aba(model_, data_, cfg.q, cfg.v, (B_ * u).eval()));
+                        : VectorXd(cfg.v + dt_ * algorithms::aba(model_, data_, cfg.q, cfg.v, B_ * u));
   sol.modes.clear();
   sol.polished = true;
   sol.fallback.clear();
@@ -178,7 +174,7 @@ void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
     }
     sol.v_next = v_free + cfg.minv * (cfg.J.transpose() * sol.lam);
   }
-  sol.x_next.head(nq) = pin::integrate(model_, cfg.q, (dt_ * sol.v_next).eval());
+  sol.x_next.head(nq) = algorithms::integrate(model_, cfg.q, dt_ * sol.v_next);
   sol.x_next.tail(nv) = sol.v_next;
   if (nc_) sol.c = cfg.J * sol.v_next + cfg.b;
 }
