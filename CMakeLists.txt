@@ -26,10 +26,20 @@ set(RS_OCP_STRIP "")
 if(RS_OCP_KEEP_SYMBOLS)
   set(RS_OCP_STRIP NOSTRIP)
 endif()
-nanobind_add_module(_core NOMINSIZE ${RS_OCP_STRIP} src/core/module.cpp src/core/step.cpp src/core/derivatives.cpp
-                    src/core/smoothing.cpp src/core/costs.cpp src/core/ddp.cpp
-                    src/core/bench.cpp src/core/model_text.cpp src/core/mode_system.cpp
-                    src/core/kernels.cpp src/core/algorithms.cpp)
+# Two translation units (a unity build of two groups of about the same compile time, one per core of a small CI
+# machine): each file parses Pinocchio's headers for about 25 s, so eleven files spent most of their time parsing
+# the same headers; RS_OCP_UNITY_BUILD=OFF compiles the files one by one (quicker rebuilds while developing)
+set(RS_OCP_SOURCES_A src/core/step.cpp src/core/kernels.cpp src/core/algorithms.cpp src/core/model_text.cpp
+                     src/core/bench.cpp)
+set(RS_OCP_SOURCES_B src/core/derivatives.cpp src/core/mode_system.cpp src/core/ddp.cpp src/core/smoothing.cpp
+                     src/core/costs.cpp src/core/module.cpp)
+nanobind_add_module(_core NOMINSIZE ${RS_OCP_STRIP} ${RS_OCP_SOURCES_A} ${RS_OCP_SOURCES_B})
+option(RS_OCP_UNITY_BUILD "compile the module as two translation units" ON)
+if(RS_OCP_UNITY_BUILD)
+  set_target_properties(_core PROPERTIES UNITY_BUILD ON UNITY_BUILD_MODE GROUP)
+  set_source_files_properties(${RS_OCP_SOURCES_A} PROPERTIES UNITY_GROUP a)
+  set_source_files_properties(${RS_OCP_SOURCES_B} PROPERTIES UNITY_GROUP b)
+endif()
 target_link_libraries(_core PRIVATE pinocchio::pinocchio)
 target_compile_options(_core PRIVATE -O3)
 # installed, the module lands in site-packages/rs_ocp/ and libpinocchio_default.so in site-packages/cmeel.prefix/lib;
