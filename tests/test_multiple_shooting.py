@@ -263,11 +263,16 @@ def test_the_problem_chooses_ipopts_hessian_unless_the_caller_does(monkeypatch):
     assert chosen == ["block-bfgs", "gauss-newton"]
 
 
-def test_ipopt_gets_its_own_budgets_and_redraws_from_the_problem(monkeypatch):
+def test_ipopt_gets_its_own_budgets_redraws_and_polish_from_the_problem(monkeypatch):
     cube = problems.make("cube-lift")
     d = cube.defaults
     assert rs_ocp.make_schedule(cube, "adaptive", "ipopt").redraws == d.ipopt_redraws == 3
     assert rs_ocp.make_schedule(cube, "adaptive").redraws == d.redraws == 0
+    quadrotor = problems.make("quadrotor-takeoff", horizon=10)
+    assert quadrotor.defaults.ipopt_polish and not quadrotor.defaults.polish
+    assert rs_ocp.make_schedule(quadrotor, "adaptive", "ipopt").polish
+    assert not rs_ocp.make_schedule(quadrotor, "adaptive", "ddp").polish
+    assert not rs_ocp.make_schedule(cube, "adaptive", "ipopt").polish   # None: the problem's own polish
     pendulum = problems.make("pendulum", horizon=20)
     assert pendulum.defaults.ipopt_redraws is None
     assert rs_ocp.make_schedule(pendulum, "adaptive", "ipopt").redraws == pendulum.defaults.redraws

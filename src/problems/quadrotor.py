@@ -29,6 +29,14 @@ move: it is set while the noise is large. Hence the gentler schedule (rho = gamm
 level): with Algorithm 1's rho = gamma = 2 (20 per level; measured unbounded, w_w = 0) the lift-off froze late
 (t = 1.58 s, 5.7 cm short) on 4 of 10 seeds; starting from eps0 = one hover thrust instead, no seed of 6
 succeeded.
+
+The Ipopt backend ends with the true problem (``ipopt_polish``) and has 600 iterations. Without them its
+take-offs, after its last sub-problem (eps = hover / 100, frozen samples) converged, ended 16-21 cm sideways
+on the true dynamics; classical Ipopt from the same thrusts removes the drift in under 10 iterations (seed 0:
+true cost 0.665 -> 0.463, 0.7 cm from the target), so the drift is not a local optimum of the true problem
+(likely cause, not measured: the open-loop unstable attitude amplifies the small thrust differences that a
+frozen draw's noise calls for). Chosen on seeds 0-2: without the polish 0/3, with it 2/3, with 600
+iterations 3/3 (seed 2 reaches the polish only then).
 """
 
 from __future__ import annotations
@@ -121,7 +129,7 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
         success_description="base within 5 cm of the target one metre above the start at the final time",
         defaults=SolverDefaults(eps0=2 * hover, alpha0=2e-4, eps_min=hover / 100, alpha_min=1e-6, samples=4,
                                 max_iter=300, max_iter_per_level=15, warmup_iters=20, rho=1.5, gamma=1.5,
-                                ipopt_hessian="block-bfgs"),
+                                ipopt_hessian="block-bfgs", ipopt_polish=True, ipopt_max_iter=600),
         u_lower=np.zeros(4), u_upper=max_thrust * np.ones(4),
         params=dict(mass=mass, leg=leg, mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_w=w_w,
                     max_thrust=max_thrust),

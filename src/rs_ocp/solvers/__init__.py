@@ -20,7 +20,7 @@ SCHEDULES = ("none", "fixed", "adaptive")
 
 def make_schedule(problem: Problem, kind: str, method: str = "ddp") -> Schedule:
     """The problem's default schedule of a kind, 'none', 'fixed' (eps0, alpha_min) or 'adaptive', for a
-    backend (SolverDefaults.for_method: Ipopt's redraws where the problem gives them)."""
+    backend (SolverDefaults.for_method: Ipopt's redraws and polish where the problem gives them)."""
     d = problem.defaults.for_method(method)
     if kind == "none":
         return NoSmoothing(d.alpha_min)
