@@ -36,7 +36,7 @@ on the true dynamics; classical Ipopt from the same thrusts removes the drift in
 true cost 0.665 -> 0.463, 0.7 cm from the target), so the drift is not a local optimum of the true problem
 (likely cause, not measured: the open-loop unstable attitude amplifies the small thrust differences that a
 frozen draw's noise calls for). Chosen on seeds 0-2: without the polish 0/3, with it 2/3, with 600
-iterations 3/3 (seed 2 reaches the polish only then).
+iterations 3/3 (seed 2 reaches the polish only then); held out on seeds 3-9: 4/7.
 """
 
 from __future__ import annotations
