@@ -125,6 +125,65 @@ def test_ctrl_c_stops_the_workers_runs_keeps_them_as_stopped_and_a_re_run_resume
     assert_same_as_sequential(tmp_path, sequential)
 
 
+def _children(pid: int) -> list[int]:
+    """The pids of the live processes whose parent is ``pid`` (Linux /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
+def test_sigterm_to_a_pool_job_ends_its_workers_keeps_the_finished_runs_and_a_re_run_resumes(tmp_path, sequential):
+    argv = ["compare", "pendulum-friction", "--param", "horizon=60", "--seeds", "5", "--variants", "none,fixed",
+            "--workers", "2", "--out", str(tmp_path)]
+    proc = _start(f"import sys\nfrom rs_ocp.cli import main\nsys.exit(main({argv!r}))")
+    _wait_for_saved_runs(tmp_path, 2, proc)
+    workers = _children(proc.pid)
+    assert len(workers) >= 2
+    os.kill(proc.pid, signal.SIGTERM)    # the job's process only, as `kill` or a scheduler sends it
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "terminated (SIGTERM)" in err and "Traceback" not in err
+    deadline = time.time() + 10.0
+    while any(_alive(pid) for pid in workers) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not any(_alive(pid) for pid in workers), "a worker outlived the job"
+    saved = saved_runs(tmp_path)
+    assert 2 <= len(saved) < 6 and not any(r.extra.get("interrupted") for r in saved.values())
+    lines = []
+    compare(out=tmp_path, log=lines.append, workers=2, resume=True, **COMPARE)
+    assert sum(": loaded" in line for line in lines) == len(saved)
+    assert_same_as_sequential(tmp_path, sequential)
+
+
+def test_sigterm_to_a_job_in_one_process_saves_its_run_as_stopped(tmp_path):
+    argv = ["compare", "pendulum-friction", "--param", "horizon=60", "--seeds", "5", "--variants", "none,fixed",
+            "--workers", "1", "--out", str(tmp_path)]
+    proc = _start(f"import sys\nfrom rs_ocp.cli import main\nsys.exit(main({argv!r}))")
+    _wait_for_saved_runs(tmp_path, 2, proc)
+    os.kill(proc.pid, signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert "interrupted (SIGTERM)" in err and "Traceback" not in err
+    stopped = [r for r in saved_runs(tmp_path).values() if r.extra.get("interrupted")]
+    assert len(stopped) == 1 and stopped[0].status == "stopped" and stopped[0].extra["interrupted"] == "SIGTERM"
+    assert "interrupted by SIGTERM" in stopped[0].message and stopped[0].iterations < 150
+
+
 @dataclasses.dataclass(frozen=True)
 class DyingRun(Run):
     """A run whose worker process is killed (SIGKILL) the first ``deaths`` times it starts; the starts are

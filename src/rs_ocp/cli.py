@@ -391,7 +391,7 @@ def main(argv: list[str] | None = None) -> int:
                 "benchmark": _cmd_benchmark}[args.command](args)
     except StudyInterrupted as exc:
         print(f"rs-ocp: {exc}", file=sys.stderr)
-        return 130
+        return exc.returncode
     except KeyboardInterrupt:
         print("rs-ocp: interrupted (Ctrl-C)", file=sys.stderr)
         return 130

@@ -9,7 +9,7 @@
   "problem_params", the problem's parameters; "defaults", the solver defaults it ran with (derived
   ones included); "sub_problems", how each sub-problem ended (level, eps, alpha,
   status: "converged" when ||Q_u||_inf < alpha, with that qu_inf, or "max_iter"..., and the iterations so far);
-  "interrupted" after a Ctrl-C; what a study adds), "arrays"
+  "interrupted", the signal that stopped it ("SIGINT" for a Ctrl-C, "SIGTERM"); what a study adds), "arrays"
   (the shapes of xs and us and the SHA-256 of their bytes)}. Non-finite numbers are written as null.
 - ``trajectory.npz``: arrays xs (N+1, nx) and us (N, nu).
 

@@ -11,12 +11,14 @@ ended (wall times aside: they are measured).
 
 Where the runs execute (``execute_runs``):
 
-- ``workers=1``: in this process, one after another. A Ctrl-C stops the solve at the end of its iteration;
-  that run is saved as stopped and the job ends (StudyInterrupted).
+- ``workers=1``: in this process, one after another. A Ctrl-C (or a SIGTERM, ``kill``) stops the solve at
+  the end of its iteration; that run is saved as stopped and the job ends (StudyInterrupted).
 - ``workers=N > 1``: a pool of N local processes (concurrent.futures.ProcessPoolExecutor, started with
   "spawn": forking a process that has loaded Pinocchio, CasADi and their threads is unsafe). A Ctrl-C reaches
   the workers too: each stops its solve at the end of the iteration, the runs not started are cancelled, the
-  stopped runs are saved, and the job ends. A worker that dies (killed, out of memory) breaks the pool: the
+  stopped runs are saved, and the job ends. A SIGTERM reaches only the job's own process, which ends its
+  workers at once (their runs in flight are lost, as stopped runs are re-solved anyway) and then itself. A
+  worker that dies (killed, out of memory) breaks the pool: the
   finished runs are kept and a fresh pool re-runs the unfinished ones, at most ``MAX_POOL_RESTARTS`` times.
 - ``executor=``: any concurrent.futures.Executor, or a dask.distributed Client (its executor is used). Dask's
   scheduler re-runs the task of a worker that dies on another worker; a Ctrl-C cancels the runs on the
@@ -25,6 +27,7 @@ Where the runs execute (``execute_runs``):
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -48,6 +51,7 @@ from .problem import Problem
 from .result import Result, ResultFileError
 from .smoothing import Smoothing
 from .solvers import METHODS, SCHEDULES, solve
+from .solvers._continuation import stop_on_sigterm
 
 MAX_POOL_RESTARTS = 3
 CROCODDYL_METHODS = ("crocoddyl-ddp", "crocoddyl-fddp")
@@ -120,8 +124,17 @@ def _problem(name: str, params: tuple) -> Problem:
 
 
 class StudyInterrupted(Exception):
-    """A Ctrl-C (SIGINT) stopped a study or a comparison: the runs in flight were saved as stopped (or, on a
-    cluster, cancelled) and are solved again when the same command runs again; the finished runs are loaded."""
+    """A Ctrl-C (SIGINT) or a SIGTERM stopped a study or a comparison: the runs in flight were saved as stopped
+    (or, on a cluster or after a SIGTERM to a pool, lost) and are solved again when the same command runs
+    again; the finished runs are loaded. ``returncode``: the shell's code of the signal (130, 143)."""
+
+    def __init__(self, message: str, returncode: int = 130):
+        super().__init__(message)
+        self.returncode = returncode
+
+
+class _Terminated(KeyboardInterrupt):
+    """Raised in the job's main thread by a SIGTERM while a local pool runs (see _terminate_workers_on_sigterm)."""
 
 
 def run_fingerprint(problem: Problem, variant: str, seed: int) -> str:
@@ -226,13 +239,16 @@ def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, worke
         results[index] = result
         progress.report(run.label, result, loaded=False)
         if result.extra.get("interrupted"):
-            raise StudyInterrupted(f"interrupted (Ctrl-C): {run.label} saved as stopped in {directory}; run the "
-                                   f"same command again to resume")
+            sigterm = result.extra["interrupted"] == "SIGTERM"
+            raise StudyInterrupted(f"interrupted ({'SIGTERM' if sigterm else 'Ctrl-C'}): {run.label} saved as "
+                                   f"stopped in {directory}; run the same command again to resume",
+                                   143 if sigterm else 130)
 
     try:
         if not parallel:
-            for index, fingerprint in todo:
-                keep(index, fingerprint, jobs[index][0].execute())
+            with stop_on_sigterm():
+                for index, fingerprint in todo:
+                    keep(index, fingerprint, jobs[index][0].execute())
         elif executor is not None:
             _run_on(executor, jobs, todo, keep)
         else:
@@ -282,6 +298,9 @@ def _run_on(executor: Executor, jobs, todo, keep, cancel=None) -> None:
                             pass
             except KeyboardInterrupt:   # a second Ctrl-C: stop waiting
                 pass
+        if isinstance(exc, _Terminated):
+            raise StudyInterrupted("terminated (SIGTERM): the finished runs are saved, the workers ended and their "
+                                   "runs in flight lost; run the same command again to resume", 143) from None
         if isinstance(exc, KeyboardInterrupt):
             raise StudyInterrupted("interrupted (Ctrl-C): the finished runs are saved, the runs in flight saved as "
                                    "stopped or cancelled; run the same command again to resume") from None
@@ -297,7 +316,8 @@ def _run_on_local_pool(workers: int, jobs, todo, keep, results, log) -> None:
         pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
                                    initargs=(_sigint_ignored(), cancel))
         try:
-            _run_on(pool, jobs, todo, keep, cancel)
+            with _terminate_workers_on_sigterm(pool, cancel):
+                _run_on(pool, jobs, todo, keep, cancel)
             return
         except BrokenProcessPool as exc:
             todo = [(i, fp) for i, fp in todo if results[i] is None]
@@ -313,6 +333,27 @@ def _run_on_local_pool(workers: int, jobs, todo, keep, results, log) -> None:
             # wait=True: with wait=False the pool's manager thread can still be closing its wake-up pipe when the
             # interpreter exits, and concurrent.futures' exit hook then writes to it (an EBADF traceback)
             pool.shutdown(wait=True, cancel_futures=True)
+
+
+@contextlib.contextmanager
+def _terminate_workers_on_sigterm(pool: ProcessPoolExecutor, cancel):
+    """While the pool runs, a SIGTERM to this process (which its workers do not get, unlike a terminal's Ctrl-C)
+    ends the workers and raises _Terminated here, so that no worker is left running its run to the end."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        cancel.set()
+        for process in list((getattr(pool, "_processes", None) or {}).values()):   # a private attribute
+            process.terminate()
+        raise _Terminated
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _sigint_ignored() -> bool:

@@ -61,31 +61,52 @@ def _format_row(r: IterationRecord) -> str:
 
 
 class _Interrupt:
-    """Whether SIGINT (Ctrl-C) asked the solve to stop; see sigint_stops."""
+    """Which signal (SIGINT, or SIGTERM within stop_on_sigterm) asked the solve to stop; see sigint_stops."""
 
     requested = False
+    signal_name = ""
+
+
+_STOP_SIGNALS = [signal.SIGINT]   # the signals a solve in the main thread stops on; see stop_on_sigterm
+
+
+@contextmanager
+def stop_on_sigterm():
+    """Within it, a solve in the main thread stops on SIGTERM as on a Ctrl-C (a multi-run job, so that a
+    scheduler's or a user's ``kill`` saves the run in flight as stopped, see rs_ocp.runs). Outside a job a
+    SIGTERM keeps its default: a script looping over solves must end on it, not start the next solve."""
+    _STOP_SIGNALS.append(signal.SIGTERM)
+    try:
+        yield
+    finally:
+        _STOP_SIGNALS.remove(signal.SIGTERM)
 
 
 @contextmanager
 def sigint_stops():
-    """While a solve runs in the main thread, a first SIGINT asks it to stop at the end of the current iteration
-    (the Result keeps that iterate, with status "stopped"); a second one raises KeyboardInterrupt at once."""
+    """While a solve runs in the main thread, a first SIGINT (or SIGTERM, within stop_on_sigterm) asks it to
+    stop at the end of the current iteration (the Result keeps that iterate, with status "stopped"); a second
+    one raises KeyboardInterrupt at once. A signal the process ignores (a background job's SIGINT) stays
+    ignored."""
     interrupt = _Interrupt()
-    if threading.current_thread() is not threading.main_thread() or \
-            signal.getsignal(signal.SIGINT) is signal.SIG_IGN:   # a background job: SIGINT stays ignored
+    if threading.current_thread() is not threading.main_thread():
         yield interrupt
         return
 
     def handler(signum, frame):
         if interrupt.requested:
             raise KeyboardInterrupt
-        interrupt.requested = True
+        interrupt.requested, interrupt.signal_name = True, signal.Signals(signum).name
 
-    previous = signal.signal(signal.SIGINT, handler)
+    previous = {sig: signal.getsignal(sig) for sig in set(_STOP_SIGNALS)}
+    for sig, before in previous.items():
+        if before is not signal.SIG_IGN:
+            signal.signal(sig, handler)
     try:
         yield interrupt
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, before in previous.items():
+            signal.signal(sig, before)
 
 
 def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, us: np.ndarray, *,
@@ -167,8 +188,9 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
     extra = {"problem_params": problem.params, "defaults": dataclasses.asdict(problem.defaults), "sub_problems": ends,
              "max_samples": smoothing.max_samples if schedule.smoothed else None}
     if interrupt.requested:
-        status, extra["interrupted"] = "stopped", True
-        message = f"interrupted by SIGINT (Ctrl-C) after {len(history)} iterations: the last iterate is returned"
+        status, extra["interrupted"] = "stopped", interrupt.signal_name
+        message = (f"interrupted by {interrupt.signal_name}{' (Ctrl-C)' if interrupt.signal_name == 'SIGINT' else ''} "
+                   f"after {len(history)} iterations: the last iterate is returned")
     dynamics_evals, jacobian_evals = evaluations()
     if verbose:
         printer(f"{method} / smoothing={schedule.name}: {message}; true cost {cost:.6e}; "
