@@ -88,8 +88,13 @@ void frame_velocity_derivatives(const Model& model, Data& data, pin::FrameIndex 
 
 VectorXd integrate(const Model& model, const VectorXd& q, const VectorXd& v) { return pin::integrate(model, q, v); }
 
-VectorXd difference(const Model& model, const VectorXd& q0, const VectorXd& q1) {
-  return pin::difference(model, q0, q1);
+VectorXd state_difference(const Model& model, const VectorXd& x0, const VectorXd& x1) {
+  const int nq = model.nq, nv = model.nv;
+  VectorXd out(2 * nv);
+  const VectorXd q0 = x0.head(nq), q1 = x1.head(nq);   // the types of the library's instantiation
+  out.head(nv) = pin::difference(model, q0, q1);
+  out.tail(nv) = x1.tail(nv) - x0.tail(nv);
+  return out;
 }
 
 void d_integrate(const Model& model, const VectorXd& q, const VectorXd& v, MatrixXd& out,

@@ -55,7 +55,8 @@ void frame_velocity_derivatives(const Model& model, Data& data, pinocchio::Frame
 
 // configuration space
 VectorXd integrate(const Model& model, const VectorXd& q, const VectorXd& v);
-VectorXd difference(const Model& model, const VectorXd& q0, const VectorXd& q1);
+// x = (q, v) (nq + nv,): (difference(q0, q1), v1 - v0) (2 nv,), the tangent from x0 to x1
+VectorXd state_difference(const Model& model, const VectorXd& x0, const VectorXd& x1);
 void d_integrate(const Model& model, const VectorXd& q, const VectorXd& v, MatrixXd& out,
                  pinocchio::ArgumentPosition arg);
 void d_difference(const Model& model, const VectorXd& q0, const VectorXd& q1, MatrixXd& out,

@@ -45,12 +45,7 @@ void CostModel::add_frame(int frame_id, const VectorXd& target, double weight, c
 }
 
 VectorXd CostModel::difference(const VectorXd& x0, const VectorXd& x1) const {
-  if (!multibody_) return x1 - x0;
-  const int nq = model_.nq, nv = model_.nv;
-  VectorXd out(2 * nv);
-  out.head(nv) = algorithms::difference(model_, x0.head(nq), x1.head(nq));
-  out.tail(nv) = x1.tail(nv) - x0.tail(nv);
-  return out;
+  return multibody_ ? algorithms::state_difference(model_, x0, x1) : VectorXd(x1 - x0);
 }
 
 double CostModel::value(const VectorXd& x, const VectorXd* u) {

@@ -96,11 +96,7 @@ VectorXd Step::integrate(const VectorXd& x, const VectorXd& dx) const {
 }
 
 VectorXd Step::difference(const VectorXd& x0, const VectorXd& x1) const {
-  const int nq = model_.nq, nv = model_.nv;
-  VectorXd out(2 * nv);
-  out.head(nv) = algorithms::difference(model_, x0.head(nq), x1.head(nq));
-  out.tail(nv) = x1.tail(nv) - x0.tail(nv);
-  return out;
+  return algorithms::state_difference(model_, x0, x1);
 }
 
 // -- shared per-configuration work ----------------------------------------------------------------------------
