@@ -28,21 +28,14 @@ Held by 1 N m, the smoothed nominal stands; RDDP lowers the hold (the control co
 nominal starts to bend as it does. Measured from the hold instead of zero, the control cost keeps the hold,
 and RDDP converged standing on 10 of 10 seeds.
 
-The solver defaults keep one draw of the samples per sub-problem (``resample="sub-problem"``, as the Ipopt
-backend does), with eps0 = 1 N m, and let a sub-problem that ends no better than the initial guess be redrawn
-up to 3 times (``redraws``, see AdaptiveSchedule). With samples redrawn every iteration (the paper's RDDP),
-the smoothed nominal folded within the first ten iterations on every seed (a new draw rolls the same controls
-out elsewhere, and once the control cost has lowered the hold below the rectified noise it folds): RDDP
-succeeded on 4 of 10 seeds (1 of the 5 held-out seeds 10-14). With one draw per sub-problem the line search
-compares trials on one draw and refuses the steps that fold the nominal under it; at eps0 = 0.5 N m no
-seed of four jumped, at 1 N m 12 of 42 draws found the bend and push from standing and the rest converged
-standing with the hold removed (true cost 89.75-89.86), a start the redraw gives another chance: 5 of 10
-seeds and 5 of 5 held-out ones succeeded at M = 8. With M = 16 samples no seed of 0-9 converged standing, but
-three jumps ended 25-26 cm up, short of the band: the sub-problems at small noise average over one frozen draw
-and stop short of the true problem's optimum (their line searches fail, ||Q_u|| still above alpha). Hence
-``polish``: the schedule ends with classical DDP on the true problem from RDDP's solution, with the rest of the
-300 iterations (at least 100; a true iteration costs 1/16 of a smoothed one). From those three solutions it
-took two to 28.8 and 29.3 cm: 9 of 10 seeds succeed (docs/problems/solo-leg-jump.md).
+The solver defaults: M = 16 samples drawn anew every iteration (the paper's RDDP), eps0 = 1 N m halved per
+sub-problem down to 0.016 N m, 20 iterations per sub-problem, up to 3 redraws of a sub-problem that ends no
+better than the initial guess (see AdaptiveSchedule), then the polish: classical DDP on the true problem with
+the rest of the 300 iterations. On the corrected step (the exact mode system) they succeed on 4 of 10 seeds:
+the first sub-problem either finds the crouch and push or folds the leg onto the ground, a plateau the
+smaller noises do not leave; the earlier defaults (one frozen draw per sub-problem, chosen on the old step
+that let the foot sink) succeed on none. The measurements and the history of these choices are in
+docs/problems/solo-leg-jump.md.
 
 Modelling choices, measured (``examples/solo_leg_feasibility.py``, a hand-made crouch-and-push feedback law
 scanned over crouch depth, duration and hip push): the leg is light (0.19 kg against the 2.5 kg base), so its
@@ -125,7 +118,7 @@ def make(mu: float = 0.9, height: float = 0.3, horizon: int = 320, dt: float = 2
         success_description=f"base within 3 cm of {height:g} m above its start at the final time",
         defaults=SolverDefaults(eps0=1.0, alpha0=1e-2, eps_min=1e-2, alpha_min=1e-4, samples=16, max_iter=300,
                                 max_iter_per_level=20, warmup_iters=20, redraws=3, polish=True,
-                                resample="sub-problem"),
+                                resample="iteration"),
         params=dict(mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_v=w_v, knee_stop=knee_stop,
                     hip_range=hip_range, max_torque=max_torque, hold_torque=hold_torque),
         target=target, u_init=hold,
