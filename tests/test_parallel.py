@@ -85,6 +85,13 @@ def _start(script: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
 
 
+def _start_compare_cli(out: Path, workers: int) -> subprocess.Popen:
+    """`rs-ocp compare` of COMPARE's runs into ``out`` on ``workers`` processes, started as by _start."""
+    argv = ["compare", "pendulum-friction", "--param", "horizon=60", "--seeds", "5", "--variants", "none,fixed",
+            "--workers", str(workers), "--out", str(out)]
+    return _start(f"import sys\nfrom rs_ocp.cli import main\nsys.exit(main({argv!r}))")
+
+
 def _wait_for_saved_runs(folder: Path, count: int, proc: subprocess.Popen, timeout: float = 120.0) -> None:
     deadline = time.time() + timeout
     while len(list(folder.rglob("result.json"))) < count:
@@ -108,9 +115,7 @@ def test_a_parallel_job_killed_with_sigkill_resumes_to_the_sequential_results(tm
 
 
 def test_ctrl_c_stops_the_workers_runs_keeps_them_as_stopped_and_a_re_run_resumes(tmp_path, sequential):
-    argv = ["compare", "pendulum-friction", "--param", "horizon=60", "--seeds", "5", "--variants", "none,fixed",
-            "--workers", "2", "--out", str(tmp_path)]
-    proc = _start(f"import sys\nfrom rs_ocp.cli import main\nsys.exit(main({argv!r}))")
+    proc = _start_compare_cli(tmp_path, workers=2)
     _wait_for_saved_runs(tmp_path, 2, proc)
     os.killpg(proc.pid, signal.SIGINT)    # a Ctrl-C in the terminal reaches the job and its workers
     out, err = proc.communicate(timeout=60)
@@ -125,32 +130,26 @@ def test_ctrl_c_stops_the_workers_runs_keeps_them_as_stopped_and_a_re_run_resume
     assert_same_as_sequential(tmp_path, sequential)
 
 
+def _stat(pid: int | str) -> list[str]:
+    """The fields of /proc/PID/stat after the command name (state, parent pid, ...); [] for a process gone."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return []
+
+
 def _children(pid: int) -> list[int]:
-    """The pids of the live processes whose parent is ``pid`` (Linux /proc)."""
-    found = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) == pid:
-            found.append(int(stat.parent.name))
-    return found
+    """The pids of the processes whose parent is ``pid`` (Linux /proc)."""
+    return [int(d.name) for d in Path("/proc").glob("[0-9]*") if _stat(d.name)[1:2] == [str(pid)]]
 
 
 def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
+    return _stat(pid)[:1] not in ([], ["Z"])
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads the process table from /proc")
 def test_sigterm_to_a_pool_job_ends_its_workers_keeps_the_finished_runs_and_a_re_run_resumes(tmp_path, sequential):
-    argv = ["compare", "pendulum-friction", "--param", "horizon=60", "--seeds", "5", "--variants", "none,fixed",
-            "--workers", "2", "--out", str(tmp_path)]
-    proc = _start(f"import sys\nfrom rs_ocp.cli import main\nsys.exit(main({argv!r}))")
+    proc = _start_compare_cli(tmp_path, workers=2)
     _wait_for_saved_runs(tmp_path, 2, proc)
     workers = _children(proc.pid)
     assert len(workers) >= 2
@@ -171,9 +170,7 @@ def test_sigterm_to_a_pool_job_ends_its_workers_keeps_the_finished_runs_and_a_re
 
 
 def test_sigterm_to_a_job_in_one_process_saves_its_run_as_stopped(tmp_path):
-    argv = ["compare", "pendulum-friction", "--param", "horizon=60", "--seeds", "5", "--variants", "none,fixed",
-            "--workers", "1", "--out", str(tmp_path)]
-    proc = _start(f"import sys\nfrom rs_ocp.cli import main\nsys.exit(main({argv!r}))")
+    proc = _start_compare_cli(tmp_path, workers=1)
     _wait_for_saved_runs(tmp_path, 2, proc)
     os.kill(proc.pid, signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
