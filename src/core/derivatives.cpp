@@ -101,16 +101,21 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
     minv_storage.triangularView<Eigen::StrictlyLower>() = minv_storage.transpose().triangularView<Eigen::StrictlyLower>();
   }
   const MatrixXd& minv = nc_ ? cfg.minv : minv_storage;
-  for (const Term& t : terms) {   // the force is fixed in the world: its local expression turns with the joint
+  if (!terms.empty()) {   // the force is fixed in the world: its local expression turns with the joint
+    MatrixXd turning = MatrixXd::Zero(nv, nv);   // sum over the contacts of J_i^T d(f_local)/dq
     Eigen::Matrix<double, 6, Eigen::Dynamic> dforce(6, nv);
-    dforce.topRows(3) = skew(t.f_local) * t.jac.bottomRows(3);
-    dforce.bottomRows(3) = skew(t.p_local) * dforce.topRows(3);
-    da_dq += minv * t.jac.transpose() * dforce;
+    for (const Term& t : terms) {
+      dforce.topRows(3) = skew(t.f_local) * t.jac.bottomRows(3);
+      dforce.bottomRows(3) = skew(t.p_local) * dforce.topRows(3);
+      turning.noalias() += t.jac.transpose() * dforce;
+    }
+    da_dq.noalias() += minv * turning;
   }
   MatrixXd A(nv, ntheta);
   A.leftCols(nv) = dt_ * da_dq;
   A.middleCols(nv, nv) = MatrixXd::Identity(nv, nv) + dt_ * data_.ddq_dv;
-  A.rightCols(nu) = dt_ * minv * B_;
+  if (nc_) A.rightCols(nu) = dt_ * cfg.minv_b;
+  else A.rightCols(nu).noalias() = dt_ * minv * B_;
 
   MatrixXd dv_next = A;
   if (nc_) {
@@ -145,20 +150,20 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
       d.dlam = -H.completeOrthogonalDecomposition().solve(R);
     } else {
       const Selection& sel = sol.selection;
-      const Index r = sel.B.cols();
+      const Index r = sel.B().cols();
       MatrixXd CV(k, ntheta);
       VectorXd misfit(k);
       for (Index i = 0; i < k; ++i) {
         CV.row(i) = C.row(rw.V[i]);
         misfit[i] = sol.c[rw.V[i]];
       }
-      R.topRows(r) = sel.B.transpose() * CV;
+      R.topRows(r) = sel.B().transpose() * CV;
       if (r && k && misfit.cwiseAbs().maxCoeff() > 1e-13) {   // B^T c_V = diag(s)^-1 Wt J_V^T c_V
         VectorXd w = VectorXd::Zero(nc_);
         for (Index i = 0; i < k; ++i) w[rw.V[i]] = misfit[i];
         MatrixXd fdq;
         force_dq(q, w, fdq);
-        R.topLeftCorner(r, nv) += sel.s.cwiseInverse().asDiagonal() * sel.Wt * fdq;
+        R.topLeftCorner(r, nv) += sel.s().cwiseInverse().asDiagonal() * sel.Wt() * fdq;
       }
       if (sel.coupled) {   // N turns with q: N^T d lambda_V = N^T d(J_V xi) / dq dq, xi = J_V^+ lambda_V
         MatrixXd JV(k, nv);
@@ -172,13 +177,15 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
         velocity_dq(q, xi, vxi);
         MatrixXd vxiV(k, nv);
         for (Index i = 0; i < k; ++i) vxiV.row(i) = vxi.row(rw.V[i]);
-        R.block(r, 0, k - r, nv) = -sel.N.transpose() * vxiV;
+        R.block(r, 0, k - r, nv) = -sel.N().transpose() * vxiV;
       }
       R.bottomRows(own.R.rows()) = own.R;
       (void)nf;
-      d.dlam = -system(sel, rw, cfg.G, own).partialPivLu().solve(R);
+      MatrixXd sys;
+      system(sel, rw, cfg.G, own, sys);
+      d.dlam = -sys.partialPivLu().solve(R);
     }
-    dv_next += cfg.minv * cfg.J.transpose() * d.dlam;
+    dv_next.noalias() += cfg.minv_jt * d.dlam;
     if (impulses) d.dc = cfg.G * d.dlam + C;
   } else {
     d.dlam.resize(0, ntheta);

@@ -132,85 +132,93 @@ Step::Own Step::own_equations(const Rows& rows, const VectorXd& lam, const Vecto
   return out;
 }
 
-Selection Step::selection(const MatrixXd& J, const std::vector<Index>& V, const VectorXd& lam_ref,
+Selection Step::selection(const Configuration& cfg, const std::vector<Index>& V, const VectorXd& lam_ref,
                           const std::vector<int>& modes) const {
   Selection sel;
   sel.V = V;
   const Index k = static_cast<Index>(V.size()), nv = model_.nv;
   if (k == 0) return sel;
-  MatrixXd JV(k, nv);
-  for (Index i = 0; i < k; ++i) JV.row(i) = J.row(V[i]);
-  Eigen::JacobiSVD<MatrixXd> svd(JV, Eigen::ComputeFullU | Eigen::ComputeFullV);
-  const VectorXd& s = svd.singularValues();
-  const double smax = s.size() ? std::max(s.maxCoeff(), 1e-300) : 1e-300;
-  Index rank = 0;
-  for (Index i = 0; i < s.size(); ++i) rank += s[i] > 1e-9 * smax;
-  sel.B = svd.matrixU().leftCols(rank);
-  sel.N = svd.matrixU().rightCols(k - rank);
-  sel.Wt = svd.matrixV().leftCols(rank).transpose();
-  sel.s = s.head(rank);
-  if (sel.N.cols()) {
+  std::shared_ptr<const Basis>& cached = cfg.bases[V];
+  if (!cached) {
+    auto basis = std::make_shared<Basis>();
+    MatrixXd JV(k, nv);
+    for (Index i = 0; i < k; ++i) JV.row(i) = cfg.J.row(V[i]);
+    Eigen::JacobiSVD<MatrixXd> svd(JV, Eigen::ComputeFullU | Eigen::ComputeFullV);
+    const VectorXd& s = svd.singularValues();
+    const double smax = s.size() ? std::max(s.maxCoeff(), 1e-300) : 1e-300;
+    Index rank = 0;
+    for (Index i = 0; i < s.size(); ++i) rank += s[i] > 1e-9 * smax;
+    basis->B = svd.matrixU().leftCols(rank);
+    basis->N = svd.matrixU().rightCols(k - rank);
+    basis->Wt = svd.matrixV().leftCols(rank).transpose();
+    basis->s = s.head(rank);
+    cached = std::move(basis);
+  }
+  sel.basis = cached;
+  if (sel.N().cols()) {
     double largest = 0.0;
     for (std::size_t i = 0; i < pieces_.size(); ++i) {
       const Piece& p = pieces_[i];
       if (p.kind != Kind::contact || modes[unit_start_[i]] != sliding) continue;
       auto it = std::find(V.begin(), V.end(), p.start + 2);
-      if (it != V.end()) largest = std::max(largest, sel.N.row(it - V.begin()).cwiseAbs().maxCoeff());
+      if (it != V.end()) largest = std::max(largest, sel.N().row(it - V.begin()).cwiseAbs().maxCoeff());
     }
     sel.coupled = largest > 1e-9;
   }
   VectorXd lam_V(k);
   for (Index i = 0; i < k; ++i) lam_V[i] = lam_ref[V[i]];
-  sel.target = sel.coupled ? VectorXd::Zero(sel.N.cols()) : VectorXd(sel.N.transpose() * lam_V);
+  sel.target = sel.coupled ? VectorXd::Zero(sel.N().cols()) : VectorXd(sel.N().transpose() * lam_V);
   return sel;
 }
 
-MatrixXd Step::system(const Selection& sel, const Rows& rows, const MatrixXd& G, const Own& own) const {
-  MatrixXd out = MatrixXd::Zero(nc_, nc_);
-  const Index r = sel.B.cols(), k = static_cast<Index>(sel.V.size());
+void Step::system(const Selection& sel, const Rows& rows, const MatrixXd& G, const Own& own, MatrixXd& out) const {
+  out.setZero(nc_, nc_);
+  const Index r = sel.B().cols(), k = static_cast<Index>(sel.V.size());
   for (Index i = 0; i < k; ++i) {
-    out.topRows(r) += sel.B.row(i).transpose() * G.row(sel.V[i]);
-    out.block(r, sel.V[i], k - r, 1) = sel.N.row(i).transpose();
+    out.topRows(r) += sel.B().row(i).transpose() * G.row(sel.V[i]);
+    out.block(r, sel.V[i], k - r, 1) = sel.N().row(i).transpose();
   }
   const Index nf = static_cast<Index>(rows.fixed.size());
   for (Index i = 0; i < nf; ++i) out(k + i, rows.fixed[i]) = 1.0;
   out.bottomRows(own.H.rows()) = own.H;
-  return out;
 }
 
 bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
                        const std::vector<int>& modes, VectorXd& lam, VectorXd& c, Selection& sel,
                        std::string& why) const {
   Rows rw = rows(lam_pgs, modes);
-  sel = selection(cfg.J, rw.V, lam_pgs, modes);
+  sel = selection(cfg, rw.V, lam_pgs, modes);
   const bool linear = rw.own.empty();
-  const Index r = sel.B.cols(), k = static_cast<Index>(rw.V.size()), nf = static_cast<Index>(rw.fixed.size());
+  const Index r = sel.B().cols(), k = static_cast<Index>(rw.V.size()), nf = static_cast<Index>(rw.fixed.size());
   lam = lam_pgs;
   const int iterations = linear ? 1 : 60;
+  VectorXd residual(nc_), cV(k), lamV(k), step(nc_);
+  MatrixXd sys(nc_, nc_);
+  Eigen::PartialPivLU<MatrixXd> lu(nc_);
   for (int it = 0; it < iterations; ++it) {
-    c = cfg.G * lam + g;
+    c.noalias() = cfg.G * lam;
+    c += g;
     Own own = own_equations(rw, lam, c, cfg.G, nullptr, modes);
-    VectorXd residual(nc_);
-    VectorXd cV(k), lamV(k);
     for (Index i = 0; i < k; ++i) {
       cV[i] = c[rw.V[i]];
       lamV[i] = lam[rw.V[i]];
     }
-    residual.head(r) = sel.B.transpose() * cV;
-    residual.segment(r, k - r) = sel.N.transpose() * lamV - sel.target;
+    residual.head(r).noalias() = sel.B().transpose() * cV;
+    residual.segment(r, k - r).noalias() = sel.N().transpose() * lamV;
+    residual.segment(r, k - r) -= sel.target;
     for (Index i = 0; i < nf; ++i) residual[k + i] = lam[rw.fixed[i]] - rw.target[i];
     residual.tail(own.F.size()) = own.F;
-    MatrixXd sys = system(sel, rw, cfg.G, own);
+    system(sel, rw, cfg.G, own, sys);
     if (!residual.allFinite() || !sys.allFinite()) {
       why = "a sliding contact's tangential velocity went through zero";
       return false;
     }
-    Eigen::PartialPivLU<MatrixXd> lu(sys);
+    lu.compute(sys);
     if (!(std::abs(lu.determinant()) > 0.0)) {
       why = "singular mode system";
       return false;
     }
-    VectorXd step = lu.solve(residual);
+    step = lu.solve(residual);
     lam -= step;
     if (!lam.allFinite()) {
       why = "non-finite mode-system solution";

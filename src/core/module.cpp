@@ -103,7 +103,7 @@ NB_MODULE(_core, m) {
         const Selection& sel = s.selection;
         std::vector<Index> V(sel.V.begin(), sel.V.end());
         return nb::make_tuple(s.x_next, s.v_next, s.lam, s.c, s.converged, s.iterations, s.modes, s.polished,
-                              s.fallback, nb::make_tuple(V, sel.B, sel.N, sel.coupled, sel.target));
+                              s.fallback, nb::make_tuple(V, sel.B(), sel.N(), sel.coupled, sel.target));
       })
       .def("derivatives", [](Core& c, const VectorXd& x, const VectorXd& u) {
         c.solve(x, u);

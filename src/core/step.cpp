@@ -111,6 +111,7 @@ void Step::configure(const VectorXd& x, Configuration& cfg) {
     cfg.db_dgap.resize(0);
     return;
   }
+  cfg.bases.clear();
   algorithms::crba_world(model_, data_, cfg.q);
   MatrixXd mass = data_.M;
   mass.triangularView<Eigen::StrictlyLower>() = mass.transpose().triangularView<Eigen::StrictlyLower>();
@@ -118,7 +119,9 @@ void Step::configure(const VectorXd& x, Configuration& cfg) {
   cfg.nle = algorithms::non_linear_effects(model_, data_, cfg.q, cfg.v);
   VectorXd gap;
   constraints_at(cfg.q, cfg.J, gap);
-  cfg.G = cfg.J * cfg.minv * cfg.J.transpose();
+  cfg.minv_jt.noalias() = cfg.minv * cfg.J.transpose();
+  cfg.minv_b.noalias() = cfg.minv * B_;
+  cfg.G.noalias() = cfg.J * cfg.minv_jt;
   cfg.G = 0.5 * (cfg.G + cfg.G.transpose()).eval();
   // a row the model cannot move gets the largest diagonal for PGS (see NCPDynamics.configuration)
   cfg.G_solver = cfg.G;
@@ -168,7 +171,7 @@ void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
       polish(cfg, g, sol);
       last_impulses_ = sol.lam;
     }
-    sol.v_next = v_free + cfg.minv * (cfg.J.transpose() * sol.lam);
+    sol.v_next = v_free + cfg.minv_jt * sol.lam;
   }
   sol.x_next.head(nq) = algorithms::integrate(model_, cfg.q, dt_ * sol.v_next);
   sol.x_next.tail(nv) = sol.v_next;

@@ -7,6 +7,8 @@
 // Shapes: x (nx = nq + nv), u (nu), tangent (ndx = 2 nv), lambda (nc).
 #pragma once
 
+#include <map>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -46,17 +48,38 @@ struct Piece {
   Index units() const { return kind == Kind::contact ? 1 : size; }
 };
 
+// The SVD of the velocity rows J_V (k, nv) of a mode set: J_V = [B N] diag(s, 0) [Wt; .], B (k, rank) its range,
+// N (k, k - rank) the null space of J_V^T, Wt (rank, nv), s (rank)
+struct Basis {
+  MatrixXd B, N, Wt;
+  VectorXd s;
+};
+
 struct Configuration {
   VectorXd q, v, nle, b, db_dgap;
   MatrixXd minv, J, G, G_solver;
+  MatrixXd minv_jt, minv_b;   // M^-1 J^T (nv, nc) and M^-1 B (nv, nu), shared by the node's samples
+  // the bases of the velocity-row sets V met so far at this configuration: the node's samples share J, and most
+  // of them the same modes, so each SVD is computed once per node (cleared by Step::configure)
+  mutable std::map<std::vector<Index>, std::shared_ptr<const Basis>> bases;
 };
 
 // What the mode system leaves free and how it is fixed (see mode_system.py's Selection)
 struct Selection {
   std::vector<Index> V;
-  MatrixXd B, N, Wt;
-  VectorXd s, target;
+  std::shared_ptr<const Basis> basis;
+  VectorXd target;
   bool coupled = false;
+  const MatrixXd& B() const { return get().B; }
+  const MatrixXd& N() const { return get().N; }
+  const MatrixXd& Wt() const { return get().Wt; }
+  const VectorXd& s() const { return get().s; }
+
+ private:
+  const Basis& get() const {   // no rows held (no velocity rows, or no mode system solved): empty
+    static const Basis empty;
+    return basis ? *basis : empty;
+  }
 };
 
 struct Solution {
@@ -116,9 +139,10 @@ class Step {
   Rows rows(const VectorXd& lam_ref, const std::vector<int>& modes) const;
   Own own_equations(const Rows& rows, const VectorXd& lam, const VectorXd& c, const MatrixXd& G,
                     const MatrixXd* C, const std::vector<int>& modes) const;
-  Selection selection(const MatrixXd& J, const std::vector<Index>& V, const VectorXd& lam_ref,
+  Selection selection(const Configuration& cfg, const std::vector<Index>& V, const VectorXd& lam_ref,
                       const std::vector<int>& modes) const;
-  MatrixXd system(const Selection& sel, const Rows& rows, const MatrixXd& G, const Own& own) const;
+  // the mode system's matrix (nc, nc) into out
+  void system(const Selection& sel, const Rows& rows, const MatrixXd& G, const Own& own, MatrixXd& out) const;
   bool solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
                    const std::vector<int>& modes, VectorXd& lam, VectorXd& c, Selection& sel,
                    std::string& why) const;
