@@ -70,56 +70,54 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
   const Index ntheta = 2 * nv + nu;
   const VectorXd& q = cfg.q;
   const VectorXd& lam = sol.lam;
-  VectorXd tau = B_ * u;
-  algorithms::Forces fext(model_.njoints, pin::Force::Zero());
-  struct Term {
-    int joint;
-    Eigen::Vector3d p_local, f_local;
-    pin::Data::Matrix6x jac;
-  };
-  std::vector<Term> terms;
+  DerivativeWork& w = work_;   // buffers kept between calls: the sizes repeat, so nothing is allocated again
+  w.tau.noalias() = B_ * u;
+  w.fext.assign(model_.njoints, pin::Force::Zero());
+  w.terms.resize(n_contacts_);
   if (has_contacts_) algorithms::joint_jacobians(model_, data_, q);
+  std::size_t n_terms = 0;
   for (const Piece& p : pieces_) {
     if (p.kind == Kind::contact) {
-      Term t;
-      t.joint = p.joint_id;
+      ContactTerm& t = w.terms[n_terms++];
       t.f_local = data_.oMi[p.joint_id].rotation().transpose() * (lam.segment<3>(p.start) / dt_);
       t.p_local = p.placement.translation();
-      fext[p.joint_id] += pin::Force(t.f_local, skew(t.p_local) * t.f_local);
+      w.fext[p.joint_id] += pin::Force(t.f_local, skew(t.p_local) * t.f_local);
       t.jac.setZero(6, nv);
       algorithms::joint_jacobian(model_, data_, p.joint_id, pin::LOCAL, t.jac);
-      terms.push_back(std::move(t));
     } else {
-      tau += cfg.J.middleRows(p.start, p.size).transpose() * lam.segment(p.start, p.size) / dt_;
+      w.tau += cfg.J.middleRows(p.start, p.size).transpose() * lam.segment(p.start, p.size) / dt_;
     }
   }
-  algorithms::aba_derivatives(model_, data_, q, cfg.v, tau, fext);
-  MatrixXd da_dq = data_.ddq_dq;
-  MatrixXd minv_storage;
+  algorithms::aba_derivatives(model_, data_, q, cfg.v, w.tau, w.fext);
   if (nc_ == 0) {   // no configuration was prepared: M^-1 from ABA's derivatives (upper triangle)
-    minv_storage = data_.Minv;
-    minv_storage.triangularView<Eigen::StrictlyLower>() = minv_storage.transpose().triangularView<Eigen::StrictlyLower>();
+    w.minv = data_.Minv;
+    w.minv.triangularView<Eigen::StrictlyLower>() = w.minv.transpose().triangularView<Eigen::StrictlyLower>();
   }
-  const MatrixXd& minv = nc_ ? cfg.minv : minv_storage;
-  if (!terms.empty()) {   // the force is fixed in the world: its local expression turns with the joint
-    MatrixXd turning = MatrixXd::Zero(nv, nv);   // sum over the contacts of J_i^T d(f_local)/dq
-    Eigen::Matrix<double, 6, Eigen::Dynamic> dforce(6, nv);
-    for (const Term& t : terms) {
-      dforce.topRows(3) = skew(t.f_local) * t.jac.bottomRows(3);
-      dforce.bottomRows(3) = skew(t.p_local) * dforce.topRows(3);
-      turning.noalias() += t.jac.transpose() * dforce;
+  const MatrixXd& minv = nc_ ? cfg.minv : w.minv;
+  MatrixXd& A = w.A;   // d v+ / d(q, v, u) at fixed impulses (nv, ntheta)
+  A.resize(nv, ntheta);
+  A.leftCols(nv) = data_.ddq_dq;
+  if (n_terms) {   // the force is fixed in the world: its local expression turns with the joint
+    w.turning.setZero(nv, nv);   // sum over the contacts of J_i^T d(f_local)/dq
+    w.dforce.resize(6, nv);
+    for (const ContactTerm& t : w.terms) {
+      w.dforce.topRows(3) = skew(t.f_local) * t.jac.bottomRows(3);
+      w.dforce.bottomRows(3) = skew(t.p_local) * w.dforce.topRows(3);
+      w.turning.noalias() += t.jac.transpose() * w.dforce;
     }
-    da_dq.noalias() += minv * turning;
+    A.leftCols(nv).noalias() += minv * w.turning;
   }
-  MatrixXd A(nv, ntheta);
-  A.leftCols(nv) = dt_ * da_dq;
-  A.middleCols(nv, nv) = MatrixXd::Identity(nv, nv) + dt_ * data_.ddq_dv;
+  A.leftCols(nv) *= dt_;
+  A.middleCols(nv, nv) = dt_ * data_.ddq_dv;
+  A.middleCols(nv, nv).diagonal().array() += 1.0;
   if (nc_) A.rightCols(nu) = dt_ * cfg.minv_b;
   else A.rightCols(nu).noalias() = dt_ * minv * B_;
 
-  MatrixXd dv_next = A;
+  MatrixXd& dv_next = w.dv_next;
+  dv_next = A;
   if (nc_) {
-    MatrixXd C = cfg.J * A;
+    MatrixXd& C = w.C;   // d c / d theta at fixed impulses (nc, ntheta)
+    C.noalias() = cfg.J * A;
     for (const Piece& p : pieces_) {   // the gap's slope: d gap / dq are the normal / limit rows of J
       if (p.kind == Kind::contact)
         C.block(p.start + 2, 0, 1, nv) += cfg.db_dgap[p.start + 2] * cfg.J.row(p.start + 2);
@@ -127,15 +125,15 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
         C.block(p.start, 0, p.size, nv) += cfg.db_dgap.segment(p.start, p.size).asDiagonal() *
                                            cfg.J.middleRows(p.start, p.size);
     }
-    MatrixXd vdq;
-    velocity_dq(q, sol.v_next, vdq);
-    C.leftCols(nv) += vdq;
+    velocity_dq(q, sol.v_next, w.vdq);
+    C.leftCols(nv) += w.vdq;
 
     // the mode system (mode_system.impulse_derivatives)
     Rows rw = rows(lam, sol.modes);
     Own own = own_equations(rw, lam, sol.c, cfg.G, &C, sol.modes);
-    MatrixXd R = MatrixXd::Zero(nc_, ntheta);
-    const Index k = static_cast<Index>(rw.V.size()), nf = static_cast<Index>(rw.fixed.size());
+    MatrixXd& R = w.R;
+    R.setZero(nc_, ntheta);
+    const Index k = static_cast<Index>(rw.V.size());
     if (!sol.polished) {
       MatrixXd H = MatrixXd::Zero(nc_, nc_);
       for (Index r : rw.V) {
@@ -151,18 +149,18 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
     } else {
       const Selection& sel = sol.selection;
       const Index r = sel.B().cols();
-      MatrixXd CV(k, ntheta);
-      VectorXd misfit(k);
+      w.CV.resize(k, ntheta);
+      w.misfit.resize(k);
       for (Index i = 0; i < k; ++i) {
-        CV.row(i) = C.row(rw.V[i]);
-        misfit[i] = sol.c[rw.V[i]];
+        w.CV.row(i) = C.row(rw.V[i]);
+        w.misfit[i] = sol.c[rw.V[i]];
       }
-      R.topRows(r) = sel.B().transpose() * CV;
-      if (r && k && misfit.cwiseAbs().maxCoeff() > 1e-13) {   // B^T c_V = diag(s)^-1 Wt J_V^T c_V
-        VectorXd w = VectorXd::Zero(nc_);
-        for (Index i = 0; i < k; ++i) w[rw.V[i]] = misfit[i];
+      R.topRows(r).noalias() = sel.B().transpose() * w.CV;
+      if (r && k && w.misfit.cwiseAbs().maxCoeff() > 1e-13) {   // B^T c_V = diag(s)^-1 Wt J_V^T c_V
+        VectorXd held = VectorXd::Zero(nc_);
+        for (Index i = 0; i < k; ++i) held[rw.V[i]] = w.misfit[i];
         MatrixXd fdq;
-        force_dq(q, w, fdq);
+        force_dq(q, held, fdq);
         R.topLeftCorner(r, nv) += sel.s().cwiseInverse().asDiagonal() * sel.Wt() * fdq;
       }
       if (sel.coupled) {   // N turns with q: N^T d lambda_V = N^T d(J_V xi) / dq dq, xi = J_V^+ lambda_V
@@ -172,38 +170,43 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
           JV.row(i) = cfg.J.row(rw.V[i]);
           lamV[i] = lam[rw.V[i]];
         }
-        VectorXd xi = JV.completeOrthogonalDecomposition().solve(lamV);
-        MatrixXd vxi;
-        velocity_dq(q, xi, vxi);
-        MatrixXd vxiV(k, nv);
-        for (Index i = 0; i < k; ++i) vxiV.row(i) = vxi.row(rw.V[i]);
-        R.block(r, 0, k - r, nv) = -sel.N().transpose() * vxiV;
+        const VectorXd xi = JV.completeOrthogonalDecomposition().solve(lamV);
+        velocity_dq(q, xi, w.vxi);
+        w.vxiV.resize(k, nv);
+        for (Index i = 0; i < k; ++i) w.vxiV.row(i) = w.vxi.row(rw.V[i]);
+        R.block(r, 0, k - r, nv).noalias() = -sel.N().transpose() * w.vxiV;
       }
       R.bottomRows(own.R.rows()) = own.R;
-      (void)nf;
-      MatrixXd sys;
-      system(sel, rw, cfg.G, own, sys);
-      d.dlam = -sys.partialPivLu().solve(R);
+      system(sel, rw, cfg.G, own, w.sys);
+      w.lu.compute(w.sys);
+      if (!impulses) {   // d v+ = M^-1 J^T d lambda = -(S^-T J M^-1)^T R: nv right-hand sides instead of ntheta
+        w.adjoint = w.lu.transpose().solve(cfg.minv_jt.transpose());
+        dv_next.noalias() -= w.adjoint.transpose() * R;
+        d.dlam.resize(0, ntheta);
+      } else {
+        d.dlam = w.lu.solve(R);
+        d.dlam = -d.dlam;
+      }
     }
-    dv_next.noalias() += cfg.minv_jt * d.dlam;
+    if (d.dlam.rows()) dv_next.noalias() += cfg.minv_jt * d.dlam;
     if (impulses) d.dc = cfg.G * d.dlam + C;
   } else {
     d.dlam.resize(0, ntheta);
     if (impulses) d.dc.resize(0, ntheta);
   }
 
-  MatrixXd jq = MatrixXd::Zero(nv, nv), jv = MatrixXd::Zero(nv, nv);   // dIntegrate writes joint blocks only
-  const VectorXd step = dt_ * sol.v_next;
-  algorithms::d_integrate(model_, q, step, jq, pin::ARG0);
-  algorithms::d_integrate(model_, q, step, jv, pin::ARG1);
-  MatrixXd dq_next = dt_ * jv * dv_next;
-  dq_next.leftCols(nv) += jq;
+  w.jq.setZero(nv, nv);   // dIntegrate writes joint blocks only
+  w.jv.setZero(nv, nv);
+  w.step = dt_ * sol.v_next;
+  algorithms::d_integrate(model_, q, w.step, w.jq, pin::ARG0);
+  algorithms::d_integrate(model_, q, w.step, w.jv, pin::ARG1);
   d.fx.resize(2 * nv, 2 * nv);
   d.fu.resize(2 * nv, nu);
-  d.fx.topRows(nv) = dq_next.leftCols(2 * nv);
   d.fx.bottomRows(nv) = dv_next.leftCols(2 * nv);
-  d.fu.topRows(nv) = dq_next.rightCols(nu);
   d.fu.bottomRows(nv) = dv_next.rightCols(nu);
+  d.fx.topRows(nv).noalias() = dt_ * w.jv * d.fx.bottomRows(nv);   // q+ = integrate(q, dt v+)
+  d.fx.topLeftCorner(nv, nv) += w.jq;
+  d.fu.topRows(nv).noalias() = dt_ * w.jv * d.fu.bottomRows(nv);
 }
 
 }  // namespace rs_ocp

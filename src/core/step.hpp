@@ -92,7 +92,7 @@ struct Solution {
 };
 
 struct Derivatives {
-  MatrixXd fx, fu, dlam, dc;  // (ndx, ndx), (ndx, nu), (nc, ntheta), (nc, ntheta)
+  MatrixXd fx, fu, dlam, dc;  // (ndx, ndx), (ndx, nu); with impulses (nc, ntheta), (nc, ntheta), else dlam may be empty
 };
 
 class Step {
@@ -128,6 +128,18 @@ class Step {
     std::vector<Index> V, fixed;
     std::vector<double> target;
     std::vector<int> own;   // pieces with equations of their own (sliding contacts)
+  };
+  struct ContactTerm {   // a contact's impulse as a local force on its joint, and that joint's Jacobian
+    Eigen::Vector3d p_local, f_local;
+    pinocchio::Data::Matrix6x jac;
+  };
+  struct DerivativeWork {   // derivatives()'s buffers, kept between calls (see derivatives.cpp)
+    VectorXd tau, misfit, step;
+    std::vector<pinocchio::Force> fext;
+    std::vector<ContactTerm> terms;
+    MatrixXd minv, A, turning, dv_next, C, vdq, R, CV, vxi, vxiV, sys, adjoint, jq, jv;
+    Eigen::Matrix<double, 6, Eigen::Dynamic> dforce;
+    Eigen::PartialPivLU<MatrixXd> lu;
   };
   struct Own {       // the own equations: rows, residuals, d/d lambda, d/d theta
     std::vector<Index> rows;
@@ -166,6 +178,8 @@ class Step {
   std::vector<Piece> pieces_;
   std::vector<Index> unit_start_;
   Index nc_ = 0, n_units_ = 0;
+  std::size_t n_contacts_ = 0;
+  DerivativeWork work_;
   bool has_contacts_ = false, has_gaps_ = false;
   std::vector<pinocchio::ConstraintModel> cmodels_;
   std::vector<pinocchio::ConstraintData> cdatas_;
