@@ -8,7 +8,7 @@ valgrind's callgrind with collection only inside ``Step::configure``, ``Step::so
 ``Step::derivatives``, ``calls`` evaluations of ``linearize_batch`` (the step and its Jacobian for M = 16
 samples at the node of ``rs-ocp benchmark``, one configuration per call) and prints the instructions per
 sample. Needs valgrind on the PATH and the compiled core with its symbols, which a plain ``pip install .``
-strips: ``pip install . -Ccmake.define.RS_OCP_KEEP_SYMBOLS=ON``. docs/performance.md quotes it.
+strips: ``pip install . -Ccmake.define.RS_OCP_KEEP_SYMBOLS=ON -Cinstall.strip=false``. docs/performance.md quotes it.
 """
 
 import argparse
@@ -48,7 +48,7 @@ def instructions_per_sample(name: str, calls: int) -> float:
         counted = int(totals.group(1)) if totals else 0
     if counted == 0:
         raise SystemExit("no instruction was counted: the compiled module has no symbols; reinstall it with "
-                         "pip install . -Ccmake.define.RS_OCP_KEEP_SYMBOLS=ON")
+                         "pip install . -Ccmake.define.RS_OCP_KEEP_SYMBOLS=ON -Cinstall.strip=false")
     return counted / (calls * SAMPLES)
 
 
