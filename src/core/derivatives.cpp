@@ -3,6 +3,8 @@
 #include "step.hpp"
 #include "algorithms.hpp"
 
+#include <algorithm>
+
 
 namespace rs_ocp {
 
@@ -73,7 +75,7 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
   DerivativeWork& w = work_;   // buffers kept between calls: the sizes repeat, so nothing is allocated again
   w.tau.noalias() = B_ * u;
   w.fext.assign(model_.njoints, pin::Force::Zero());
-  w.terms.resize(n_contacts_);
+  w.terms.resize(std::count_if(pieces_.begin(), pieces_.end(), [](const Piece& p) { return p.kind == Kind::contact; }));
   if (has_contacts_) algorithms::joint_jacobians(model_, data_, q);
   std::size_t n_terms = 0;
   for (const Piece& p : pieces_) {
@@ -97,7 +99,7 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
   MatrixXd& A = w.A;   // d v+ / d(q, v, u) at fixed impulses (nv, ntheta)
   A.resize(nv, ntheta);
   A.leftCols(nv) = data_.ddq_dq;
-  if (n_terms) {   // the force is fixed in the world: its local expression turns with the joint
+  if (has_contacts_) {   // the force is fixed in the world: its local expression turns with the joint
     w.turning.setZero(nv, nv);   // sum over the contacts of J_i^T d(f_local)/dq
     w.dforce.resize(6, nv);
     for (const ContactTerm& t : w.terms) {
@@ -164,13 +166,10 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
         R.topLeftCorner(r, nv) += sel.s().cwiseInverse().asDiagonal() * sel.Wt() * fdq;
       }
       if (sel.coupled) {   // N turns with q: N^T d lambda_V = N^T d(J_V xi) / dq dq, xi = J_V^+ lambda_V
-        MatrixXd JV(k, nv);
         VectorXd lamV(k);
-        for (Index i = 0; i < k; ++i) {
-          JV.row(i) = cfg.J.row(rw.V[i]);
-          lamV[i] = lam[rw.V[i]];
-        }
-        const VectorXd xi = JV.completeOrthogonalDecomposition().solve(lamV);
+        for (Index i = 0; i < k; ++i) lamV[i] = lam[rw.V[i]];
+        // xi = J_V^+ lambda_V from the selection's SVD of J_V (the minimum-norm solution, as the reference's lstsq)
+        const VectorXd xi = sel.Wt().transpose() * (sel.s().cwiseInverse().asDiagonal() * (sel.B().transpose() * lamV));
         velocity_dq(q, xi, w.vxi);
         w.vxiV.resize(k, nv);
         for (Index i = 0; i < k; ++i) w.vxiV.row(i) = w.vxi.row(rw.V[i]);

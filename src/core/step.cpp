@@ -58,7 +58,6 @@ void Step::add_contact(int joint_id, int frame_id, const Eigen::Matrix4d& placem
   cm.setFriction(mu);
   cmodels_.push_back(pin::ConstraintModel(cm));
   has_contacts_ = has_gaps_ = true;
-  ++n_contacts_;
   bind(p);
 }
 

@@ -178,7 +178,6 @@ class Step {
   std::vector<Piece> pieces_;
   std::vector<Index> unit_start_;
   Index nc_ = 0, n_units_ = 0;
-  std::size_t n_contacts_ = 0;
   DerivativeWork work_;
   bool has_contacts_ = false, has_gaps_ = false;
   std::vector<pinocchio::ConstraintModel> cmodels_;
