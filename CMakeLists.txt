@@ -29,7 +29,7 @@ endif()
 # Two translation units (a unity build of two groups of about the same compile time, one per core of a small CI
 # machine): each file parses Pinocchio's headers for about 25 s, so eleven files spent most of their time parsing
 # the same headers; RS_OCP_UNITY_BUILD=OFF compiles the files one by one (quicker rebuilds while developing)
-set(RS_OCP_SOURCES_A src/core/step.cpp src/core/kernels.cpp src/core/algorithms.cpp src/core/model_text.cpp
+set(RS_OCP_SOURCES_A src/core/step.cpp src/core/constraints.cpp src/core/kernels.cpp src/core/algorithms.cpp src/core/model_text.cpp
                      src/core/bench.cpp)
 set(RS_OCP_SOURCES_B src/core/derivatives.cpp src/core/mode_system.cpp src/core/ddp.cpp src/core/smoothing.cpp
                      src/core/costs.cpp src/core/module.cpp)

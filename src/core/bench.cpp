@@ -84,7 +84,7 @@ StepTimings Step::time_step(const VectorXd& x, const Eigen::Ref<const RowMatrixX
     for (Index i = 0; i < M; ++i) {
       kernels_sample(i);
       algorithms::aba_derivatives(model_, data_, q, v, B_ * us.row(i).transpose(), fext);
-      if (has_contacts_) {
+      if (kinematic_rows_) {
         algorithms::joint_jacobians(model_, data_, q);
         algorithms::forward_kinematics_derivatives(model_, data_, q, v_next[i], zero);
       }

@@ -10,59 +10,49 @@ namespace rs_ocp {
 
 namespace pin = pinocchio;
 
-namespace {
-Eigen::Matrix3d skew(const Eigen::Vector3d& w) {
-  Eigen::Matrix3d s;
-  s << 0.0, -w[2], w[1], w[2], 0.0, -w[0], -w[1], w[0], 0.0;
-  return s;
+void Step::impulse_loads(const MatrixXd& J, const VectorXd& w, double scale, Loads& loads) {
+  loads.fext.assign(model_.njoints, pin::Force::Zero());
+  loads.terms.resize(std::count_if(pieces_.begin(), pieces_.end(),
+                                   [](const auto& p) { return p->moves_with_configuration(); }));
+  loads.n_terms = 0;
+  for (const auto& piece : pieces_) piece->add_loads(model_, data_, J, w, scale, loads);
 }
-}  // namespace
+
+void Step::add_turning(const Loads& loads, MatrixXd& out) {
+  Eigen::Matrix<double, 6, Eigen::Dynamic>& dforce = work_.dforce;
+  dforce.resize(6, model_.nv);
+  for (std::size_t i = 0; i < loads.n_terms; ++i) {
+    const ContactTerm& t = loads.terms[i];
+    dforce.topRows(3) = skew(t.f_local) * t.jac.bottomRows(3);
+    dforce.bottomRows(3) = skew(t.p_local) * dforce.topRows(3);
+    out.noalias() += t.jac.transpose() * dforce;
+  }
+}
 
 // d (J(q) velocity) / dq (nc, nv) at fixed velocity: the contacts' world-axes point velocities
 void Step::velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out) {
   const int nv = model_.nv;
   out.setZero(nc_, nv);
-  if (!has_contacts_) return;
+  if (!kinematic_rows_) return;
   algorithms::forward_kinematics_derivatives(model_, data_, q, velocity, VectorXd::Zero(nv));
   algorithms::update_frame_placements(model_, data_);
-  pin::Data::Matrix6x dv_dq(6, nv), dv_dv(6, nv), jac(6, nv);
-  for (const Piece& p : pieces_) {
-    if (p.kind != Kind::contact) continue;
-    dv_dq.setZero();
-    dv_dv.setZero();
-    jac.setZero();
-    algorithms::frame_velocity_derivatives(model_, data_, p.frame_id, pin::LOCAL, dv_dq, dv_dv);
-    const Eigen::Vector3d v_local = algorithms::frame_velocity(model_, data_, p.frame_id, pin::LOCAL).linear();
-    algorithms::frame_jacobian(model_, data_, p.frame_id, pin::LOCAL, jac);
-    out.middleRows(p.start, 3) =
-        data_.oMf[p.frame_id].rotation() * (dv_dq.topRows(3) - skew(v_local) * jac.bottomRows(3));
-  }
+  for (const auto& piece : pieces_) piece->velocity_dq(model_, data_, work_.frame, out);
 }
 
 // d (J(q)^T w) / dq (nv, nv) at fixed w (nc): world-fixed contact forces (joint rows have a constant J)
-void Step::force_dq(const VectorXd& q, const VectorXd& w, MatrixXd& out) {
+void Step::force_dq(const Configuration& cfg, const VectorXd& w, MatrixXd& out) {
   const int nv = model_.nv;
   out.setZero(nv, nv);
-  if (!has_contacts_) return;
+  if (!kinematic_rows_) return;
   const VectorXd zero = VectorXd::Zero(nv);
-  algorithms::joint_jacobians(model_, data_, q);
-  algorithms::Forces fext(model_.njoints, pin::Force::Zero());
-  pin::Data::Matrix6x jac(6, nv);
-  for (const Piece& p : pieces_) {
-    if (p.kind != Kind::contact) continue;
-    const Eigen::Vector3d f_local = data_.oMi[p.joint_id].rotation().transpose() * w.segment<3>(p.start);
-    const Eigen::Vector3d p_local = p.placement.translation();
-    fext[p.joint_id] += pin::Force(f_local, p_local.cross(f_local));
-    jac.setZero();
-    algorithms::joint_jacobian(model_, data_, p.joint_id, pin::LOCAL, jac);
-    Eigen::Matrix<double, 6, Eigen::Dynamic> dforce(6, nv);
-    dforce.topRows(3) = skew(f_local) * jac.bottomRows(3);
-    dforce.bottomRows(3) = skew(p_local) * dforce.topRows(3);
-    out += jac.transpose() * dforce;
-  }
-  algorithms::rnea_derivatives(model_, data_, q, zero, zero, fext);
+  algorithms::joint_jacobians(model_, data_, cfg.q);
+  Loads loads;
+  loads.tau.setZero(nv);
+  impulse_loads(cfg.J, w, 1.0, loads);
+  add_turning(loads, out);
+  algorithms::rnea_derivatives(model_, data_, cfg.q, zero, zero, loads.fext);
   MatrixXd with_forces = data_.dtau_dq;
-  algorithms::rnea_derivatives(model_, data_, q, zero, zero);
+  algorithms::rnea_derivatives(model_, data_, cfg.q, zero, zero);
   out += data_.dtau_dq - with_forces;
 }
 
@@ -73,24 +63,11 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
   const VectorXd& q = cfg.q;
   const VectorXd& lam = sol.lam;
   DerivativeWork& w = work_;   // buffers kept between calls: the sizes repeat, so nothing is allocated again
-  w.tau.noalias() = B_ * u;
-  w.fext.assign(model_.njoints, pin::Force::Zero());
-  w.terms.resize(std::count_if(pieces_.begin(), pieces_.end(), [](const Piece& p) { return p.kind == Kind::contact; }));
-  if (has_contacts_) algorithms::joint_jacobians(model_, data_, q);
-  std::size_t n_terms = 0;
-  for (const Piece& p : pieces_) {
-    if (p.kind == Kind::contact) {
-      ContactTerm& t = w.terms[n_terms++];
-      t.f_local = data_.oMi[p.joint_id].rotation().transpose() * (lam.segment<3>(p.start) / dt_);
-      t.p_local = p.placement.translation();
-      w.fext[p.joint_id] += pin::Force(t.f_local, skew(t.p_local) * t.f_local);
-      t.jac.setZero(6, nv);
-      algorithms::joint_jacobian(model_, data_, p.joint_id, pin::LOCAL, t.jac);
-    } else {
-      w.tau += cfg.J.middleRows(p.start, p.size).transpose() * lam.segment(p.start, p.size) / dt_;
-    }
-  }
-  algorithms::aba_derivatives(model_, data_, q, cfg.v, w.tau, w.fext);
+  Loads& loads = w.loads;   // the impulses as forces: contacts' on their joints, the joint pieces' generalized
+  loads.tau.noalias() = B_ * u;
+  if (kinematic_rows_) algorithms::joint_jacobians(model_, data_, q);
+  impulse_loads(cfg.J, lam, dt_, loads);
+  algorithms::aba_derivatives(model_, data_, q, cfg.v, loads.tau, loads.fext);
   if (nc_ == 0) {   // no configuration was prepared: M^-1 from ABA's derivatives (upper triangle)
     w.minv = data_.Minv;
     w.minv.triangularView<Eigen::StrictlyLower>() = w.minv.transpose().triangularView<Eigen::StrictlyLower>();
@@ -99,14 +76,9 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
   MatrixXd& A = w.A;   // d v+ / d(q, v, u) at fixed impulses (nv, ntheta)
   A.resize(nv, ntheta);
   A.leftCols(nv) = data_.ddq_dq;
-  if (has_contacts_) {   // the force is fixed in the world: its local expression turns with the joint
-    w.turning.setZero(nv, nv);   // sum over the contacts of J_i^T d(f_local)/dq
-    w.dforce.resize(6, nv);
-    for (const ContactTerm& t : w.terms) {
-      w.dforce.topRows(3) = skew(t.f_local) * t.jac.bottomRows(3);
-      w.dforce.bottomRows(3) = skew(t.p_local) * w.dforce.topRows(3);
-      w.turning.noalias() += t.jac.transpose() * w.dforce;
-    }
+  if (kinematic_rows_) {   // the force is fixed in the world: its local expression turns with the joint
+    w.turning.setZero(nv, nv);
+    add_turning(loads, w.turning);
     A.leftCols(nv).noalias() += minv * w.turning;
   }
   A.leftCols(nv) *= dt_;
@@ -120,19 +92,13 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
   if (nc_) {
     MatrixXd& C = w.C;   // d c / d theta at fixed impulses (nc, ntheta)
     C.noalias() = cfg.J * A;
-    for (const Piece& p : pieces_) {   // the gap's slope: d gap / dq are the normal / limit rows of J
-      if (p.kind == Kind::contact)
-        C.block(p.start + 2, 0, 1, nv) += cfg.db_dgap[p.start + 2] * cfg.J.row(p.start + 2);
-      else if (p.kind == Kind::limit)
-        C.block(p.start, 0, p.size, nv) += cfg.db_dgap.segment(p.start, p.size).asDiagonal() *
-                                           cfg.J.middleRows(p.start, p.size);
-    }
+    for (const auto& piece : pieces_) piece->add_gap_slope(cfg.J, cfg.db_dgap, C);   // the gap law's slope
     velocity_dq(q, sol.v_next, w.vdq);
     C.leftCols(nv) += w.vdq;
 
     // the mode system (mode_system.impulse_derivatives)
     Rows rw = rows(lam, sol.modes);
-    Own own = own_equations(rw, lam, sol.c, cfg.G, &C, sol.modes);
+    OwnEquations own = own_equations(rw, lam, sol.c, cfg.G, &C, sol.modes);
     MatrixXd& R = w.R;
     R.setZero(nc_, ntheta);
     const Index k = static_cast<Index>(rw.V.size());
@@ -162,7 +128,7 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
         VectorXd held = VectorXd::Zero(nc_);
         for (Index i = 0; i < k; ++i) held[rw.V[i]] = w.misfit[i];
         MatrixXd fdq;
-        force_dq(q, held, fdq);
+        force_dq(cfg, held, fdq);
         R.topLeftCorner(r, nv) += sel.s().cwiseInverse().asDiagonal() * sel.Wt() * fdq;
       }
       if (sel.coupled) {   // N turns with q: N^T d lambda_V = N^T d(J_V xi) / dq dq, xi = J_V^+ lambda_V

@@ -13,21 +13,12 @@ namespace pin = pinocchio;
 
 void Step::constraints_at(const VectorXd& q, MatrixXd& J, VectorXd& gap) {
   data_.q_in = q;
-  if (has_contacts_) algorithms::frames_forward_kinematics(model_, data_, q);
+  if (kinematic_rows_) algorithms::frames_forward_kinematics(model_, data_, q);
   for (std::size_t i = 0; i < cmodels_.size(); ++i) cmodels_[i].calc(model_, data_, cdatas_[i]);
   J.setZero(nc_, model_.nv);
   pin::getConstraintsJacobian(model_, data_, cmodels_, cdatas_, J);
   gap.setZero(nc_);
-  if (!has_gaps_) return;
-  for (std::size_t i = 0; i < pieces_.size(); ++i) {
-    const Piece& p = pieces_[i];
-    if (p.kind == Kind::contact) {
-      gap[p.start + 2] = data_.oMf[p.frame_id].translation()[2] - p.ground_height;
-    } else if (p.kind == Kind::limit) {
-      const auto& cd = boost::get<pin::JointLimitConstraintData>(cdatas_[i].toVariant());
-      gap.segment(p.start, p.size) = cd.constraint_residual.head(p.size);
-    }
-  }
+  for (std::size_t i = 0; i < pieces_.size(); ++i) pieces_[i]->gaps(data_, cdatas_[i], gap);
 }
 
 bool Step::pgs(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, VectorXd& lam, int& iterations) {

@@ -6,35 +6,11 @@
 #include <algorithm>
 #include <cmath>
 #include <deque>
-#include <limits>
 #include <set>
-#include <stdexcept>
 
 namespace rs_ocp {
 
 namespace {
-const char* kApproaching = "separated contact approaching the ground";
-const char* kNegativeNormal = "negative normal impulse";
-const char* kOutsideCone = "sticking impulse outside the friction cone";
-const char* kContactNotOpposed = "sliding contact not opposed by its friction";
-const char* kBeyondFriction = "stuck impulse beyond the friction level";
-const char* kJointNotOpposed = "sliding joint not opposed by its friction";
-const char* kNegativeLimit = "negative limit impulse";
-const char* kCrossed = "inactive limit being crossed";
-
-// the modes a violated unit may take instead (Constraint.repairs)
-std::vector<int> repairs(const std::string& reason) {
-  if (reason == kApproaching) return {sticking, sliding};
-  if (reason == kNegativeNormal) return {separated};
-  if (reason == kOutsideCone) return {sliding};
-  if (reason == kContactNotOpposed) return {sticking};
-  if (reason == kBeyondFriction) return {slipping};
-  if (reason == kJointNotOpposed) return {stuck};
-  if (reason == kNegativeLimit) return {inactive};
-  if (reason == kCrossed) return {active};
-  return {};
-}
-
 std::pair<double, double> tolerances(double solver_tol, const VectorXd& lam) {
   double scale = 1.0;
   for (Index i = 0; i < lam.size(); ++i) scale = std::max(scale, std::abs(lam[i]));
@@ -45,89 +21,36 @@ std::pair<double, double> tolerances(double solver_tol, const VectorXd& lam) {
 void Step::identify(const VectorXd& lam, const VectorXd& c, std::vector<int>& modes) const {
   auto [lam_tol, vel_tol] = tolerances(tol_, lam);
   modes.assign(n_units_, 0);
-  for (std::size_t i = 0; i < pieces_.size(); ++i) {
-    const Piece& p = pieces_[i];
-    const Index u0 = unit_start_[i], r0 = p.start;
-    if (p.kind == Kind::contact) {
-      const double ln = lam[r0 + 2], lt = std::hypot(lam[r0], lam[r0 + 1]);
-      if (ln <= lam_tol) modes[u0] = separated;
-      else if (lt < p.mu * ln - lam_tol) modes[u0] = sticking;
-      else modes[u0] = std::hypot(c[r0], c[r0 + 1]) > vel_tol ? sliding : sticking;
-    } else if (p.kind == Kind::friction) {
-      for (Index r = 0; r < p.size; ++r)
-        modes[u0 + r] = std::abs(lam[r0 + r]) >= p.bound[r] - lam_tol && std::abs(c[r0 + r]) > vel_tol
-                            ? slipping : stuck;
-    } else {
-      for (Index r = 0; r < p.size; ++r) modes[u0 + r] = lam[r0 + r] > lam_tol ? active : inactive;
-    }
-  }
+  for (std::size_t i = 0; i < pieces_.size(); ++i) pieces_[i]->identify(lam, c, lam_tol, vel_tol, unit_modes(modes, i));
 }
 
 Step::Rows Step::rows(const VectorXd& lam_ref, const std::vector<int>& modes) const {
-  std::vector<char> velocity(nc_, 0), fixed(nc_, 0);
-  std::vector<double> target(nc_, 0.0);
+  RowTypes types{std::vector<char>(nc_, 0), std::vector<char>(nc_, 0), std::vector<double>(nc_, 0.0)};
   Rows out;
-  for (std::size_t i = 0; i < pieces_.size(); ++i) {
-    const Piece& p = pieces_[i];
-    const Index u0 = unit_start_[i], r0 = p.start;
-    if (p.kind == Kind::contact) {
-      const int m = modes[u0];
-      if (m == separated) {
-        fixed[r0] = fixed[r0 + 1] = fixed[r0 + 2] = 1;
-      } else if (m == sticking) {
-        velocity[r0] = velocity[r0 + 1] = velocity[r0 + 2] = 1;
-      } else {
-        velocity[r0 + 2] = 1;
-        if (p.mu == 0.0) fixed[r0] = fixed[r0 + 1] = 1;   // frictionless: lambda_T = 0
-        else out.own.push_back(static_cast<int>(i));
-      }
-    } else {
-      for (Index r = 0; r < p.size; ++r) {
-        const int m = modes[u0 + r];
-        if (m == stuck || m == active) {
-          velocity[r0 + r] = 1;
-        } else {
-          fixed[r0 + r] = 1;
-          if (m == slipping) target[r0 + r] = p.bound[r] * ((lam_ref[r0 + r] > 0) - (lam_ref[r0 + r] < 0));
-        }
-      }
-    }
-  }
+  for (std::size_t i = 0; i < pieces_.size(); ++i)
+    if (pieces_[i]->row_types(lam_ref, unit_modes(modes, i), types)) out.own.push_back(static_cast<int>(i));
   for (Index r = 0; r < nc_; ++r) {
-    if (velocity[r]) out.V.push_back(r);
-    if (fixed[r]) {
+    if (types.velocity[r]) out.V.push_back(r);
+    if (types.fixed[r]) {
       out.fixed.push_back(r);
-      out.target.push_back(target[r]);
+      out.target.push_back(types.target[r]);
     }
   }
   return out;
 }
 
-Step::Own Step::own_equations(const Rows& rows, const VectorXd& lam, const VectorXd& c, const MatrixXd& G,
-                              const MatrixXd* C, const std::vector<int>& modes) const {
-  (void)modes;
-  Own out;
-  const Index n = 2 * static_cast<Index>(rows.own.size());
+OwnEquations Step::own_equations(const Rows& rows, const VectorXd& lam, const VectorXd& c, const MatrixXd& G,
+                                 const MatrixXd* C, const std::vector<int>& modes) const {
+  Index n = 0;
+  for (int i : rows.own) n += pieces_[i]->own_equation_count(unit_modes(modes, i));
+  OwnEquations out;
   out.F.resize(n);
   out.H.setZero(n, nc_);
   if (C) out.R.setZero(n, C->cols());
   Index k = 0;
   for (int i : rows.own) {
-    const Piece& p = pieces_[i];
-    const Index x = p.start, y = p.start + 1, nrow = p.start + 2;
-    const double norm = std::hypot(lam[x], lam[y]);
-    out.rows.push_back(x);
-    out.rows.push_back(y);
-    out.F[k] = norm - p.mu * lam[nrow];
-    out.F[k + 1] = c[x] * lam[y] - c[y] * lam[x];
-    out.H(k, x) = lam[x] / norm;
-    out.H(k, y) = lam[y] / norm;
-    out.H(k, nrow) = -p.mu;
-    out.H.row(k + 1) = lam[y] * G.row(x) - lam[x] * G.row(y);
-    out.H(k + 1, x) -= c[y];
-    out.H(k + 1, y) += c[x];
-    if (C) out.R.row(k + 1) = lam[y] * C->row(x) - lam[x] * C->row(y);
-    k += 2;
+    pieces_[i]->own_equations(lam, c, G, C, k, out);
+    k += pieces_[i]->own_equation_count(unit_modes(modes, i));
   }
   return out;
 }
@@ -158,9 +81,8 @@ Selection Step::selection(const Configuration& cfg, const std::vector<Index>& V,
   if (sel.N().cols()) {
     double largest = 0.0;
     for (std::size_t i = 0; i < pieces_.size(); ++i) {
-      const Piece& p = pieces_[i];
-      if (p.kind != Kind::contact || modes[unit_start_[i]] != sliding) continue;
-      auto it = std::find(V.begin(), V.end(), p.start + 2);
+      const Index row = pieces_[i]->sliding_normal_row(unit_modes(modes, i));
+      auto it = row < 0 ? V.end() : std::find(V.begin(), V.end(), row);
       if (it != V.end()) largest = std::max(largest, sel.N().row(it - V.begin()).cwiseAbs().maxCoeff());
     }
     sel.coupled = largest > 1e-9;
@@ -171,7 +93,8 @@ Selection Step::selection(const Configuration& cfg, const std::vector<Index>& V,
   return sel;
 }
 
-void Step::system(const Selection& sel, const Rows& rows, const MatrixXd& G, const Own& own, MatrixXd& out) const {
+void Step::system(const Selection& sel, const Rows& rows, const MatrixXd& G, const OwnEquations& own,
+                  MatrixXd& out) const {
   out.setZero(nc_, nc_);
   const Index r = sel.B().cols(), k = static_cast<Index>(sel.V.size());
   for (Index i = 0; i < k; ++i) {
@@ -198,7 +121,7 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
   for (int it = 0; it < iterations; ++it) {
     c.noalias() = cfg.G * lam;
     c += g;
-    Own own = own_equations(rw, lam, c, cfg.G, nullptr, modes);
+    OwnEquations own = own_equations(rw, lam, c, cfg.G, nullptr, modes);
     for (Index i = 0; i < k; ++i) {
       cV[i] = c[rw.V[i]];
       lamV[i] = lam[rw.V[i]];
@@ -235,38 +158,6 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
   return false;
 }
 
-void Step::violations(const VectorXd& lam, const VectorXd& c, const std::vector<int>& modes, double lam_tol,
-                      double vel_tol, std::vector<std::string>& reasons) const {
-  reasons.assign(n_units_, "");
-  for (std::size_t i = 0; i < pieces_.size(); ++i) {
-    const Piece& p = pieces_[i];
-    const Index u0 = unit_start_[i], r0 = p.start;
-    if (p.kind == Kind::contact) {
-      const int m = modes[u0];
-      if (m == separated) {
-        if (c[r0 + 2] < -vel_tol) reasons[u0] = kApproaching;
-      } else if (lam[r0 + 2] < -lam_tol) {
-        reasons[u0] = kNegativeNormal;
-      } else if (m == sticking && std::hypot(lam[r0], lam[r0 + 1]) > p.mu * lam[r0 + 2] + lam_tol) {
-        reasons[u0] = kOutsideCone;
-      } else if (m == sliding && !(lam[r0] * c[r0] + lam[r0 + 1] * c[r0 + 1] < 0.0)) {
-        reasons[u0] = kContactNotOpposed;
-      }
-    } else if (p.kind == Kind::friction) {
-      for (Index r = 0; r < p.size; ++r) {
-        const double l = lam[r0 + r], cr = c[r0 + r];
-        if (modes[u0 + r] == stuck && std::abs(l) > p.bound[r] + lam_tol) reasons[u0 + r] = kBeyondFriction;
-        else if (modes[u0 + r] == slipping && !(cr * l < 0.0)) reasons[u0 + r] = kJointNotOpposed;
-      }
-    } else {
-      for (Index r = 0; r < p.size; ++r) {
-        if (modes[u0 + r] == active && lam[r0 + r] < -lam_tol) reasons[u0 + r] = kNegativeLimit;
-        else if (modes[u0 + r] == inactive && c[r0 + r] < -vel_tol) reasons[u0 + r] = kCrossed;
-      }
-    }
-  }
-}
-
 // The search over mode sets, in the order of mode_system.polish (breadth first, at most 24 mode systems)
 void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
   const VectorXd lam_pgs = sol.lam;
@@ -277,16 +168,14 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
   std::string first_reason;
 
   auto stuck_children = [&](const std::vector<int>& modes) {   // the slowest sliding contact sticks
-    std::vector<std::pair<double, int>> found;
-    for (std::size_t i = 0; i < pieces_.size(); ++i) {
-      const Piece& p = pieces_[i];
-      if (p.kind == Kind::contact && modes[unit_start_[i]] == sliding)
-        found.push_back({std::hypot(c_pgs[p.start], c_pgs[p.start + 1]), static_cast<int>(i)});
-    }
+    std::vector<std::pair<double, std::size_t>> found;
+    double speed = 0.0;
+    for (std::size_t i = 0; i < pieces_.size(); ++i)
+      if (pieces_[i]->sliding_speed(c_pgs, unit_modes(modes, i), speed)) found.push_back({speed, i});
     std::sort(found.begin(), found.end());
-    for (auto& [speed, i] : found) {
+    for (auto& [slowest, i] : found) {
       std::vector<int> child = modes;
-      child[unit_start_[i]] = sticking;
+      pieces_[i]->stick(unit_modes(child, i));
       queue.push_back(child);
     }
   };
@@ -309,51 +198,35 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
     if (!sel.V.empty() && misfit > vel_tol) {
       if (first_reason.empty()) first_reason = "velocity rows that cannot all be held";
       // releases (fastest first), then a sticking contact sliding, then a sliding one sticking
-      std::vector<std::pair<double, int>> found;
-      for (std::size_t i = 0; i < pieces_.size(); ++i) {
-        const Piece& p = pieces_[i];
-        const Index u0 = unit_start_[i];
-        if (p.kind == Kind::contact && current[u0] != separated && c[p.start + 2] > vel_tol) {
-          found.push_back({c[p.start + 2], static_cast<int>(i)});
-        } else if (p.kind == Kind::limit) {
-          double largest = -std::numeric_limits<double>::infinity();
-          for (Index r = 0; r < p.size; ++r)
-            if (current[u0 + r] == active) largest = std::max(largest, c[p.start + r]);
-          if (largest > vel_tol) found.push_back({largest, static_cast<int>(i)});
-        }
-      }
+      std::vector<std::pair<double, std::size_t>> found;
+      double speed = 0.0;
+      for (std::size_t i = 0; i < pieces_.size(); ++i)
+        if (pieces_[i]->release_speed(c, unit_modes(current, i), vel_tol, speed)) found.push_back({speed, i});
       std::sort(found.rbegin(), found.rend());
-      for (auto& [speed, i] : found) {
+      for (auto& [fastest, i] : found) {
         std::vector<int> child = current;
-        const Piece& p = pieces_[i];
-        const Index u0 = unit_start_[i];
-        if (p.kind == Kind::contact) {
-          child[u0] = separated;
-        } else {
-          for (Index r = 0; r < p.size; ++r)
-            if (current[u0 + r] == active && c[p.start + r] > vel_tol) child[u0 + r] = inactive;
-        }
+        pieces_[i]->release(c, vel_tol, unit_modes(child, i));
         queue.push_back(child);
       }
       for (std::size_t i = 0; i < pieces_.size(); ++i) {
-        if (pieces_[i].kind == Kind::contact && current[unit_start_[i]] == sticking) {
-          std::vector<int> child = current;
-          child[unit_start_[i]] = sliding;
-          queue.push_back(child);
-        }
+        std::vector<int> child = current;
+        if (pieces_[i]->slip(unit_modes(child, i))) queue.push_back(child);
       }
       stuck_children(current);
       continue;
     }
-    std::vector<std::string> reasons;
-    violations(lam, c, current, lam_tol, vel_tol, reasons);
+    std::vector<const char*> reasons(n_units_, nullptr);
+    for (std::size_t i = 0; i < pieces_.size(); ++i)
+      pieces_[i]->violations(lam, c, unit_modes(current, i), lam_tol, vel_tol, reasons.data() + unit_start_[i]);
     std::vector<std::pair<Index, std::vector<int>>> violated;
     std::set<std::string> distinct;
-    for (Index uidx = 0; uidx < n_units_; ++uidx) {
-      if (reasons[uidx].empty()) continue;
-      distinct.insert(reasons[uidx]);
-      std::vector<int> alts = repairs(reasons[uidx]);
-      if (!alts.empty()) violated.push_back({uidx, alts});
+    for (std::size_t i = 0; i < pieces_.size(); ++i) {
+      for (Index unit = unit_start_[i]; unit < unit_start_[i] + pieces_[i]->units(); ++unit) {
+        if (!reasons[unit]) continue;
+        distinct.insert(reasons[unit]);
+        std::vector<int> alts = pieces_[i]->repairs(reasons[unit]);
+        if (!alts.empty()) violated.push_back({unit, alts});
+      }
     }
     if (distinct.empty()) {
       sol.lam = lam;
@@ -372,13 +245,13 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
     }
     if (violated.size() > 1) {
       std::vector<int> child = current;
-      for (auto& [uidx, alts] : violated) child[uidx] = alts[0];
+      for (auto& [unit, alts] : violated) child[unit] = alts[0];
       queue.push_back(child);
     }
-    for (auto& [uidx, alts] : violated) {
+    for (auto& [unit, alts] : violated) {
       for (int alt : alts) {
         std::vector<int> child = current;
-        child[uidx] = alt;
+        child[unit] = alt;
         queue.push_back(child);
       }
     }

@@ -5,7 +5,6 @@
 
 #include <algorithm>
 #include <cmath>
-#include <limits>
 #include <stdexcept>
 
 
@@ -34,58 +33,28 @@ void Step::configure_solver(double tol, int max_iter, bool warm_previous) {
   settings_.solve_ncp = true;
 }
 
-void Step::bind(Piece& piece) {
-  piece.start = nc_;
+void Step::bind(std::shared_ptr<Constraint> piece) {
+  piece->start = nc_;
   unit_start_.push_back(n_units_);
-  nc_ += piece.size;
-  n_units_ += piece.units();
+  nc_ += piece->size;
+  n_units_ += piece->units();
+  cmodels_.push_back(piece->model(model_));
   cdatas_.push_back(cmodels_.back().createData());
+  kinematic_rows_ = kinematic_rows_ || piece->moves_with_configuration();
   last_impulses_ = VectorXd::Zero(nc_);
-  pieces_.push_back(piece);
+  pieces_.push_back(std::move(piece));
 }
 
 void Step::add_contact(int joint_id, int frame_id, const Eigen::Matrix4d& placement, double mu,
                        double ground_height) {
-  Piece p;
-  p.kind = Kind::contact;
-  p.size = 3;
-  p.joint_id = joint_id;
-  p.frame_id = frame_id;
-  p.placement = pin::SE3(placement);
-  p.mu = mu;
-  p.ground_height = ground_height;
-  pin::PointContactConstraintModel cm(model_, 0, pin::SE3::Identity(), joint_id, p.placement);
-  cm.setFriction(mu);
-  cmodels_.push_back(pin::ConstraintModel(cm));
-  has_contacts_ = has_gaps_ = true;
-  bind(p);
+  bind(std::make_shared<PointContact>(joint_id, frame_id, pin::SE3(placement), mu, ground_height));
 }
 
 void Step::add_friction(const std::vector<int>& joints, const VectorXd& levels) {
-  Piece p;
-  p.kind = Kind::friction;
-  p.size = levels.size();
-  p.joints = joints;
-  p.levels = levels;
-  p.bound = dt_ * levels;
-  std::vector<pin::JointIndex> ids(joints.begin(), joints.end());
-  pin::JointFrictionConstraintModel cm(model_, ids, -levels, levels);
-  cm.setTimeStep(dt_);
-  cmodels_.push_back(pin::ConstraintModel(cm));
-  bind(p);
+  bind(std::make_shared<JointFriction>(joints, levels, dt_));
 }
 
-void Step::add_limits(const std::vector<int>& joints) {
-  Piece p;
-  p.kind = Kind::limit;
-  p.joints = joints;
-  std::vector<pin::JointIndex> ids(joints.begin(), joints.end());
-  pin::JointLimitConstraintModel cm(model_, ids);
-  p.size = cm.lowerResidualSize() + cm.upperResidualSize();
-  cmodels_.push_back(pin::ConstraintModel(cm));
-  has_gaps_ = true;
-  bind(p);
-}
+void Step::add_limits(const std::vector<int>& joints) { bind(std::make_shared<JointLimit>(model_, joints)); }
 
 VectorXd Step::integrate(const VectorXd& x, const VectorXd& dx) const {
   const int nq = model_.nq, nv = model_.nv;

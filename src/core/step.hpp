@@ -19,6 +19,7 @@
 #include <pinocchio/algorithm/solvers/pgs-solver.hpp>
 
 #include "bench.hpp"
+#include "constraints.hpp"
 #include "model_text.hpp"
 
 namespace rs_ocp {
@@ -27,26 +28,6 @@ using Eigen::MatrixXd;
 using Eigen::VectorXd;
 using Eigen::Index;
 using RowMatrixXd = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
-
-enum class Kind { contact, friction, limit };
-
-// Modes, one per unit (a contact, or a row of a joint piece)
-enum Mode : int { separated = 0, sticking = 1, sliding = 2,   // contacts
-                  stuck = 3, slipping = 4,                    // joint friction (sliding: slipping)
-                  inactive = 5, active = 6 };                 // joint limits
-
-struct Piece {
-  Kind kind;
-  Index start = 0, size = 0;
-  // contact
-  int joint_id = 0, frame_id = 0;
-  pinocchio::SE3 placement = pinocchio::SE3::Identity();
-  double mu = 0.0, ground_height = 0.0;
-  // joint friction: bounds (dt F) per row; joint ids (friction, limits)
-  std::vector<int> joints;
-  VectorXd levels, bound;
-  Index units() const { return kind == Kind::contact ? 1 : size; }
-};
 
 // The SVD of the velocity rows J_V (k, nv) of a mode set: J_V = [B N] diag(s, 0) [Wt; .], B (k, rank) its range,
 // N (k, k - rank) the null space of J_V^T, Wt (rank, nv), s (rank)
@@ -118,8 +99,6 @@ class Step {
   VectorXd integrate(const VectorXd& x, const VectorXd& dx) const;
   VectorXd difference(const VectorXd& x0, const VectorXd& x1) const;
 
-  const std::vector<Piece>& pieces() const { return pieces_; }
-
   // timings from C++ of M samples at one node (see bench.cpp)
   StepTimings time_step(const VectorXd& x, const Eigen::Ref<const RowMatrixXd>& us, int number, int rounds);
 
@@ -129,45 +108,42 @@ class Step {
     std::vector<double> target;
     std::vector<int> own;   // pieces with equations of their own (sliding contacts)
   };
-  struct ContactTerm {   // a contact's impulse as a local force on its joint, and that joint's Jacobian
-    Eigen::Vector3d p_local, f_local;
-    pinocchio::Data::Matrix6x jac;
-  };
   struct DerivativeWork {   // derivatives()'s buffers, kept between calls (see derivatives.cpp)
-    VectorXd tau, misfit, step;
-    std::vector<pinocchio::Force> fext;
-    std::vector<ContactTerm> terms;
+    VectorXd misfit, step;
+    Loads loads;
+    FrameWork frame;
     MatrixXd minv, A, turning, dv_next, C, vdq, R, CV, vxi, vxiV, sys, adjoint, jq, jv;
     Eigen::Matrix<double, 6, Eigen::Dynamic> dforce;
     Eigen::PartialPivLU<MatrixXd> lu;
   };
-  struct Own {       // the own equations: rows, residuals, d/d lambda, d/d theta
-    std::vector<Index> rows;
-    VectorXd F;
-    MatrixXd H, R;
-  };
-  void bind(Piece& piece);
+  void bind(std::shared_ptr<Constraint> piece);
+  // the pieces' loads of the impulses w / scale (nc), into loads (after the joint Jacobians at q)
+  void impulse_loads(const MatrixXd& J, const VectorXd& w, double scale, Loads& loads);
+  // out += sum over the contact terms of J_i^T d(f_local) / dq (nv, nv): world-fixed forces turning with q
+  void add_turning(const Loads& loads, MatrixXd& out);
   void identify(const VectorXd& lam, const VectorXd& c, std::vector<int>& modes) const;
   Rows rows(const VectorXd& lam_ref, const std::vector<int>& modes) const;
-  Own own_equations(const Rows& rows, const VectorXd& lam, const VectorXd& c, const MatrixXd& G,
-                    const MatrixXd* C, const std::vector<int>& modes) const;
+  OwnEquations own_equations(const Rows& rows, const VectorXd& lam, const VectorXd& c, const MatrixXd& G,
+                             const MatrixXd* C, const std::vector<int>& modes) const;
   Selection selection(const Configuration& cfg, const std::vector<Index>& V, const VectorXd& lam_ref,
                       const std::vector<int>& modes) const;
   // the mode system's matrix (nc, nc) into out
-  void system(const Selection& sel, const Rows& rows, const MatrixXd& G, const Own& own, MatrixXd& out) const;
+  void system(const Selection& sel, const Rows& rows, const MatrixXd& G, const OwnEquations& own,
+              MatrixXd& out) const;
   bool solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
                    const std::vector<int>& modes, VectorXd& lam, VectorXd& c, Selection& sel,
                    std::string& why) const;
-  void violations(const VectorXd& lam, const VectorXd& c, const std::vector<int>& modes,
-                  double lam_tol, double vel_tol, std::vector<std::string>& reasons) const;
   void polish(const Configuration& cfg, const VectorXd& g, Solution& sol);
   // Pinocchio's constraint kernels (kernels.cpp, where their templates are compiled once): the constraint
   // Jacobian J (nc, nv) and gaps (nc) at q; PGS on the Coulomb NCP of (G, g) from `guess` (converged?)
   void constraints_at(const VectorXd& q, MatrixXd& J, VectorXd& gap);
   bool pgs(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, VectorXd& lam, int& iterations);
   void velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out);
-  void force_dq(const VectorXd& q, const VectorXd& w, MatrixXd& out);
-  Index unit_of(int piece) const { return unit_start_[piece]; }
+  void force_dq(const Configuration& cfg, const VectorXd& w, MatrixXd& out);
+  int* unit_modes(std::vector<int>& modes, std::size_t piece) const { return modes.data() + unit_start_[piece]; }
+  const int* unit_modes(const std::vector<int>& modes, std::size_t piece) const {
+    return modes.data() + unit_start_[piece];
+  }
 
   pinocchio::Model model_;
   pinocchio::Data data_;
@@ -175,11 +151,11 @@ class Step {
   double dt_, baumgarte_, max_recovery_speed_, tol_;
   int max_iter_;
   bool warm_previous_;
-  std::vector<Piece> pieces_;
+  std::vector<std::shared_ptr<const Constraint>> pieces_;   // immutable once bound: copies of a Step share them
   std::vector<Index> unit_start_;
   Index nc_ = 0, n_units_ = 0;
   DerivativeWork work_;
-  bool has_contacts_ = false, has_gaps_ = false;
+  bool kinematic_rows_ = false;   // some rows' J depends on q (contacts)
   std::vector<pinocchio::ConstraintModel> cmodels_;
   std::vector<pinocchio::ConstraintData> cdatas_;
   pinocchio::PGSConstraintSolver solver_;

@@ -51,21 +51,11 @@ def backend(requested: str | None = None) -> str:
 def make_step(dynamics):
     """The compiled twin of an NCPDynamics (or, without constraints, of smooth semi-implicit Euler dynamics):
     the same model, actuation, constraint pieces and solver settings."""
-    from .constraints import JointFriction, JointLimit, PointContact
-
     core = _core.Step(dynamics.model.saveToString(), dynamics.B, dynamics.dt, getattr(dynamics, "baumgarte", 1.0),
                       getattr(dynamics, "max_recovery_speed", 0.1), getattr(dynamics, "tol", 1e-10),
                       int(getattr(dynamics, "max_iter", 2000)), getattr(dynamics, "warm_start", "zero") == "previous")
     for piece in getattr(dynamics, "pieces", []):
-        if isinstance(piece, PointContact):
-            core.add_contact(piece.joint_id, piece.frame_id, piece.placement.homogeneous, piece.mu,
-                             piece.ground_height)
-        elif isinstance(piece, JointFriction):
-            core.add_friction([dynamics.model.getJointId(n) for n in piece.joint_names], piece.levels)
-        elif isinstance(piece, JointLimit):
-            core.add_limits([dynamics.model.getJointId(n) for n in piece.joint_names])
-        else:   # pragma: no cover - a new kind needs its C++ twin
-            raise TypeError(f"no compiled twin for constraint piece {type(piece).__name__}")
+        piece.add_to_compiled(core, dynamics.model)
     if core.nc != getattr(dynamics, "nc", 0):
         raise RuntimeError(f"compiled step has {core.nc} constraint rows, the reference {dynamics.nc}")
     return core

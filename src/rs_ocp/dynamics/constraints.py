@@ -65,6 +65,17 @@ class Boundaries:
     unit: np.ndarray
 
 
+@dataclass
+class Loads:
+    """Impulses w / scale as the loads of the dynamics: generalized forces tau (nv,), forces on the joints fext
+    (pin.StdVec_Force, one per joint, local frame) and, per contact, (p_local (3,), f_local (3,), the joint's
+    local Jacobian (6, nv)): its force is fixed in the world, so its local expression turns with the joint."""
+
+    tau: np.ndarray
+    fext: object
+    terms: list
+
+
 def skew(w: np.ndarray) -> np.ndarray:
     """The cross-product matrix [w]x (3, 3) of w (3,)."""
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
@@ -78,6 +89,8 @@ class Constraint(ABC):
     size: int
     start: int = 0
     repairs: dict[str, tuple[str, ...]] = {}
+    moves_with_configuration: bool = False   # its rows of J depend on q
+    has_gaps: bool = False                   # ``gaps`` gives values
 
     @property
     def rows(self) -> slice:
@@ -116,6 +129,37 @@ class Constraint(ABC):
     def boundaries(self, lam: np.ndarray, c: np.ndarray, modes: list[str]) -> Boundaries:
         """The mode-boundary functions (see Boundaries) at this piece's (lam, c)."""
 
+    @property
+    def units(self) -> int:
+        """The number of mode units (a contact, or a row)."""
+        return self.size
+
+    def sliding_normal_row(self, modes: list[str]) -> int | None:
+        """The global row whose null-space coefficient couples the mode system to a slip direction (a sliding
+        contact's normal row), or None."""
+        return None
+
+    # The moves of the mode search (mode_system.polish); c: this piece's constraint velocities (size,)
+    def sliding_speed(self, c: np.ndarray, modes: list[str]) -> float | None:
+        """The tangential speed of a sliding unit (the search may make it stick: ``stuck``), else None."""
+        return None
+
+    def stuck(self, modes: list[str]) -> list[str]:
+        """``modes`` with the sliding unit sticking."""
+        return list(modes)
+
+    def slipped(self, modes: list[str]) -> list[str] | None:
+        """``modes`` with a sticking unit sliding instead, or None where there is none."""
+        return None
+
+    def release_speed(self, c: np.ndarray, modes: list[str], vel_tol: float) -> float | None:
+        """The fastest held velocity row that moves away (above vel_tol) and can let go, else None."""
+        return None
+
+    def released(self, c: np.ndarray, modes: list[str], vel_tol: float) -> list[str]:
+        """``modes`` with the units that move away let go."""
+        return list(modes)
+
     def gaps(self, model: pin.Model, data: pin.Data, cdata) -> np.ndarray | None:
         """Signed gap per row (size,) (data holds the frame placements), or None for a piece without gaps."""
         return None
@@ -129,6 +173,16 @@ class Constraint(ABC):
         at that v); None where J does not depend on q."""
         return None
 
+    @abstractmethod
+    def add_to_compiled(self, core, model: pin.Model) -> None:
+        """Add this piece's twin (src/core/constraints.hpp) to a compiled step ``core`` (rs_ocp._core.Step)."""
+
+    @abstractmethod
+    def add_loads(self, model: pin.Model, data: pin.Data, J: np.ndarray, w: np.ndarray, scale: float,
+                  loads: Loads) -> None:
+        """Add this piece's impulses w[rows] / scale (w (nc,)) to loads (data holds the joint placements and
+        Jacobians at q; J (nc, nv) the constraint Jacobian)."""
+
 
 class PointContact(Constraint):
     """A ContactPoint against the ground: rows (t_x, t_y, n) in world axes, the Coulomb cone
@@ -136,6 +190,7 @@ class PointContact(Constraint):
 
     kind = "contact"
     size = 3
+    moves_with_configuration = has_gaps = True
     repairs = {"separated contact approaching the ground": ("sticking", "sliding"),
                "negative normal impulse": ("separated",),
                "sticking impulse outside the friction cone": ("sliding",),
@@ -152,6 +207,10 @@ class PointContact(Constraint):
         cm = pin.PointContactConstraintModel(model, 0, pin.SE3.Identity(), self.joint_id, self.placement)
         cm.setFriction(self.mu)
         return cm
+
+    @property
+    def units(self):
+        return 1
 
     def unit_names(self, model):
         return [f"contact {self.index} ({self.contact.frame})"]
@@ -198,6 +257,24 @@ class PointContact(Constraint):
             return ["sliding contact not opposed by its friction"]
         return [""]
 
+    def sliding_normal_row(self, modes):
+        return self.start + 2 if modes[0] == "sliding" else None
+
+    def sliding_speed(self, c, modes):
+        return float(np.linalg.norm(c[:2])) if modes[0] == "sliding" else None
+
+    def stuck(self, modes):
+        return ["sticking"]
+
+    def slipped(self, modes):
+        return ["sliding"] if modes[0] == "sticking" else None
+
+    def release_speed(self, c, modes, vel_tol):
+        return float(c[2]) if modes[0] != "separated" and c[2] > vel_tol else None
+
+    def released(self, c, modes, vel_tol):
+        return ["separated"]
+
     def boundaries(self, lam, c, modes):
         mode = modes[0]
         if mode == "separated":    # the normal velocity stays positive
@@ -232,21 +309,29 @@ class PointContact(Constraint):
         jac_local = pin.getFrameJacobian(model, data, self.frame_id, pin.LOCAL)
         return data.oMf[self.frame_id].rotation @ (np.asarray(dv_dq)[:3] - skew(v_local) @ jac_local[3:])
 
-    def world_force(self, lam: np.ndarray, dt: float, data: pin.Data) -> tuple[np.ndarray, np.ndarray, pin.Force]:
-        """The contact's force lam / dt (fixed in the world) in its parent joint's frame: (f_local (3,),
-        p_local (3,), the pin.Force at the joint origin)."""
-        f_local = data.oMi[self.joint_id].rotation.T @ (lam / dt)
+    def add_to_compiled(self, core, model):
+        core.add_contact(self.joint_id, self.frame_id, self.placement.homogeneous, self.mu, self.ground_height)
+
+    def add_loads(self, model, data, J, w, scale, loads):
+        """The force w / scale, fixed in the world, as a force at the parent joint's origin in its frame."""
+        f_local = data.oMi[self.joint_id].rotation.T @ (w[self.rows] / scale)
         p_local = self.placement.translation
-        return f_local, p_local, pin.Force(f_local, skew(p_local) @ f_local)   # (np.cross is ~50 us)
+        loads.fext[self.joint_id] = loads.fext[self.joint_id] + pin.Force(f_local, skew(p_local) @ f_local)
+        loads.terms.append((p_local, f_local, pin.getJointJacobian(model, data, self.joint_id, pin.LOCAL).copy()))
 
 
 class _RowPiece(Constraint):
-    """A piece whose mode units are its rows (joint friction, joint limits)."""
+    """A piece on joints whose mode units are its rows and whose rows of J are constant (joint friction, joint
+    limits)."""
 
     row_labels: list[str]
 
     def unit_names(self, model):
         return list(self.row_labels)
+
+    def add_loads(self, model, data, J, w, scale, loads):
+        """Through its constant rows of J, as the generalized forces J^T w / scale."""
+        loads.tau = loads.tau + J[self.rows].T @ w[self.rows] / scale
 
     def _row_types(self, modes, held_mode: str, target: np.ndarray):
         held = np.array([m == held_mode for m in modes])
@@ -278,6 +363,9 @@ class JointFriction(_RowPiece):
         cm = pin.JointFrictionConstraintModel(model, ids, -self.levels, self.levels)
         cm.setTimeStep(dt)
         return cm
+
+    def add_to_compiled(self, core, model):
+        core.add_friction([model.getJointId(n) for n in self.joint_names], self.levels)
 
     def identify(self, lam, c, lam_tol, vel_tol):
         # inside the box it is stuck whatever residual velocity the solver left; on its edge, moving, it slides
@@ -317,6 +405,7 @@ class JointLimit(_RowPiece):
     each. Modes per row: active, inactive."""
 
     kind = "limit"
+    has_gaps = True
     repairs = {"negative limit impulse": ("inactive",), "inactive limit being crossed": ("active",)}
 
     def __init__(self, names: list[str]):
@@ -331,6 +420,9 @@ class JointLimit(_RowPiece):
         cm = pin.JointLimitConstraintModel(model, ids)
         self.size = cm.lowerResidualSize() + cm.upperResidualSize()
         return cm
+
+    def add_to_compiled(self, core, model):
+        core.add_limits([model.getJointId(n) for n in self.joint_names])
 
     def identify(self, lam, c, lam_tol, vel_tol):
         return ["active" if lam_r > lam_tol else "inactive" for lam_r in lam]
@@ -348,6 +440,13 @@ class JointLimit(_RowPiece):
             else:
                 out.append("")
         return out
+
+    def release_speed(self, c, modes, vel_tol):
+        held = [c_r for c_r, mode in zip(c, modes) if mode == "active"]
+        return float(max(held)) if held and max(held) > vel_tol else None
+
+    def released(self, c, modes, vel_tol):
+        return ["inactive" if mode == "active" and c_r > vel_tol else mode for c_r, mode in zip(c, modes)]
 
     def boundaries(self, lam, c, modes):
         n = self.size

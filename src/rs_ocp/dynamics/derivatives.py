@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from . import mode_system
-from .constraints import Constraint, PointContact, skew
+from .constraints import Constraint, Loads, skew
 from .step_data import Configuration, StepSolution
 
 
@@ -35,31 +35,11 @@ def step_jacobians(model: pin.Model, data: pin.Data, pieces: Sequence[Constraint
     nv, nu = model.nv, B.shape[1]
     q, v, lam, v_next = cfg.q, cfg.v, sol.impulses, sol.v_next
     ntheta = 2 * nv + nu
-    contacts = [p for p in pieces if isinstance(p, PointContact)]
-
-    tau = B @ u
-    fext = pin.StdVec_Force()
-    for _ in range(model.njoints):
-        fext.append(pin.Force.Zero())
-    contact_terms = []
-    if contacts:
+    if any(p.moves_with_configuration for p in pieces):
         pin.computeJointJacobians(model, data, q)
-    for p in pieces:
-        if isinstance(p, PointContact):
-            f_local, p_local, force = p.world_force(lam[p.rows], dt, data)
-            fext[p.joint_id] = fext[p.joint_id] + force
-            contact_terms.append((p.joint_id, p_local, f_local,
-                                  pin.getJointJacobian(model, data, p.joint_id, pin.LOCAL).copy()))
-        else:
-            tau = tau + cfg.J[p.rows].T @ lam[p.rows] / dt
-
-    da_dq, da_dv, _ = pin.computeABADerivatives(model, data, q, v, tau, fext)
-    da_dq = np.array(da_dq)
-    for jid, p_local, f_local, jac_local in contact_terms:
-        # the force is fixed in the world: its local expression turns with the joint frame
-        dlin = skew(f_local) @ jac_local[3:]
-        dforce = np.vstack([dlin, skew(p_local) @ dlin])
-        da_dq += cfg.minv @ jac_local.T @ dforce
+    loads = _impulse_loads(model, data, pieces, cfg.J, lam, dt, B @ u)
+    da_dq, da_dv, _ = pin.computeABADerivatives(model, data, q, v, loads.tau, loads.fext)
+    da_dq = np.array(da_dq) + cfg.minv @ _turning(loads, nv)
     A = np.hstack([dt * da_dq, np.eye(nv) + dt * np.asarray(da_dv), dt * cfg.minv @ B])   # (nv, ntheta)
 
     nc = len(lam)
@@ -72,7 +52,7 @@ def step_jacobians(model: pin.Model, data: pin.Data, pieces: Sequence[Constraint
             return _velocity_dq(model, data, pieces, q, xi)
 
         def force_dq_at(w):
-            return _force_dq(model, data, pieces, q, w)
+            return _force_dq(model, data, pieces, cfg, w)
 
         dlam = mode_system.impulse_derivatives(pieces, cfg, lam, sol.velocities, sol.modes, sol.selection, C,
                                                velocity_dq_at, force_dq_at)
@@ -94,7 +74,7 @@ def step_jacobians(model: pin.Model, data: pin.Data, pieces: Sequence[Constraint
 def _velocity_dq(model, data, pieces, q, velocity) -> np.ndarray:
     """d (J(q) velocity) / dq (nc, nv) at fixed velocity (nv,)."""
     out = np.zeros((sum(p.size for p in pieces), model.nv))
-    if any(isinstance(p, PointContact) for p in pieces):
+    if any(p.moves_with_configuration for p in pieces):
         pin.computeForwardKinematicsDerivatives(model, data, q, velocity, np.zeros(model.nv))
         pin.updateFramePlacements(model, data)
         for p in pieces:
@@ -104,26 +84,38 @@ def _velocity_dq(model, data, pieces, q, velocity) -> np.ndarray:
     return out
 
 
-def _force_dq(model, data, pieces, q, w) -> np.ndarray:
+def _impulse_loads(model, data, pieces, J, w, scale, tau) -> Loads:
+    """The pieces' loads of the impulses w / scale (nc,) added to the generalized forces tau (nv,) (data holds
+    the joint Jacobians at q where a piece moves with the configuration)."""
+    fext = pin.StdVec_Force()
+    for _ in range(model.njoints):
+        fext.append(pin.Force.Zero())
+    loads = Loads(tau, fext, [])
+    for p in pieces:
+        p.add_loads(model, data, J, w, scale, loads)
+    return loads
+
+
+def _turning(loads: Loads, nv: int) -> np.ndarray:
+    """sum over the contact terms of J_i^T d f_i / dq (nv, nv): world-fixed forces whose local expression turns
+    with the joint frame."""
+    out = np.zeros((nv, nv))
+    for p_local, f_local, jac_local in loads.terms:
+        dlin = skew(f_local) @ jac_local[3:]
+        out += jac_local.T @ np.vstack([dlin, skew(p_local) @ dlin])
+    return out
+
+
+def _force_dq(model, data, pieces, cfg, w) -> np.ndarray:
     """d (J(q)^T w) / dq (nv, nv) at fixed w (nc,): the generalised force of world-fixed contact forces w at the
     contact points (joint rows have a constant J). From RNEA's derivative with the forces held in the joint
     frames (RNEA(q, 0, 0, f) = g(q) - sum J_i^T f_i), plus the turning of their local expression."""
     nv = model.nv
-    contacts = [p for p in pieces if isinstance(p, PointContact)]
-    if not contacts:
+    if not any(p.moves_with_configuration for p in pieces):
         return np.zeros((nv, nv))
     zero = np.zeros(nv)
-    pin.computeJointJacobians(model, data, q)
-    fext = pin.StdVec_Force()
-    for _ in range(model.njoints):
-        fext.append(pin.Force.Zero())
-    turning = np.zeros((nv, nv))
-    for p in contacts:
-        f_local, p_local, force = p.world_force(w[p.rows], 1.0, data)
-        fext[p.joint_id] = fext[p.joint_id] + force
-        jac_local = pin.getJointJacobian(model, data, p.joint_id, pin.LOCAL)
-        dlin = skew(f_local) @ jac_local[3:]
-        turning += jac_local.T @ np.vstack([dlin, skew(p_local) @ dlin])
-    with_forces = np.array(pin.computeRNEADerivatives(model, data, q, zero, zero, fext)[0])
-    without = np.array(pin.computeRNEADerivatives(model, data, q, zero, zero)[0])
-    return without - with_forces + turning
+    pin.computeJointJacobians(model, data, cfg.q)
+    loads = _impulse_loads(model, data, pieces, cfg.J, w, 1.0, zero)
+    with_forces = np.array(pin.computeRNEADerivatives(model, data, cfg.q, zero, zero, loads.fext)[0])
+    without = np.array(pin.computeRNEADerivatives(model, data, cfg.q, zero, zero)[0])
+    return without - with_forces + _turning(loads, nv)

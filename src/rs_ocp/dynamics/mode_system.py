@@ -86,7 +86,8 @@ def _own_equations(rows: _Rows, lam, c, G, C=None) -> ImpulseEquations:
 
 
 def _sliding_normal_rows(pieces, modes) -> np.ndarray:
-    return np.array([p.start + 2 for p, m in zip(pieces, modes) if p.kind == "contact" and m[0] == "sliding"], int)
+    rows = [p.sliding_normal_row(m) for p, m in zip(pieces, modes)]
+    return np.array([r for r in rows if r is not None], int)
 
 
 def _selection(J: np.ndarray, V: np.ndarray, lam_ref: np.ndarray, sliding_normals: np.ndarray) -> Selection:
@@ -190,26 +191,19 @@ def polish(pieces: Sequence[Constraint], cfg: Configuration, g: np.ndarray, lam_
 
 
 def _releasable(pieces, modes, c, vel_tol) -> list[int]:
-    """The pieces whose held velocity rows move away (c above vel_tol) and that can let go: contacts (normal
-    row) and joint limits, fastest first."""
-    found = []
-    for i, (p, m) in enumerate(zip(pieces, modes)):
-        if p.kind == "contact" and m[0] != "separated" and c[p.start + 2] > vel_tol:
-            found.append((c[p.start + 2], i))
-        elif p.kind == "limit":
-            rows = [p.start + r for r, mode in enumerate(m) if mode == "active"]
-            if rows and c[rows].max() > vel_tol:
-                found.append((float(c[rows].max()), i))
-    return [i for _, i in sorted(found, reverse=True)]
+    """The pieces whose held velocity rows move away (c above vel_tol) and that can let go (a contact's normal
+    row, a joint limit's active rows), fastest first."""
+    speeds = [(p.release_speed(c[p.rows], m, vel_tol), i) for i, (p, m) in enumerate(zip(pieces, modes))]
+    return [i for _, i in sorted(((s, i) for s, i in speeds if s is not None), reverse=True)]
 
 
 def _stuck(pieces, modes, c) -> list[list[list[str]]]:
     """``modes`` with one sliding contact sticking, for each one, slowest first: PGS stopped at its iteration
     cap leaves tangential velocities of 1e-6 where a contact sticks, and the sliding equations then have no
     solution."""
-    sliding = sorted((float(np.linalg.norm(c[p.start:p.start + 2])), i) for i, (p, m) in enumerate(zip(pieces, modes))
-                     if p.kind == "contact" and m[0] == "sliding")
-    return [[["sticking"] if j == i else list(m) for j, m in enumerate(modes)] for _, i in sliding]
+    speeds = [(p.sliding_speed(c[p.rows], m), i) for i, (p, m) in enumerate(zip(pieces, modes))]
+    sliding = sorted((s, i) for s, i in speeds if s is not None)
+    return [[pieces[i].stuck(m) if j == i else list(m) for j, m in enumerate(modes)] for _, i in sliding]
 
 
 def _repaired(pieces, modes, reasons) -> list[list[list[str]]]:
@@ -230,18 +224,14 @@ def _repaired(pieces, modes, reasons) -> list[list[list[str]]]:
 
 def _slipping(pieces, modes) -> list[list[list[str]]]:
     """``modes`` with one sticking contact sliding, for each one: tangential rows that cannot be held."""
-    return [[["sliding"] if j == i else list(m) for j, m in enumerate(modes)]
-            for i, (p, m) in enumerate(zip(pieces, modes)) if p.kind == "contact" and m[0] == "sticking"]
+    slipped = [p.slipped(m) for p, m in zip(pieces, modes)]
+    return [[new if j == i else list(m) for j, m in enumerate(modes)]
+            for i, new in enumerate(slipped) if new is not None]
 
 
 def _released(pieces, modes, i, c, vel_tol) -> list[list[str]]:
     """``modes`` with piece i released: a contact separates, a limit's rows that move away become inactive."""
-    piece = pieces[i]
-    if piece.kind == "contact":
-        new = ["separated"]
-    else:
-        new = ["inactive" if mode == "active" and c[piece.start + r] > vel_tol else mode
-               for r, mode in enumerate(modes[i])]
+    new = pieces[i].released(c[pieces[i].rows], modes[i], vel_tol)
     return [new if j == i else list(m) for j, m in enumerate(modes)]
 
 

@@ -130,7 +130,7 @@ class NCPDynamics(Dynamics):
         self._set_solver(tol, max_iter)
         self._last_impulses = np.zeros(self.nc)
         self._lower = np.tril_indices(self.model.nv, -1)
-        self._has_gaps = any(p.kind in ("contact", "limit") for p in self.pieces)
+        self._has_gaps = any(p.has_gaps for p in self.pieces)
         self.backend = compiled.backend(backend)
         self._core = compiled.make_step(self) if self.backend == "compiled" else None
 
@@ -331,7 +331,7 @@ class NCPDynamics(Dynamics):
         names = {0: "separated", 1: "sticking", 2: "sliding", 3: "stuck", 4: "sliding", 5: "inactive", 6: "active"}
         out, k = [], 0
         for piece in self.pieces:
-            units = 1 if piece.kind == "contact" else piece.size
+            units = piece.units
             out.append([names[m] for m in flat[k:k + units]])
             k += units
         return out
