@@ -5,7 +5,6 @@
 #include <pinocchio/algorithm/aba-derivatives.hpp>
 #include <pinocchio/algorithm/crba.hpp>
 #include <pinocchio/algorithm/frames.hpp>
-#include <pinocchio/algorithm/frames-derivatives.hpp>
 #include <pinocchio/algorithm/jacobian.hpp>
 #include <pinocchio/algorithm/joint-configuration.hpp>
 #include <pinocchio/algorithm/kinematics.hpp>
@@ -53,8 +52,6 @@ const pin::SE3& update_frame_placement(const Model& model, Data& data, pin::Fram
   return pin::updateFramePlacement(model, data, frame);
 }
 
-void update_frame_placements(const Model& model, Data& data) { pin::updateFramePlacements(model, data); }
-
 void forward_kinematics_derivatives(const Model& model, Data& data, ConstVector q, ConstVector v, ConstVector a) {
   pin::computeForwardKinematicsDerivatives(model, data, q, v, a);
 }
@@ -71,19 +68,9 @@ void frame_jacobian(const Model& model, Data& data, const VectorXd& q, pin::Fram
   pin::computeFrameJacobian(model, data, q, frame, reference, out);
 }
 
-void frame_jacobian(const Model& model, Data& data, pin::FrameIndex frame, pin::ReferenceFrame reference,
-                    Matrix6x& out) {
-  pin::getFrameJacobian(model, data, frame, reference, out);
-}
-
-pin::Motion frame_velocity(const Model& model, const Data& data, pin::FrameIndex frame,
-                           pin::ReferenceFrame reference) {
-  return pin::getFrameVelocity(model, data, frame, reference);
-}
-
-void frame_velocity_derivatives(const Model& model, Data& data, pin::FrameIndex frame,
+void joint_velocity_derivatives(const Model& model, const Data& data, pin::JointIndex joint,
                                 pin::ReferenceFrame reference, Matrix6x& dv_dq, Matrix6x& dv_dv) {
-  pin::getFrameVelocityDerivatives(model, data, frame, reference, dv_dq, dv_dv);
+  pin::getJointVelocityDerivatives(model, data, joint, reference, dv_dq, dv_dv);
 }
 
 VectorXd integrate(const Model& model, const VectorXd& q, const VectorXd& v) { return pin::integrate(model, q, v); }

@@ -39,18 +39,14 @@ void rnea_derivatives(const Model& model, Data& data, ConstVector q, ConstVector
 void forward_kinematics(const Model& model, Data& data, ConstVector q);
 void frames_forward_kinematics(const Model& model, Data& data, const VectorXd& q);
 const pinocchio::SE3& update_frame_placement(const Model& model, Data& data, pinocchio::FrameIndex frame);
-void update_frame_placements(const Model& model, Data& data);
 void forward_kinematics_derivatives(const Model& model, Data& data, ConstVector q, ConstVector v, ConstVector a);
 void joint_jacobians(const Model& model, Data& data, ConstVector q);
 void joint_jacobian(const Model& model, const Data& data, pinocchio::JointIndex joint,
                     pinocchio::ReferenceFrame frame, Matrix6x& out);   // after joint_jacobians
 void frame_jacobian(const Model& model, Data& data, const VectorXd& q, pinocchio::FrameIndex frame,
                     pinocchio::ReferenceFrame reference, Matrix6x& out);
-void frame_jacobian(const Model& model, Data& data, pinocchio::FrameIndex frame,
-                    pinocchio::ReferenceFrame reference, Matrix6x& out);   // after joint_jacobians or FK derivatives
-pinocchio::Motion frame_velocity(const Model& model, const Data& data, pinocchio::FrameIndex frame,
-                                 pinocchio::ReferenceFrame reference);
-void frame_velocity_derivatives(const Model& model, Data& data, pinocchio::FrameIndex frame,
+// d v_joint / dq, d v_joint / dv (6, nv) after FK derivatives
+void joint_velocity_derivatives(const Model& model, const Data& data, pinocchio::JointIndex joint,
                                 pinocchio::ReferenceFrame reference, Matrix6x& dv_dq, Matrix6x& dv_dv);
 
 // configuration space

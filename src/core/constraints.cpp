@@ -149,17 +149,26 @@ void PointContact::add_gap_slope(const MatrixXd& J, const VectorXd& db_dgap, Mat
   C.block(start + 2, 0, 1, J.cols()) += db_dgap[start + 2] * J.row(start + 2);   // d gap / dq: the normal row
 }
 
-// d (R_f v_f) / dq (3, nv): the world-axes velocity of the frame's origin, differentiated in the local frame and
-// rotated (R(q + dq) = R exp([J_ang dq]x))
-void PointContact::velocity_dq(const pin::Model& model, pin::Data& data, FrameWork& work, MatrixXd& out) const {
-  work.dv_dq.setZero(6, model.nv);
-  work.dv_dv.setZero(6, model.nv);
-  work.jac.setZero(6, model.nv);
-  algorithms::frame_velocity_derivatives(model, data, frame_id_, pin::LOCAL, work.dv_dq, work.dv_dv);
-  const Eigen::Vector3d v_local = algorithms::frame_velocity(model, data, frame_id_, pin::LOCAL).linear();
-  algorithms::frame_jacobian(model, data, frame_id_, pin::LOCAL, work.jac);
-  out.middleRows(start, 3) =
-      data.oMf[frame_id_].rotation() * (work.dv_dq.topRows(3) - skew(v_local) * work.jac.bottomRows(3));
+// d (R_j v_p) / dq (3, nv): the world-axes velocity of the point p (joint frame) of joint j,
+// v_p = v_j + w_j x p in the joint's axes, differentiated there and rotated (R(q + dq) = R exp([J_w dq]x)):
+// R_j (d v_j / dq - [p]x d w_j / dq - [v_p]x J_w), the joint's quantities shared by the contacts on it
+void PointContact::velocity_dq(const pin::Model& model, pin::Data& data, JointVelocities& joints,
+                               MatrixXd& out) const {
+  JointVelocities::Joint& j = joints.joints[joint_id_];
+  if (!j.ready) {
+    j.dv_dq.setZero(6, model.nv);
+    j.dv_dv.setZero(6, model.nv);
+    j.jac.setZero(6, model.nv);
+    algorithms::joint_velocity_derivatives(model, data, joint_id_, pin::LOCAL, j.dv_dq, j.dv_dv);
+    algorithms::joint_jacobian(model, data, joint_id_, pin::LOCAL, j.jac);
+    j.ready = true;
+  }
+  const Eigen::Vector3d p = placement_.translation();
+  const pin::Motion& v = data.v[joint_id_];
+  const Eigen::Vector3d v_p = v.linear() + v.angular().cross(p);
+  out.middleRows(start, 3).noalias() =
+      data.oMi[joint_id_].rotation() *
+      (j.dv_dq.topRows(3) - skew(p) * j.dv_dq.bottomRows(3) - skew(v_p) * j.jac.bottomRows(3));
 }
 
 // -- JointPiece -------------------------------------------------------------------------------------------------

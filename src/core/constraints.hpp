@@ -66,9 +66,18 @@ struct Loads {
   std::size_t n_terms = 0;
 };
 
-// buffers of a frame's velocity derivatives (6, nv), kept by the step
-struct FrameWork {
-  pinocchio::Data::Matrix6x dv_dq, dv_dv, jac;
+// The joints' velocity derivatives at the velocity of one Step::velocity_dq, computed once per joint for all
+// the contacts on it: per joint, d v_j / dq (6, nv) of its local spatial velocity and its local Jacobian (6, nv)
+struct JointVelocities {
+  struct Joint {
+    bool ready = false;
+    pinocchio::Data::Matrix6x dv_dq, dv_dv, jac;
+  };
+  std::vector<Joint> joints;
+  void reset(std::size_t njoints) {
+    joints.resize(njoints);
+    for (Joint& j : joints) j.ready = false;
+  }
 };
 
 class Constraint {
@@ -131,10 +140,10 @@ class Constraint {
     (void)J, (void)db_dgap, (void)C;
   }
   // out's rows (nc, nv) = d (J(q) v) / dq at fixed v, from the forward kinematics derivatives held in data
-  // (computed at that v); nothing where J does not depend on q. work: buffers (6, nv), any content
-  virtual void velocity_dq(const pinocchio::Model& model, pinocchio::Data& data, FrameWork& work,
+  // (computed at that v); nothing where J does not depend on q. joints: what the pieces share per joint
+  virtual void velocity_dq(const pinocchio::Model& model, pinocchio::Data& data, JointVelocities& joints,
                            MatrixXd& out) const {
-    (void)model, (void)data, (void)work, (void)out;
+    (void)model, (void)data, (void)joints, (void)out;
   }
 };
 
@@ -163,7 +172,7 @@ class PointContact final : public Constraint {
   void add_loads(const pinocchio::Model& model, const pinocchio::Data& data, const MatrixXd& J, const VectorXd& w,
                  double scale, Loads& loads) const override;
   void add_gap_slope(const MatrixXd& J, const VectorXd& db_dgap, MatrixXd& C) const override;
-  void velocity_dq(const pinocchio::Model& model, pinocchio::Data& data, FrameWork& work,
+  void velocity_dq(const pinocchio::Model& model, pinocchio::Data& data, JointVelocities& joints,
                    MatrixXd& out) const override;
 
  private:

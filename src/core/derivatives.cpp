@@ -35,8 +35,8 @@ void Step::velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& ou
   out.setZero(nc_, nv);
   if (!kinematic_rows_) return;
   algorithms::forward_kinematics_derivatives(model_, data_, q, velocity, VectorXd::Zero(nv));
-  algorithms::update_frame_placements(model_, data_);
-  for (const auto& piece : pieces_) piece->velocity_dq(model_, data_, work_.frame, out);
+  work_.joint_velocities.reset(model_.njoints);
+  for (const auto& piece : pieces_) piece->velocity_dq(model_, data_, work_.joint_velocities, out);
 }
 
 // d (J(q)^T w) / dq (nv, nv) at fixed w (nc): world-fixed contact forces (joint rows have a constant J)

@@ -111,7 +111,7 @@ class Step {
   struct DerivativeWork {   // derivatives()'s buffers, kept between calls (see derivatives.cpp)
     VectorXd misfit, step;
     Loads loads;
-    FrameWork frame;
+    JointVelocities joint_velocities;
     MatrixXd minv, A, turning, dv_next, C, vdq, R, CV, vxi, vxiV, sys, adjoint, jq, jv;
     Eigen::Matrix<double, 6, Eigen::Dynamic> dforce;
     Eigen::PartialPivLU<MatrixXd> lu;
