@@ -25,6 +25,53 @@ double best_time(F&& f, int number, int rounds) {
 }
 }  // namespace
 
+// Pinocchio's kernels of one node's step for the M samples us (M, nu) whose next velocities are v_next: a
+// configuration (CRBA, non-linear effects, the constraints' Jacobian and gaps), then per sample PGS and the
+// integration. Out of line, as the next, so that a profiler can count them (examples/instruction_counts.py)
+[[gnu::noinline]] void Step::bare_step_kernels(const Configuration& cfg, const VectorXd& x,
+                                               const Eigen::Ref<const RowMatrixXd>& us,
+                                               const std::vector<VectorXd>& v_next) {
+  const int nq = model_.nq, nv = model_.nv;
+  const VectorXd q = x.head(nq), v = x.tail(nv), no_guess = VectorXd::Zero(nc_);
+  MatrixXd J;
+  VectorXd gap, lam;
+  int iterations = 0;
+  if (nc_) {   // the constraint kernels: the same calls as the step's (kernels.cpp)
+    algorithms::crba_world(model_, data_, q);
+    algorithms::non_linear_effects(model_, data_, q, v);
+    constraints_at(q, J, gap);
+  }
+  for (Index i = 0; i < us.rows(); ++i) {
+    const VectorXd u = us.row(i).transpose();
+    if (nc_ == 0) {
+      algorithms::aba(model_, data_, q, v, B_ * u);
+    } else {
+      const VectorXd g = cfg.J * (v + dt_ * cfg.minv * (B_ * u - cfg.nle)) + cfg.b;
+      pgs(cfg.G_solver, g, no_guess, lam, iterations);
+    }
+    algorithms::integrate(model_, q, dt_ * v_next[i]);
+  }
+}
+
+// ... and the kernels of their Jacobians: per sample ABA's derivatives, the joint Jacobians and kinematics
+// derivatives where rows move with q, dIntegrate
+[[gnu::noinline]] void Step::bare_jacobian_kernels(const VectorXd& x, const Eigen::Ref<const RowMatrixXd>& us,
+                                                   const std::vector<VectorXd>& v_next) {
+  const int nq = model_.nq, nv = model_.nv;
+  const VectorXd q = x.head(nq), v = x.tail(nv), zero = VectorXd::Zero(nv);
+  algorithms::Forces fext(model_.njoints, pin::Force::Zero());
+  MatrixXd jq = MatrixXd::Zero(nv, nv), jv = MatrixXd::Zero(nv, nv);
+  for (Index i = 0; i < us.rows(); ++i) {
+    algorithms::aba_derivatives(model_, data_, q, v, B_ * us.row(i).transpose(), fext);
+    if (kinematic_rows_) {
+      algorithms::joint_jacobians(model_, data_, q);
+      algorithms::forward_kinematics_derivatives(model_, data_, q, v_next[i], zero);
+    }
+    algorithms::d_integrate(model_, q, dt_ * v_next[i], jq, pin::ARG0);
+    algorithms::d_integrate(model_, q, dt_ * v_next[i], jv, pin::ARG1);
+  }
+}
+
 StepTimings Step::time_step(const VectorXd& x, const Eigen::Ref<const RowMatrixXd>& us, int number, int rounds) {
   StepTimings out;
   const Index M = us.rows();
@@ -45,52 +92,16 @@ StepTimings Step::time_step(const VectorXd& x, const Eigen::Ref<const RowMatrixX
     }
   }, number, rounds) / M;
   // the bare kernels: what any implementation of this step must call, with the same sharing per node
-  const int nq = model_.nq, nv = model_.nv;
-  const VectorXd q = x.head(nq), v = x.tail(nv);
   configure(x, cfg);
   std::vector<VectorXd> v_next(M);
   for (Index i = 0; i < M; ++i) {
     solve(cfg, us.row(i).transpose(), sol);
     v_next[i] = sol.v_next;
   }
-  const VectorXd zero = VectorXd::Zero(nv), no_guess = VectorXd::Zero(nc_);
-  algorithms::Forces fext(model_.njoints, pin::Force::Zero());
-  MatrixXd J;
-  VectorXd gap, lam;
-  int iterations = 0;
-  auto kernels_configuration = [&] {   // the constraint kernels: the same calls as the step's (kernels.cpp)
-    if (nc_ == 0) return;
-    algorithms::crba_world(model_, data_, q);
-    algorithms::non_linear_effects(model_, data_, q, v);
-    constraints_at(q, J, gap);
-  };
-  auto kernels_sample = [&](Index i) {
-    const VectorXd u = us.row(i).transpose();
-    if (nc_ == 0) {
-      algorithms::aba(model_, data_, q, v, B_ * u);
-    } else {
-      const VectorXd g = cfg.J * (v + dt_ * cfg.minv * (B_ * u - cfg.nle)) + cfg.b;
-      pgs(cfg.G_solver, g, no_guess, lam, iterations);
-    }
-    algorithms::integrate(model_, q, dt_ * v_next[i]);
-  };
-  out.kernels_step = best_time([&] {
-    kernels_configuration();
-    for (Index i = 0; i < M; ++i) kernels_sample(i);
-  }, number, rounds) / M;
-  MatrixXd jq = MatrixXd::Zero(nv, nv), jv = MatrixXd::Zero(nv, nv);
+  out.kernels_step = best_time([&] { bare_step_kernels(cfg, x, us, v_next); }, number, rounds) / M;
   out.kernels_step_and_jacobian = best_time([&] {
-    kernels_configuration();
-    for (Index i = 0; i < M; ++i) {
-      kernels_sample(i);
-      algorithms::aba_derivatives(model_, data_, q, v, B_ * us.row(i).transpose(), fext);
-      if (kinematic_rows_) {
-        algorithms::joint_jacobians(model_, data_, q);
-        algorithms::forward_kinematics_derivatives(model_, data_, q, v_next[i], zero);
-      }
-      algorithms::d_integrate(model_, q, dt_ * v_next[i], jq, pin::ARG0);
-      algorithms::d_integrate(model_, q, dt_ * v_next[i], jv, pin::ARG1);
-    }
+    bare_step_kernels(cfg, x, us, v_next);
+    bare_jacobian_kernels(x, us, v_next);
   }, number, rounds) / M;
   return out;
 }

@@ -117,6 +117,11 @@ class Step {
     Eigen::PartialPivLU<MatrixXd> lu;
   };
   void bind(std::shared_ptr<Constraint> piece);
+  // the bare kernels of time_step (see bench.cpp)
+  void bare_step_kernels(const Configuration& cfg, const VectorXd& x, const Eigen::Ref<const RowMatrixXd>& us,
+                         const std::vector<VectorXd>& v_next);
+  void bare_jacobian_kernels(const VectorXd& x, const Eigen::Ref<const RowMatrixXd>& us,
+                             const std::vector<VectorXd>& v_next);
   // the pieces' loads of the impulses w / scale (nc), into loads (after the joint Jacobians at q)
   void impulse_loads(const MatrixXd& J, const VectorXd& w, double scale, Loads& loads);
   // out += sum over the contact terms of J_i^T d(f_local) / dq (nv, nv): world-fixed forces turning with q
