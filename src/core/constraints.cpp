@@ -137,12 +137,20 @@ void PointContact::release(const VectorXd& c, double vel_tol, int* modes) const 
 void PointContact::add_loads(const pin::Model& model, const pin::Data& data, const MatrixXd& J, const VectorXd& w,
                              double scale, Loads& loads) const {
   (void)J;
-  ContactTerm& t = loads.terms[loads.n_terms++];
-  t.f_local = data.oMi[joint_id_].rotation().transpose() * (w.segment<3>(start) / scale);
-  t.p_local = placement_.translation();
-  loads.fext[joint_id_] += pin::Force(t.f_local, skew(t.p_local) * t.f_local);
-  t.jac.setZero(6, model.nv);
-  algorithms::joint_jacobian(model, data, joint_id_, pin::LOCAL, t.jac);
+  JointForces& joint = loads.joints[joint_id_];
+  if (!joint.used) {
+    joint.jac.setZero(6, model.nv);
+    algorithms::joint_jacobian(model, data, joint_id_, pin::LOCAL, joint.jac);
+    joint.f_cross.setZero();
+    joint.pf_cross.setZero();
+    joint.used = true;
+  }
+  const Eigen::Vector3d f_local = data.oMi[joint_id_].rotation().transpose() * (w.segment<3>(start) / scale);
+  const Eigen::Vector3d p_local = placement_.translation();
+  const Eigen::Matrix3d f_cross = skew(f_local);
+  loads.fext[joint_id_] += pin::Force(f_local, p_local.cross(f_local));
+  joint.f_cross += f_cross;
+  joint.pf_cross.noalias() += skew(p_local) * f_cross;
 }
 
 void PointContact::add_gap_slope(const MatrixXd& J, const VectorXd& db_dgap, MatrixXd& C) const {

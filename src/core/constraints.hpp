@@ -50,20 +50,21 @@ struct OwnEquations {
   MatrixXd H, R;
 };
 
-// A contact's impulse as a force on its joint, fixed in the world (its local expression turns with the
-// joint), and that joint's Jacobian (6, nv) in its local frame
-struct ContactTerm {
-  Eigen::Vector3d p_local, f_local;
+// The contacts' forces on one joint, fixed in the world (their local expressions turn with the joint): its local
+// Jacobian jac (6, nv) and the sums over its contacts of [f]x and [p]x [f]x (f, p: a force and its point in the
+// joint's frame), with which d (sum_i J_i^T f_i) / dq = jac^T [sum [f]x; sum [p]x [f]x] jac_angular
+struct JointForces {
+  bool used = false;
   pinocchio::Data::Matrix6x jac;
+  Eigen::Matrix3d f_cross, pf_cross;
 };
 
 // The impulses w / scale as the loads of the dynamics: generalized forces tau (nv), forces on the joints
-// fext (one per joint, local frame) and the contact terms among them
+// fext (one per joint, local frame) and, per joint, its contacts' terms
 struct Loads {
   VectorXd tau;
   std::vector<pinocchio::Force> fext;
-  std::vector<ContactTerm> terms;
-  std::size_t n_terms = 0;
+  std::vector<JointForces> joints;   // one per joint
 };
 
 // The joints' velocity derivatives at the velocity of one Step::velocity_dq, computed once per joint for all

@@ -12,20 +12,19 @@ namespace pin = pinocchio;
 
 void Step::impulse_loads(const MatrixXd& J, const VectorXd& w, double scale, Loads& loads) {
   loads.fext.assign(model_.njoints, pin::Force::Zero());
-  loads.terms.resize(std::count_if(pieces_.begin(), pieces_.end(),
-                                   [](const auto& p) { return p->moves_with_configuration(); }));
-  loads.n_terms = 0;
+  loads.joints.resize(model_.njoints);
+  for (JointForces& joint : loads.joints) joint.used = false;
   for (const auto& piece : pieces_) piece->add_loads(model_, data_, J, w, scale, loads);
 }
 
 void Step::add_turning(const Loads& loads, MatrixXd& out) {
   Eigen::Matrix<double, 6, Eigen::Dynamic>& dforce = work_.dforce;
   dforce.resize(6, model_.nv);
-  for (std::size_t i = 0; i < loads.n_terms; ++i) {
-    const ContactTerm& t = loads.terms[i];
-    dforce.topRows(3) = skew(t.f_local) * t.jac.bottomRows(3);
-    dforce.bottomRows(3) = skew(t.p_local) * dforce.topRows(3);
-    out.noalias() += t.jac.transpose() * dforce;
+  for (const JointForces& joint : loads.joints) {
+    if (!joint.used) continue;
+    dforce.topRows(3).noalias() = joint.f_cross * joint.jac.bottomRows(3);
+    dforce.bottomRows(3).noalias() = joint.pf_cross * joint.jac.bottomRows(3);
+    out.noalias() += joint.jac.transpose() * dforce;
   }
 }
 
@@ -142,14 +141,18 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
         R.block(r, 0, k - r, nv).noalias() = -sel.N().transpose() * w.vxiV;
       }
       R.bottomRows(own.R.rows()) = own.R;
-      system(sel, rw, cfg.G, own, w.sys);
-      w.lu.compute(w.sys);
+      const Eigen::PartialPivLU<MatrixXd>* lu = &sol.lu;   // the step's, where its mode system was linear
+      if (!sol.factorized) {
+        system(sel, rw, cfg.G, own, w.sys);
+        w.lu.compute(w.sys);
+        lu = &w.lu;
+      }
       if (!impulses) {   // d v+ = M^-1 J^T d lambda = -(S^-T J M^-1)^T R: nv right-hand sides instead of ntheta
-        w.adjoint = w.lu.transpose().solve(cfg.minv_jt.transpose());
+        w.adjoint = lu->transpose().solve(cfg.minv_jt.transpose());
         dv_next.noalias() -= w.adjoint.transpose() * R;
         d.dlam.resize(0, ntheta);
       } else {
-        d.dlam = w.lu.solve(R);
+        d.dlam = lu->solve(R);
         d.dlam = -d.dlam;
       }
     }

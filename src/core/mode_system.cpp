@@ -108,16 +108,15 @@ void Step::system(const Selection& sel, const Rows& rows, const MatrixXd& G, con
 
 bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
                        const std::vector<int>& modes, VectorXd& lam, VectorXd& c, Selection& sel,
-                       std::string& why) const {
+                       Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, std::string& why) const {
   Rows rw = rows(lam_pgs, modes);
   sel = selection(cfg, rw.V, lam_pgs, modes);
-  const bool linear = rw.own.empty();
+  linear = rw.own.empty();
   const Index r = sel.B().cols(), k = static_cast<Index>(rw.V.size()), nf = static_cast<Index>(rw.fixed.size());
   lam = lam_pgs;
   const int iterations = linear ? 1 : 60;
   VectorXd residual(nc_), cV(k), lamV(k), step(nc_);
   MatrixXd sys(nc_, nc_);
-  Eigen::PartialPivLU<MatrixXd> lu(nc_);
   for (int it = 0; it < iterations; ++it) {
     c.noalias() = cfg.G * lam;
     c += g;
@@ -188,7 +187,8 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
     VectorXd lam, c;
     Selection sel;
     std::string why;
-    if (!solve_modes(cfg, g, lam_pgs, current, lam, c, sel, why)) {
+    bool linear = false;
+    if (!solve_modes(cfg, g, lam_pgs, current, lam, c, sel, sol.lu, linear, why)) {
       if (first_reason.empty()) first_reason = why;
       stuck_children(current);
       continue;
@@ -232,6 +232,7 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
       sol.lam = lam;
       sol.modes = current;
       sol.selection = sel;
+      sol.factorized = linear;
       return;
     }
     if (first_reason.empty()) {

@@ -121,6 +121,7 @@ void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
                         : VectorXd(cfg.v + dt_ * algorithms::aba(model_, data_, cfg.q, cfg.v, B_ * u));
   sol.modes.clear();
   sol.polished = true;
+  sol.factorized = false;
   sol.fallback.clear();
   sol.selection = Selection();
   sol.x_next.resize(nq + nv);

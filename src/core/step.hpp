@@ -70,6 +70,10 @@ struct Solution {
   int iterations = 0;
   std::string fallback;
   Selection selection;
+  // the LU of the accepted mode system's matrix where it is linear (no sliding equations): the matrix of the
+  // implicit differentiation too, so the Jacobian reuses it (factorized: it holds one)
+  Eigen::PartialPivLU<MatrixXd> lu;
+  bool factorized = false;
 };
 
 struct Derivatives {
@@ -124,7 +128,7 @@ class Step {
                              const std::vector<VectorXd>& v_next);
   // the pieces' loads of the impulses w / scale (nc), into loads (after the joint Jacobians at q)
   void impulse_loads(const MatrixXd& J, const VectorXd& w, double scale, Loads& loads);
-  // out += sum over the contact terms of J_i^T d(f_local) / dq (nv, nv): world-fixed forces turning with q
+  // out += sum over the contacts of J_i^T d(f_local) / dq (nv, nv): world-fixed forces turning with q
   void add_turning(const Loads& loads, MatrixXd& out);
   void identify(const VectorXd& lam, const VectorXd& c, std::vector<int>& modes) const;
   Rows rows(const VectorXd& lam_ref, const std::vector<int>& modes) const;
@@ -135,9 +139,10 @@ class Step {
   // the mode system's matrix (nc, nc) into out
   void system(const Selection& sel, const Rows& rows, const MatrixXd& G, const OwnEquations& own,
               MatrixXd& out) const;
+  // Newton on the mode system of `modes` from lam_pgs; lu: its last factorization, linear: no sliding equations
   bool solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
                    const std::vector<int>& modes, VectorXd& lam, VectorXd& c, Selection& sel,
-                   std::string& why) const;
+                   Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, std::string& why) const;
   void polish(const Configuration& cfg, const VectorXd& g, Solution& sol);
   // Pinocchio's constraint kernels (kernels.cpp, where their templates are compiled once): the constraint
   // Jacobian J (nc, nv) and gaps (nc) at q; PGS on the Coulomb NCP of (G, g) from `guess` (converged?)
