@@ -159,24 +159,30 @@ void PointContact::add_gap_slope(const MatrixXd& J, const VectorXd& db_dgap, Mat
 
 // d (R_j v_p) / dq (3, nv): the world-axes velocity of the point p (joint frame) of joint j,
 // v_p = v_j + w_j x p in the joint's axes, differentiated there and rotated (R(q + dq) = R exp([J_w dq]x)):
-// R_j (d v_j / dq - [p]x d w_j / dq - [v_p]x J_w), the joint's quantities shared by the contacts on it
+// R (d v_j / dq - [p]x d w_j / dq - [v_p]x J_w) = R dv_j/dq - [R p]x R dw_j/dq - [R v_p]x R J_w, the joint's
+// terms shared by the contacts on it
 void PointContact::velocity_dq(const pin::Model& model, pin::Data& data, JointVelocities& joints,
                                MatrixXd& out) const {
   JointVelocities::Joint& j = joints.joints[joint_id_];
+  const Eigen::Matrix3d& R = data.oMi[joint_id_].rotation();
   if (!j.ready) {
     j.dv_dq.setZero(6, model.nv);
     j.dv_dv.setZero(6, model.nv);
     j.jac.setZero(6, model.nv);
     algorithms::joint_velocity_derivatives(model, data, joint_id_, pin::LOCAL, j.dv_dq, j.dv_dv);
     algorithms::joint_jacobian(model, data, joint_id_, pin::LOCAL, j.jac);
+    j.linear_dq.noalias() = R * j.dv_dq.topRows(3);
+    j.angular_dq.noalias() = R * j.dv_dq.bottomRows(3);
+    j.angular_jac.noalias() = R * j.jac.bottomRows(3);
     j.ready = true;
   }
   const Eigen::Vector3d p = placement_.translation();
   const pin::Motion& v = data.v[joint_id_];
-  const Eigen::Vector3d v_p = v.linear() + v.angular().cross(p);
-  out.middleRows(start, 3).noalias() =
-      data.oMi[joint_id_].rotation() *
-      (j.dv_dq.topRows(3) - skew(p) * j.dv_dq.bottomRows(3) - skew(v_p) * j.jac.bottomRows(3));
+  const Eigen::Vector3d Rp = R * p, Rv_p = R * (v.linear() + v.angular().cross(p));
+  auto rows = out.middleRows(start, 3);
+  rows = j.linear_dq;
+  rows.noalias() -= skew(Rp) * j.angular_dq;
+  rows.noalias() -= skew(Rv_p) * j.angular_jac;
 }
 
 // -- JointPiece -------------------------------------------------------------------------------------------------

@@ -68,11 +68,13 @@ struct Loads {
 };
 
 // The joints' velocity derivatives at the velocity of one Step::velocity_dq, computed once per joint for all
-// the contacts on it: per joint, d v_j / dq (6, nv) of its local spatial velocity and its local Jacobian (6, nv)
+// the contacts on it: per joint, from d v_j / dq (6, nv) of its local spatial velocity and its local Jacobian
+// J (6, nv), in world axes (R: the joint's rotation): R d v_lin / dq, R d w / dq and R J_w (3, nv) each
 struct JointVelocities {
   struct Joint {
     bool ready = false;
     pinocchio::Data::Matrix6x dv_dq, dv_dv, jac;
+    Eigen::Matrix<double, 3, Eigen::Dynamic> linear_dq, angular_dq, angular_jac;
   };
   std::vector<Joint> joints;
   void reset(std::size_t njoints) {

@@ -33,7 +33,8 @@ void Step::velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& ou
   const int nv = model_.nv;
   out.setZero(nc_, nv);
   if (!kinematic_rows_) return;
-  algorithms::forward_kinematics_derivatives(model_, data_, q, velocity, VectorXd::Zero(nv));
+  work_.zero.setZero(nv);
+  algorithms::forward_kinematics_derivatives(model_, data_, q, velocity, work_.zero);
   work_.joint_velocities.reset(model_.njoints);
   for (const auto& piece : pieces_) piece->velocity_dq(model_, data_, work_.joint_velocities, out);
 }
@@ -43,16 +44,17 @@ void Step::force_dq(const Configuration& cfg, const VectorXd& w, MatrixXd& out) 
   const int nv = model_.nv;
   out.setZero(nv, nv);
   if (!kinematic_rows_) return;
-  const VectorXd zero = VectorXd::Zero(nv);
+  const VectorXd& zero = work_.zero;
+  work_.zero.setZero(nv);
   algorithms::joint_jacobians(model_, data_, cfg.q);
-  Loads loads;
+  Loads& loads = work_.held_loads;
   loads.tau.setZero(nv);
   impulse_loads(cfg.J, w, 1.0, loads);
   add_turning(loads, out);
   algorithms::rnea_derivatives(model_, data_, cfg.q, zero, zero, loads.fext);
-  MatrixXd with_forces = data_.dtau_dq;
+  out -= data_.dtau_dq;
   algorithms::rnea_derivatives(model_, data_, cfg.q, zero, zero);
-  out += data_.dtau_dq - with_forces;
+  out += data_.dtau_dq;
 }
 
 void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Solution& sol, Derivatives& d,
@@ -96,8 +98,10 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
     C.leftCols(nv) += w.vdq;
 
     // the mode system (mode_system.impulse_derivatives)
-    Rows rw = rows(lam, sol.modes);
-    OwnEquations own = own_equations(rw, lam, sol.c, cfg.G, &C, sol.modes);
+    Rows& rw = w.rows;
+    rows(lam, sol.modes, rw);
+    OwnEquations& own = w.own;
+    own_equations(rw, lam, sol.c, cfg.G, &C, sol.modes, own);
     MatrixXd& R = w.R;
     R.setZero(nc_, ntheta);
     const Index k = static_cast<Index>(rw.V.size());
@@ -124,18 +128,18 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
       }
       R.topRows(r).noalias() = sel.B().transpose() * w.CV;
       if (r && k && w.misfit.cwiseAbs().maxCoeff() > 1e-13) {   // B^T c_V = diag(s)^-1 Wt J_V^T c_V
-        VectorXd held = VectorXd::Zero(nc_);
-        for (Index i = 0; i < k; ++i) held[rw.V[i]] = w.misfit[i];
-        MatrixXd fdq;
-        force_dq(cfg, held, fdq);
-        R.topLeftCorner(r, nv) += sel.s().cwiseInverse().asDiagonal() * sel.Wt() * fdq;
+        w.held.setZero(nc_);
+        for (Index i = 0; i < k; ++i) w.held[rw.V[i]] = w.misfit[i];
+        force_dq(cfg, w.held, w.fdq);
+        R.topLeftCorner(r, nv).noalias() += sel.s().cwiseInverse().asDiagonal() * sel.Wt() * w.fdq;
       }
       if (sel.coupled) {   // N turns with q: N^T d lambda_V = N^T d(J_V xi) / dq dq, xi = J_V^+ lambda_V
-        VectorXd lamV(k);
-        for (Index i = 0; i < k; ++i) lamV[i] = lam[rw.V[i]];
+        w.lamV.resize(k);
+        for (Index i = 0; i < k; ++i) w.lamV[i] = lam[rw.V[i]];
         // xi = J_V^+ lambda_V from the selection's SVD of J_V (the minimum-norm solution, as the reference's lstsq)
-        const VectorXd xi = sel.Wt().transpose() * (sel.s().cwiseInverse().asDiagonal() * (sel.B().transpose() * lamV));
-        velocity_dq(q, xi, w.vxi);
+        w.BtlamV.noalias() = sel.B().transpose() * w.lamV;
+        w.xi.noalias() = sel.Wt().transpose() * (sel.s().cwiseInverse().asDiagonal() * w.BtlamV);
+        velocity_dq(q, w.xi, w.vxi);
         w.vxiV.resize(k, nv);
         for (Index i = 0; i < k; ++i) w.vxiV.row(i) = w.vxi.row(rw.V[i]);
         R.block(r, 0, k - r, nv).noalias() = -sel.N().transpose() * w.vxiV;

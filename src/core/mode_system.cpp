@@ -24,9 +24,15 @@ void Step::identify(const VectorXd& lam, const VectorXd& c, std::vector<int>& mo
   for (std::size_t i = 0; i < pieces_.size(); ++i) pieces_[i]->identify(lam, c, lam_tol, vel_tol, unit_modes(modes, i));
 }
 
-Step::Rows Step::rows(const VectorXd& lam_ref, const std::vector<int>& modes) const {
-  RowTypes types{std::vector<char>(nc_, 0), std::vector<char>(nc_, 0), std::vector<double>(nc_, 0.0)};
-  Rows out;
+void Step::rows(const VectorXd& lam_ref, const std::vector<int>& modes, Rows& out) const {
+  RowTypes& types = modes_work_.types;
+  types.velocity.assign(nc_, 0);
+  types.fixed.assign(nc_, 0);
+  types.target.assign(nc_, 0.0);
+  out.V.clear();
+  out.fixed.clear();
+  out.target.clear();
+  out.own.clear();
   for (std::size_t i = 0; i < pieces_.size(); ++i)
     if (pieces_[i]->row_types(lam_ref, unit_modes(modes, i), types)) out.own.push_back(static_cast<int>(i));
   for (Index r = 0; r < nc_; ++r) {
@@ -36,14 +42,13 @@ Step::Rows Step::rows(const VectorXd& lam_ref, const std::vector<int>& modes) co
       out.target.push_back(types.target[r]);
     }
   }
-  return out;
 }
 
-OwnEquations Step::own_equations(const Rows& rows, const VectorXd& lam, const VectorXd& c, const MatrixXd& G,
-                                 const MatrixXd* C, const std::vector<int>& modes) const {
+void Step::own_equations(const Rows& rows, const VectorXd& lam, const VectorXd& c, const MatrixXd& G,
+                         const MatrixXd* C, const std::vector<int>& modes, OwnEquations& out) const {
   Index n = 0;
   for (int i : rows.own) n += pieces_[i]->own_equation_count(unit_modes(modes, i));
-  OwnEquations out;
+  out.rows.clear();
   out.F.resize(n);
   out.H.setZero(n, nc_);
   if (C) out.R.setZero(n, C->cols());
@@ -52,15 +57,14 @@ OwnEquations Step::own_equations(const Rows& rows, const VectorXd& lam, const Ve
     pieces_[i]->own_equations(lam, c, G, C, k, out);
     k += pieces_[i]->own_equation_count(unit_modes(modes, i));
   }
-  return out;
 }
 
-Selection Step::selection(const Configuration& cfg, const std::vector<Index>& V, const VectorXd& lam_ref,
-                          const std::vector<int>& modes) const {
-  Selection sel;
+void Step::selection(const Configuration& cfg, const std::vector<Index>& V, const VectorXd& lam_ref,
+                     const std::vector<int>& modes, Selection& sel) const {
+  sel.clear();
   sel.V = V;
   const Index k = static_cast<Index>(V.size()), nv = model_.nv;
-  if (k == 0) return sel;
+  if (k == 0) return;
   std::shared_ptr<const Basis>& cached = cfg.bases[V];
   if (!cached) {
     auto basis = std::make_shared<Basis>();
@@ -87,20 +91,24 @@ Selection Step::selection(const Configuration& cfg, const std::vector<Index>& V,
     }
     sel.coupled = largest > 1e-9;
   }
-  VectorXd lam_V(k);
+  VectorXd& lam_V = modes_work_.lam_V;
+  lam_V.resize(k);
   for (Index i = 0; i < k; ++i) lam_V[i] = lam_ref[V[i]];
-  sel.target = sel.coupled ? VectorXd::Zero(sel.N().cols()) : VectorXd(sel.N().transpose() * lam_V);
-  return sel;
+  if (sel.coupled) sel.target.setZero(sel.N().cols());
+  else sel.target.noalias() = sel.N().transpose() * lam_V;
 }
 
 void Step::system(const Selection& sel, const Rows& rows, const MatrixXd& G, const OwnEquations& own,
                   MatrixXd& out) const {
   out.setZero(nc_, nc_);
   const Index r = sel.B().cols(), k = static_cast<Index>(sel.V.size());
+  MatrixXd& GV = modes_work_.GV;   // the velocity rows of G (k, nc)
+  GV.resize(k, nc_);
   for (Index i = 0; i < k; ++i) {
-    out.topRows(r) += sel.B().row(i).transpose() * G.row(sel.V[i]);
+    GV.row(i) = G.row(sel.V[i]);
     out.block(r, sel.V[i], k - r, 1) = sel.N().row(i).transpose();
   }
+  out.topRows(r).noalias() = sel.B().transpose() * GV;
   const Index nf = static_cast<Index>(rows.fixed.size());
   for (Index i = 0; i < nf; ++i) out(k + i, rows.fixed[i]) = 1.0;
   out.bottomRows(own.H.rows()) = own.H;
@@ -109,18 +117,24 @@ void Step::system(const Selection& sel, const Rows& rows, const MatrixXd& G, con
 bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
                        const std::vector<int>& modes, VectorXd& lam, VectorXd& c, Selection& sel,
                        Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, std::string& why) const {
-  Rows rw = rows(lam_pgs, modes);
-  sel = selection(cfg, rw.V, lam_pgs, modes);
+  ModeWork& w = modes_work_;
+  Rows& rw = w.rows;
+  rows(lam_pgs, modes, rw);
+  selection(cfg, rw.V, lam_pgs, modes, sel);
   linear = rw.own.empty();
   const Index r = sel.B().cols(), k = static_cast<Index>(rw.V.size()), nf = static_cast<Index>(rw.fixed.size());
   lam = lam_pgs;
   const int iterations = linear ? 1 : 60;
-  VectorXd residual(nc_), cV(k), lamV(k), step(nc_);
-  MatrixXd sys(nc_, nc_);
+  VectorXd &residual = w.residual, &cV = w.cV, &lamV = w.lamV, &step = w.step;
+  MatrixXd& sys = w.sys;
+  OwnEquations& own = w.own;
+  residual.resize(nc_);
+  cV.resize(k);
+  lamV.resize(k);
   for (int it = 0; it < iterations; ++it) {
     c.noalias() = cfg.G * lam;
     c += g;
-    OwnEquations own = own_equations(rw, lam, c, cfg.G, nullptr, modes);
+    own_equations(rw, lam, c, cfg.G, nullptr, modes, own);
     for (Index i = 0; i < k; ++i) {
       cV[i] = c[rw.V[i]];
       lamV[i] = lam[rw.V[i]];
@@ -140,7 +154,7 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
       why = "singular mode system";
       return false;
     }
-    step = lu.solve(residual);
+    step.noalias() = lu.solve(residual);
     lam -= step;
     if (!lam.allFinite()) {
       why = "non-finite mode-system solution";
@@ -149,7 +163,8 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
     const double step_max = step.size() ? step.cwiseAbs().maxCoeff() : 0.0;
     const double lam_max = lam.size() ? lam.cwiseAbs().maxCoeff() : 0.0;
     if (linear || step_max <= 1e-15 + 1e-13 * lam_max) {
-      c = cfg.G * lam + g;
+      c.noalias() = cfg.G * lam;
+      c += g;
       return true;
     }
   }
@@ -157,35 +172,42 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
   return false;
 }
 
-// The search over mode sets, in the order of mode_system.polish (breadth first, at most 24 mode systems)
+// The search over mode sets, in the order of mode_system.polish (breadth first, at most 24 mode systems). The
+// queue is a vector read from `head` whose entries stay (the solved ones are `seen`), its buffers kept between
+// calls: a step whose first mode set holds allocates nothing here.
 void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
-  const VectorXd lam_pgs = sol.lam;
-  const VectorXd c_pgs = cfg.G * lam_pgs + g;
+  ModeWork& w = modes_work_;
+  w.lam_pgs = sol.lam;
+  w.c_pgs.noalias() = cfg.G * w.lam_pgs;
+  w.c_pgs += g;
+  const VectorXd &lam_pgs = w.lam_pgs, &c_pgs = w.c_pgs;
   auto [lam_tol, vel_tol] = tolerances(tol_, lam_pgs);
-  std::deque<std::vector<int>> queue{sol.modes};
-  std::set<std::vector<int>> seen;
+  std::vector<std::vector<int>>& queue = w.queue;
+  std::size_t head = 0, size = 0;
+  w.seen.clear();   // indices into queue of the mode sets solved
   std::string first_reason;
-
+  auto push = [&](const std::vector<int>& modes) -> std::vector<int>& {   // modes: not an entry of queue
+    if (size == queue.size()) queue.emplace_back();
+    queue[size] = modes;
+    return queue[size++];
+  };
   auto stuck_children = [&](const std::vector<int>& modes) {   // the slowest sliding contact sticks
     std::vector<std::pair<double, std::size_t>> found;
     double speed = 0.0;
     for (std::size_t i = 0; i < pieces_.size(); ++i)
       if (pieces_[i]->sliding_speed(c_pgs, unit_modes(modes, i), speed)) found.push_back({speed, i});
     std::sort(found.begin(), found.end());
-    for (auto& [slowest, i] : found) {
-      std::vector<int> child = modes;
-      pieces_[i]->stick(unit_modes(child, i));
-      queue.push_back(child);
-    }
+    for (auto& [slowest, i] : found) pieces_[i]->stick(unit_modes(push(modes), i));
   };
 
-  while (!queue.empty() && seen.size() < 24) {
-    std::vector<int> current = queue.front();
-    queue.pop_front();
-    if (seen.count(current)) continue;
-    seen.insert(current);
-    VectorXd lam, c;
-    Selection sel;
+  push(sol.modes);
+  while (head < size && w.seen.size() < 24) {
+    w.current = queue[head++];
+    const std::vector<int>& current = w.current;
+    if (std::any_of(w.seen.begin(), w.seen.end(), [&](std::size_t j) { return queue[j] == current; })) continue;
+    w.seen.push_back(head - 1);
+    VectorXd &lam = w.lam, &c = w.c;
+    Selection& sel = w.sel;
     std::string why;
     bool linear = false;
     if (!solve_modes(cfg, g, lam_pgs, current, lam, c, sel, sol.lu, linear, why)) {
@@ -203,21 +225,25 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
       for (std::size_t i = 0; i < pieces_.size(); ++i)
         if (pieces_[i]->release_speed(c, unit_modes(current, i), vel_tol, speed)) found.push_back({speed, i});
       std::sort(found.rbegin(), found.rend());
-      for (auto& [fastest, i] : found) {
-        std::vector<int> child = current;
-        pieces_[i]->release(c, vel_tol, unit_modes(child, i));
-        queue.push_back(child);
-      }
+      for (auto& [fastest, i] : found) pieces_[i]->release(c, vel_tol, unit_modes(push(current), i));
       for (std::size_t i = 0; i < pieces_.size(); ++i) {
-        std::vector<int> child = current;
-        if (pieces_[i]->slip(unit_modes(child, i))) queue.push_back(child);
+        std::vector<int>& child = push(current);
+        if (!pieces_[i]->slip(unit_modes(child, i))) --size;   // no sticking unit to slide: not a child
       }
       stuck_children(current);
       continue;
     }
-    std::vector<const char*> reasons(n_units_, nullptr);
+    std::vector<const char*>& reasons = w.reasons;
+    reasons.assign(n_units_, nullptr);
     for (std::size_t i = 0; i < pieces_.size(); ++i)
       pieces_[i]->violations(lam, c, unit_modes(current, i), lam_tol, vel_tol, reasons.data() + unit_start_[i]);
+    if (std::none_of(reasons.begin(), reasons.end(), [](const char* r) { return r != nullptr; })) {
+      sol.lam = lam;
+      sol.modes = current;
+      std::swap(sol.selection, sel);
+      sol.factorized = linear;
+      return;
+    }
     std::vector<std::pair<Index, std::vector<int>>> violated;
     std::set<std::string> distinct;
     for (std::size_t i = 0; i < pieces_.size(); ++i) {
@@ -227,13 +253,6 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
         std::vector<int> alts = pieces_[i]->repairs(reasons[unit]);
         if (!alts.empty()) violated.push_back({unit, alts});
       }
-    }
-    if (distinct.empty()) {
-      sol.lam = lam;
-      sol.modes = current;
-      sol.selection = sel;
-      sol.factorized = linear;
-      return;
     }
     if (first_reason.empty()) {
       first_reason = "the polished impulse contradicts its modes (";
@@ -245,20 +264,15 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
       first_reason += ")";
     }
     if (violated.size() > 1) {
-      std::vector<int> child = current;
+      std::vector<int>& child = push(current);
       for (auto& [unit, alts] : violated) child[unit] = alts[0];
-      queue.push_back(child);
     }
-    for (auto& [unit, alts] : violated) {
-      for (int alt : alts) {
-        std::vector<int> child = current;
-        child[unit] = alt;
-        queue.push_back(child);
-      }
-    }
+    for (auto& [unit, alts] : violated)
+      for (int alt : alts) push(current)[unit] = alt;
     stuck_children(current);
   }
   sol.polished = false;
+  sol.selection.clear();
   sol.fallback = first_reason.empty() ? "no consistent modes found" : first_reason;
 }
 

@@ -117,13 +117,21 @@ void Step::configure(const VectorXd& x, Configuration& cfg) {
 // -- the step ---------------------------------------------------------------------------------------------------
 void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
   const int nq = model_.nq, nv = model_.nv;
-  VectorXd v_free = nc_ ? VectorXd(cfg.v + dt_ * cfg.minv * (B_ * u - cfg.nle))
-                        : VectorXd(cfg.v + dt_ * algorithms::aba(model_, data_, cfg.q, cfg.v, B_ * u));
+  ModeWork& w = modes_work_;   // buffers kept between samples
+  VectorXd& v_free = w.v_free;
+  w.tau.noalias() = B_ * u;
+  if (nc_) {
+    w.tau -= cfg.nle;
+    v_free.noalias() = dt_ * (cfg.minv * w.tau);
+    v_free += cfg.v;
+  } else {
+    v_free = cfg.v + dt_ * algorithms::aba(model_, data_, cfg.q, cfg.v, w.tau);
+  }
   sol.modes.clear();
   sol.polished = true;
   sol.factorized = false;
   sol.fallback.clear();
-  sol.selection = Selection();
+  sol.selection.clear();
   sol.x_next.resize(nq + nv);
   if (nc_ == 0) {
     sol.lam.resize(0);
@@ -132,20 +140,27 @@ void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
     sol.iterations = 0;
     sol.v_next = v_free;
   } else {
-    VectorXd g = cfg.J * v_free + cfg.b;
-    sol.converged = pgs(cfg.G_solver, g, warm_previous_ ? last_impulses_ : VectorXd::Zero(nc_), sol.lam,
-                        sol.iterations);
+    VectorXd& g = w.g;
+    g.noalias() = cfg.J * v_free;
+    g += cfg.b;
+    w.no_guess.setZero(nc_);
+    sol.converged = pgs(cfg.G_solver, g, warm_previous_ ? last_impulses_ : w.no_guess, sol.lam, sol.iterations);
     if (sol.lam.allFinite()) {
-      VectorXd c = cfg.G * sol.lam + g;
-      identify(sol.lam, c, sol.modes);
+      w.c.noalias() = cfg.G * sol.lam;
+      w.c += g;
+      identify(sol.lam, w.c, sol.modes);
       polish(cfg, g, sol);
       last_impulses_ = sol.lam;
     }
-    sol.v_next = v_free + cfg.minv_jt * sol.lam;
+    sol.v_next.noalias() = cfg.minv_jt * sol.lam;
+    sol.v_next += v_free;
   }
   sol.x_next.head(nq) = algorithms::integrate(model_, cfg.q, dt_ * sol.v_next);
   sol.x_next.tail(nv) = sol.v_next;
-  if (nc_) sol.c = cfg.J * sol.v_next + cfg.b;
+  if (nc_) {
+    sol.c.noalias() = cfg.J * sol.v_next;
+    sol.c += cfg.b;
+  }
 }
 
 }  // namespace rs_ocp

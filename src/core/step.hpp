@@ -55,6 +55,11 @@ struct Selection {
   const MatrixXd& N() const { return get().N; }
   const MatrixXd& Wt() const { return get().Wt; }
   const VectorXd& s() const { return get().s; }
+  void clear() {   // no rows held (the buffers kept)
+    V.clear();
+    basis.reset();
+    coupled = false;
+  }
 
  private:
   const Basis& get() const {   // no rows held (no velocity rows, or no mode system solved): empty
@@ -113,12 +118,26 @@ class Step {
     std::vector<int> own;   // pieces with equations of their own (sliding contacts)
   };
   struct DerivativeWork {   // derivatives()'s buffers, kept between calls (see derivatives.cpp)
-    VectorXd misfit, step;
-    Loads loads;
+    VectorXd misfit, step, zero, held, lamV, BtlamV, xi;
+    Rows rows;
+    OwnEquations own;
+    Loads loads, held_loads;
     JointVelocities joint_velocities;
-    MatrixXd minv, A, turning, dv_next, C, vdq, R, CV, vxi, vxiV, sys, adjoint, jq, jv;
+    MatrixXd minv, A, turning, dv_next, C, vdq, R, CV, vxi, vxiV, sys, adjoint, jq, jv, fdq;
     Eigen::Matrix<double, 6, Eigen::Dynamic> dforce;
     Eigen::PartialPivLU<MatrixXd> lu;
+  };
+  struct ModeWork {   // the mode system's buffers, kept between calls (sizes repeat from sample to sample)
+    RowTypes types;
+    Rows rows;
+    OwnEquations own;
+    VectorXd residual, cV, lamV, lam_V, step, tau, v_free, g, lam_pgs, c_pgs, lam, c, no_guess;
+    MatrixXd sys, GV;
+    Selection sel;
+    std::vector<int> current;
+    std::vector<std::vector<int>> queue;
+    std::vector<std::size_t> seen;
+    std::vector<const char*> reasons;
   };
   void bind(std::shared_ptr<Constraint> piece);
   // the bare kernels of time_step (see bench.cpp)
@@ -131,11 +150,14 @@ class Step {
   // out += sum over the contacts of J_i^T d(f_local) / dq (nv, nv): world-fixed forces turning with q
   void add_turning(const Loads& loads, MatrixXd& out);
   void identify(const VectorXd& lam, const VectorXd& c, std::vector<int>& modes) const;
-  Rows rows(const VectorXd& lam_ref, const std::vector<int>& modes) const;
-  OwnEquations own_equations(const Rows& rows, const VectorXd& lam, const VectorXd& c, const MatrixXd& G,
-                             const MatrixXd* C, const std::vector<int>& modes) const;
-  Selection selection(const Configuration& cfg, const std::vector<Index>& V, const VectorXd& lam_ref,
-                      const std::vector<int>& modes) const;
+  // the row types of `modes` into out (lam_ref: the impulses whose signs choose a sliding row's side)
+  void rows(const VectorXd& lam_ref, const std::vector<int>& modes, Rows& out) const;
+  // the own equations of rows.own into out
+  void own_equations(const Rows& rows, const VectorXd& lam, const VectorXd& c, const MatrixXd& G, const MatrixXd* C,
+                     const std::vector<int>& modes, OwnEquations& out) const;
+  // the basis of J_V (cached in cfg), its coupling to the slip directions and the null-space target into sel
+  void selection(const Configuration& cfg, const std::vector<Index>& V, const VectorXd& lam_ref,
+                 const std::vector<int>& modes, Selection& sel) const;
   // the mode system's matrix (nc, nc) into out
   void system(const Selection& sel, const Rows& rows, const MatrixXd& G, const OwnEquations& own,
               MatrixXd& out) const;
@@ -165,6 +187,7 @@ class Step {
   std::vector<Index> unit_start_;
   Index nc_ = 0, n_units_ = 0;
   DerivativeWork work_;
+  mutable ModeWork modes_work_;   // scratch of the const mode-system methods
   bool kinematic_rows_ = false;   // some rows' J depends on q (contacts)
   std::vector<pinocchio::ConstraintModel> cmodels_;
   std::vector<pinocchio::ConstraintData> cdatas_;
