@@ -103,9 +103,9 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
     OwnEquations& own = w.own;
     own_equations(rw, lam, sol.c, cfg.G, &C, sol.modes, own);
     MatrixXd& R = w.R;
-    R.setZero(nc_, ntheta);
     const Index k = static_cast<Index>(rw.V.size());
-    if (!sol.polished) {
+    if (!sol.polished) {   // PGS's impulses kept: the least-squares solution of the unselected system
+      R.setZero(nc_, ntheta);
       MatrixXd H = MatrixXd::Zero(nc_, nc_);
       for (Index r : rw.V) {
         H.row(r) = cfg.G.row(r);
@@ -119,7 +119,8 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
       d.dlam = -H.completeOrthogonalDecomposition().solve(R);
     } else {
       const Selection& sel = sol.selection;
-      const Index r = sel.B().cols();
+      const Index r = sel.B().cols(), n = static_cast<Index>(rw.free.size());
+      R.setZero(n, ntheta);   // the rows of the mode system on the free impulses (the fixed ones do not move)
       w.CV.resize(k, ntheta);
       w.misfit.resize(k);
       for (Index i = 0; i < k; ++i) {
@@ -151,13 +152,16 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
         w.lu.compute(w.sys);
         lu = &w.lu;
       }
-      if (!impulses) {   // d v+ = M^-1 J^T d lambda = -(S^-T J M^-1)^T R: nv right-hand sides instead of ntheta
-        w.adjoint = lu->transpose().solve(cfg.minv_jt.transpose());
+      if (!impulses) {   // d v+ = M^-1 J_F^T d lambda_F = -(S^-T J_F M^-1)^T R: nv right-hand sides, not ntheta
+        w.minv_jt_free.resize(nv, n);
+        for (Index j = 0; j < n; ++j) w.minv_jt_free.col(j) = cfg.minv_jt.col(rw.free[j]);
+        w.adjoint = lu->transpose().solve(w.minv_jt_free.transpose());
         dv_next.noalias() -= w.adjoint.transpose() * R;
         d.dlam.resize(0, ntheta);
       } else {
-        d.dlam = lu->solve(R);
-        d.dlam = -d.dlam;
+        w.adjoint = lu->solve(R);
+        d.dlam.setZero(nc_, ntheta);
+        for (Index j = 0; j < n; ++j) d.dlam.row(rw.free[j]) = -w.adjoint.row(j);
       }
     }
     if (d.dlam.rows()) dv_next.noalias() += cfg.minv_jt * d.dlam;

@@ -35,11 +35,16 @@ void Step::rows(const VectorXd& lam_ref, const std::vector<int>& modes, Rows& ou
   out.own.clear();
   for (std::size_t i = 0; i < pieces_.size(); ++i)
     if (pieces_[i]->row_types(lam_ref, unit_modes(modes, i), types)) out.own.push_back(static_cast<int>(i));
+  out.free.clear();
+  out.position.assign(nc_, -1);
   for (Index r = 0; r < nc_; ++r) {
     if (types.velocity[r]) out.V.push_back(r);
     if (types.fixed[r]) {
       out.fixed.push_back(r);
       out.target.push_back(types.target[r]);
+    } else {
+      out.position[r] = static_cast<Index>(out.free.size());
+      out.free.push_back(r);
     }
   }
 }
@@ -100,18 +105,17 @@ void Step::selection(const Configuration& cfg, const std::vector<Index>& V, cons
 
 void Step::system(const Selection& sel, const Rows& rows, const MatrixXd& G, const OwnEquations& own,
                   MatrixXd& out) const {
-  out.setZero(nc_, nc_);
-  const Index r = sel.B().cols(), k = static_cast<Index>(sel.V.size());
-  MatrixXd& GV = modes_work_.GV;   // the velocity rows of G (k, nc)
-  GV.resize(k, nc_);
+  const Index n = static_cast<Index>(rows.free.size()), r = sel.B().cols(), k = static_cast<Index>(sel.V.size());
+  out.setZero(n, n);
+  MatrixXd& GV = modes_work_.GV;   // G's velocity rows on the free columns (k, n)
+  GV.resize(k, n);
   for (Index i = 0; i < k; ++i) {
-    GV.row(i) = G.row(sel.V[i]);
-    out.block(r, sel.V[i], k - r, 1) = sel.N().row(i).transpose();
+    for (Index j = 0; j < n; ++j) GV(i, j) = G(sel.V[i], rows.free[j]);
+    out.block(r, rows.position[sel.V[i]], k - r, 1) = sel.N().row(i).transpose();
   }
   out.topRows(r).noalias() = sel.B().transpose() * GV;
-  const Index nf = static_cast<Index>(rows.fixed.size());
-  for (Index i = 0; i < nf; ++i) out(k + i, rows.fixed[i]) = 1.0;
-  out.bottomRows(own.H.rows()) = own.H;
+  for (Index m = 0; m < own.H.rows(); ++m)
+    for (Index j = 0; j < n; ++j) out(k + m, j) = own.H(m, rows.free[j]);
 }
 
 bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
@@ -123,12 +127,14 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
   selection(cfg, rw.V, lam_pgs, modes, sel);
   linear = rw.own.empty();
   const Index r = sel.B().cols(), k = static_cast<Index>(rw.V.size()), nf = static_cast<Index>(rw.fixed.size());
+  const Index n = static_cast<Index>(rw.free.size());
   lam = lam_pgs;
+  for (Index i = 0; i < nf; ++i) lam[rw.fixed[i]] = rw.target[i];   // the fixed impulses are known
   const int iterations = linear ? 1 : 60;
   VectorXd &residual = w.residual, &cV = w.cV, &lamV = w.lamV, &step = w.step;
   MatrixXd& sys = w.sys;
   OwnEquations& own = w.own;
-  residual.resize(nc_);
+  residual.resize(n);
   cV.resize(k);
   lamV.resize(k);
   for (int it = 0; it < iterations; ++it) {
@@ -142,7 +148,6 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
     residual.head(r).noalias() = sel.B().transpose() * cV;
     residual.segment(r, k - r).noalias() = sel.N().transpose() * lamV;
     residual.segment(r, k - r) -= sel.target;
-    for (Index i = 0; i < nf; ++i) residual[k + i] = lam[rw.fixed[i]] - rw.target[i];
     residual.tail(own.F.size()) = own.F;
     system(sel, rw, cfg.G, own, sys);
     if (!residual.allFinite() || !sys.allFinite()) {
@@ -155,7 +160,7 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
       return false;
     }
     step.noalias() = lu.solve(residual);
-    lam -= step;
+    for (Index j = 0; j < n; ++j) lam[rw.free[j]] -= step[j];
     if (!lam.allFinite()) {
       why = "non-finite mode-system solution";
       return false;

@@ -115,7 +115,9 @@ class Step {
   struct Rows {      // the row types of one mode set
     std::vector<Index> V, fixed;
     std::vector<double> target;
-    std::vector<int> own;   // pieces with equations of their own (sliding contacts)
+    std::vector<int> own;        // pieces with equations of their own (sliding contacts)
+    std::vector<Index> free;     // the rows not fixed, ascending: the unknowns of the mode system
+    std::vector<Index> position; // per row (nc), its index in free, or -1 for a fixed row
   };
   struct DerivativeWork {   // derivatives()'s buffers, kept between calls (see derivatives.cpp)
     VectorXd misfit, step, zero, held, lamV, BtlamV, xi;
@@ -123,7 +125,7 @@ class Step {
     OwnEquations own;
     Loads loads, held_loads;
     JointVelocities joint_velocities;
-    MatrixXd minv, A, turning, dv_next, C, vdq, R, CV, vxi, vxiV, sys, adjoint, jq, jv, fdq;
+    MatrixXd minv, A, turning, dv_next, C, vdq, R, CV, vxi, vxiV, sys, adjoint, jq, jv, fdq, minv_jt_free;
     Eigen::Matrix<double, 6, Eigen::Dynamic> dforce;
     Eigen::PartialPivLU<MatrixXd> lu;
   };
@@ -158,7 +160,8 @@ class Step {
   // the basis of J_V (cached in cfg), its coupling to the slip directions and the null-space target into sel
   void selection(const Configuration& cfg, const std::vector<Index>& V, const VectorXd& lam_ref,
                  const std::vector<int>& modes, Selection& sel) const;
-  // the mode system's matrix (nc, nc) into out
+  // the mode system's matrix on the rows not fixed (n, n), n = |free|, into out: rows B^T G_V, N^T (the null
+  // space of J_V^T) and the own equations, columns the free impulses (a fixed impulse is known: it drops out)
   void system(const Selection& sel, const Rows& rows, const MatrixXd& G, const OwnEquations& own,
               MatrixXd& out) const;
   // Newton on the mode system of `modes` from lam_pgs; lu: its last factorization, linear: no sliding equations

@@ -8,6 +8,9 @@ lambda (nc,) solve
     N^T lambda_V = target        k - r equations: the impulses the velocity rows leave free
     F_I(lambda) = 0              the impulse rows of each piece (separated, sliding, inactive)
 
+The impulse rows fixed at a value (lambda_r = target_r: separated contacts, inactive limits, slipping joints)
+are known, so the system is solved, and differentiated, for the other (free) impulses only.
+
 N (k, k - r) spans the impulse combinations of the velocity rows that exert no generalised force (J_V^T N = 0):
 four coplanar corners of a cube on the ground (the normal rows have rank 3), the internal forces between
 sticking corners, a joint's friction and limit rows on the same dof. Those rows determine no velocity, so PGS
@@ -57,13 +60,15 @@ def identify(pieces: Sequence[Constraint], lam: np.ndarray, c: np.ndarray, solve
 
 @dataclass
 class _Rows:
-    """The row types of one mode set: velocity rows V, fixed impulse rows with their targets, and the pieces
-    with equations of their own (sliding contacts)."""
+    """The row types of one mode set: velocity rows V, fixed impulse rows with their targets, the pieces with
+    equations of their own (sliding contacts), and the rows not fixed (free, ascending): the unknowns of the
+    mode system, since a fixed impulse is known."""
 
     V: np.ndarray
     fixed: np.ndarray
     target: np.ndarray
     own: list
+    free: np.ndarray
 
 
 def _rows(pieces, lam_ref: np.ndarray, modes) -> _Rows:
@@ -72,7 +77,7 @@ def _rows(pieces, lam_ref: np.ndarray, modes) -> _Rows:
     fixed = np.concatenate([t[1] for t in types])
     target = np.concatenate([t[2] for t in types])
     own = [(p, m) for p, m, t in zip(pieces, modes, types) if not np.all(t[0] | t[1])]
-    return _Rows(np.flatnonzero(velocity), np.flatnonzero(fixed), target[fixed], own)
+    return _Rows(np.flatnonzero(velocity), np.flatnonzero(fixed), target[fixed], own, np.flatnonzero(~fixed))
 
 
 def _own_equations(rows: _Rows, lam, c, G, C=None) -> ImpulseEquations:
@@ -106,21 +111,19 @@ def _selection(J: np.ndarray, V: np.ndarray, lam_ref: np.ndarray, sliding_normal
 
 
 def _system(sel: Selection, rows: _Rows, G: np.ndarray, own: ImpulseEquations) -> np.ndarray:
-    """The square matrix of the mode system (nc, nc): [B^T G_V; N^T E_V; E_fixed; dF_own / d lambda]."""
-    nc = G.shape[0]
-    out = np.zeros((nc, nc))
+    """The square matrix of the mode system on the free impulses (n, n), n = len(rows.free):
+    [B^T G_V; N^T E_V; dF_own / d lambda], restricted to the free columns (the fixed impulses are known)."""
+    free = rows.free
+    out = np.zeros((len(free), len(free)))
     r, k = sel.B.shape[1], len(sel.V)
-    out[:r] = sel.B.T @ G[sel.V]
-    out[r:k][:, sel.V] = sel.N.T
-    nf = len(rows.fixed)
-    out[k + np.arange(nf), rows.fixed] = 1.0
-    out[k + nf:] = own.H
+    out[:r] = sel.B.T @ G[np.ix_(sel.V, free)]
+    out[r:k][:, np.searchsorted(free, sel.V)] = sel.N.T
+    out[k:] = own.H[:, free]
     return out
 
 
-def _residual(sel: Selection, rows: _Rows, lam, c, own: ImpulseEquations) -> np.ndarray:
-    return np.concatenate([sel.B.T @ c[sel.V], sel.N.T @ lam[sel.V] - sel.target, lam[rows.fixed] - rows.target,
-                           own.F])
+def _residual(sel: Selection, lam, c, own: ImpulseEquations) -> np.ndarray:
+    return np.concatenate([sel.B.T @ c[sel.V], sel.N.T @ lam[sel.V] - sel.target, own.F])
 
 
 def _solve_modes(pieces, cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray, modes, max_newton: int):
@@ -130,11 +133,12 @@ def _solve_modes(pieces, cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray,
     sel = _selection(cfg.J, rows.V, lam_pgs, _sliding_normal_rows(pieces, modes))
     linear = not rows.own
     lam = lam_pgs.copy()
+    lam[rows.fixed] = rows.target   # known: the unknowns are the free impulses
     for _ in range(1 if linear else max_newton):
         c = cfg.G @ lam + g
         with np.errstate(divide="ignore", invalid="ignore"):   # an iterate through c_T = 0: caught below
             own = _own_equations(rows, lam, c, cfg.G)
-            residual = _residual(sel, rows, lam, c, own)
+            residual = _residual(sel, lam, c, own)
             system = _system(sel, rows, cfg.G, own)
         if not (np.all(np.isfinite(residual)) and np.all(np.isfinite(system))):
             return "a sliding contact's tangential velocity went through zero"
@@ -142,7 +146,7 @@ def _solve_modes(pieces, cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray,
             step = np.linalg.solve(system, residual)
         except np.linalg.LinAlgError:
             return "singular mode system"
-        lam = lam - step
+        lam[rows.free] -= step
         if not np.all(np.isfinite(lam)):
             return "non-finite mode-system solution"
         if linear or np.abs(step).max(initial=0.0) <= 1e-15 + 1e-13 * np.abs(lam).max(initial=0.0):
@@ -254,7 +258,7 @@ def impulse_derivatives(pieces: Sequence[Constraint], cfg: Configuration, lam: n
         H[own.rows], R[own.rows] = own.H, own.R
         return -np.linalg.lstsq(H, R, rcond=None)[0]
     sel = selection
-    R = np.zeros((nc, ntheta))
+    R = np.zeros((len(rows.free), ntheta))   # the rows of the mode system; the fixed impulses do not move
     r, k = sel.B.shape[1], len(sel.V)
     R[:r] = sel.B.T @ C[sel.V]
     misfit = c[sel.V]
@@ -265,8 +269,10 @@ def impulse_derivatives(pieces: Sequence[Constraint], cfg: Configuration, lam: n
     if sel.coupled:
         xi = np.linalg.lstsq(cfg.J[sel.V], lam[sel.V], rcond=None)[0]   # lambda_V = J_V xi (in the range)
         R[r:k, :nv] = -sel.N.T @ velocity_dq_at(xi)[sel.V]
-    R[k + len(rows.fixed):] = own.R
-    return -np.linalg.solve(_system(sel, rows, cfg.G, own), R)
+    R[k:] = own.R
+    dlam = np.zeros((nc, ntheta))
+    dlam[rows.free] = -np.linalg.solve(_system(sel, rows, cfg.G, own), R)
+    return dlam
 
 
 def margins(pieces: Sequence[Constraint], lam: np.ndarray, c: np.ndarray, modes: list[list[str]],
