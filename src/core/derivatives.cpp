@@ -28,15 +28,22 @@ void Step::add_turning(const Loads& loads, MatrixXd& out) {
   }
 }
 
-// d (J(q) velocity) / dq (nc, nv) at fixed velocity: the contacts' world-axes point velocities
-void Step::velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out) {
+// d (J(q) velocity) / dq (nc, nv) at fixed velocity: the contacts' world-axes point velocities; with position
+// (nc: a row's index among the free rows, -1 for a fixed row), a piece whose rows are all fixed is skipped
+void Step::velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out,
+                       const std::vector<Index>* position) {
   const int nv = model_.nv;
   out.setZero(nc_, nv);
   if (!kinematic_rows_) return;
   work_.zero.setZero(nv);
   algorithms::forward_kinematics_derivatives(model_, data_, q, velocity, work_.zero);
   work_.joint_velocities.reset(model_.njoints);
-  for (const auto& piece : pieces_) piece->velocity_dq(model_, data_, work_.joint_velocities, out);
+  for (const auto& piece : pieces_) {
+    if (position && std::all_of(position->begin() + piece->start, position->begin() + piece->start + piece->size,
+                                [](Index j) { return j < 0; }))
+      continue;
+    piece->velocity_dq(model_, data_, work_.joint_velocities, out);
+  }
 }
 
 // d (J(q)^T w) / dq (nv, nv) at fixed w (nc): world-fixed contact forces (joint rows have a constant J)
@@ -91,15 +98,27 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
   MatrixXd& dv_next = w.dv_next;
   dv_next = A;
   if (nc_) {
-    MatrixXd& C = w.C;   // d c / d theta at fixed impulses (nc, ntheta)
-    C.noalias() = cfg.J * A;
+    Rows& rw = w.rows;
+    rows(lam, sol.modes, rw);
+    // d c / d theta at fixed impulses (nc, ntheta); for v+ alone only the free rows enter the mode system
+    // (a fixed impulse does not move), so the others are left zero and their contacts' derivatives skipped
+    const bool free_rows_only = sol.polished && !impulses;
+    MatrixXd& C = w.C;
+    if (free_rows_only) {
+      const Index n = static_cast<Index>(rw.free.size());
+      w.J_free.resize(n, nv);
+      for (Index j = 0; j < n; ++j) w.J_free.row(j) = cfg.J.row(rw.free[j]);
+      w.C_free.noalias() = w.J_free * A;
+      C.setZero(nc_, ntheta);
+      for (Index j = 0; j < n; ++j) C.row(rw.free[j]) = w.C_free.row(j);
+    } else {
+      C.noalias() = cfg.J * A;
+    }
     for (const auto& piece : pieces_) piece->add_gap_slope(cfg.J, cfg.db_dgap, C);   // the gap law's slope
-    velocity_dq(q, sol.v_next, w.vdq);
+    velocity_dq(q, sol.v_next, w.vdq, free_rows_only ? &rw.position : nullptr);
     C.leftCols(nv) += w.vdq;
 
     // the mode system (mode_system.impulse_derivatives)
-    Rows& rw = w.rows;
-    rows(lam, sol.modes, rw);
     OwnEquations& own = w.own;
     own_equations(rw, lam, sol.c, cfg.G, &C, sol.modes, own);
     MatrixXd& R = w.R;
@@ -140,7 +159,7 @@ void Step::derivatives(const Configuration& cfg, const VectorXd& u, const Soluti
         // xi = J_V^+ lambda_V from the selection's SVD of J_V (the minimum-norm solution, as the reference's lstsq)
         w.BtlamV.noalias() = sel.B().transpose() * w.lamV;
         w.xi.noalias() = sel.Wt().transpose() * (sel.s().cwiseInverse().asDiagonal() * w.BtlamV);
-        velocity_dq(q, w.xi, w.vxi);
+        velocity_dq(q, w.xi, w.vxi, &rw.position);   // only the velocity rows are read
         w.vxiV.resize(k, nv);
         for (Index i = 0; i < k; ++i) w.vxiV.row(i) = w.vxi.row(rw.V[i]);
         R.block(r, 0, k - r, nv).noalias() = -sel.N().transpose() * w.vxiV;

@@ -125,7 +125,8 @@ class Step {
     OwnEquations own;
     Loads loads, held_loads;
     JointVelocities joint_velocities;
-    MatrixXd minv, A, turning, dv_next, C, vdq, R, CV, vxi, vxiV, sys, adjoint, jq, jv, fdq, minv_jt_free;
+    MatrixXd minv, A, turning, dv_next, C, C_free, J_free, vdq, R, CV, vxi, vxiV, sys, adjoint, jq, jv, fdq,
+        minv_jt_free;
     Eigen::Matrix<double, 6, Eigen::Dynamic> dforce;
     Eigen::PartialPivLU<MatrixXd> lu;
   };
@@ -173,7 +174,8 @@ class Step {
   // Jacobian J (nc, nv) and gaps (nc) at q; PGS on the Coulomb NCP of (G, g) from `guess` (converged?)
   void constraints_at(const VectorXd& q, MatrixXd& J, VectorXd& gap);
   bool pgs(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, VectorXd& lam, int& iterations);
-  void velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out);
+  void velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out,
+                   const std::vector<Index>* position = nullptr);
   void force_dq(const Configuration& cfg, const VectorXd& w, MatrixXd& out);
   int* unit_modes(std::vector<int>& modes, std::size_t piece) const { return modes.data() + unit_start_[piece]; }
   const int* unit_modes(const std::vector<int>& modes, std::size_t piece) const {
