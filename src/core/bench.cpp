@@ -32,7 +32,7 @@ double best_time(F&& f, int number, int rounds) {
                                                const Eigen::Ref<const RowMatrixXd>& us,
                                                const std::vector<VectorXd>& v_next) {
   const int nq = model_.nq, nv = model_.nv;
-  const VectorXd q = x.head(nq), v = x.tail(nv), no_guess = VectorXd::Zero(nc_);
+  const VectorXd q = x.head(nq), v = x.tail(nv);
   MatrixXd J;
   VectorXd gap, lam;
   int iterations = 0;
@@ -47,7 +47,7 @@ double best_time(F&& f, int number, int rounds) {
       algorithms::aba(model_, data_, q, v, B_ * u);
     } else {
       const VectorXd g = cfg.J * (v + dt_ * cfg.minv * (B_ * u - cfg.nle)) + cfg.b;
-      pgs(cfg.G_solver, g, no_guess, lam, iterations);
+      pgs(cfg.G_solver, g, zero_impulses_, lam, iterations);
     }
     algorithms::integrate(model_, q, dt_ * v_next[i]);
   }

@@ -96,7 +96,7 @@ void Step::selection(const Configuration& cfg, const std::vector<Index>& V, cons
     }
     sel.coupled = largest > 1e-9;
   }
-  VectorXd& lam_V = modes_work_.lam_V;
+  VectorXd& lam_V = modes_work_.selection_lamV;   // lam_ref's velocity rows (solve_modes' lamV is its own)
   lam_V.resize(k);
   for (Index i = 0; i < k; ++i) lam_V[i] = lam_ref[V[i]];
   if (sel.coupled) sel.target.setZero(sel.N().cols());

@@ -41,7 +41,7 @@ void Step::bind(std::shared_ptr<Constraint> piece) {
   cmodels_.push_back(piece->model(model_));
   cdatas_.push_back(cmodels_.back().createData());
   kinematic_rows_ = kinematic_rows_ || piece->moves_with_configuration();
-  last_impulses_ = VectorXd::Zero(nc_);
+  last_impulses_ = zero_impulses_ = VectorXd::Zero(nc_);
   pieces_.push_back(std::move(piece));
 }
 
@@ -143,8 +143,7 @@ void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
     VectorXd& g = w.g;
     g.noalias() = cfg.J * v_free;
     g += cfg.b;
-    w.no_guess.setZero(nc_);
-    sol.converged = pgs(cfg.G_solver, g, warm_previous_ ? last_impulses_ : w.no_guess, sol.lam, sol.iterations);
+    sol.converged = pgs(cfg.G_solver, g, warm_previous_ ? last_impulses_ : zero_impulses_, sol.lam, sol.iterations);
     if (sol.lam.allFinite()) {
       w.c.noalias() = cfg.G * sol.lam;
       w.c += g;

@@ -134,7 +134,7 @@ class Step {
     RowTypes types;
     Rows rows;
     OwnEquations own;
-    VectorXd residual, cV, lamV, lam_V, step, tau, v_free, g, lam_pgs, c_pgs, lam, c, no_guess;
+    VectorXd residual, cV, lamV, selection_lamV, step, tau, v_free, g, lam_pgs, c_pgs, lam, c;
     MatrixXd sys, GV;
     Selection sel;
     std::vector<int> current;
@@ -199,7 +199,7 @@ class Step {
   pinocchio::PGSConstraintSolver solver_;
   pinocchio::PGSSolverSettings settings_;
   pinocchio::PGSSolverResult result_;
-  VectorXd last_impulses_;
+  VectorXd last_impulses_, zero_impulses_;   // PGS's guess: the previous step's impulses, or zero
   bool euclidean_ = true;
 };
 
