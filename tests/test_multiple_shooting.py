@@ -263,9 +263,14 @@ def test_the_problem_chooses_ipopts_hessian_unless_the_caller_does(monkeypatch):
     assert chosen == ["block-bfgs", "gauss-newton"]
 
 
-def test_ipopt_gets_its_own_budgets_redraws_and_polish_from_the_problem(monkeypatch):
-    cube = problems.make("cube-lift")
+def test_ipopt_gets_its_own_budgets_redraws_warmup_and_polish_from_the_problem(monkeypatch):
+    lift = problems.make("cube-lift")
+    assert rs_ocp.make_schedule(lift, "adaptive").warmup_iters == lift.defaults.warmup_iters == 100
+    assert rs_ocp.make_schedule(lift, "adaptive", "ipopt").warmup_iters == lift.defaults.ipopt_warmup_iters == 20
+    cube = problems.make("cube-slide")
     d = cube.defaults
+    assert d.ipopt_warmup_iters is None
+    assert rs_ocp.make_schedule(cube, "adaptive", "ipopt").warmup_iters == d.warmup_iters
     assert rs_ocp.make_schedule(cube, "adaptive", "ipopt").redraws == d.ipopt_redraws == 3
     assert rs_ocp.make_schedule(cube, "adaptive").redraws == d.redraws == 0
     quadrotor = problems.make("quadrotor-takeoff", horizon=10)
@@ -288,7 +293,7 @@ def test_ipopt_gets_its_own_budgets_redraws_and_polish_from_the_problem(monkeypa
     solve(cube, method="ipopt", smoothing=Smoothing(2))
     assert budgets["ipopt"][2] == 2   # the caller's M wins
     from rs_ocp.studies import _schedule_runs
-    runs = _schedule_runs("cube-lift", None, ["ddp", "ipopt"], ["adaptive"], 1)
+    runs = _schedule_runs("cube-slide", None, ["ddp", "ipopt"], ["adaptive"], 1)
     assert [(r.method, r.samples, r.variant) for r in runs] == [("ddp", 4, "ddp-adaptive"),
                                                                   ("ipopt", 8, "ipopt-adaptive")]
 
@@ -298,7 +303,8 @@ def test_the_cli_and_the_benchmark_take_each_backends_default_m(monkeypatch):
     import argparse
 
     from rs_ocp import bench, cli
-    cube = problems.make("cube-lift")
+    cube = problems.make("cube-slide")
+    assert cube.defaults.samples != cube.defaults.ipopt_samples
     for method, expected in (("ddp", cube.defaults.samples), ("ipopt", cube.defaults.ipopt_samples)):
         args = argparse.Namespace(samples=None, max_samples=None, method=method, smoothing="adaptive",
                                   estimator="first-order")
@@ -310,5 +316,5 @@ def test_the_cli_and_the_benchmark_take_each_backends_default_m(monkeypatch):
         return argparse.Namespace(wall_time=0.0, iterations=0, cost=0.0, success=False)
 
     monkeypatch.setattr(bench, "_timed_solve", timed_solve)
-    bench.solve_times("cube-lift", method="ipopt")
+    bench.solve_times("cube-slide", method="ipopt")
     assert seen == [cube.defaults.ipopt_samples] * 2   # compiled, then reference

@@ -18,6 +18,8 @@ import pinocchio as pin
 
 from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults, StateCost
 
+from .vertical_lift import optimal_vertical_lift
+
 
 def build_model(mass: float = 1.0, half_side: float = 0.1) -> pin.Model:
     """Free-flyer joint 'cube', a homogeneous box, frame 'cube_center'."""
@@ -40,8 +42,7 @@ def corner_contacts(half_side: float, mu: float, bottom_only: bool = True) -> li
 
 
 def _make(name: str, target_offset: np.ndarray, mass: float, half_side: float, mu: float, horizon: int,
-          dt: float, w_u: float, w_p: float, w_v: float, eps0: float, alpha0: float, warmup: int,
-          params: dict) -> Problem:
+          dt: float, w_u: float, w_p: float, w_v: float, defaults: SolverDefaults, params: dict) -> Problem:
     model = build_model(mass, half_side)
     dynamics = NCPDynamics(model, dt, contacts=corner_contacts(half_side, mu),
                            actuation=np.vstack([np.eye(3), np.zeros((3, 3))]))
@@ -59,9 +60,7 @@ def _make(name: str, target_offset: np.ndarray, mass: float, half_side: float, m
         name=name, dynamics=dynamics, running_cost=ControlCost(12, 3, w_u), terminal_cost=terminal, x0=x0,
         horizon=horizon, dt=dt, success_fn=success,
         success_description="cube centre within 5 cm of the target at the final time",
-        defaults=SolverDefaults(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500, samples=4,
-                                max_iter=120, max_iter_per_level=10, warmup_iters=warmup, ipopt_redraws=3,
-                                ipopt_samples=8),
+        defaults=defaults,
         params=params,
         target=target,
     )
@@ -72,13 +71,38 @@ def make_lift(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, lift: 
               w_v: float = 0.1) -> Problem:
     """Lift the cube by ``lift`` metres in ``horizon * dt`` seconds. The control weight is small (1e-6):
     the ground resets the height of every sample that does not lift off, so d z_N / d u_t is tiny and a
-    heavier control cost keeps the Newton steps too short to ever lift it. Its defaults keep the noise high
-    (1.5 m g) for a 20-iteration warm-up: with less, lift-off was found too late in the horizon (a local
-    optimum) on 2 seeds of 5."""
+    heavier control cost keeps the Newton steps too short to ever lift it.
+
+    Its optimum is a straight lift (``vertical_optimum``): on the ground until 0.57 s, then a burst. Every
+    local optimum RDDP finds is such a lift, one per lift-off node (the true costs 0.00557, 0.00562, 0.00569,
+    ... for nodes 61, 62, 63, ...), and the lift-off moves earlier only while the noise is large: once it is
+    below the weight, the nodes before it stick. Hence the defaults keep the noise at 1.5 m g for a
+    100-iteration warm-up, with M = 8 (chosen on seeds 0-9 and 20-29; docs/problems/cube-lift.md): with the
+    earlier 20 iterations at M = 4 the median lift-off was some ten nodes late (true cost +175 %), and longer
+    warm-ups at M = 4 left the cube on the ground on some seeds. The Ipopt backend keeps its own warm-up of 20
+    iterations and M = 8 (its first sub-problem converges on its frozen draw instead)."""
     params = dict(mass=mass, half_side=half_side, mu=mu, lift=lift, horizon=horizon, dt=dt, w_u=w_u, w_p=w_p,
                   w_v=w_v)
+    eps0, alpha0 = 1.5 * mass * 9.81, 2e-4
+    defaults = SolverDefaults(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500, samples=8,
+                              max_iter=180, max_iter_per_level=10, warmup_iters=100, ipopt_redraws=3,
+                              ipopt_samples=8, ipopt_warmup_iters=20)
     return _make("cube-lift", np.array([0.0, 0.0, lift]), mass, half_side, mu, horizon, dt, w_u, w_p, w_v,
-                 eps0=1.5 * mass * 9.81, alpha0=2e-4, warmup=20, params=params)
+                 defaults, params)
+
+
+def vertical_optimum(problem: Problem) -> dict:
+    """The optimum of cube-lift among straight lifts (``vertical_lift.optimal_vertical_lift`` of the vertical
+    force, unbounded, with the terminal velocity's weight w_v): dict(cost, liftoff_node, liftoff_time [s],
+    us (N, 3) [N] the force on the centre). Valid for the problem as built by ``make_lift``."""
+    prm = problem.params
+    if "lift" not in prm:
+        raise ValueError(f"vertical_optimum is for cube-lift, got {problem.name!r}")
+    cost, k, force = optimal_vertical_lift(prm["mass"], prm["horizon"], prm["dt"], prm["lift"], prm["w_p"],
+                                           prm["w_u"], w_v=prm["w_v"])
+    us = np.zeros((prm["horizon"], 3))
+    us[k:, 2] = force
+    return dict(cost=cost, liftoff_node=k, liftoff_time=k * prm["dt"], us=us)
 
 
 def make_slide(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, slide: float = 0.3,
@@ -87,5 +111,9 @@ def make_slide(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, slide
     """Slide the cube by ``slide`` metres along x on the ground in ``horizon * dt`` seconds."""
     params = dict(mass=mass, half_side=half_side, mu=mu, slide=slide, horizon=horizon, dt=dt, w_u=w_u, w_p=w_p,
                   w_v=w_v)
+    eps0, alpha0 = 3.0 * mu * mass * 9.81, 5e-2
+    defaults = SolverDefaults(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500, samples=4,
+                              max_iter=120, max_iter_per_level=10, warmup_iters=12, ipopt_redraws=3,
+                              ipopt_samples=8)
     return _make("cube-slide", np.array([slide, 0.0, 0.0]), mass, half_side, mu, horizon, dt, w_u, w_p, w_v,
-                 eps0=3.0 * mu * mass * 9.81, alpha0=5e-2, warmup=12, params=params)
+                 defaults, params)

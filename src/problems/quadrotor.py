@@ -46,6 +46,8 @@ import pinocchio as pin
 
 from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults, StateCost
 
+from .vertical_lift import optimal_vertical_lift
+
 ARM = 0.1525
 DRAG_RATIO = 1e-6 / 6.6e-5
 
@@ -76,33 +78,17 @@ def thrust_map() -> np.ndarray:
 
 
 def vertical_optimum(problem: Problem) -> dict:
-    """The optimum of the take-off among vertical ones (equal thrusts), in closed form up to a 1-D search: with
-    zero thrust until lift-off node k the drone rests on the ground, and from k on it flies as a double
-    integrator under the semi-implicit Euler step (v+ = v + dt (F / m - g), z+ = z + dt v+), so that
-    z_N = sum_t dt^2 (N - t) (F_t / m - g) and the cost w_p (z_N - h)^2 + (w_u / 4) sum_t F_t^2 is a bounded
-    linear least-squares problem in the total thrusts F_t (0 <= F_t <= 4 max_thrust), solved for every k whose
-    first thrust exceeds the weight; the best k wins. Returns dict(cost, liftoff_node, liftoff_time [s],
-    us (N, 4) [N] the rotor thrusts). Valid for the problem's parameters as built by ``make`` (w_w plays no
-    part: a vertical flight does not rotate)."""
-    from scipy.optimize import lsq_linear
-
+    """The optimum of the take-off among vertical ones (equal thrusts): ``vertical_lift.optimal_vertical_lift``
+    of the total thrust F_t = 4 f_t, whose cost is w_u sum_t ||f_t||^2 = (w_u / 4) sum_t F_t^2, within
+    0 <= F_t <= 4 max_thrust. Returns dict(cost, liftoff_node, liftoff_time [s], us (N, 4) [N] the rotor
+    thrusts). Valid for the problem's parameters as built by ``make`` (w_w plays no part: a vertical flight
+    does not rotate)."""
     prm = problem.params
-    m, n, dt, g = prm["mass"], prm["horizon"], prm["dt"], 9.81
-    best = None
-    for k in range(n):
-        c = dt**2 * (n - np.arange(k, n))
-        a = np.vstack([np.sqrt(prm["w_p"]) * c / m, np.sqrt(prm["w_u"]) / 2 * np.eye(n - k)])
-        b = np.concatenate([[np.sqrt(prm["w_p"]) * (prm["height"] + g * c.sum())], np.zeros(n - k)])
-        thrust = lsq_linear(a, b, bounds=(0.0, 4 * prm["max_thrust"])).x
-        if thrust[0] <= m * g:     # does not leave the ground at node k
-            continue
-        cost = float(np.sum((a @ thrust - b) ** 2))
-        if best is None or cost < best[0]:
-            best = (cost, k, thrust)
-    cost, k, thrust = best
-    us = np.zeros((n, 4))
+    cost, k, thrust = optimal_vertical_lift(prm["mass"], prm["horizon"], prm["dt"], prm["height"], prm["w_p"],
+                                            prm["w_u"] / 4, bounds=(0.0, 4 * prm["max_thrust"]))
+    us = np.zeros((prm["horizon"], 4))
     us[k:] = thrust[:, None] / 4
-    return dict(cost=cost, liftoff_node=k, liftoff_time=k * dt, us=us)
+    return dict(cost=cost, liftoff_node=k, liftoff_time=k * prm["dt"], us=us)
 
 
 def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 1.0, horizon: int = 100,

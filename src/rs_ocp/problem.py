@@ -28,9 +28,10 @@ class SolverDefaults:
     "gauss-newton" (of the cost), "block-bfgs" or "limited-memory" (see IpoptOptions); ipopt_max_iter and
     ipopt_max_iter_per_level are its iteration budgets (a direct method's iterates are infeasible until they
     converge, so it gets budgets of its own), ipopt_redraws its schedule's redraws (None: redraws),
-    ipopt_samples its M (None: samples) and ipopt_polish its polish (None: polish): Ipopt keeps one draw of the
-    samples per sub-problem, where RDDP draws anew at every iteration, so a draw whose sub-problem does not
-    leave the start, or whose few samples make a spurious stationary point, is more often its end, and on an
+    ipopt_samples its M (None: samples), ipopt_warmup_iters its warm-up (None: warmup_iters) and ipopt_polish
+    its polish (None: polish): Ipopt keeps one draw of the samples per sub-problem, where RDDP draws anew at
+    every iteration, so a draw whose sub-problem does not leave the start, or whose few samples make a
+    spurious stationary point, is more often its end, and on an
     open-loop unstable system the controls that are optimal under one frozen draw, however small its noise,
     can be far from optimal on the true dynamics (the measurements are in docs/tutorials/direct_vs_ddp.md).
     """
@@ -53,16 +54,18 @@ class SolverDefaults:
     ipopt_max_iter_per_level: int = 30
     ipopt_redraws: int | None = None
     ipopt_samples: int | None = None
+    ipopt_warmup_iters: int | None = None
     ipopt_polish: bool | None = None
 
     def for_method(self, method: str) -> SolverDefaults:
         """These defaults as a backend ("ddp" or "ipopt") uses them: for Ipopt its own budgets, and its redraws,
-        M and polish where the problem gives them."""
+        M, warm-up and polish where the problem gives them."""
         if method != "ipopt":
             return self
         return replace(self, max_iter=self.ipopt_max_iter, max_iter_per_level=self.ipopt_max_iter_per_level,
                        redraws=self.redraws if self.ipopt_redraws is None else self.ipopt_redraws,
                        samples=self.samples if self.ipopt_samples is None else self.ipopt_samples,
+                       warmup_iters=self.warmup_iters if self.ipopt_warmup_iters is None else self.ipopt_warmup_iters,
                        polish=self.polish if self.ipopt_polish is None else self.ipopt_polish)
 
 
