@@ -79,7 +79,7 @@ def make_lift(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, lift: 
     while the noise is large: once it is below the weight, the nodes before it stick. Hence the defaults keep
     the noise at 1.5 m g for a 100-iteration warm-up, with M = 8 (chosen on seeds 0-9 and 20-29;
     docs/problems/cube-lift.md): with the earlier 20 iterations at M = 4 the lift-off came 16-25 nodes late
-    (median true cost +175 %), and longer warm-ups at M = 4 left the cube on the ground on some seeds. The
+    (median true cost +175 %), and longer warm-ups at M = 4 ended short of the target on some seeds. The
     Ipopt backend keeps its own warm-up of 20 iterations and M = 8."""
     params = dict(mass=mass, half_side=half_side, mu=mu, lift=lift, horizon=horizon, dt=dt, w_u=w_u, w_p=w_p,
                   w_v=w_v)
