@@ -41,6 +41,13 @@ def corner_contacts(half_side: float, mu: float, bottom_only: bool = True) -> li
             for sz in heights for sx in (-1, 1) for sy in (-1, 1)]
 
 
+def _defaults(eps0: float, alpha0: float, **task) -> SolverDefaults:
+    """The cubes' solver defaults: noise eps0 [N] and precision alpha0 both shrunk to 1/200 and 1/500, 10
+    iterations per sub-problem, Ipopt with 3 redraws and M = 8; ``task`` the fields each task sets itself."""
+    return SolverDefaults(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500,
+                          max_iter_per_level=10, ipopt_redraws=3, ipopt_samples=8, **task)
+
+
 def _make(name: str, target_offset: np.ndarray, mass: float, half_side: float, mu: float, horizon: int,
           dt: float, w_u: float, w_p: float, w_v: float, defaults: SolverDefaults, params: dict) -> Problem:
     model = build_model(mass, half_side)
@@ -84,9 +91,7 @@ def make_lift(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, lift: 
     params = dict(mass=mass, half_side=half_side, mu=mu, lift=lift, horizon=horizon, dt=dt, w_u=w_u, w_p=w_p,
                   w_v=w_v)
     eps0, alpha0 = 1.5 * mass * 9.81, 2e-4
-    defaults = SolverDefaults(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500, samples=8,
-                              max_iter=180, max_iter_per_level=10, warmup_iters=100, ipopt_redraws=3,
-                              ipopt_samples=8, ipopt_warmup_iters=20)
+    defaults = _defaults(eps0, alpha0, samples=8, max_iter=180, warmup_iters=100, ipopt_warmup_iters=20)
     return _make("cube-lift", np.array([0.0, 0.0, lift]), mass, half_side, mu, horizon, dt, w_u, w_p, w_v,
                  defaults, params)
 
@@ -112,8 +117,6 @@ def make_slide(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, slide
     params = dict(mass=mass, half_side=half_side, mu=mu, slide=slide, horizon=horizon, dt=dt, w_u=w_u, w_p=w_p,
                   w_v=w_v)
     eps0, alpha0 = 3.0 * mu * mass * 9.81, 5e-2
-    defaults = SolverDefaults(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500, samples=4,
-                              max_iter=120, max_iter_per_level=10, warmup_iters=12, ipopt_redraws=3,
-                              ipopt_samples=8)
+    defaults = _defaults(eps0, alpha0, samples=4, max_iter=120, warmup_iters=12)
     return _make("cube-slide", np.array([slide, 0.0, 0.0]), mass, half_side, mu, horizon, dt, w_u, w_p, w_v,
                  defaults, params)

@@ -31,9 +31,9 @@ class SolverDefaults:
     ipopt_samples its M (None: samples), ipopt_warmup_iters its warm-up (None: warmup_iters) and ipopt_polish
     its polish (None: polish): Ipopt keeps one draw of the samples per sub-problem, where RDDP draws anew at
     every iteration, so a draw whose sub-problem does not leave the start, or whose few samples make a
-    spurious stationary point, is more often its end, and on an
-    open-loop unstable system the controls that are optimal under one frozen draw, however small its noise,
-    can be far from optimal on the true dynamics (the measurements are in docs/tutorials/direct_vs_ddp.md).
+    spurious stationary point, is more often its end, and on an open-loop unstable system the controls that
+    are optimal under one frozen draw, however small its noise, can be far from optimal on the true dynamics
+    (the measurements are in docs/tutorials/direct_vs_ddp.md).
     """
 
     eps0: float
