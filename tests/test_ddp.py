@@ -200,6 +200,43 @@ def test_true_cost_is_the_cost_of_the_rollout_and_nan_when_it_overflows():
         assert np.isnan(blowing_up.true_cost(np.zeros((3, 2))))
 
 
+class BreaksAboveHeight(Dynamics):
+    """x+ = x + 1 - (u - 1)^2, NaN once x+ > limit: a user's model that breaks for large states. A step rises
+    by at most 1, at u = 1; under noise of size eps its samples' mean rises eps^2 less (smoothing lowers a
+    concave step), so the smoothed rollout stays finite below a noise-free one that crosses the limit."""
+
+    def __init__(self, limit):
+        self.state, self.nu, self.limit = StateSpace(1), 1, limit
+
+    def step(self, x, u):
+        nxt = x + 1.0 - (u - 1.0) ** 2
+        return nxt if nxt[0] <= self.limit else np.full(1, np.nan)
+
+    def linearize(self, x, u):
+        return self.step(x, u), np.eye(1), np.full((1, 1), 2.0 - 2.0 * u[0])
+
+
+def test_a_step_whose_noise_free_rollout_breaks_is_refused():
+    """With eps = 0.5 and M = 4 over 20 nodes, the smoothed optimum u = 1 - mean(w) rolls out finite on the
+    samples (their highest last state about 16.4) but to about 18.8 > 17.5 noise-free: accepting it would
+    return controls whose true cost is NaN."""
+    dyn = BreaksAboveHeight(limit=17.5)
+    problem = rs_ocp.Problem(
+        name="breaks", dynamics=dyn, running_cost=rs_ocp.ControlCost(1, 1, 1e-4),
+        terminal_cost=rs_ocp.StateCost(dyn.state, 1, np.array([1.0]), np.array([25.0])), x0=np.zeros(1),
+        horizon=20, dt=1.0, success_fn=lambda xs, us: True, success_description="-",
+        defaults=rs_ocp.SolverDefaults(eps0=0.5, alpha0=1e-6, eps_min=0.5, alpha_min=1e-6, samples=4))
+    smoothed = rs_ocp.SmoothedDynamics.for_sub_problem(dyn, Smoothing(4), 0.5, problem.horizon, seed=0, level=0)
+    optimum = 1.0 - 0.5 * smoothed.samples.mean(axis=1)       # (N, 1): each node's smoothed step is highest there
+    assert np.all(np.isfinite(smoothed.rollout(problem.x0, optimum)[0]))
+    assert np.isnan(problem.true_cost(optimum))              # the trap is set
+    res = solve(problem, smoothing=Smoothing(4), schedule="fixed", seed=0, max_iter=40,
+                options=rs_ocp.DDPOptions(resample="sub-problem"))
+    assert np.isfinite(res.cost) and res.status != "diverged"
+    assert all(np.isfinite(h.true_cost) for h in res.history)
+    assert 16.0 < res.xs[-1, 0] <= 17.5     # it still climbs, up to the limit
+
+
 class NaNBeyond(rs_ocp.Cost):
     """(x - 8)^2 on the terminal node, NaN beyond x = 1: a user's cost that breaks for large states."""
 

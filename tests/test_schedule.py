@@ -131,6 +131,36 @@ class ControlsSolver(ScriptedSolver):
         return LevelOutcome(self.outputs[level](us), "converged")
 
 
+class DivergingSolver(ControlsSolver):
+    """ControlsSolver whose last sub-problem diverges, returning outputs[-1](us)."""
+
+    def solve_level(self, level, model, alpha, us, budget, min_iter, log):
+        outcome = super().solve_level(level, model, alpha, us, budget, min_iter, log)
+        if level == len(self.outputs) - 1:
+            return LevelOutcome(outcome.us, "diverged", f"sub-problem {level}: the rollout is not finite")
+        return outcome
+
+
+@pytest.mark.parametrize("last", ["nan", "finite"])
+def test_a_diverged_sub_problem_returns_the_last_controls_with_a_finite_true_rollout(last):
+    """Nothing computed is lost: when the diverged sub-problem's controls roll out to NaN, the result holds the
+    controls it started from (the previous sub-problem's solution), with status 'diverged'; controls that
+    still roll out finite are returned as they are."""
+    problem = lq_problem()
+    solved = rs_ocp.solve(problem, schedule="none").us
+    broken = np.full_like(solved, np.nan) if last == "nan" else solved + 0.5
+    solver = DivergingSolver([lambda us: solved, lambda us: broken])
+    schedule = AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=0.5, alpha_min=2e-3)
+    res = _run(solver, schedule, max_iter=100, per_level=5)
+    assert res.status == "diverged" and len(solver.calls) == 2
+    if last == "nan":
+        np.testing.assert_array_equal(res.us, solved)
+        assert np.isfinite(res.cost) and "started from" in res.message
+    else:
+        np.testing.assert_array_equal(res.us, broken)
+        assert "started from" not in res.message
+
+
 def test_a_sub_problem_that_does_not_improve_on_the_start_is_redrawn_from_its_start():
     problem = lq_problem()
     u0 = problem.initial_controls()

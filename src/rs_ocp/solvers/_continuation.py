@@ -109,6 +109,19 @@ def sigint_stops():
             signal.signal(sig, before)
 
 
+def _last_finite(problem: Problem, outcome: LevelOutcome, level_start: np.ndarray, level: int) -> LevelOutcome:
+    """A diverged sub-problem's outcome, with its controls replaced by those it started from (the previous
+    sub-problem's solution) when the true rollout of its own is not finite and that of its start is."""
+    if np.isfinite(problem.true_cost(outcome.us)):
+        return outcome
+    start_cost = problem.true_cost(level_start)
+    if not np.isfinite(start_cost):
+        return outcome
+    return LevelOutcome(level_start, "diverged", f"{outcome.message}; the controls returned are those sub-problem "
+                                                f"{level} started from (true cost {start_cost:.6g}), the last "
+                                                f"whose true rollout is finite", outcome.detail)
+
+
 def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, us: np.ndarray, *,
                      method: str, smoothing: Smoothing, seed: int | None, max_iter: int,
                      max_iter_per_level: int, callback: Callable | None = None, verbose: bool = False,
@@ -160,6 +173,8 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
             outcome = solver.solve_level(level, model, alpha, level_start, budget, min_iter, log)
             ends.append(dict(level=level, eps=eps, alpha=alpha, status=outcome.status, iterations=len(history),
                              **(outcome.detail or {})))
+            if outcome.status == "diverged":
+                outcome = _last_finite(problem, outcome, level_start, level)
             if outcome.status in ("diverged", "stopped", "solver_error"):
                 break
             level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew

@@ -11,7 +11,9 @@ samples Z (N, M, nu) for the iteration when it resamples) roll the current contr
 sub-problem when ||Q_u||_inf < alpha (tested from the second iteration of a sub-problem on: Algorithm 1's
 repeat-until takes one step at least), otherwise line-search u = u_bar + a k + K (x - x_bar) on the smoothed
 dynamics with the same samples (common random numbers), accepting the first step length a in 1, 1/2, ... with
-an Armijo decrease. With eps = 0 it is classical DDP on the true dynamics.
+an Armijo decrease whose noise-free rollout (the true dynamics under the new controls, the motion the user
+runs) is finite: the samples' mean can stay finite where that rollout overflows. With eps = 0 it is classical
+DDP on the true dynamics.
 
 The Monte-Carlo noise floor of ||Q_u||_inf (noise_floor: two independent half-sample replicas of the
 iteration's backward pass, every DDPOptions.noise_every iterations once a sub-problem's warm-up is done) feeds
@@ -269,6 +271,11 @@ class DDPSolver:
         cost += p.terminal_cost.value(xs[-1], None)
         return xs, us_new, float(cost) if np.isfinite(cost) else float("inf")
 
+    def _true_cost(self, us: np.ndarray) -> float:
+        """The true cost of us (N, nu), the noise-free rollout's; NaN where that rollout overflows."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self.problem.true_cost(us)
+
     def _increase(self, reg: float) -> float:
         return min(max(reg * self.options.reg_factor, 1e-9), self.options.reg_max)
 
@@ -317,16 +324,20 @@ class DDPSolver:
                     xs_new, us_new, cost_new = self.forward(model, lin, us, policy, a)
                 predicted = -(a * policy.dv1 + a * a * policy.dv2)
                 if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:
-                    accepted = (a, xs_new, us_new, cost_new)
-                    break
+                    # the samples' mean can stay finite where the noise-free rollout of the same controls (the
+                    # motion the user runs) overflows: such a step is refused like one that does not descend
+                    true_new = cost_new if model.is_true else self._true_cost(us_new)
+                    if np.isfinite(true_new):
+                        accepted = (a, us_new, cost_new, true_new)
+                        break
             if accepted is None:
                 record_cost, step = lin.cost, 0.0
+                true_cost = record_cost if model.is_true else self._true_cost(us)
                 reg = self._increase(reg)
             else:
-                step, _, us, record_cost = accepted
+                step, us, record_cost, true_cost = accepted
                 lin = None
                 reg = max(reg / opt.reg_factor, opt.reg_min)
-            true_cost = record_cost if model.is_true else self.problem.true_cost(us)
             stop = log(dict(level=level, eps=eps, alpha=alpha, smoothed_cost=record_cost, true_cost=true_cost,
                             qu_inf=policy.qu_inf, step=step, reg=reg, noise_floor=floor,
                             samples=0 if model.is_true else m))
