@@ -321,7 +321,7 @@ class DDPSolver:
             accepted = None
             for a in opt.steps:
                 with np.errstate(over="ignore", invalid="ignore"):
-                    xs_new, us_new, cost_new = self.forward(model, lin, us, policy, a)
+                    _, us_new, cost_new = self.forward(model, lin, us, policy, a)
                 predicted = -(a * policy.dv1 + a * a * policy.dv2)
                 if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:
                     # the samples' mean can stay finite where the noise-free rollout of the same controls (the
