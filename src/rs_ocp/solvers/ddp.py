@@ -291,6 +291,7 @@ class DDPSolver:
         watch = not model.is_true and (m_most is not None or opt.noise_stop > 0)
         if m_most is not None and self._samples_carried is not None:   # the M the last sub-problem ended with
             model.resize(self._samples_carried)
+        true_cost = None    # of the current controls us, once computed: it does not change until a step is taken
         for done in range(budget):
             if lin is None or model.resamples:
                 model.next_iteration()
@@ -332,7 +333,8 @@ class DDPSolver:
                         break
             if accepted is None:
                 record_cost, step = lin.cost, 0.0
-                true_cost = record_cost if model.is_true else self._true_cost(us)
+                if true_cost is None:
+                    true_cost = record_cost if model.is_true else self._true_cost(us)
                 reg = self._increase(reg)
             else:
                 step, us, record_cost, true_cost = accepted
