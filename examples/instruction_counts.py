@@ -30,15 +30,14 @@ CHILD = """
 import sys
 import problems
 from rs_ocp import bench
-problem = problems.make(sys.argv[1])
-if problem.dynamics._core is None:
-    raise SystemExit("the compiled core is missing: pip install .")
+problem = problems.make(sys.argv[1]).on_backend("compiled")   # refused by name without a build
+core = problem.dynamics.backend.core
 x, us = bench._node(problem, {samples}, 0)
 if sys.argv[3] == "step":
     for _ in range(int(sys.argv[2])):
-        problem.dynamics._core.linearize_batch(x, us)
+        core.linearize_batch(x, us)
 else:   # the kernels: time_step runs bare_step_kernels 2 x calls times, bare_jacobian_kernels calls times
-    problem.dynamics._core.time_step(x, us, int(sys.argv[2]), 1)
+    core.time_step(x, us, int(sys.argv[2]), 1)
 """
 
 

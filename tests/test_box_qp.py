@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from rs_ocp import DDPOptions, NoSmoothing, solve
-from rs_ocp.solvers.box_qp import box_qp
+from rs_ocp.backends.box_qp import box_qp
 from tests.conftest import lq_problem
 
 

@@ -1,15 +1,15 @@
-"""The compiled core against the Python reference it follows: steps, Jacobians, modes, the smoothed layer and
-whole solves, on every problem."""
+"""The compiled backend against the Python reference it follows, beyond the conformance test
+(test_backend_conformance.py): steps, Jacobians and modes at random states off the rollouts, whole solves, and
+the choice of backend."""
 
 import numpy as np
 import pytest
 
 import problems
 import rs_ocp
-from rs_ocp import SmoothedDynamics, Smoothing
-from rs_ocp.dynamics import compiled
+from rs_ocp import NCPDynamics, Smoothing
+from rs_ocp.backends import choose, compiled
 from rs_ocp.dynamics.checks import random_rollout, random_state
-from rs_ocp.solvers.ddp import DDPSolver
 
 PROBLEMS = ["pendulum", "pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift",
             "quadrotor-takeoff", "solo-leg-jump"]
@@ -17,18 +17,52 @@ PROBLEMS = ["pendulum", "pendulum-friction", "cartpole-friction", "double-pendul
 
 def test_the_compiled_core_is_built():
     """`pip install .` builds rs_ocp._core; without it every solve would run 15-30x slower on the reference."""
-    assert compiled.available(), compiled._IMPORT_ERROR
-    assert compiled.backend() == "compiled"
+    assert compiled.available(), compiled.IMPORT_ERROR
+    assert problems.make("cube-lift").backend == "compiled"
 
 
 def pair(name):
-    """The same problem built on each backend: (compiled, reference)."""
+    """The same problem on each backend: (compiled, reference)."""
     fast = problems.make(name)
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("RS_OCP_BACKEND", "reference")
-        ref = problems.make(name)
-    assert fast.dynamics.backend == "compiled" and ref.dynamics.backend == "reference"
+    ref = fast.on_backend("reference")
+    assert fast.backend == "compiled" and ref.backend == "reference" and fast.dynamics.backend.name == "compiled"
     return fast, ref
+
+
+def test_the_backend_is_chosen_once_and_recorded(monkeypatch):
+    """solve(backend=...) runs the problem on that backend without changing the problem, and the Result names
+    it and what ran each DDP pass; RS_OCP_BACKEND sets what "auto" picks; unknown or unsupported combinations
+    are refused by name."""
+    problem = problems.make("pendulum-friction", horizon=20)
+    result = rs_ocp.solve(problem, backend="reference", max_iter=2)
+    assert problem.backend == "compiled"
+    assert result.backend == "reference"
+    assert result.extra["backend"] == {"name": "reference", "costs": "reference", "backward": "reference",
+                                       "line_search": "reference"}
+    fast = rs_ocp.solve(problem, max_iter=2)
+    assert fast.backend == "compiled" and fast.extra["backend"]["line_search"] == "compiled"
+    monkeypatch.setenv("RS_OCP_BACKEND", "reference")
+    assert problems.make("pendulum-friction", horizon=20).backend == "reference"
+    with pytest.raises(ValueError, match="backend must be 'auto' or one of"):
+        rs_ocp.solve(problem, backend="gpu")
+    with pytest.raises(ValueError, match="backend='casadi' does not run NCPDynamics"):
+        rs_ocp.solve(problem, backend="casadi")
+
+
+def test_admm_is_refused_on_the_compiled_backend_and_runs_on_the_reference():
+    """The compiled core has PGS only: NCPDynamics(solver="admm") is refused there by name, and "auto" runs it
+    on the reference (where Pinocchio's ADMM solves the contact problem)."""
+    from problems.cube import build_model, corner_contacts
+
+    problem = problems.make("cube-lift")
+    kwargs = dict(contacts=corner_contacts(0.1, 0.5), actuation=problem.dynamics.B)
+    with pytest.raises(ValueError, match="solver='admm': the compiled core solves the contact problem with PGS"):
+        NCPDynamics(build_model(1.0, 0.1), problem.dt, solver="admm", backend="compiled", **kwargs)
+    admm = NCPDynamics(build_model(1.0, 0.1), problem.dt, solver="admm", **kwargs)
+    assert admm.backend.name == "reference" and choose(admm) == "reference"
+    for lift in (0.0, 5.0, 15.0):   # resting, pushed, lifted off (a weight of 9.81 N)
+        u = np.array([1.0, 0.0, lift])
+        np.testing.assert_allclose(admm.step(problem.x0, u), problem.dynamics.step(problem.x0, u), atol=1e-8)
 
 
 @pytest.mark.parametrize("name", PROBLEMS)
@@ -53,70 +87,6 @@ def test_steps_jacobians_and_modes_agree_at_random_states(name):
         jac_a, jac_b = np.hstack(a[1:]), np.hstack(b[1:])
         np.testing.assert_allclose(jac_a, jac_b, rtol=0, atol=1e-11 * max(1.0, np.abs(jac_b).max()))
     assert disagreements <= 2
-
-
-@pytest.mark.parametrize("name", ["pendulum", "cube-lift", "solo-leg-jump"])
-@pytest.mark.parametrize("estimator", ["first-order", "zero-order"])
-def test_smoothed_layer_agrees_node_and_trajectory(name, estimator):
-    fast, ref = pair(name)
-    smoothing = Smoothing(samples=4, estimator=estimator)
-    eps = fast.defaults.eps0
-    layers = [SmoothedDynamics.for_sub_problem(p.dynamics, smoothing, eps, p.horizon, 3, 0) for p in (fast, ref)]
-    us = fast.initial_controls() + 0.3 * eps * np.random.default_rng(2).standard_normal((fast.horizon, fast.nu))
-    (xs_a, ea), (xs_b, eb) = (m.rollout(fast.x0, us, stderr=True) for m in layers)
-    finite = np.all(np.isfinite(xs_b), axis=1)
-    np.testing.assert_allclose(xs_a[finite], xs_b[finite], rtol=0, atol=1e-9)
-    scale = max(1.0, float(np.nanmax(np.abs(eb.fu))))
-    ok = finite[:-1]
-    np.testing.assert_allclose(ea.fu[ok], eb.fu[ok], rtol=0, atol=1e-8 * scale)
-    np.testing.assert_allclose(ea.fu_stderr[ok], eb.fu_stderr[ok], rtol=0, atol=1e-8 * scale)
-    at = [m.evaluate(xs_b[:-1][ok], us[ok]) for m in layers]
-    np.testing.assert_allclose(at[0].fx, at[1].fx, rtol=0, atol=1e-8 * scale)
-    assert layers[0].dynamics_evals == layers[1].dynamics_evals
-
-
-@pytest.mark.parametrize("name", ["cube-lift", "quadrotor-takeoff", "solo-leg-jump"])
-def test_compiled_ddp_passes_equal_the_python_passes(name):
-    """DDP's compiled passes (src/core/ddp.cpp) against DDPSolver's Python ones on one linearization, with
-    controls spread beyond the bounds where the problem has some (the box QP, the clamped feedback rows and
-    the clipped rollout): cost derivatives, the policy to 1e-10 of
-    their scale, and the line-search rollout."""
-    problem = problems.make(name)
-    fast, slow = DDPSolver(problem), DDPSolver(problem)
-    assert fast._compiled is not None
-    slow._compiled, slow._compiled_backward = None, False
-    eps = problem.defaults.eps0
-    model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(4), eps, problem.horizon, 3, 0)
-    model.next_iteration()
-    rng = np.random.default_rng(4)
-    us = problem.initial_controls() + eps * rng.standard_normal((problem.horizon, problem.nu))
-    if problem.u_upper is not None:
-        width = problem.u_upper - problem.u_lower
-        us = rng.uniform(problem.u_lower - 0.2 * width, problem.u_upper + 0.2 * width, us.shape)
-    lin_a, lin = fast.linearize(model, us), slow.linearize(model, us)
-    for field in ("cost", "lx", "lu", "lxx", "luu", "lux"):
-        a, b = getattr(lin_a.costs, field), getattr(lin.costs, field)
-        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-10 * max(1.0, np.abs(b).max()))
-    reg = 1e-6
-    pa, pb = fast.backward(lin, reg, us), slow.backward(lin, reg, us)
-    for a, b in [(pa.k, pb.k), (pa.K, pb.K), (pa.dv1, pb.dv1), (pa.dv2, pb.dv2), (pa.qu_inf, pb.qu_inf)]:
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * max(1.0, np.abs(b).max()))
-    if problem.u_upper is not None:  # the box is active somewhere, or this test would not test it
-        assert np.any(pb.K == 0.0)
-    # the line-search rollout, node by node on its own states (a rollout through a contact switch may amplify
-    # a rounding difference of 1e-13 to 1e-4, so two rollouts are not compared end to end)
-    step = 0.5
-    xs, us_new, cost = fast.forward(model, lin, us, pb, step)
-    state = problem.dynamics.state
-    expected_cost = problem.terminal_cost.value(xs[-1], None)
-    for t in range(problem.horizon):
-        u = us[t] + step * pb.k[t] + pb.K[t] @ state.difference(lin.xs[t], xs[t])
-        if fast.bounded:
-            u = np.clip(u, fast.lower, fast.upper)
-        np.testing.assert_allclose(us_new[t], u, rtol=0, atol=1e-12 * max(1.0, np.abs(u).max()))
-        np.testing.assert_array_equal(xs[t + 1], model.step(t, xs[t], us_new[t]))
-        expected_cost += problem.running_cost.value(xs[t], us_new[t])
-    assert cost == pytest.approx(expected_cost, rel=1e-12)
 
 
 @pytest.mark.parametrize("name,method,iterations", [

@@ -19,10 +19,9 @@ EXAMPLES = {"cube-lift": 40, "quadrotor-takeoff": 40, "solo-leg-jump": 30}
 
 @pytest.mark.parametrize("backend", ["compiled", "reference"])
 @pytest.mark.parametrize("name", PROBLEMS)
-def test_step_jacobian_equals_central_differences_at_random_states(name, backend, monkeypatch):
-    monkeypatch.setenv("RS_OCP_BACKEND", backend)
-    problem = problems.make(name)
-    assert problem.dynamics.backend == backend
+def test_step_jacobian_equals_central_differences_at_random_states(name, backend):
+    problem = problems.make(name).on_backend(backend)
+    assert problem.dynamics.backend.name == backend
     xs, us = random_rollout(problem, np.random.default_rng(0))
     examples = EXAMPLES.get(name, 25) if backend == "compiled" else 8   # the reference is 15-30x slower
 

@@ -14,7 +14,6 @@ import rs_ocp
 from rs_ocp import Smoothing
 from rs_ocp.cli import main
 from rs_ocp.defaults import control_budget
-from rs_ocp.smoothing import SmoothedDynamics
 from rs_ocp.symbolic import Residual, SymbolicCost, SymbolicDynamics, symbolic_problem
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -76,51 +75,6 @@ def test_the_symbolic_friction_pendulum_is_the_pinocchio_one():
     b = rs_ocp.solve(pin_problem, smoothing=Smoothing(4), seed=0)
     assert a.success and b.success and a.iterations == b.iterations
     assert a.cost == pytest.approx(b.cost, rel=1e-9)
-
-
-@pytest.mark.parametrize("estimator", ["first-order", "zero-order"])
-def test_the_batched_casadi_smoothing_layer_equals_the_reference_loop(estimator):
-    """The node estimates, the N-node evaluation and the rollout as one CasADi call each (the dynamics'
-    _core) against SmoothedDynamics' reference loop over samples (the same dynamics without it)."""
-    fast_dyn, slow_dyn = (friction_systems.cartpole(horizon=30).dynamics for _ in range(2))
-    slow_dyn._core = None
-    rng = np.random.default_rng(2)
-    z = rng.standard_normal((30, 5, 1))
-    us = rng.normal(0, 2, (30, 1))
-    fast = SmoothedDynamics(fast_dyn, Smoothing(5, estimator), 3.0, z)
-    slow = SmoothedDynamics(slow_dyn, Smoothing(5, estimator), 3.0, z)
-    xa, ea = fast.rollout(np.zeros(4), us, stderr=True)
-    xb, eb = slow.rollout(np.zeros(4), us, stderr=True)
-    np.testing.assert_allclose(xa, xb, atol=1e-12)
-    for field in ("x_next", "fx", "fu", "x_stderr", "fu_stderr"):
-        np.testing.assert_allclose(getattr(ea, field), getattr(eb, field), atol=1e-10, err_msg=field)
-    ga, gb = fast.evaluate(xa[:-1], us, stderr=True), slow.evaluate(xa[:-1], us, stderr=True)
-    np.testing.assert_allclose(ga.fu, gb.fu, atol=1e-10)
-    np.testing.assert_allclose(fast.step(3, xa[3], us[3]), slow.step(3, xa[3], us[3]), atol=1e-12)
-    assert fast.dynamics_evals == slow.dynamics_evals
-
-
-def test_ddp_line_search_rollout_in_casadi_equals_the_python_one():
-    from rs_ocp.solvers.ddp import DDPSolver
-
-    problem = friction_systems.block(horizon=30)
-    problem.u_lower, problem.u_upper = np.array([-0.8]), np.array([1.2])
-    solver = DDPSolver(problem)
-    model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(3), 2.0, 30, 0, 0)
-    us = np.random.default_rng(1).normal(0, 5, (30, 1))
-    lin = solver.linearize(model, us)
-    policy = solver.backward(lin, 1e-6, us)
-    fast = solver.forward(model, lin, us, policy, 0.5)
-    core = problem.dynamics._core
-    problem.dynamics._core = None
-    try:
-        slow = solver.forward(model, lin, us, policy, 0.5)
-    finally:
-        problem.dynamics._core = core
-    np.testing.assert_allclose(fast[0], slow[0], atol=1e-12)
-    np.testing.assert_allclose(fast[1], slow[1], atol=1e-12)
-    assert np.any(fast[1] == 1.2) and np.any(fast[1] == -0.8)      # the clip is exercised
-    assert fast[2] == pytest.approx(slow[2], rel=1e-12)
 
 
 def test_costs_exact_hessian_residual_gauss_newton_and_node_varying():

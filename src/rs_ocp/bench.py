@@ -10,9 +10,7 @@
 
 from __future__ import annotations
 
-import os
 import time
-from contextlib import contextmanager
 from typing import Sequence
 
 import numpy as np
@@ -23,27 +21,11 @@ from .smoothing import Smoothing
 from .solvers import solve
 
 
-@contextmanager
-def on_backend(backend: str):
-    """Dynamics built inside this block use ``backend`` ("compiled" or "reference"; see
-    rs_ocp.dynamics.compiled)."""
-    saved = os.environ.get("RS_OCP_BACKEND")
-    os.environ["RS_OCP_BACKEND"] = backend
-    try:
-        yield
-    finally:
-        if saved is None:
-            os.environ.pop("RS_OCP_BACKEND")
-        else:
-            os.environ["RS_OCP_BACKEND"] = saved
-
-
 def make_on(name: str, backend: str, **params) -> Problem:
-    """problems.make(name, **params) with its dynamics on ``backend``."""
+    """problems.make(name, **params) with its dynamics on ``backend`` (see rs_ocp.backends)."""
     import problems
 
-    with on_backend(backend):
-        return problems.make(name, **params)
+    return problems.make(name, **params).on_backend(backend)
 
 
 def _timed_solve(problem: Problem, **kwargs):
@@ -84,9 +66,9 @@ def sample_times(compiled: Problem, reference: Problem, samples: int = 8, number
     on both backends: {"step", "step_and_jacobian", "kernels_step", "kernels_step_and_jacobian" (compiled, from
     C++), "reference_step", "reference_step_and_jacobian" (the Python reference's step_batch and
     linearize_batch)}."""
-    core = compiled.dynamics._core
-    if core is None:
-        raise ValueError("compiled: the problem's dynamics are not on the compiled backend")
+    if compiled.backend != "compiled":
+        raise ValueError(f"compiled: the problem's dynamics are on the {compiled.backend!r} backend, not 'compiled'")
+    core = compiled.dynamics.backend.core
     x, us = _node(reference, samples, seed)
     step, jac, k_step, k_jac = core.time_step(x, us, number, rounds)
     slow = max(number // 20, 3)

@@ -187,7 +187,7 @@ def _cmd_compare(args) -> int:
 
 def _cmd_benchmark(args) -> int:
     from . import bench
-    from .dynamics import compiled
+    from .backends import compiled
 
     if not compiled.available():
         raise ValueError("benchmark: the compiled core is not built (reinstall with `pip install .`)")

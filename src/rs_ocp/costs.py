@@ -8,6 +8,7 @@ lux (nu, ndx). Residual costs w ||r||^2 use the Gauss-Newton Hessian 2 w J^T J, 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -24,6 +25,39 @@ class CostDerivatives(NamedTuple):
     lxx: np.ndarray
     luu: np.ndarray
     lux: np.ndarray
+
+
+@dataclass(frozen=True)
+class ControlTerm:
+    """weight ||u - reference||^2, reference (nu,): a ControlCost as a backend reads it."""
+
+    weight: float
+    reference: np.ndarray
+
+
+@dataclass(frozen=True)
+class StateTerm:
+    """||x (-) reference||^2_W, weights (ndx,), reference (nx,), on the configuration space of ``model`` (a
+    pin.Model; None for a vector state): a StateCost as a backend reads it."""
+
+    weights: np.ndarray
+    reference: np.ndarray
+    model: pin.Model | None
+
+
+@dataclass(frozen=True)
+class FrameTerm:
+    """weight ||axes * (p_frame(q) - target)||^2 for frame ``frame_id`` of ``model``: a FramePositionCost as a
+    backend reads it."""
+
+    frame_id: int
+    target: np.ndarray
+    weight: float
+    axes: np.ndarray
+    model: pin.Model
+
+
+CostTerm = ControlTerm | StateTerm | FrameTerm
 
 
 class Cost:
@@ -58,9 +92,9 @@ class Cost:
     def __add__(self, other: "Cost") -> "SumCost":
         return SumCost([self, other])
 
-    def compiled_terms(self) -> list[tuple] | None:
-        """This cost's terms for the compiled core (rs_ocp._core.CostModel), or None when it has no compiled
-        twin (a user's own cost): then the solver evaluates it in Python."""
+    def compiled_terms(self) -> list[CostTerm] | None:
+        """This cost as the typed terms a compiled backend rebuilds it from (rs_ocp._core.CostModel), or None
+        when it has none (a user's own cost): then the backend evaluates it in Python."""
         return None
 
 
@@ -118,7 +152,7 @@ class ControlCost(Cost):
         return out
 
     def compiled_terms(self):
-        return [("control", self.weight, self.reference)]
+        return [ControlTerm(self.weight, self.reference)]
 
 
 class StateCost(Cost):
@@ -146,7 +180,7 @@ class StateCost(Cost):
         return out
 
     def compiled_terms(self):
-        return [("state", self.weights, self.reference, getattr(self.state, "model", None))]
+        return [StateTerm(self.weights, self.reference, getattr(self.state, "model", None))]
 
 
 class FramePositionCost(Cost):
@@ -185,4 +219,4 @@ class FramePositionCost(Cost):
         return out
 
     def compiled_terms(self):
-        return [("frame", self.frame_id, self.target, self.weight, self.axes, self.model)]
+        return [FrameTerm(self.frame_id, self.target, self.weight, self.axes, self.model)]

@@ -5,6 +5,7 @@ Shapes: x0 (nx,), xs (N+1, nx), us (N, nu).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -136,6 +137,22 @@ class Problem:
             if dims != (self.dynamics.ndx, self.nu):
                 raise ValueError(f"{name} is for (ndx, nu) = {dims}, the dynamics have "
                                  f"{(self.dynamics.ndx, self.nu)}")
+
+    @property
+    def backend(self) -> str:
+        """The name of the backend this problem's dynamics run on (rs_ocp.backends)."""
+        return self.dynamics.backend.name
+
+    def on_backend(self, backend: str) -> "Problem":
+        """This problem with its dynamics on ``backend`` ("auto" or a name, see rs_ocp.backends): itself when
+        they already are, else a copy whose dynamics are a shallow copy bound anew; ``self`` is unchanged."""
+        from .backends import AUTO, bind, choose
+
+        if backend == AUTO or choose(self.dynamics, backend) == self.backend:
+            return self
+        dynamics = copy.copy(self.dynamics)
+        dynamics.backend = bind(dynamics, backend)
+        return replace(self, dynamics=dynamics)
 
     @property
     def nx(self) -> int:

@@ -2,15 +2,16 @@
 
 ``save(dir)`` writes two files:
 
-- ``result.json``: {"schema": "rs_ocp.result/1", "problem", "method", "smoothing", "estimator", "samples",
-  "seed", "status", "success", "message", "cost", "iterations", "dynamics_evals", "jacobian_evals",
+- ``result.json``: {"schema": "rs_ocp.result/1", "problem", "method", "backend", "smoothing", "estimator",
+  "samples", "seed", "status", "success", "message", "cost", "iterations", "dynamics_evals", "jacobian_evals",
   "wall_time", "max_gap", "x_final" (list, nx), "history" (list of records: "iteration", "level", "eps",
   "alpha", "smoothed_cost", "true_cost", "qu_inf", "step", "reg", "dynamics_evals", "time"), "extra" (dict:
-  "problem_params", the problem's parameters; "defaults", the solver defaults it ran with (derived
-  ones included); "sub_problems", how each sub-problem ended (level, eps, alpha,
-  status: "converged" when ||Q_u||_inf < alpha, with that qu_inf, or "max_iter"..., and the iterations so far);
-  "interrupted", the signal that stopped it ("SIGINT" for a Ctrl-C, "SIGTERM"); what a study adds), "arrays"
-  (the shapes of xs and us and the SHA-256 of their bytes)}. Non-finite numbers are written as null.
+  "backend", what ran: {"name", and for DDP "costs", "backward", "line_search"}; "problem_params", the
+  problem's parameters; "defaults", the solver defaults it ran with (derived ones included); "sub_problems",
+  how each sub-problem ended (level, eps, alpha, status: "converged" when ||Q_u||_inf < alpha, with that
+  qu_inf, or "max_iter"..., and the iterations so far); "interrupted", the signal that stopped it ("SIGINT"
+  for a Ctrl-C, "SIGTERM"); what a study adds), "arrays" (the shapes of xs and us and the SHA-256 of their
+  bytes)}. Non-finite numbers are written as null.
 - ``trajectory.npz``: arrays xs (N+1, nx) and us (N, nu).
 
 Each file is written to a temporary file beside it and renamed into place (atomic on POSIX), the npz first and
@@ -83,7 +84,8 @@ class IterationRecord:
 class Result:
     """What a solver returns. ``success`` is the task's criterion (Problem.success) on the returned
     trajectory; ``status`` (one of STATUSES) is the solver's own account; ``cost`` is the true cost of the
-    returned controls rolled out on the true dynamics; xs (N+1, nx), us (N, nu)."""
+    returned controls rolled out on the true dynamics; xs (N+1, nx), us (N, nu); ``backend`` the
+    implementation that ran (rs_ocp.backends; "" in results saved before it was recorded)."""
 
     problem: str
     method: str
@@ -104,6 +106,7 @@ class Result:
     estimator: str = "first-order"
     max_gap: float = 0.0
     extra: dict = field(default_factory=dict)
+    backend: str = ""
 
     @property
     def x_final(self) -> np.ndarray:
@@ -117,7 +120,7 @@ class Result:
     def to_dict(self) -> dict:
         """The JSON document of ``result.json``."""
         doc = {"schema": SCHEMA}
-        for key in ("problem", "method", "smoothing", "estimator", "samples", "seed", "status", "success",
+        for key in ("problem", "method", "backend", "smoothing", "estimator", "samples", "seed", "status", "success",
                     "message", "cost", "iterations", "dynamics_evals", "jacobian_evals", "wall_time",
                     "max_gap", "extra"):
             doc[key] = getattr(self, key)
@@ -164,7 +167,8 @@ class Result:
             fields = {k: doc[k] for k in ("problem", "method", "smoothing", "estimator", "samples", "seed",
                                           "status", "success", "message", "iterations", "dynamics_evals",
                                           "jacobian_evals", "wall_time", "extra")}
-            fields.update(cost=_nan_if_none(doc["cost"]), max_gap=_nan_if_none(doc["max_gap"]))
+            fields.update(cost=_nan_if_none(doc["cost"]), max_gap=_nan_if_none(doc["max_gap"]),
+                          backend=doc.get("backend", ""))
         except (KeyError, TypeError, AttributeError) as exc:
             raise ResultFileError(f"{path}: incomplete or malformed result ({type(exc).__name__}: {exc})") from None
         return cls(xs=xs, us=us, history=history, **fields)

@@ -1,9 +1,10 @@
 """Randomized smoothing of dynamics on the control: f_eps(x, u) = E[f(x, u + eps Z)], Z ~ N(0, I).
 
 ``Smoothing`` says how (samples M, estimator); ``SmoothedDynamics`` is the smoothed dynamics of one
-sub-problem, the only thing the solvers call: it binds the dynamics, the estimator, the noise eps and a sample
-set Z (N, M, nu) (frozen for the sub-problem, or redrawn at every iteration), and counts the evaluations.
-Monte-Carlo estimates with the M samples z (M, nu) of a node (common random numbers):
+sub-problem, what the solvers call: it owns the noise eps, the sample set Z (N, M, nu) (frozen for the
+sub-problem, or redrawn at every iteration) and the evaluation counts, and hands the arrays to the dynamics'
+backend (rs_ocp.backends), which computes the Monte-Carlo estimates with the M samples z (M, nu) of a node
+(common random numbers):
 
 - value:        f_eps(x, u) ~ mean_i f(x, u + eps z_i)             (a tangent-space mean on manifolds)
 - first-order:  d f_eps / du ~ mean_i Fu(x, u + eps z_i)            (eq. MC_first_order of the paper)
@@ -11,7 +12,7 @@ Monte-Carlo estimates with the M samples z (M, nu) of a node (common random numb
                 (eq. MC_RS, variance-reduced, with grad log mu(z) = -z for the Gaussian)
 
 d f_eps / dx is always the first-order estimate mean_i Fx(x, u + eps z_i): the noise is on u only. With
-eps = 0 the same interface is the true dynamics (M = 1, no averaging).
+eps = 0 the same interface is the true dynamics (one zero sample, no averaging).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._validation import positive_int
+from .backends.base import Estimate
 from .dynamics.base import Dynamics
 
 ESTIMATORS = ("first-order", "zero-order")
@@ -70,29 +72,6 @@ class Smoothing:
         """The frozen samples (horizon, M, nu) of sub-problem ``level``, from default_rng((seed, level)), so
         that every backend that freezes samples per sub-problem sees the same ones."""
         return self.draw(np.random.default_rng(None if seed is None else (seed, level)), horizon, nu)
-
-
-@dataclass
-class Estimate:
-    """Smoothed estimates at K nodes: x_next (K, nx), fx (K, ndx, ndx) and fu (K, ndx, nu) (None without
-    derivatives), x_stderr (K, ndx) the standard error of x_next per tangent direction and fu_stderr
-    (K, ndx, nu) that of fu (NaN for M = 1 or eps = 0; None unless asked for), samples_next (K, M, nx) the
-    per-sample next states (None unless asked for)."""
-
-    x_next: np.ndarray
-    fx: np.ndarray | None = None
-    fu: np.ndarray | None = None
-    x_stderr: np.ndarray | None = None
-    fu_stderr: np.ndarray | None = None
-    samples_next: np.ndarray | None = None
-
-
-def _standard_error(values: np.ndarray) -> np.ndarray:
-    """Standard error of the mean over axis 0 of values (M, ...); NaN for M < 2."""
-    m = values.shape[0]
-    if m < 2:
-        return np.full(values.shape[1:], np.nan)
-    return values.std(axis=0, ddof=1) / np.sqrt(m)
 
 
 class SmoothedDynamics:
@@ -204,146 +183,70 @@ class SmoothedDynamics:
         return self.dynamics.state
 
     # -- evaluation -----------------------------------------------------------------------------------------
-    def _count(self, nodes: int, derivatives: bool) -> None:
+    @property
+    def backend(self):
+        """The dynamics' backend, which computes every estimate."""
+        return self.dynamics.backend
+
+    def count(self, nodes: int, derivatives: bool) -> None:
+        """Count the evaluations of ``nodes`` nodes (M samples each, + 1 for the zero-order nominal)."""
         if self.is_true:
             self.dynamics_evals += nodes
             self.jacobian_evals += nodes * derivatives
             return
         m = self.smoothing.samples
-        zero_order = derivatives and self.smoothing.estimator == "zero-order"
+        zero_order = derivatives and self.zero_order
         self.dynamics_evals += nodes * (m + zero_order)
         self.jacobian_evals += nodes * m * derivatives
 
     @property
-    def _compiled(self):
-        """The dynamics' compiled core (rs_ocp.dynamics.compiled), when it has one."""
-        return getattr(self.dynamics, "_core", None)
+    def zero_order(self) -> bool:
+        """Whether d f_eps / du is the zero-order estimate (never for the true dynamics)."""
+        return self.smoothing.estimator == "zero-order" and not self.is_true
 
-    def _zero_order(self) -> bool:
-        return self.smoothing.estimator == "zero-order"
-
-    def _samples(self, nodes: slice) -> tuple[np.ndarray, int, float]:
-        """(Z stacked (K * M, nu), M, eps) of the nodes for the compiled core; one zero sample when true."""
+    def node_samples(self, nodes: slice) -> tuple[np.ndarray, float]:
+        """(Z (K, M, nu), eps) of the nodes as the backends take them: one zero sample when true."""
         if self.is_true:
-            return np.zeros((nodes.stop - nodes.start, self.dynamics.nu)), 1, 0.0
-        z = self.samples[nodes]
-        return z.reshape(-1, z.shape[-1]), z.shape[1], self.eps
-
-    def _unstack(self, values, nodes: int, derivatives: bool, stderr: bool) -> Estimate:
-        x_next, fx, fu, x_stderr, fu_stderr = values
-        ndx, nu = self.dynamics.ndx, self.dynamics.nu
-        if not derivatives:
-            fx = fu = fu_stderr = None
-        else:
-            fx, fu = fx.reshape(nodes, ndx, ndx), fu.reshape(nodes, ndx, nu)
-            fu_stderr = fu_stderr.reshape(nodes, ndx, nu) if stderr else None
-        return Estimate(x_next, fx, fu, x_stderr if stderr else None, fu_stderr)
+            return np.zeros((nodes.stop - nodes.start, 1, self.dynamics.nu)), 0.0
+        return self.samples[nodes], self.eps
 
     def step(self, t: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The smoothed next state (nx,) at node t."""
-        self._count(1, False)
+        self.count(1, False)
         if self.is_true:
-            return self.dynamics.step(x, u)
-        if self._compiled is not None:
-            z, _, eps = self._samples(slice(t, t + 1))
-            return self._compiled.smoothed_node(x, u, z, eps, False, False, False)[0][0]
-        return self.dynamics.state.mean(self.dynamics.step_batch(x, u + self.eps * self.samples[t]))
+            return self.backend.step(x, u)
+        z, eps = self.node_samples(slice(t, t + 1))
+        return self.backend.smoothed(x[None], u[None], z, eps, False, False, False).x_next[0]
 
     def linearize(self, t: int, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x_next (nx,), fx (ndx, ndx), fu (ndx, nu)) of the smoothed dynamics at node t."""
-        e = self._estimate(t, x, u, derivatives=True, stderr=False)
-        return e.x_next, e.fx, e.fu
+        self.count(1, True)
+        if self.is_true:
+            return self.backend.linearize(x, u)
+        z, eps = self.node_samples(slice(t, t + 1))
+        e = self.backend.smoothed(x[None], u[None], z, eps, self.zero_order, True, False)
+        return e.x_next[0], e.fx[0], e.fu[0]
 
     def estimate(self, t: int, x: np.ndarray, u: np.ndarray, derivatives: bool = True) -> Estimate:
         """The full estimate at node t, with standard errors and the per-sample next states (K = 1 rows)."""
-        e = self._estimate(t, x, u, derivatives, stderr=True, keep_samples=True)
-        return Estimate(*(None if v is None else v[None] for v in (e.x_next, e.fx, e.fu, e.x_stderr,
-                                                                 e.fu_stderr, e.samples_next)))
-
-    def _estimate(self, t, x, u, derivatives: bool, stderr: bool, keep_samples: bool = False) -> Estimate:
-        """One node's estimate (unbatched shapes), by the reference loop over samples (or by the compiled core,
-        unless the per-sample next states are asked for)."""
-        self._count(1, derivatives)
-        if self._compiled is not None and not keep_samples and not self.is_true:
-            z, m, eps = self._samples(slice(t, t + 1))
-            e = self._unstack(self._compiled.smoothed_node(x, u, z, eps, self._zero_order(), derivatives, stderr),
-                              1, derivatives, stderr)
-            return Estimate(*(None if v is None else v[0] for v in (e.x_next, e.fx, e.fu, e.x_stderr, e.fu_stderr)))
-        dyn, state = self.dynamics, self.dynamics.state
-        if self.is_true:
-            if derivatives:
-                x_next, fx, fu = dyn.linearize(x, u)
-            else:
-                x_next, fx, fu = dyn.step(x, u), None, None
-            nan = np.full(state.ndx, np.nan)
-            return Estimate(x_next, fx, fu, nan if stderr else None,
-                            np.full((state.ndx, dyn.nu), np.nan) if stderr and derivatives else None,
-                            x_next[None] if keep_samples else None)
-        z = self.samples[t]
-        us = u + self.eps * z
-        if derivatives:
-            xs, fxs, fus = dyn.linearize_batch(x, us)
-        else:
-            xs, fxs, fus = dyn.step_batch(x, us), None, None
-        x_next = state.mean(xs)
-        x_stderr = None
-        if stderr:
-            x_stderr = _standard_error(np.array([state.difference(x_next, xi) for xi in xs]))
-        if not derivatives:
-            return Estimate(x_next, None, None, x_stderr, None, xs if keep_samples else None)
-        if self.smoothing.estimator == "zero-order":
-            nominal = dyn.step(x, u)
-            diffs = np.array([state.difference(nominal, xi) for xi in xs])
-            fus = diffs[:, :, None] * z[:, None, :] / self.eps
-        return Estimate(x_next, fxs.mean(axis=0), fus.mean(axis=0), x_stderr,
-                        _standard_error(fus) if stderr else None, xs if keep_samples else None)
+        self.count(1, derivatives)
+        z, eps = self.node_samples(slice(t, t + 1))
+        e = self.backend.sample_estimate(x, u, z[0], eps, self.zero_order, derivatives, True, keep_samples=True)
+        return Estimate(*(None if v is None else v[None] for v in e._values()))
 
     def evaluate(self, xs: np.ndarray, us: np.ndarray, derivatives: bool = True, stderr: bool = False
                  ) -> Estimate:
         """The estimates at all N nodes from the given states xs (N, nx) and controls us (N, nu) (the
         multiple-shooting defects and their Jacobian)."""
-        if self._compiled is not None:
-            self._count(len(us), derivatives)
-            z, m, eps = self._samples(slice(0, len(us)))
-            return self._unstack(self._compiled.smoothed_evaluate(xs, us, z, m, eps, self._zero_order(),
-                                                                  derivatives, stderr), len(us), derivatives, stderr)
-        nodes = [self._estimate(t, xs[t], us[t], derivatives, stderr) for t in range(len(us))]
-        return _stack(nodes, derivatives, stderr)
+        self.count(len(us), derivatives)
+        z, eps = self.node_samples(slice(0, len(us)))
+        return self.backend.smoothed(xs, us, z, eps, self.zero_order, derivatives, stderr)
 
     def rollout(self, x0: np.ndarray, us: np.ndarray, derivatives: bool = True, stderr: bool = False
                 ) -> tuple[np.ndarray, Estimate]:
         """Roll the controls us (N, nu) out from x0 on the smoothed dynamics: (xs (N+1, nx), the estimates at
         the N nodes visited). A rollout that becomes non-finite stops there: the rest of xs is NaN and the
         estimates of the nodes not reached are NaN."""
-        n = len(us)
-        if self._compiled is not None:
-            self._count(n, derivatives)
-            z, m, eps = self._samples(slice(0, n))
-            xs, values = self._compiled.smoothed_rollout(x0, us, z, m, eps, self._zero_order(), derivatives, stderr)
-            return xs, self._unstack(values, n, derivatives, stderr)
-        xs = np.full((n + 1, len(x0)), np.nan)
-        xs[0] = x0
-        nodes = []
-        for t in range(n):
-            with np.errstate(over="ignore", invalid="ignore"):
-                e = self._estimate(t, xs[t], us[t], derivatives, stderr)
-            nodes.append(e)
-            if not np.all(np.isfinite(e.x_next)):
-                break
-            xs[t + 1] = e.x_next
-        while len(nodes) < n:
-            nodes.append(_nan_like(nodes[0]))
-        return xs, _stack(nodes, derivatives, stderr)
-
-
-def _stack(nodes: list[Estimate], derivatives: bool, stderr: bool) -> Estimate:
-    def stacked(name):
-        values = [getattr(e, name) for e in nodes]
-        return None if values[0] is None else np.array(values)
-
-    return Estimate(stacked("x_next"), stacked("fx"), stacked("fu"), stacked("x_stderr"), stacked("fu_stderr"))
-
-
-def _nan_like(e: Estimate) -> Estimate:
-    return Estimate(*(None if v is None else np.full_like(v, np.nan) for v in (e.x_next, e.fx, e.fu, e.x_stderr,
-                                                                            e.fu_stderr)))
+        self.count(len(us), derivatives)
+        z, eps = self.node_samples(slice(0, len(us)))
+        return self.backend.smoothed_rollout(x0, us, z, eps, self.zero_order, derivatives, stderr)

@@ -90,102 +90,13 @@ class _Evaluator:
         return self.outputs
 
 
-class _SmoothedLayer:
-    """The smoothing layer's node estimate, N-node evaluation and rollout (the interface SmoothedDynamics uses
-    of the compiled core's Step: smoothed_node, smoothed_evaluate, smoothed_rollout) as CasADi functions of
-    the symbolic step: the M samples of a node by ``map``, the N nodes of an evaluation by ``map`` and of a
-    rollout by ``mapaccum``, so that a whole rollout with its Jacobians is one CasADi call. The estimates are
-    those of rs_ocp.smoothing (first- or zero-order, standard errors with ddof = 1, NaN for M = 1)."""
-
-    def __init__(self, dynamics: "SymbolicDynamics"):
-        self.dynamics = dynamics
-        self._functions: dict[tuple, _Evaluator] = {}
-
-    def _node(self, m: int, zero_order: bool) -> ca.Function:
-        """(x, u, Z (nu, m), eps) -> (x_next, fx, fu, x_stderr, fu_stderr) of one node."""
-        d = self.dynamics
-        nx, nu = d.nx, d.nu
-        x, u, z, eps = ca.SX.sym("x", nx), ca.SX.sym("u", nu), ca.SX.sym("z", nu, m), ca.SX.sym("eps")
-        xs, fxs, fus = d.linearize_function.map(m)(ca.repmat(x, 1, m), ca.repmat(u, 1, m) + eps * z)
-        fx_blocks = ca.horzsplit(fxs, list(range(0, nx * m + 1, nx)))
-        if zero_order:
-            nominal = d.step_function(x, u)
-            fu_blocks = [(xs[:, i] - nominal) @ z[:, i].T / eps for i in range(m)]
-        else:
-            fu_blocks = ca.horzsplit(fus, list(range(0, nu * m + 1, nu)))
-        x_mean, fu_mean = ca.sum2(xs) / m, sum(fu_blocks) / m
-
-        def stderr(values, mean):
-            return ca.sqrt(sum((v - mean) ** 2 for v in values) / (m - 1) / m) if m > 1 else ca.DM.nan(*mean.shape)
-
-        outputs = [x_mean, sum(fx_blocks) / m, fu_mean, stderr([xs[:, i] for i in range(m)], x_mean),
-                   stderr(fu_blocks, fu_mean)]
-        return ca.Function("smoothed_node", [x, u, z, eps], [ca.densify(o) for o in outputs])
-
-    def _evaluator(self, kind: str, nodes: int, m: int, zero_order: bool) -> _Evaluator:
-        key = (kind, nodes, m, zero_order)
-        if key not in self._functions:
-            node = self._node(m, zero_order)
-            self._functions[key] = _Evaluator(node.map(nodes) if kind == "map" else node.mapaccum(nodes))
-        return self._functions[key]
-
-    def _unpack(self, outputs, nodes: int) -> tuple[np.ndarray, ...]:
-        nx, nu = self.dynamics.nx, self.dynamics.nu
-        x_next, fx, fu, x_stderr, fu_stderr = outputs
-        return (x_next.reshape(nodes, nx).copy(), fx.reshape(nodes, nx, nx).transpose(0, 2, 1).copy(),
-                fu.reshape(nodes, nu, nx).transpose(0, 2, 1).copy(), x_stderr.reshape(nodes, nx).copy(),
-                fu_stderr.reshape(nodes, nu, nx).transpose(0, 2, 1).copy())
-
-    def smoothed_node(self, x, u, z, eps, zero_order, derivatives, stderr):
-        return self.smoothed_evaluate(np.asarray(x)[None], np.asarray(u)[None], z, len(z), eps, zero_order,
-                                      derivatives, stderr)
-
-    def smoothed_evaluate(self, xs, us, z, m, eps, zero_order, derivatives, stderr):
-        n = len(us)
-        f = self._evaluator("map", n, m, zero_order)
-        return self._unpack(f(xs, us, z, np.full(n, eps)), n)
-
-    def _policy_step(self, m: int) -> ca.Function:
-        """(x, [u_ref, k, K, x_ref, z, eps, step, lower, upper]) -> (x_next, u): one node of DDP's line-search
-        rollout on the smoothed step, u = clip(u_ref + step k + K (x - x_ref), lower, upper)."""
-        d = self.dynamics
-        nx, nu = d.nx, d.nu
-        x, u_ref, k, K = ca.SX.sym("x", nx), ca.SX.sym("u_ref", nu), ca.SX.sym("k", nu), ca.SX.sym("K", nu, nx)
-        x_ref, z, eps, step = ca.SX.sym("x_ref", nx), ca.SX.sym("z", nu, m), ca.SX.sym("eps"), ca.SX.sym("step")
-        lower, upper = ca.SX.sym("lower", nu), ca.SX.sym("upper", nu)
-        u = ca.fmin(ca.fmax(u_ref + step * k + K @ (x - x_ref), lower), upper)
-        x_next = ca.sum2(d.step_function.map(m)(ca.repmat(x, 1, m), ca.repmat(u, 1, m) + eps * z)) / m
-        return ca.Function("policy_step", [x, u_ref, k, K, x_ref, z, eps, step, lower, upper],
-                           [ca.densify(x_next), ca.densify(u)])
-
-    def policy_rollout(self, x0, xs_ref, us_ref, k, K, step, z, m, eps, lower, upper):
-        """DDP's line-search rollout (DDPSolver.forward) in one CasADi call: (xs (N+1, nx), us (N, nu))."""
-        n, nx, nu = len(us_ref), self.dynamics.nx, self.dynamics.nu
-        key = ("policy", n, m, False)
-        if key not in self._functions:
-            self._functions[key] = _Evaluator(self._policy_step(m).mapaccum(n))
-        x_next, us = self._functions[key](
-            x0, us_ref, k, np.ascontiguousarray(np.transpose(K, (0, 2, 1))), xs_ref[:n], z, np.full(n, eps),
-            np.full(n, step), np.tile(lower, n), np.tile(upper, n))
-        return np.vstack([np.asarray(x0, float)[None], x_next.reshape(n, nx)]), us.reshape(n, nu).copy()
-
-    def smoothed_rollout(self, x0, us, z, m, eps, zero_order, derivatives, stderr):
-        n = len(us)
-        f = self._evaluator("accumulate", n, m, zero_order)
-        values = self._unpack(f(x0, us, z, np.full(n, eps)), n)
-        xs = np.vstack([np.asarray(x0, float)[None], values[0]])
-        bad = np.flatnonzero(~np.all(np.isfinite(xs), axis=1))
-        if bad.size:   # as the reference rollout: it stops at the first non-finite state
-            xs[bad[0]:] = np.nan
-            for v in values:
-                v[bad[0]:] = np.nan
-        return xs, values
-
-
 class SymbolicDynamics(Dynamics):
     """x+ = f(x, u) from CasADi symbols x (nx, 1), u (nu, 1) and an expression x_next (nx entries); Jacobians
     Fx (nx, nx) and Fu (nx, nu) by CasADi's automatic differentiation (of the active branch of if_else /
-    fmax / fabs / sign). The state space is Euclidean (ndx = nx)."""
+    fmax / fabs / sign). The state space is Euclidean (ndx = nx). Backends: "casadi" (the smoothing layer and
+    DDP's line search as batched CasADi functions, rs_ocp.backends.casadi) or "reference"."""
+
+    backends = ("casadi", "reference")
 
     def __init__(self, x, u, x_next):
         self.x_sym, self.u_sym = _symbol("x", x), _symbol("u", u)
@@ -200,7 +111,6 @@ class SymbolicDynamics(Dynamics):
         self._step = _Evaluator(self.step_function)
         self._linearize = _Evaluator(self.linearize_function)
         self._batched: dict[tuple[str, int], _Evaluator] = {}
-        self._core = _SmoothedLayer(self)   # the smoothing layer's fast path (SmoothedDynamics)
 
     def _mapped(self, kind: str, m: int) -> _Evaluator:
         key = (kind, m)

@@ -50,11 +50,42 @@ class StateSpace:
 class Dynamics(ABC):
     """Discrete-time dynamics x+ = f(x, u).
 
-    Subclasses set ``state`` (a StateSpace) and ``nu`` and implement ``step`` and ``linearize``.
+    Subclasses set ``state`` (a StateSpace) and ``nu`` and implement ``step`` and ``linearize`` (and may
+    batch ``step_batch`` / ``linearize_batch``). ``backend`` is the implementation the solvers run
+    (rs_ocp.backends): for these dynamics the reference, which evaluates the methods above. ``backends``
+    names the backends a class offers, the default first.
     """
 
     state: StateSpace
     nu: int
+    backends: tuple[str, ...] = ("reference",)
+
+    @property
+    def backend(self):
+        """The rs_ocp.backends.Backend bound to these dynamics (bound on first use when no constructor did)."""
+        bound = self.__dict__.get("_backend")
+        if bound is None:
+            from ..backends import bind
+
+            bound = self._backend = bind(self)
+        return bound
+
+    @backend.setter
+    def backend(self, value) -> None:
+        self._backend = value
+
+    # the Python evaluation the reference backend runs: these dynamics' own methods
+    def reference_step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return self.step(x, u)
+
+    def reference_linearize(self, x: np.ndarray, u: np.ndarray):
+        return self.linearize(x, u)
+
+    def reference_step_batch(self, x: np.ndarray, us: np.ndarray) -> np.ndarray:
+        return self.step_batch(x, us)
+
+    def reference_linearize_batch(self, x: np.ndarray, us: np.ndarray):
+        return self.linearize_batch(x, us)
 
     @property
     def nx(self) -> int:
@@ -84,4 +115,29 @@ class Dynamics(ABC):
     def linearize_batch(self, x: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Next states (M, nx), Fx (M, ndx, ndx), Fu (M, ndx, nu) for one state and M controls (M, nu)."""
         outs = [self.linearize(x, u) for u in us]
+        return (np.array([o[0] for o in outs]), np.array([o[1] for o in outs]), np.array([o[2] for o in outs]))
+
+
+class BackendDynamics(Dynamics):
+    """Dynamics with more than one implementation: ``step``, ``linearize`` and their batched forms run on the
+    bound ``backend``; a subclass writes its Python evaluation as ``reference_step`` / ``reference_linearize``
+    (and the batched forms, which default to loops), the reference backend's."""
+
+    def step(self, x, u):
+        return self.backend.step(x, u)
+
+    def linearize(self, x, u):
+        return self.backend.linearize(x, u)
+
+    def step_batch(self, x, us):
+        return self.backend.step_batch(x, us)
+
+    def linearize_batch(self, x, us):
+        return self.backend.linearize_batch(x, us)
+
+    def reference_step_batch(self, x, us):
+        return np.array([self.reference_step(x, u) for u in us])
+
+    def reference_linearize_batch(self, x, us):
+        outs = [self.reference_linearize(x, u) for u in us]
         return (np.array([o[0] for o in outs]), np.array([o[1] for o in outs]), np.array([o[2] for o in outs]))

@@ -11,7 +11,7 @@ import numpy as np
 import pinocchio as pin
 
 from .._validation import real_number
-from .base import Dynamics, StateSpace
+from .base import BackendDynamics, StateSpace
 
 
 class MultibodyStateSpace(StateSpace):
@@ -85,7 +85,7 @@ def actuation_matrix(model: pin.Model, actuated_joints: list[str] | None) -> np.
     return np.array(columns).T.reshape(model.nv, len(columns))
 
 
-class PinocchioDynamics(Dynamics):
+class PinocchioDynamics(BackendDynamics):
     """Unconstrained multibody dynamics (no contact, no friction) of a Pinocchio model.
 
     Parameters
@@ -93,11 +93,13 @@ class PinocchioDynamics(Dynamics):
     model : pin.Model
     dt : time step, > 0.
     actuation : B (nv, nu), controls to generalised forces; identity (fully actuated) when None.
-    backend : "compiled" or "reference" (see rs_ocp.dynamics.compiled); the same step either way.
+    backend : "auto" (default), "compiled" or "reference" (see rs_ocp.backends); the same step either way.
     """
 
-    def __init__(self, model: pin.Model, dt: float, actuation: np.ndarray | None = None, backend: str | None = None):
-        from . import compiled
+    backends = ("compiled", "reference")
+
+    def __init__(self, model: pin.Model, dt: float, actuation: np.ndarray | None = None, backend: str = "auto"):
+        from ..backends import bind
 
         self.model = model
         self.data = model.createData()
@@ -107,22 +109,17 @@ class PinocchioDynamics(Dynamics):
         if self.B.ndim != 2 or self.B.shape[0] != model.nv:
             raise ValueError(f"actuation must have shape (nv={model.nv}, nu), got {self.B.shape}")
         self.nu = self.B.shape[1]
-        self.backend = compiled.backend(backend)
-        self._core = compiled.make_step(self) if self.backend == "compiled" else None
+        self.backend = bind(self, backend)
 
     def _split(self, x):
         return x[: self.state.nq], x[self.state.nq :]
 
-    def step(self, x, u):
-        if self._core is not None:
-            return self._core.step(x, u)
+    def reference_step(self, x, u):
         q, v = self._split(x)
         v_next = v + self.dt * pin.aba(self.model, self.data, q, v, self.B @ u)
         return np.concatenate([pin.integrate(self.model, q, self.dt * v_next), v_next])
 
-    def linearize(self, x, u):
-        if self._core is not None:
-            return self._core.linearize(x, u)
+    def reference_linearize(self, x, u):
         model, data, dt, nv = self.model, self.data, self.dt, self.model.nv
         q, v = self._split(x)
         da_dq, da_dv, minv = pin.computeABADerivatives(model, data, q, v, self.B @ u)

@@ -33,12 +33,12 @@ import numpy as np
 import pinocchio as pin
 
 from .._validation import real_number
-from . import compiled, mode_system
-from .base import Dynamics
+from . import mode_system
+from .base import BackendDynamics
 from .constraints import ContactPoint, JointFriction, JointLimit, PointContact, check_contact, joint_friction_levels
 from .derivatives import StepDerivatives, step_jacobians
 from .pinocchio_smooth import MultibodyStateSpace, actuation_matrix
-from .step_data import Configuration, Selection, StepSolution
+from .step_data import Configuration, StepSolution
 
 __all__ = ["ContactPoint", "NCPDynamics", "StepSolution", "gap_law"]
 
@@ -57,7 +57,7 @@ def gap_law(y: np.ndarray, max_speed: float) -> tuple[np.ndarray, np.ndarray]:
     return b, slope
 
 
-class NCPDynamics(Dynamics):
+class NCPDynamics(BackendDynamics):
     """Non-smooth multibody dynamics of a Pinocchio model (see the module docstring).
 
     Parameters
@@ -72,27 +72,32 @@ class NCPDynamics(Dynamics):
     baumgarte : gain of the gap law in (0, 1].
     max_recovery_speed : > 0, the fastest a penetration is pushed out (m/s on contacts, the joint's unit / s on
         limits); gap laws with less than half of it are untouched.
-    solver : "pgs" or "admm"; tol, max_iter: its settings.
+    solver : "pgs" or "admm" (Pinocchio's solvers of the Coulomb NCP; the compiled backend has PGS only, so
+        "admm" runs on the reference); tol, max_iter: its settings.
     warm_start : "zero" (every step from lambda = 0: the step is a function of (x, u) alone) or "previous"
         (from the last impulses computed, whatever state they were for: fewer solver iterations in a
         simulation loop, but the result then depends on the call history, within the solver tolerance, and
         near an impact that difference grows; an optimiser that re-evaluates a trajectory can then see another
         cost for the same controls, so it is not the default).
 
-    backend : "compiled" (rs_ocp._core, the default when it is built) or "reference" (this module's Python);
-        see rs_ocp.dynamics.compiled.
+    backend : "auto" (default: the compiled core when it is built and can run these settings), "compiled"
+        (rs_ocp._core) or "reference" (this module's Python); see rs_ocp.backends.
 
     The constraints are typed pieces (``pieces``: PointContact, JointFriction, JointLimit, in row order); the
     solver's impulses are polished on the mode system of their modes (rs_ocp.dynamics.mode_system), so that the
     step is a smooth function of (x, u) within a mode and its Jacobians are those of the same function.
     """
 
+    backends = ("compiled", "reference")
+
     def __init__(self, model: pin.Model, dt: float, contacts=(), joint_friction: dict | None = None,
                  joint_limits: dict | None = None, actuated_joints: list[str] | None = None,
                  actuation: np.ndarray | None = None,
                  baumgarte: float = 1.0, solver: str = "pgs", tol: float = 1e-10, max_iter: int = 2000,
                  ground_height: float = 0.0, warm_start: str = "zero", max_recovery_speed: float = 0.1,
-                 backend: str | None = None):
+                 backend: str = "auto"):
+        from ..backends import bind
+
         self.model = pin.Model(model)
         self.dt = real_number("dt", dt, minimum=0.0, strict=True)
         self.baumgarte = real_number("baumgarte", baumgarte, minimum=0.0, strict=True)
@@ -126,13 +131,12 @@ class NCPDynamics(Dynamics):
         for cm in self._cmodels:
             self._cdatas.append(cm.createData())
         self._cmodel_list, self._cdata_list = list(self._cmodels), list(self._cdatas)
-        self._solver_name = solver
+        self.solver_name = solver
         self._set_solver(tol, max_iter)
         self._last_impulses = np.zeros(self.nc)
         self._lower = np.tril_indices(self.model.nv, -1)
         self._has_gaps = any(p.has_gaps for p in self.pieces)
-        self.backend = compiled.backend(backend)
-        self._core = compiled.make_step(self) if self.backend == "compiled" else None
+        self.backend = bind(self, backend)
 
     # -- construction ---------------------------------------------------------------------------------------
     def _contact_pieces(self) -> list:
@@ -185,11 +189,10 @@ class NCPDynamics(Dynamics):
             self.warm_start = warm_start
         self._set_solver(self.tol if tol is None else real_number("tol", tol, minimum=0.0, strict=True),
                          self.max_iter if max_iter is None else max_iter)
-        if self._core is not None:
-            self._core.configure_solver(self.tol, self.max_iter, self.warm_start == "previous")
+        self.backend.refresh()
 
     def _set_solver(self, tol: float, max_iter: int):
-        if self._solver_name == "pgs":
+        if self.solver_name == "pgs":
             self._solver = pin.PGSConstraintSolver(self.nc)
             self._settings = pin.PGSSolverSettings()
             self._result = pin.PGSSolverResult()
@@ -280,14 +283,10 @@ class NCPDynamics(Dynamics):
         return StepSolution(np.concatenate([q_next, v_next]), v_next, lam, velocities, converged, iterations,
                             modes, selection is not None, fallback, selection)
 
-    def step(self, x, u):
-        if self._core is not None:
-            return self._core.step(x, u)
+    def reference_step(self, x, u):
         return self.solve_step(self.configuration(x), u).x_next
 
-    def step_batch(self, x, us):
-        if self._core is not None:
-            return self._core.step_batch(x, us)
+    def reference_step_batch(self, x, us):
         cfg = self.configuration(x)
         return np.array([self.solve_step(cfg, u).x_next for u in us])
 
@@ -295,18 +294,13 @@ class NCPDynamics(Dynamics):
         """The step's derivatives (impulses, constraint velocities, Fx, Fu) at a solved step (reference)."""
         return step_jacobians(self.model, self.data, self.pieces, self.B, self.dt, cfg, u, sol)
 
-    def linearize(self, x, u):
-        if self._core is not None:
-            return self._core.linearize(x, u)
+    def reference_linearize(self, x, u):
         cfg = self.configuration(x)
         sol = self.solve_step(cfg, u)
         d = self.derivatives(cfg, u, sol)
         return sol.x_next, d.fx, d.fu
 
-    def linearize_batch(self, x, us):
-        if self._core is not None:
-            xs, fxs, fus = self._core.linearize_batch(x, us)
-            return xs, fxs.reshape(len(us), self.ndx, self.ndx), fus.reshape(len(us), self.ndx, self.nu)
+    def reference_linearize_batch(self, x, us):
         cfg = self.configuration(x)
         xs, fxs, fus = [], [], []
         for u in us:
@@ -320,21 +314,15 @@ class NCPDynamics(Dynamics):
     # -- inspection -----------------------------------------------------------------------------------------
     def solution(self, x, u) -> StepSolution:
         """The full step solution at (x, u): impulses, constraint velocities, modes, solver report."""
-        if self._core is None:
-            return self.solve_step(self.configuration(x), u)
-        x_next, v_next, lam, c, converged, iterations, modes, polished, fallback, sel = self._core.solution(x, u)
-        selection = Selection(np.array(sel[0], int), sel[1], sel[2], sel[3], sel[4]) if polished else None
-        return StepSolution(x_next, v_next, lam, c, converged, iterations, self._piece_modes(modes), polished,
-                            fallback, selection)
+        return self.backend.solution(x, u)
 
-    def _piece_modes(self, flat: list[int]) -> list[list[str]]:
-        names = {0: "separated", 1: "sticking", 2: "sliding", 3: "stuck", 4: "sliding", 5: "inactive", 6: "active"}
-        out, k = [], 0
-        for piece in self.pieces:
-            units = piece.units
-            out.append([names[m] for m in flat[k:k + units]])
-            k += units
-        return out
+    def reference_solution(self, x, u) -> StepSolution:
+        return self.solve_step(self.configuration(x), u)
+
+    def reference_mode_derivatives(self, x, u) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.configuration(x)
+        d = self.derivatives(cfg, u, self.solve_step(cfg, u))
+        return d.dlam, d.dc
 
     def modes(self, x, u) -> list[tuple[str, str]]:
         """The identified mode of each constraint unit at (x, u): [(name, mode)], mode in separated / sticking /
@@ -349,14 +337,8 @@ class NCPDynamics(Dynamics):
         its boundary, where the step is continuous but not differentiable."""
         if self.nc == 0:
             return []
-        if self._core is None:
-            cfg = self.configuration(x)
-            sol = self.solve_step(cfg, u)
-            d = self.derivatives(cfg, u, sol)
-            dlam, dc = d.dlam, d.dc
-        else:
-            sol = self.solution(x, u)
-            _, _, dlam, dc = self._core.derivatives(x, u)
+        sol = self.solution(x, u)
+        dlam, dc = self.backend.mode_derivatives(x, u)
         dist = mode_system.margins(self.pieces, sol.impulses, sol.velocities, sol.modes, dlam, dc)
         out = []
         for piece, modes, margins in zip(self.pieces, sol.modes, dist):

@@ -35,7 +35,7 @@ def make_schedule(problem: Problem, kind: str, method: str = "ddp") -> Schedule:
 def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = None,
           schedule: Schedule | str | None = None, *, seed: int | None = 0, us_init=None,
           max_iter: int | None = None, max_iter_per_level: int | None = None,
-          callback: Callable | None = None, verbose: bool = False, options=None) -> Result:
+          callback: Callable | None = None, verbose: bool = False, options=None, backend: str = "auto") -> Result:
     """Solve ``problem`` with a backend under a noise schedule.
 
     Parameters
@@ -51,8 +51,11 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     max_iter, max_iter_per_level : the iteration budgets of the whole solve and of one sub-problem (problem
         defaults, Ipopt's own for method "ipopt"; a schedule of a single sub-problem gets all of max_iter).
     callback : called with each IterationRecord; returning True stops the solve (status "stopped").
-    options : backend options (DDPOptions for "ddp", IpoptOptions for "ipopt"); by default DDP resamples as
-        ``problem.defaults.resample`` says and Ipopt uses ``problem.defaults.ipopt_hessian``.
+    options : the method's options (DDPOptions for "ddp", IpoptOptions for "ipopt"); by default DDP resamples
+        as ``problem.defaults.resample`` says and Ipopt uses ``problem.defaults.ipopt_hessian``.
+    backend : "auto" (the backend the problem's dynamics were built on), "reference", "compiled" or "casadi"
+        (rs_ocp.backends); the problem itself is not changed. The Result records it (``Result.backend``, and
+        what ran each pass in ``Result.extra["backend"]``).
 
     Returns
     -------
@@ -67,6 +70,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     if not isinstance(problem, Problem):
         raise TypeError(f"problem must be a rs_ocp.Problem, got {type(problem).__name__}")
     problem.validate()
+    problem = problem.on_backend(backend)
     if problem.defaults is None:
         from ..defaults import derive_defaults
 

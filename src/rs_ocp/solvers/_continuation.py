@@ -200,7 +200,8 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
                    f"below the precision. On non-smooth dynamics that is a stationary point of stuck friction or "
                    f"inactive contacts (zero Jacobians), not necessarily an optimum; smoothing moves away from it")
     success = bool(np.isfinite(cost)) and problem.success(xs, us)
-    extra = {"problem_params": problem.params, "defaults": dataclasses.asdict(problem.defaults), "sub_problems": ends,
+    extra = {"backend": {"name": problem.backend, **getattr(solver, "kernels", {})},
+             "problem_params": problem.params, "defaults": dataclasses.asdict(problem.defaults), "sub_problems": ends,
              "max_samples": smoothing.max_samples if schedule.smoothed else None}
     if interrupt.requested:
         status, extra["interrupted"] = "stopped", interrupt.signal_name
@@ -210,7 +211,7 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
     if verbose:
         printer(f"{method} / smoothing={schedule.name}: {message}; true cost {cost:.6e}; "
                 f"{len(history)} iterations; {dynamics_evals} dynamics evaluations; {wall:.2f} s")
-    return Result(problem=problem.name, method=method, smoothing=schedule.name,
+    return Result(problem=problem.name, method=method, backend=problem.backend, smoothing=schedule.name,
                   samples=smoothing.samples if schedule.smoothed else 0, seed=seed,
                   status=status, success=success, message=message, cost=cost, xs=xs, us=us,
                   iterations=len(history), dynamics_evals=dynamics_evals, jacobian_evals=jacobian_evals,

@@ -35,11 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._validation import positive_int, real_number
-from ..dynamics import compiled
+from ..backends import Bounds, Policy
 from ..problem import Problem, TrajectoryCostDerivatives
 from ..smoothing import RESAMPLING, SmoothedDynamics
 from ._continuation import LevelOutcome
-from .box_qp import box_qp, clamped_at
 
 
 @dataclass(frozen=True)
@@ -82,65 +81,6 @@ class _Linearization:
         return self.costs.cost
 
 
-@dataclass
-class _Policy:
-    k: np.ndarray         # (N, nu)
-    K: np.ndarray         # (N, nu, ndx)
-    dv1: float            # sum_t k^T Q_u   (predicted change is a dv1 + a^2 dv2)
-    dv2: float            # sum_t k^T Q_uu k / 2
-    qu_inf: float
-    qu: np.ndarray | None = None   # (N, nu) Q_u, zero where a bound holds the control (when asked for)
-
-
-class _CompiledPasses:
-    """DDP's inner loops in the compiled core (src/core/ddp.cpp): the trajectory's cost derivatives and the
-    line-search rollout, for a problem whose dynamics and costs all have compiled twins (``build`` returns
-    None otherwise); the backward pass is _compiled_backward, for every problem. DDPSolver's own methods are
-    the reference they follow."""
-
-    def __init__(self, problem: Problem, core, running, terminal):
-        self.problem, self.core, self.running, self.terminal = problem, core, running, terminal
-
-    @classmethod
-    def build(cls, problem: Problem) -> "_CompiledPasses | None":
-        core = getattr(problem.dynamics, "_core", None)
-        costs = [problem.running_cost.compiled_terms(), problem.terminal_cost.compiled_terms()]
-        if core is None or any(c is None for c in costs):
-            return None
-        models = [c[-1] for terms in costs for c in terms if c[0] in ("frame", "state") and c[-1] is not None]
-        text = models[0].saveToString() if models else ""
-        running, terminal = (compiled.cost_model(terms, text, problem.nx, problem.nu) for terms in costs)
-        return cls(problem, core, running, terminal)
-
-    def cost_derivatives(self, xs, us) -> TrajectoryCostDerivatives:
-        n, ndx, nu = self.problem.horizon, self.problem.dynamics.ndx, self.problem.nu
-        cost, lx, lu, lxx, luu, lux = compiled._core.trajectory_costs(self.running, self.terminal, xs, us)
-        return TrajectoryCostDerivatives(cost, lx, lu, lxx.reshape(n + 1, ndx, ndx), luu.reshape(n, nu, nu),
-                                         lux.reshape(n, nu, ndx))
-
-    def forward(self, solver: "DDPSolver", model: SmoothedDynamics, lin: "_Linearization", us, policy: "_Policy",
-                step: float):
-        n, ndx, nu = self.problem.horizon, self.problem.dynamics.ndx, self.problem.nu
-        z, m, eps = model._samples(slice(0, n))
-        xs, us_new, cost, stepped = self.core.ddp_forward(
-            self.running, self.terminal, self.problem.x0, lin.xs, us, policy.k, policy.K.reshape(n * nu, ndx), step,
-            z, m, eps, solver.bounded, solver.lower, solver.upper)
-        model._count(stepped, False)
-        return xs, us_new, cost
-
-
-def _compiled_backward(solver: "DDPSolver", lin: _Linearization, reg: float, us) -> "_Policy | None":
-    """DDPSolver.backward in the compiled core (ddp_backward): it needs only the linearization's arrays, so
-    it serves every problem, whatever its dynamics and costs are written in."""
-    n, ndx, nu = solver.problem.horizon, solver.problem.dynamics.ndx, solver.problem.nu
-    c = lin.costs
-    ok, k, K, dv1, dv2, qu_inf = compiled._core.ddp_backward(
-        lin.fx.reshape(n * ndx, ndx), lin.fu.reshape(n * ndx, nu), c.lx, c.lu, c.lxx.reshape(-1, ndx),
-        c.luu.reshape(-1, nu), c.lux.reshape(-1, ndx), reg, us, solver.bounded, solver.lower, solver.upper)
-    return _Policy(k, K.reshape(n, nu, ndx), dv1, dv2, qu_inf) if ok else None
-
-
-
 class DDPSolver:
     """Solves the sub-problems of a schedule by (randomized) DDP; see the module docstring. ``resample`` is the
     sampling the continuation gives its smoothed dynamics (DDPOptions.resample)."""
@@ -155,71 +95,29 @@ class DDPSolver:
         self.bounded = self.options.bounds and (problem.u_lower is not None or problem.u_upper is not None)
         self.lower = problem.u_lower if problem.u_lower is not None else np.full(nu, -np.inf)
         self.upper = problem.u_upper if problem.u_upper is not None else np.full(nu, np.inf)
-        self._compiled = _CompiledPasses.build(problem)
-        self._compiled_backward = compiled.available()
+        self.passes = problem.dynamics.backend.ddp_passes(problem, Bounds(self.bounded, self.lower, self.upper))
         self._samples_carried: int | None = None   # a variance-driven M, from one sub-problem to the next
+
+    @property
+    def kernels(self) -> dict:
+        """What runs each DDP pass (costs, backward, line_search): "reference", "compiled" or "casadi"."""
+        return self.passes.kernels
 
     # -- passes ---------------------------------------------------------------------------------------------
     def linearize(self, model: SmoothedDynamics, us) -> _Linearization | str:
         """Roll us out on the smoothed dynamics with Jacobians and cost derivatives; what is not finite ("the
         rollout", "the cost") when something is not."""
-        p = self.problem
-        xs, est = model.rollout(p.x0, us, derivatives=True)
+        xs, est = model.rollout(self.problem.x0, us, derivatives=True)
         if not np.all(np.isfinite(xs)):
             return "the rollout"
-        costs = p.cost_derivatives(xs, us) if self._compiled is None else self._compiled.cost_derivatives(xs, us)
+        costs = self.passes.cost_derivatives(xs, us)
         return _Linearization(xs, est.fx, est.fu, costs) if np.isfinite(costs.cost) else "the cost"
 
-    def backward(self, lin: _Linearization, reg: float, us: np.ndarray, keep_qu: bool = False) -> _Policy | None:
-        """Gauss-Newton backward pass around the controls us (N, nu); None when Q_uu + reg I is not positive
-        definite at some node. ``keep_qu``: also return Q_u (N, nu) (by this reference pass)."""
-        if self._compiled_backward and not keep_qu:
-            return _compiled_backward(self, lin, reg, us)
-        n, nu = self.problem.horizon, self.problem.nu
-        c = lin.costs
-        k, K = np.empty((n, nu)), np.empty((n, nu, lin.fx.shape[1]))
-        qus = np.zeros((n, nu)) if keep_qu else None
-        vx, vxx = c.lx[n].copy(), c.lxx[n].copy()
-        dv1 = dv2 = 0.0
-        qu_inf = 0.0
-        eye = reg * np.eye(nu)
-        for t in range(n - 1, -1, -1):
-            fx, fu = lin.fx[t], lin.fu[t]
-            qx = c.lx[t] + fx.T @ vx
-            qu = c.lu[t] + fu.T @ vx
-            vxx_fx, vxx_fu = vxx @ fx, vxx @ fu
-            qxx = c.lxx[t] + fx.T @ vxx_fx
-            qux = c.lux[t] + fu.T @ vxx_fx
-            quu = c.luu[t] + fu.T @ vxx_fu
-            try:
-                np.linalg.cholesky(quu + eye)
-            except np.linalg.LinAlgError:
-                return None
-            if self.bounded:
-                lower, upper = self.lower - us[t], self.upper - us[t]
-                box = box_qp(quu + eye, qu, lower, upper)
-                k[t], K[t] = box.x, 0.0
-                if box.free.any():
-                    K[t][box.free] = -np.linalg.solve(box.h_free, qux[box.free])
-                free = ~clamped_at(np.zeros(nu), qu, lower, upper)
-                qu_free = qu[free]
-                if keep_qu:
-                    qus[t][free] = qu_free
-            else:
-                sol = np.linalg.solve(quu + eye, np.column_stack([qu, qux]))
-                k[t], K[t] = -sol[:, 0], -sol[:, 1:]
-                qu_free = qu
-                if keep_qu:
-                    qus[t] = qu
-            quu_k = quu @ k[t]
-            vx = qx + K[t].T @ (quu_k + qu) + qux.T @ k[t]
-            vxx = qxx + K[t].T @ (quu @ K[t] + qux) + qux.T @ K[t]
-            vxx = 0.5 * (vxx + vxx.T)
-            dv1 += k[t] @ qu
-            dv2 += 0.5 * k[t] @ quu_k
-            if qu_free.size:
-                qu_inf = max(qu_inf, float(np.max(np.abs(qu_free))))
-        return _Policy(k, K, float(dv1), float(dv2), qu_inf, qus)
+    def backward(self, lin: _Linearization, reg: float, us: np.ndarray, keep_qu: bool = False) -> Policy | None:
+        """The Gauss-Newton backward pass (the module docstring's equations, DDPPasses.backward) around the
+        controls us (N, nu); None when Q_uu + reg I is not positive definite at some node. ``keep_qu``: also
+        return Q_u (N, nu)."""
+        return self.passes.backward(lin.fx, lin.fu, lin.costs, reg, us, keep_qu)
 
     def noise_floor(self, model: SmoothedDynamics, us: np.ndarray, reg: float) -> float:
         """The Monte-Carlo noise of ||Q_u||_inf at the controls us, by independent replicas: Q_u^A, Q_u^B (N, nu)
@@ -242,34 +140,13 @@ class DDPSolver:
         model.absorb_counts(*halves)
         return float(np.max(np.abs(0.5 * (qus[0] - qus[1])))) if len(qus) == 2 else float("inf")
 
-    def forward(self, model: SmoothedDynamics, lin: _Linearization, us, policy: _Policy, step: float):
-        """Roll out u = u_bar + step k + K (x - x_bar) on the smoothed dynamics: (xs, us, cost)."""
-        if self._compiled is not None:
-            return self._compiled.forward(self, model, lin, us, policy, step)
-        p = self.problem
-        layer = getattr(p.dynamics, "_core", None)
-        if hasattr(layer, "policy_rollout"):   # dynamics that roll a policy out in one call (rs_ocp.symbolic)
-            z, m, eps = model._samples(slice(0, p.horizon))
-            with np.errstate(over="ignore", invalid="ignore"):
-                xs, us_new = layer.policy_rollout(p.x0, lin.xs, us, policy.k, policy.K, step, z, m, eps, self.lower,
-                                                  self.upper)
-                cost = p.cost(xs, us_new) if np.all(np.isfinite(xs)) else float("inf")
-            model._count(p.horizon, False)
-            return xs, us_new, float(cost) if np.isfinite(cost) else float("inf")
-        state = p.dynamics.state
-        xs, us_new = np.empty_like(lin.xs), np.empty_like(us)
-        xs[0] = p.x0
-        cost = 0.0
-        for t in range(p.horizon):  # overflow on a diverging trial step is expected: it is rejected below
-            us_new[t] = us[t] + step * policy.k[t] + policy.K[t] @ state.difference(lin.xs[t], xs[t])
-            if self.bounded:
-                us_new[t] = np.clip(us_new[t], self.lower, self.upper)
-            cost += p.running_cost.at(t).value(xs[t], us_new[t])
-            xs[t + 1] = model.step(t, xs[t], us_new[t])
-            if not (np.isfinite(cost) and np.all(np.isfinite(xs[t + 1]))):
-                return xs, us_new, float("inf")
-        cost += p.terminal_cost.value(xs[-1], None)
-        return xs, us_new, float(cost) if np.isfinite(cost) else float("inf")
+    def forward(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy, step: float):
+        """Roll out u = u_bar + step k + K (x - x_bar) on the smoothed dynamics with its current samples:
+        (xs, us, cost)."""
+        z, eps = model.node_samples(slice(0, self.problem.horizon))
+        xs, us_new, cost, stepped = self.passes.forward(lin.xs, us, policy, step, z, eps)
+        model.count(stepped, False)
+        return xs, us_new, cost
 
     def _true_cost(self, us: np.ndarray) -> float:
         """The true cost of us (N, nu), the noise-free rollout's; NaN where that rollout overflows."""
