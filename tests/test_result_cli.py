@@ -70,3 +70,54 @@ def test_iteration_records_compare_nan_equal_to_nan():
     assert IterationRecord(**fields) == IterationRecord(**fields)          # NaN true cost, NaN noise floor
     assert IterationRecord(**fields) != IterationRecord(**{**fields, "qu_inf": 0.4})
     assert IterationRecord(**fields) != IterationRecord(**fields, noise_floor=0.1)
+
+
+USER_PROBLEM = '''
+import numpy as np
+import rs_ocp
+
+
+def make(horizon: int = 30, dt: float = 0.05):
+    dynamics = rs_ocp.LinearDynamics(np.array([[1.0, dt], [0.0, 1.0]]), np.array([[0.0], [dt]]))
+    return rs_ocp.Problem(
+        name="double-integrator", dynamics=dynamics, running_cost=rs_ocp.ControlCost(dynamics.state, 1, 1e-2),
+        terminal_cost=rs_ocp.StateCost(dynamics.state, 1, np.array([100.0, 10.0]), np.array([1.0, 0.0])),
+        x0=np.zeros(2), horizon=horizon, dt=dt, success_fn=lambda xs, us: abs(xs[-1, 0] - 1.0) < 0.05,
+        success_description="x_N within 5 cm of 1", params=dict(horizon=horizon, dt=dt))
+'''
+
+
+def test_a_user_problem_without_defaults_runs_through_solve_and_compare(tmp_path, monkeypatch, capsys):
+    """Problem(...) without defaults= is a problem whose defaults are derived where needed, without changing
+    it; the documented relative FILE.py:make form runs through `solve` and `compare` (compare used to end in
+    KeyError after every run was saved, and solve in AttributeError on the missing defaults)."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "plain.py").write_text(USER_PROBLEM)
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("plain", tmp_path / "plain.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    problem = module.make()
+    assert problem.defaults is None
+    result = solve(problem, smoothing=Smoothing(), seed=0)
+    assert problem.defaults is None                       # solve derived them for itself
+    assert result.extra["defaults"]["eps0"] > 0 and result.success
+    assert main(["solve", "plain.py:make", "--smoothing", "adaptive", "--out", "solved", "--quiet"]) == 0
+    assert Result.load(tmp_path / "solved").success
+    assert main(["compare", "plain.py:make", "--seeds", "2", "--workers", "1", "--out", "compared"]) == 0
+    summary = (tmp_path / "compared" / "summary.md").read_text()
+    assert "RDDP adaptive (M=4)" in summary and "double-integrator" in summary
+
+
+def test_results_are_readable_by_others_under_the_umask(tmp_path, short_result):
+    """result.json and trajectory.npz get the umask's mode (0644 under umask 022), as the figures do."""
+    import os
+
+    old = os.umask(0o022)
+    try:
+        short_result.save(tmp_path / "r")
+    finally:
+        os.umask(old)
+    for name in ("result.json", "trajectory.npz"):
+        assert (tmp_path / "r" / name).stat().st_mode & 0o777 == 0o644, name

@@ -25,7 +25,7 @@ def make_on(name: str, backend: str, **params) -> Problem:
     """problems.make(name, **params) with its dynamics on ``backend`` (see rs_ocp.backends)."""
     import problems
 
-    return problems.make(name, **params).on_backend(backend)
+    return problems.make(name, **params).with_defaults().on_backend(backend)
 
 
 def _timed_solve(problem: Problem, **kwargs):

@@ -130,7 +130,7 @@ def writable_folder(path: Path, flag: str = "--out", overwrite: bool = True) -> 
 
 
 def _cmd_solve(args) -> int:
-    problem = problems.make(args.problem, **parse_params(args.param))
+    problem = problems.make(args.problem, **parse_params(args.param)).with_defaults()
     smoothing = _smoothing_args(args, problem)
     out = Path(args.out) if args.out else DEFAULT_OUT / problem.name / f"{args.method}-{args.smoothing}"
     writable_folder(out, overwrite=args.overwrite)
@@ -175,7 +175,7 @@ def _cmd_compare(args) -> int:
     if not variants:
         raise ValueError(f"--variants: no smoothing in {args.variants!r}")
     params = parse_params(args.param)
-    problem = problems.make(args.problem, **params)   # bad parameters are refused before any folder is written
+    problem = problems.make(args.problem, **params).with_defaults()   # bad parameters: refused before any write
     out = Path(args.out) if args.out else DEFAULT_OUT / problem.name
     writable_folder(out)
     with _executor(args) as (workers, executor):

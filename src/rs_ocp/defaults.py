@@ -25,16 +25,32 @@ from .problem import Problem, SolverDefaults
 
 
 def gradient_at_initial_guess(problem: Problem, eps: float, samples: int = 4, seed: int = 0) -> float:
-    """||Q_u||_inf of DDP's first backward pass on the problem smoothed with noise eps (M samples, seeded), at
-    its initial guess."""
-    from .schedule import FixedSchedule
-    from .smoothing import Smoothing
-    from .solvers import solve
+    """||Q_u||_inf of DDP's first backward pass on the problem smoothed with noise eps (M samples drawn from
+    default_rng(seed), as the first iteration of an RDDP solve with that seed draws them), at its initial guess
+    (clipped to the control bounds), with DDPOptions' regularisation."""
+    from .backends import Bounds
+    from .smoothing import Smoothing, SmoothedDynamics
     from .solvers.ddp import DDPOptions
 
-    result = solve(problem, smoothing=Smoothing(samples), schedule=FixedSchedule(eps, 1e-300), seed=seed, max_iter=1,
-                   options=DDPOptions(resample="iteration"))
-    return float(result.history[0].qu_inf) if result.history else float("nan")
+    options = DDPOptions()
+    bounded = problem.u_lower is not None or problem.u_upper is not None
+    lower = problem.u_lower if problem.u_lower is not None else np.full(problem.nu, -np.inf)
+    upper = problem.u_upper if problem.u_upper is not None else np.full(problem.nu, np.inf)
+    us = np.clip(problem.initial_controls(), lower, upper)
+    model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(samples), eps, problem.horizon, seed, 0,
+                                             np.random.default_rng(seed))
+    model.next_iteration()
+    xs, est = model.rollout(problem.x0, us, derivatives=True)
+    passes = problem.dynamics.backend.ddp_passes(problem, Bounds(bounded, lower, upper))
+    costs = passes.cost_derivatives(xs, us) if np.all(np.isfinite(xs)) else None
+    if costs is None or not np.isfinite(costs.cost):
+        return float("nan")
+    reg = options.reg_init
+    policy = passes.backward(est.fx, est.fu, costs, reg, us)
+    while policy is None and reg < options.reg_max:
+        reg = min(max(reg * options.reg_factor, 1e-9), options.reg_max)
+        policy = passes.backward(est.fx, est.fu, costs, reg, us)
+    return float("nan") if policy is None else float(policy.qu_inf)
 
 
 def control_budget(problem: Problem) -> float:
@@ -54,11 +70,7 @@ def derive_defaults(problem: Problem, samples: int = 4) -> SolverDefaults:
     eps0 = control_budget(problem) / 4.0
     if problem.u_lower is not None and problem.u_upper is not None:
         eps0 = min(eps0, 0.5 * float(np.min(problem.u_upper - problem.u_lower)))
-    saved, problem.defaults = problem.defaults, SolverDefaults(eps0, 1.0, 1e-3, 1e-3)   # a placeholder while probing
-    try:
-        alpha0 = gradient_at_initial_guess(problem, eps0, samples)
-    finally:
-        problem.defaults = saved
+    alpha0 = gradient_at_initial_guess(problem, eps0, samples)
     if not (np.isfinite(alpha0) and alpha0 > 0):
         raise ValueError(f"{problem.name}: cannot derive solver defaults: the smoothed gradient at the initial "
                          f"guess is {alpha0} at eps0 = {eps0:g}; give SolverDefaults")

@@ -92,7 +92,8 @@ class Problem:
     ``u_init`` (nu,) is the control the default initial guess holds at every node (zeros when None), as
     Crocoddyl's quasi-static guess holds the torques that keep a robot standing; every solver starts from it.
     ``horizon`` N counts the controls (N + 1 states); the running cost of node t is ``running_cost.at(t)``.
-    ``defaults`` None: ``solve`` derives them (rs_ocp.defaults.derive_defaults).
+    ``defaults``: the recommended solver settings; None (the default): derived where they are needed
+    (``with_defaults``, rs_ocp.defaults.derive_defaults).
     """
 
     name: str
@@ -104,7 +105,7 @@ class Problem:
     dt: float
     success_fn: Callable[[np.ndarray, np.ndarray], bool]
     success_description: str
-    defaults: SolverDefaults | None
+    defaults: SolverDefaults | None = None
     u_lower: np.ndarray | None = None
     u_upper: np.ndarray | None = None
     params: dict = field(default_factory=dict)
@@ -137,6 +138,15 @@ class Problem:
             if dims != (self.dynamics.ndx, self.nu):
                 raise ValueError(f"{name} is for (ndx, nu) = {dims}, the dynamics have "
                                  f"{(self.dynamics.ndx, self.nu)}")
+
+    def with_defaults(self) -> "Problem":
+        """This problem if it has solver defaults, else a copy with defaults derived from it
+        (rs_ocp.defaults.derive_defaults); ``self`` is unchanged."""
+        if self.defaults is not None:
+            return self
+        from .defaults import derive_defaults
+
+        return replace(self, defaults=derive_defaults(self))
 
     @property
     def backend(self) -> str:

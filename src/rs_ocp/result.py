@@ -182,10 +182,12 @@ def _digest(xs: np.ndarray, us: np.ndarray) -> str:
 
 
 def _write_atomic(path: Path, write) -> None:
-    """write(file) into a temporary file beside ``path``, flushed to disk, then renamed onto ``path``; on any
-    error the temporary file is removed and ``path`` is left as it was."""
+    """write(file) into a temporary file beside ``path``, flushed to disk, then renamed onto ``path`` with the
+    mode of a new file under the umask (0644 under 022: mkstemp's own is 0600); on any error the temporary
+    file is removed and ``path`` is left as it was."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
@@ -197,6 +199,12 @@ def _write_atomic(path: Path, write) -> None:
         except OSError:
             pass
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 def summarize(results: list[Result]) -> dict:

@@ -120,7 +120,7 @@ class Run:
 
 @functools.lru_cache(maxsize=16)
 def _problem(name: str, params: tuple) -> Problem:
-    return problems.make(name, **dict(params))
+    return problems.make(name, **dict(params)).with_defaults()
 
 
 class StudyInterrupted(Exception):

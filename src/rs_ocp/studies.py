@@ -116,7 +116,7 @@ def compare(problem_name: str, out: str | Path, seeds: Seeds, samples: int | Non
     out = Path(out)
     runs = _schedule_runs(problem_name, params, methods, variants, seeds, samples)
     problem = runs[0].make_problem()
-    grouped = _execute(out, runs, False, log, workers, executor, resume)[problem_name]
+    grouped = _execute(out, runs, False, log, workers, executor, resume)[runs[0].problem]   # a file: by its path
     rows = []
     for results in grouped.values():
         rows.append(dict(variant=plotting.label_of(results[0]), smoothing=results[0].smoothing, **summarize(results),
@@ -184,7 +184,7 @@ def samples_study(out: str | Path, problem_name: str = "cartpole-friction",
     returns one row per M. ``workers`` / ``executor``: where the runs execute (rs_ocp.runs.execute_runs)."""
     out = Path(out)
     runs = [run for m in sample_counts for run in _schedule_runs(problem_name, None, ["ddp"], ["adaptive"], seeds, m)]
-    grouped = _execute(out / "runs", runs, True, log, workers, executor)[problem_name]
+    grouped = _execute(out / "runs", runs, True, log, workers, executor)[runs[0].problem]
     rows = []
     for m, results in zip(sample_counts, grouped.values()):
         costs = np.array([r.cost for r in results])

@@ -44,7 +44,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     smoothing : samples and estimator; None means no smoothing (classical solver) unless ``schedule``
         smooths, in which case the problem's default sample count (Ipopt's own where it has one) and the
         first-order estimator are used; ``Smoothing()`` (samples None) smooths with that sample count.
-    schedule : a Schedule, or "none" / "fixed" / "adaptive" built from ``problem.defaults``; default
+    schedule : a Schedule, or "none" / "fixed" / "adaptive" built from ``problem.defaults`` (derived when the
+        problem has none, Problem.with_defaults); default
         "adaptive" when smoothing is given, else "none".
     seed : seeds the numpy Generator that draws every sample; same seed, same result.
     us_init : initial controls (N, nu); zeros when None.
@@ -70,11 +71,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     if not isinstance(problem, Problem):
         raise TypeError(f"problem must be a rs_ocp.Problem, got {type(problem).__name__}")
     problem.validate()
-    problem = problem.on_backend(backend)
-    if problem.defaults is None:
-        from ..defaults import derive_defaults
-
-        problem.defaults = derive_defaults(problem)
+    problem = problem.on_backend(backend).with_defaults()
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if smoothing is not None and not isinstance(smoothing, Smoothing):
