@@ -15,15 +15,19 @@ PAGES = ["index.md", "tutorials/new_problem.md", "tutorials/direct_vs_ddp.md", "
 
 
 @pytest.mark.parametrize("page", PAGES)
-def test_page_code_runs(page, tmp_path, monkeypatch, capsys):
+def test_page_code_runs(page, tmp_path):
+    """The page's code blocks, in order, as one script in a fresh interpreter, as a reader would run them
+    (a fresh process: nothing imported by other tests can make a missing import pass)."""
     blocks = re.findall(r"```python\n(.*?)```", (ROOT / "docs" / page).read_text(), re.S)
     assert blocks, f"{page} has no code"
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.syspath_prepend(str(ROOT / "examples"))   # the symbolic tutorial's friction_systems.py
-    namespace = {}
-    for block in blocks:   # in order, sharing one namespace, as a reader would run them
-        exec(compile(block, page, "exec"), namespace)
-    out = capsys.readouterr().out
+    script = tmp_path / "page.py"
+    script.write_text("\n".join(blocks))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT / "examples"),   # friction_systems
+                                                                    os.environ.get("PYTHONPATH")])))
+    run = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True, text=True, env=env,
+                         timeout=600)
+    assert run.returncode == 0, run.stdout + run.stderr
+    out = run.stdout
     if page == "index.md":
         assert out.startswith("False 8.0 True")
     if page == "tutorials/new_problem.md":
@@ -49,7 +53,6 @@ def test_every_problem_has_its_page_in_the_navigation():
 
 
 def test_site_builds_strict(tmp_path):
-    pytest.importorskip("mkdocs")
     env = dict(os.environ, NO_MKDOCS_2_WARNING="1")
     run = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-q", "-d", str(tmp_path / "site")],
                          cwd=ROOT, capture_output=True, text=True, env=env, timeout=300)

@@ -13,6 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from rs_ocp import ControlCost, NCPDynamics, Problem, SolverDefaults, StateCost
+from rs_ocp.dynamics import state_names
 
 from .pendulum import wrap_angle
 
@@ -64,5 +65,6 @@ def make(cart_mass: float = 1.0, pole_mass: float = 0.2, length: float = 0.5, ca
         params=dict(cart_mass=cart_mass, pole_mass=pole_mass, length=length, cart_friction=cart_friction,
                     pole_friction=pole_friction, horizon=horizon, dt=dt, w_u=w_u, w_position=w_position,
                     w_angle=w_angle, w_velocity=w_velocity),
+        state_names=state_names(dynamics.model), control_names=("cart force [N]",),
         target=np.array([0.0, 0.0, length]),
     )

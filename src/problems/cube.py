@@ -17,6 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults, StateCost
+from rs_ocp.dynamics import state_names
 
 from .vertical_lift import optimal_vertical_lift
 
@@ -69,6 +70,7 @@ def _make(name: str, target_offset: np.ndarray, mass: float, half_side: float, m
         success_description="cube centre within 5 cm of the target at the final time",
         defaults=defaults,
         params=params,
+        state_names=state_names(dynamics.model), control_names=("force x [N]", "force y [N]", "force z [N]"),
         target=target,
     )
 

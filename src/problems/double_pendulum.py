@@ -12,6 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from rs_ocp import ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults, StateCost
+from rs_ocp.dynamics import state_names
 
 
 def build_model(masses=(1.0, 1.0), lengths=(0.5, 0.5)) -> pin.Model:
@@ -59,5 +60,6 @@ def make(masses=(1.0, 1.0), lengths=(0.5, 0.5), friction: float = 0.1, actuated:
                                 max_iter_per_level=10, warmup_iters=12, ipopt_hessian="block-bfgs"),
         params=dict(masses=tuple(masses), lengths=tuple(lengths), friction=friction, actuated=actuated,
                     horizon=horizon, dt=dt, w_u=w_u, w_p=w_p, w_v=w_v),
+        state_names=state_names(dynamics.model), control_names=("shoulder torque [N m]",),
         target=target,
     )

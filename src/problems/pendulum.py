@@ -12,6 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from rs_ocp import ControlCost, FramePositionCost, NCPDynamics, PinocchioDynamics, Problem, SolverDefaults
+from rs_ocp.dynamics import state_names
 
 
 def build_model(mass: float = 1.0, length: float = 1.0) -> pin.Model:
@@ -58,6 +59,7 @@ def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float =
         defaults=defaults or SolverDefaults(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7, samples=4,
                                             max_iter=60, max_iter_per_level=40),
         params=dict(mass=mass, length=length, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, friction=friction),
+        state_names=state_names(dynamics.model), control_names=("torque [N m]",),
         target=np.array([0.0, 0.0, length]),
     )
 

@@ -45,6 +45,7 @@ import numpy as np
 import pinocchio as pin
 
 from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults, StateCost
+from rs_ocp.dynamics import state_names
 
 from .vertical_lift import optimal_vertical_lift
 
@@ -119,5 +120,6 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
         u_lower=np.zeros(4), u_upper=max_thrust * np.ones(4),
         params=dict(mass=mass, leg=leg, mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_w=w_w,
                     max_thrust=max_thrust),
+        state_names=state_names(dynamics.model), control_names=tuple(f"thrust {k} [N]" for k in range(1, 5)),
         target=target,
     )

@@ -58,6 +58,7 @@ import numpy as np
 import pinocchio as pin
 
 from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults, StateCost
+from rs_ocp.dynamics import state_names
 
 LEG_JOINTS = ("FL_HFE", "FL_KFE")
 ROTOR_INERTIA = 4.5e-6   # kg m^2, Solo's motors (robot_properties_solo), behind a 9:1 transmission
@@ -121,5 +122,6 @@ def make(mu: float = 0.9, height: float = 0.3, horizon: int = 320, dt: float = 2
                                 resample="iteration"),
         params=dict(mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_v=w_v, knee_stop=knee_stop,
                     hip_range=hip_range, max_torque=max_torque, hold_torque=hold_torque),
+        state_names=state_names(dynamics.model), control_names=("hip torque [N m]", "knee torque [N m]"),
         target=target, u_init=hold,
     )

@@ -13,6 +13,15 @@ from .solvers.multiple_shooting import IpoptOptions
 
 __version__ = "0.1.0"
 
+
+def __getattr__(name: str):
+    """rs_ocp.plotting on first use (matplotlib is imported only by those who draw)."""
+    if name == "plotting":
+        import importlib
+
+        return importlib.import_module(".plotting", __name__)
+    raise AttributeError(f"module 'rs_ocp' has no attribute {name!r}")
+
 __all__ = [
     "AdaptiveSchedule", "ContactPoint", "ControlCost", "Cost", "CostDerivatives", "DDPOptions", "Dynamics",
     "Estimate", "FixedSchedule", "FramePositionCost", "IpoptOptions", "IterationRecord", "LinearDynamics", "METHODS",

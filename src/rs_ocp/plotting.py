@@ -100,25 +100,35 @@ def _draw_convergence(ax_cost, ax_grad, results, labels, x_axis):
 
 
 def trajectories(results: Sequence[Result], dt: float, labels: Sequence[str] | None = None,
-                 path: str | Path | None = None, state_names: Sequence[str] | None = None,
+                 path: str | Path | None = None, state_names: Sequence[str | None] | None = None,
                  control_names: Sequence[str] | None = None):
     """State and control trajectories against time for one or more results of the same problem, the axes
-    labelled by state_names (nx) and control_names (nu), x[i] and u[j] when None."""
+    labelled by state_names (nx) and control_names (nu), x[i] and u[j] when None; a state whose name is None
+    (a quaternion component) is left out. A panel whose values stay within 1e-9 of their scale is drawn on a
+    fixed range, not stretched over rounding noise."""
     labels = list(labels) if labels is not None else [label_of(r) for r in results]
     nx, nu = results[0].xs.shape[1], results[0].us.shape[1]
-    fig, axes = plt.subplots(nx + nu, 1, figsize=(8, 1.8 * (nx + nu)), sharex=True, squeeze=False)
+    x_names = list(state_names) if state_names is not None else [f"x[{i}]" for i in range(nx)]
+    u_names = list(control_names) if control_names is not None else [f"u[{j}]" for j in range(nu)]
+    shown = [i for i, name in enumerate(x_names) if name is not None]
+    fig, axes = plt.subplots(len(shown) + nu, 1, figsize=(8, 1.8 * (len(shown) + nu)), sharex=True, squeeze=False)
     axes = axes[:, 0]
     for result, label in zip(results, labels):
         t = dt * np.arange(len(result.xs))
-        for i in range(nx):
-            axes[i].plot(t, result.xs[:, i], label=label)
+        for ax, i in zip(axes, shown):
+            ax.plot(t, result.xs[:, i], label=label)
         for j in range(nu):
-            axes[nx + j].step(t[:-1], result.us[:, j], where="post", label=label)
-    names = list(state_names) if state_names is not None else [f"x[{i}]" for i in range(nx)]
-    names += list(control_names) if control_names is not None else [f"u[{j}]" for j in range(nu)]
-    for i, ax in enumerate(axes):
-        ax.set_ylabel(names[i], fontsize=8)
+            axes[len(shown) + j].step(t[:-1], result.us[:, j], where="post", label=label)
+    series = [np.concatenate([r.xs[:, i] for r in results]) for i in shown]
+    series += [np.concatenate([r.us[:, j] for r in results]) for j in range(nu)]
+    for ax, name, values in zip(axes, [x_names[i] for i in shown] + u_names, series):
+        ax.set_ylabel(name, fontsize=8)
         ax.grid(True, alpha=0.3)
+        finite = values[np.isfinite(values)]
+        if finite.size:
+            middle, scale = 0.5 * (finite.max() + finite.min()), max(1.0, float(np.abs(finite).max()))
+            if finite.max() - finite.min() <= 1e-9 * scale:
+                ax.set_ylim(middle - 0.05 * scale, middle + 0.05 * scale)
     axes[0].legend(fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()

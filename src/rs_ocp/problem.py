@@ -111,7 +111,7 @@ class Problem:
     params: dict = field(default_factory=dict)
     target: np.ndarray | None = None   # the task's target point in the world (3,), for pictures
     u_init: np.ndarray | None = None
-    state_names: tuple[str, ...] | None = None     # labels of plots and tables (default x[i], u[j])
+    state_names: tuple[str | None, ...] | None = None   # labels of plots (default x[i], u[j]); None: not drawn
     control_names: tuple[str, ...] | None = None
 
     def __post_init__(self):

@@ -77,6 +77,9 @@ class Smoothing:
 class SmoothedDynamics:
     """The smoothed dynamics f_eps^Z of one sub-problem (see the module docstring).
 
+    Shapes: per node x (nx,), u (nu,); per trajectory xs (N+1, nx) or (N, nx), us (N, nu). The counts
+    ``dynamics_evals`` and ``jacobian_evals`` are per sample (M per node, + 1 for the zero-order nominal).
+
     Parameters
     ----------
     dynamics : the true dynamics.
@@ -85,9 +88,6 @@ class SmoothedDynamics:
     samples : Z (N, M, nu), standard normal; None when eps = 0, or when an rng draws them.
     rng : when given, every ``next_iteration`` draws Z from it (the paper's RDDP: the first draw comes with the
         first iteration); else Z stays frozen.
-
-    Shapes: per node x (nx,), u (nu,); per trajectory xs (N+1, nx) or (N, nx), us (N, nu). The counts
-    ``dynamics_evals`` and ``jacobian_evals`` are per sample (M per node, + 1 for the zero-order nominal).
     """
 
     def __init__(self, dynamics: Dynamics, smoothing: Smoothing, eps: float, samples: np.ndarray | None,

@@ -66,6 +66,28 @@ _EUCLIDEAN_JOINTS = {"JointModelRX", "JointModelRY", "JointModelRZ", "JointModel
                      "JointModelTranslation"}
 
 
+def state_names(model: pin.Model) -> tuple[str | None, ...]:
+    """Labels with units of the states x = (q, v) of a model whose joints are revolute, prismatic or free
+    flyers ("<joint> [rad]", "<joint> rate [rad/s]", "<joint> x [m]", ...); None for a free flyer's quaternion
+    components, which figures leave out (rs_ocp.plotting.trajectories)."""
+    q_names: list[str | None] = []
+    v_names: list[str | None] = []
+    for j in range(1, model.njoints):
+        name, kind = model.names[j], model.joints[j].shortname()
+        if kind == "JointModelFreeFlyer":
+            q_names += [f"{name} {a} [m]" for a in "xyz"] + [None] * 4
+            v_names += [f"{name} v{a} [m/s]" for a in "xyz"] + [f"{name} w{a} [rad/s]" for a in "xyz"]
+        elif kind.startswith("JointModelP"):
+            q_names.append(f"{name} [m]")
+            v_names.append(f"{name} velocity [m/s]")
+        elif kind.startswith("JointModelR") and model.joints[j].nq == 1:
+            q_names.append(f"{name} [rad]")
+            v_names.append(f"{name} rate [rad/s]")
+        else:
+            raise ValueError(f"state_names: no labels for joint {name!r} of type {kind}")
+    return tuple(q_names + v_names)
+
+
 def actuation_matrix(model: pin.Model, actuated_joints: list[str] | None) -> np.ndarray:
     """Selection matrix B (nv, nu) mapping controls to joint torques; all joints when None.
 

@@ -60,6 +60,10 @@ def gap_law(y: np.ndarray, max_speed: float) -> tuple[np.ndarray, np.ndarray]:
 class NCPDynamics(BackendDynamics):
     """Non-smooth multibody dynamics of a Pinocchio model (see the module docstring).
 
+    The constraints are typed pieces (``pieces``: PointContact, JointFriction, JointLimit, in row order); the
+    solver's impulses are polished on the mode system of their modes (rs_ocp.dynamics.mode_system), so that the
+    step is a smooth function of (x, u) within a mode and its Jacobians are those of the same function.
+
     Parameters
     ----------
     model : pin.Model (copied; contact frames are added to the copy).
@@ -79,13 +83,8 @@ class NCPDynamics(BackendDynamics):
         simulation loop, but the result then depends on the call history, within the solver tolerance, and
         near an impact that difference grows; an optimiser that re-evaluates a trajectory can then see another
         cost for the same controls, so it is not the default).
-
     backend : "auto" (default: the compiled core when it is built and can run these settings), "compiled"
         (rs_ocp._core) or "reference" (this module's Python); see rs_ocp.backends.
-
-    The constraints are typed pieces (``pieces``: PointContact, JointFriction, JointLimit, in row order); the
-    solver's impulses are polished on the mode system of their modes (rs_ocp.dynamics.mode_system), so that the
-    step is a smooth function of (x, u) within a mode and its Jacobians are those of the same function.
     """
 
     backends = ("compiled", "reference")
