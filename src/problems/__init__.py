@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Callable
 
 from rs_ocp import Problem
-from rs_ocp._validation import positive_int, real_number
+from rs_ocp.validation import positive_int, real_number
 
 from . import cartpole, cube, double_pendulum, pendulum, quadrotor, solo_leg
 

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from ._validation import as_finite_array, real_number
+from .validation import as_finite_array, real_number
 from .dynamics.base import StateSpace
 
 

@@ -11,7 +11,7 @@ from typing import Callable
 
 import numpy as np
 
-from ._validation import as_finite_array, positive_int, real_number
+from .validation import as_finite_array, positive_int, real_number
 from .costs import Cost
 from .dynamics.base import Dynamics
 

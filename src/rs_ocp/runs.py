@@ -46,7 +46,7 @@ import numpy as np
 
 import problems
 
-from ._validation import positive_int
+from .validation import positive_int
 from .problem import Problem
 from .result import Result, ResultFileError
 from .smoothing import Smoothing

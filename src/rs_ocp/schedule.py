@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Iterator
 
-from ._validation import positive_int, real_number
+from .validation import positive_int, real_number
 
 
 class Schedule:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import positive_int
+from .validation import positive_int
 from .backends.base import Estimate
 from .dynamics.base import Dynamics
 

@@ -26,7 +26,7 @@ from typing import Callable, Sequence
 import casadi as ca
 import numpy as np
 
-from ._validation import as_finite_array, positive_int, real_number
+from .validation import as_finite_array, positive_int, real_number
 from .costs import Cost, CostDerivatives
 from .dynamics.base import Dynamics, StateSpace
 from .problem import Problem, SolverDefaults

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from .._validation import real_number
+from ..validation import real_number
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .._validation import real_number
+from ..validation import real_number
 from .base import BackendDynamics, StateSpace
 
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .._validation import real_number
+from ..validation import real_number
 from . import mode_system
 from .base import BackendDynamics
 from .constraints import ContactPoint, JointFriction, JointLimit, PointContact, check_contact, joint_friction_levels

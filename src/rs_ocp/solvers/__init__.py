@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable
 
-from .._validation import positive_int
+from ..validation import positive_int
 from ..problem import Problem
 from ..result import Result
 from ..schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .._validation import positive_int, real_number
+from ..validation import positive_int, real_number
 from ..backends import Bounds, Policy
 from ..problem import Problem, TrajectoryCostDerivatives
 from ..smoothing import RESAMPLING, SmoothedDynamics
