@@ -56,9 +56,6 @@ def make(cart_mass: float = 1.0, pole_mass: float = 0.2, length: float = 0.5, ca
         name="cartpole-friction", dynamics=dynamics, running_cost=running, terminal_cost=terminal,
         x0=np.zeros(4), horizon=horizon, dt=dt, success_fn=upright_success,
         success_description="|theta_N - pi| < 0.1 rad and |s_N| < 0.1 m",
-        # Ipopt: block BFGS, chosen on R-Ipopt adaptive seeds 0-5, held out 6-9 (docs/tutorials/direct_vs_ddp.md).
-        # M = 8: chosen on seeds 0-9 (study samples: 9/10 at M = 4, 10/10 at 8), held out on seeds 10-19 (8/10 at
-        # M = 4, 10/10 at 8; docs/results/study-sample-count)
         defaults=SolverDefaults(eps0=eps0, alpha0=8e-2, eps_min=5e-2 * eps0 / 12, alpha_min=1e-4, samples=8,
                                 max_iter=150, max_iter_per_level=10, warmup_iters=12,
                                 ipopt_hessian="block-bfgs"),

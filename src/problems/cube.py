@@ -83,13 +83,8 @@ def make_lift(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, lift: 
     heavier control cost keeps the Newton steps too short to ever lift it.
 
     Its optimum is a straight lift (``vertical_optimum``): on the ground until 0.57 s, then a burst. The
-    solutions RDDP finds are the best straight lifts for their own lift-off node (true costs 0.00557,
-    0.00562, 0.00569, ... for nodes 61, 62, 63, ...; measured to 1e-6), and the lift-off moves earlier only
-    while the noise is large: once it is below the weight, the nodes before it stick. Hence the defaults keep
-    the noise at 1.5 m g for a 100-iteration warm-up, with M = 8 (chosen on seeds 0-9 and 20-29;
-    docs/problems/cube-lift.md): with the earlier 20 iterations at M = 4 the lift-off came 16-25 nodes late
-    (median true cost +175 %), and longer warm-ups at M = 4 ended short of the target on some seeds. The
-    Ipopt backend keeps its own warm-up of 20 iterations and M = 8."""
+    lift-off moves only while the noise is above the weight, so the defaults hold the first noise (1.5 m g)
+    for a 100-iteration warm-up with M = 8; the Ipopt backend keeps a warm-up of 20 iterations and M = 8."""
     params = dict(mass=mass, half_side=half_side, mu=mu, lift=lift, horizon=horizon, dt=dt, w_u=w_u, w_p=w_p,
                   w_v=w_v)
     eps0, alpha0 = 1.5 * mass * 9.81, 2e-4

@@ -55,7 +55,6 @@ def make(masses=(1.0, 1.0), lengths=(0.5, 0.5), friction: float = 0.1, actuated:
         name="double-pendulum-friction", dynamics=dynamics, running_cost=ControlCost(4, 1, w_u),
         terminal_cost=terminal, x0=np.zeros(4), horizon=horizon, dt=dt, success_fn=success,
         success_description="tip within 5 cm of the upright position at the final time",
-        # Ipopt: block BFGS, chosen on R-Ipopt adaptive seeds 0-5, held out 6-9 (docs/tutorials/direct_vs_ddp.md)
         defaults=SolverDefaults(eps0=eps0, alpha0=5e-2, eps_min=5e-3, alpha_min=1e-4, samples=4, max_iter=150,
                                 max_iter_per_level=10, warmup_iters=12, ipopt_hessian="block-bfgs"),
         params=dict(masses=tuple(masses), lengths=tuple(lengths), friction=friction, actuated=actuated,

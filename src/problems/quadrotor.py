@@ -14,29 +14,16 @@ ground with Coulomb friction. It starts landed, at rest, with zero thrusts;
     J = w_p ||p(q_N) - p*||^2 + sum_t (w_u ||f_t||^2 + w_w ||omega_t||^2)
 
 with p* one metre above the start (w_p = 4, w_u = 1e-3 as in the paper) and omega the body angular velocity.
-The paper's cost leaves the attitude free once the drone coasts to the target, and the Monte-Carlo noise in
-the gradient then spun it: 7 of 10 RDDP solutions flipped over in flight (tilt up to 176 degrees) and still
-met the target. w_w = 1e-3 removes that flat direction; it is zero on a take-off without rotation, so it does
-not change that optimum, nor the zero gradient at rest. Regularising the thrusts towards hover instead
-(u* = m g / 4) would hand classical DDP a non-zero gradient at rest and let it take off: it is not done.
+w_w keeps the attitude from spinning freely once the drone coasts; it is zero on a take-off without
+rotation, so it changes neither that optimum nor the zero gradient at rest.
 Success: ||p(q_N) - p*|| < 0.05 m.
 
 The ground carries the drone's weight for free, so the optimum waits on the ground and lifts off with a burst
 that decreases to zero (for N = 100, dt = 20 ms: lift-off at t = 1.24 s, true cost 0.312023, 2.0 cm short;
-``vertical_optimum`` computes it). Once
-the noise is below a hover thrust, the nodes before lift-off stick to the ground and the lift-off can no longer
-move: it is set while the noise is large. Hence the gentler schedule (rho = gamma = 1.5, 15 iterations per
-level): with Algorithm 1's rho = gamma = 2 (20 per level; measured unbounded, w_w = 0) the lift-off froze late
-(t = 1.58 s, 5.7 cm short) on 4 of 10 seeds; starting from eps0 = one hover thrust instead, no seed of 6
-succeeded.
-
-The Ipopt backend ends with the true problem (``ipopt_polish``) and has 600 iterations. Without them its
-take-offs, after its last sub-problem (eps = hover / 100, frozen samples) converged, ended 16-21 cm sideways
-on the true dynamics; classical Ipopt from the same thrusts removes the drift in under 10 iterations (seed 0:
-true cost 0.665 -> 0.463, 0.7 cm from the target), so the drift is not a local optimum of the true problem
-(likely cause, not measured: the open-loop unstable attitude amplifies the small thrust differences that a
-frozen draw's noise calls for). Chosen on seeds 0-2: without the polish 0/3, with it 2/3, with 600
-iterations 3/3 (seed 2 reaches the polish only then); held out on seeds 3-9: 4/7.
+``vertical_optimum`` computes it). The defaults shrink the noise gently (rho = gamma = 1.5, 15 iterations
+per level, from eps0 = one hover thrust, 2.45 N); the Ipopt backend ends with the true problem
+(``ipopt_polish``) within 600 iterations. Results and their history: docs/problems/quadrotor-takeoff.md,
+docs/problems/history.md.
 """
 
 from __future__ import annotations

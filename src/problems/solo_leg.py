@@ -18,36 +18,16 @@ above the start. The leg is longest when stretched, so the base can only get the
 must discover that the leg has to bend (leave the stop), then push off. Success: |z_base(q_N) - z*| < 0.03 m.
 
 The initial guess holds the stance: the knee pressed into its stop by ``hold_torque`` (1 N m) at every node,
-the hip free. On the true dynamics that changes nothing (zero torques stand as well; classical DDP stays
-from either). On the smoothed dynamics it matters: noise on a knee resting on its stop is rectified (the
-samples that extend it are stopped, those that flex it are not), so under zero mean torque the smoothed step
-flexes the knee as a mean torque of about 0.4 eps would, more than gravity's 0.1 N m holding it on the stop;
-the smoothed nominal of zero controls buckles and lies folded on the ground (eps0 = 0.5 N m: true cost 355),
-where no torque within the noise moves it (the body rises at about 4 N m), a plateau RDDP did not leave.
-Held by 1 N m, the smoothed nominal stands; RDDP lowers the hold (the control cost asks it to) and the
-nominal starts to bend as it does. Measured from the hold instead of zero, the control cost keeps the hold,
-and RDDP converged standing on 10 of 10 seeds.
+the hip free, and the control cost is measured from that hold. On the true dynamics the hold changes
+nothing (zero torques stand as well); on the smoothed dynamics it keeps the smoothed nominal standing, where
+noise on a knee resting on its stop would otherwise flex it and fold the leg onto the ground.
 
-The solver defaults: M = 16 samples drawn anew every iteration (the paper's RDDP), eps0 = 1 N m halved per
-sub-problem down to 0.016 N m, 20 iterations per sub-problem, up to 3 redraws of a sub-problem that ends no
-better than the initial guess (see AdaptiveSchedule), then the polish: classical DDP on the true problem with
-the rest of the 300 iterations. On the corrected step (the exact mode system) they succeed on 4 of 10 seeds:
-the first sub-problem either finds the crouch and push or folds the leg onto the ground, a plateau the
-smaller noises do not leave; the earlier defaults (one frozen draw per sub-problem, chosen on the old step
-that let the foot sink) succeed on none. The measurements and the history of these choices are in
-docs/problems/solo-leg-jump.md.
-
-Modelling choices, measured (``examples/solo_leg_feasibility.py``, a hand-made crouch-and-push feedback law
-scanned over crouch depth, duration and hip push): the leg is light (0.19 kg against the 2.5 kg base), so its
-joints turn at 50+ rad/s in a jump. At dt = 5 ms the velocity-level step overestimated jumps (the same law: 30
-cm up at 5 ms, 26 cm at 2.5 and 1 ms) and let the swinging foot 26 mm into the ground; at dt = 2.5 ms a jump
-continued from any state after its first 50 ms at dt = 0.5 ms ends within 1.5 cm of the 2.5 ms trajectory.
-Hence dt = 2.5 ms. Under +-5 N m (about twice Solo's 2.7 N m) the law reached 26 cm at most, short of the
-success band; under +-8 N m 53 cm (56 cm at 1 ms), so the bound is 8 N m: the leg carries the whole robot.
-The weights make the task's optimum meet the criterion: with w_p = 100 a jump's control cost (about 5)
-outweighed the last 7 cm (classical DDP polished the law's best jump to 23 cm, cost 5.7); with w_p = 1000 it
-polishes it to 29.6 cm (cost 3.8; standing costs 90). w_u and w_v are per node, halved with the step so
-that a motion costs what it cost at 5 ms.
+The defaults: M = 16 samples drawn anew every iteration, eps0 = 1 N m halved per sub-problem down to
+0.01 N m, 20 iterations per sub-problem, up to 3 redraws of a sub-problem that ends no better than the
+initial guess (AdaptiveSchedule), then the polish, classical DDP on the true problem, within 300 iterations.
+dt = 2.5 ms because the leg's joints turn at 50+ rad/s in a jump; the torque bound of +-8 N m (about three
+times Solo's actuator limit) is what the 2.5 kg base on one leg needs to reach the band. What they achieve
+and how these choices were made: docs/problems/solo-leg-jump.md and docs/problems/history.md.
 
 Needs example-robot-data (``pip install "rs_ocp[robots]"``; Crocoddyl brings it too).
 """

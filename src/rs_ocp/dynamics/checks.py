@@ -1,5 +1,5 @@
-"""Checks of a dynamics' Jacobians against central differences at arbitrary states (for the tests and for
-``rs-ocp check``): random states near and in contact, off any rollout.
+"""Checks of a dynamics' Jacobians against central differences at arbitrary states (the property tests of
+tests/test_jacobian_properties.py use them): random states near and in contact, off any rollout.
 
 A state is a node of a rollout of random controls (the problem's noise level around its initial guess), moved
 by a random perturbation of every tangent coordinate, optionally pushed into the ground (a free-flyer's or a
