@@ -17,6 +17,7 @@ nav:
       - cube-slide: problems/cube-slide.md
       - quadrotor-takeoff: problems/quadrotor-takeoff.md
       - solo-leg-jump: problems/solo-leg-jump.md
+      - Measurement history: problems/history.md
   - Studies: studies.md
   - Tutorials:
       - A new problem from a URDF: tutorials/new_problem.md
