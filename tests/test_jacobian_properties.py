@@ -104,7 +104,7 @@ def test_mode_margin_predicts_where_the_mode_changes():
     assert name == "friction pivot[0]" and mode == "stuck"
     assert 0.99 * 0.003 < margin <= 0.003
     assert dyn.modes(np.array([0.0, 0.0029]), u)[0][1] == "stuck"
-    assert dyn.modes(np.array([0.0, 0.0031]), u)[0][1] == "sliding"
+    assert dyn.modes(np.array([0.0, 0.0031]), u)[0][1] == "slipping"
 
 
 def test_differences_across_a_mode_boundary_are_reported_ambiguous():

@@ -163,7 +163,7 @@ class TestJointPhysics:
         x = dyn.step(np.zeros(2), np.array([1.5]))
         # first step from rest at the bottom: gravity torque is zero, net torque 0.5 on inertia m l^2 = 1
         assert x[1] == pytest.approx(0.5 * DT, rel=1e-6)
-        assert dyn.modes(np.zeros(2), np.array([1.5])) == [("friction pivot[0]", "sliding")]
+        assert dyn.modes(np.zeros(2), np.array([1.5])) == [("friction pivot[0]", "slipping")]
 
     def test_joint_limit_stops_the_joint(self):
         dyn = self.pendulum(joint_limits={"pivot": (-0.5, 0.5)})
@@ -222,8 +222,8 @@ def test_cube_jacobians_tilted_and_moving():
 
 @pytest.mark.parametrize("x,u,mode", [
     (np.array([0.3, 0.0]), np.array([2.7]), "stuck"),     # gravity torque 2.94 - 2.7 < friction 1
-    (np.array([0.3, 0.5]), np.array([0.2]), "sliding"),
-    (np.array([0.0, 0.0]), np.array([3.0]), "sliding"),
+    (np.array([0.3, 0.5]), np.array([0.2]), "slipping"),
+    (np.array([0.0, 0.0]), np.array([3.0]), "slipping"),
 ])
 def test_pendulum_friction_jacobians(x, u, mode):
     fd_check(problems.make("pendulum-friction").dynamics, x, u, [mode])
@@ -231,8 +231,8 @@ def test_pendulum_friction_jacobians(x, u, mode):
 
 @pytest.mark.parametrize("x,u,modes", [
     (np.array([0.0, 0.2, 0.0, 0.0]), np.array([0.3]), ["stuck"]),
-    (np.array([0.1, 0.5, 0.4, -1.0]), np.array([5.0]), ["sliding"]),
-    (np.array([0.0, 0.0, 0.0, 0.0]), np.array([4.0]), ["sliding"]),
+    (np.array([0.1, 0.5, 0.4, -1.0]), np.array([5.0]), ["slipping"]),
+    (np.array([0.0, 0.0, 0.0, 0.0]), np.array([4.0]), ["slipping"]),
 ])
 def test_cartpole_friction_jacobians(x, u, modes):
     fd_check(problems.make("cartpole-friction").dynamics, x, u, modes)
@@ -242,8 +242,8 @@ def test_cartpole_friction_jacobians(x, u, modes):
     # both joints stuck: PGS leaves velocities of ~1e-10 on these coupled rows, so the differences need a
     # larger h (the torque margin to the friction level keeps the mode)
     (np.array([0.0, 0.0, 0.0, 0.0]), np.array([0.05]), ["stuck"], 1e-4),
-    (np.array([0.4, -0.3, 1.0, 0.5]), np.array([2.0]), ["sliding"], 1e-6),
-    (np.array([0.0, 0.0, 0.0, 0.0]), np.array([3.0]), ["sliding"], 1e-6),
+    (np.array([0.4, -0.3, 1.0, 0.5]), np.array([2.0]), ["slipping"], 1e-6),
+    (np.array([0.0, 0.0, 0.0, 0.0]), np.array([3.0]), ["slipping"], 1e-6),
 ])
 def test_double_pendulum_friction_jacobians(x, u, modes, h):
     fd_check(problems.make("double-pendulum-friction").dynamics, x, u, modes, h=h)

@@ -3,26 +3,29 @@
 #include "algorithms.hpp"
 
 #include <cmath>
-#include <cstring>
 
 namespace rs_ocp {
 
 namespace pin = pinocchio;
 
 namespace {
-const char* kApproaching = "separated contact approaching the ground";
-const char* kNegativeNormal = "negative normal impulse";
-const char* kOutsideCone = "sticking impulse outside the friction cone";
-const char* kContactNotOpposed = "sliding contact not opposed by its friction";
-const char* kBeyondFriction = "stuck impulse beyond the friction level";
-const char* kJointNotOpposed = "sliding joint not opposed by its friction";
-const char* kNegativeLimit = "negative limit impulse";
-const char* kCrossed = "inactive limit being crossed";
-
-bool is(const char* reason, const char* known) { return reason && std::strcmp(reason, known) == 0; }
-
 double sign(double x) { return (x > 0) - (x < 0); }
 }  // namespace
+
+const char* message(Violation v) {
+  switch (v) {
+    case Violation::approaching: return "separated contact approaching the ground";
+    case Violation::negative_normal: return "negative normal impulse";
+    case Violation::outside_cone: return "sticking impulse outside the friction cone";
+    case Violation::contact_not_opposed: return "sliding contact not opposed by its friction";
+    case Violation::beyond_friction: return "stuck impulse beyond the friction level";
+    case Violation::joint_not_opposed: return "slipping joint not opposed by its friction";
+    case Violation::negative_limit: return "negative limit impulse";
+    case Violation::crossed: return "inactive limit being crossed";
+    case Violation::none: break;
+  }
+  return "";
+}
 
 // -- PointContact -----------------------------------------------------------------------------------------------
 PointContact::PointContact(int joint_id, int frame_id, const pin::SE3& placement, double mu, double ground_height)
@@ -89,25 +92,25 @@ void PointContact::own_equations(const VectorXd& lam, const VectorXd& c, const M
 }
 
 void PointContact::violations(const VectorXd& lam, const VectorXd& c, const int* modes, double lam_tol,
-                              double vel_tol, const char** reasons) const {
+                              double vel_tol, Violation* reasons) const {
   const Index x = start, y = start + 1, n = start + 2;
-  reasons[0] = nullptr;
+  reasons[0] = Violation::none;
   if (modes[0] == separated) {
-    if (c[n] < -vel_tol) reasons[0] = kApproaching;
+    if (c[n] < -vel_tol) reasons[0] = Violation::approaching;
   } else if (lam[n] < -lam_tol) {
-    reasons[0] = kNegativeNormal;
+    reasons[0] = Violation::negative_normal;
   } else if (modes[0] == sticking && std::hypot(lam[x], lam[y]) > mu_ * lam[n] + lam_tol) {
-    reasons[0] = kOutsideCone;
+    reasons[0] = Violation::outside_cone;
   } else if (modes[0] == sliding && !(lam[x] * c[x] + lam[y] * c[y] < 0.0)) {
-    reasons[0] = kContactNotOpposed;
+    reasons[0] = Violation::contact_not_opposed;
   }
 }
 
-std::vector<int> PointContact::repairs(const char* reason) const {
-  if (is(reason, kApproaching)) return {sticking, sliding};
-  if (is(reason, kNegativeNormal)) return {separated};
-  if (is(reason, kOutsideCone)) return {sliding};
-  if (is(reason, kContactNotOpposed)) return {sticking};
+std::vector<int> PointContact::repairs(Violation reason) const {
+  if (reason == Violation::approaching) return {sticking, sliding};
+  if (reason == Violation::negative_normal) return {separated};
+  if (reason == Violation::outside_cone) return {sliding};
+  if (reason == Violation::contact_not_opposed) return {sticking};
   return {};
 }
 
@@ -226,19 +229,19 @@ bool JointFriction::row_types(const VectorXd& lam_ref, const int* modes, RowType
 }
 
 void JointFriction::violations(const VectorXd& lam, const VectorXd& c, const int* modes, double lam_tol,
-                               double vel_tol, const char** reasons) const {
+                               double vel_tol, Violation* reasons) const {
   (void)vel_tol;
   for (Index r = 0; r < size; ++r) {
     const double l = lam[start + r], cr = c[start + r];
-    reasons[r] = nullptr;
-    if (modes[r] == stuck && std::abs(l) > bound_[r] + lam_tol) reasons[r] = kBeyondFriction;
-    else if (modes[r] == slipping && !(cr * l < 0.0)) reasons[r] = kJointNotOpposed;
+    reasons[r] = Violation::none;
+    if (modes[r] == stuck && std::abs(l) > bound_[r] + lam_tol) reasons[r] = Violation::beyond_friction;
+    else if (modes[r] == slipping && !(cr * l < 0.0)) reasons[r] = Violation::joint_not_opposed;
   }
 }
 
-std::vector<int> JointFriction::repairs(const char* reason) const {
-  if (is(reason, kBeyondFriction)) return {slipping};
-  if (is(reason, kJointNotOpposed)) return {stuck};
+std::vector<int> JointFriction::repairs(Violation reason) const {
+  if (reason == Violation::beyond_friction) return {slipping};
+  if (reason == Violation::joint_not_opposed) return {stuck};
   return {};
 }
 
@@ -272,17 +275,17 @@ bool JointLimit::row_types(const VectorXd& lam_ref, const int* modes, RowTypes& 
 }
 
 void JointLimit::violations(const VectorXd& lam, const VectorXd& c, const int* modes, double lam_tol,
-                            double vel_tol, const char** reasons) const {
+                            double vel_tol, Violation* reasons) const {
   for (Index r = 0; r < size; ++r) {
-    reasons[r] = nullptr;
-    if (modes[r] == active && lam[start + r] < -lam_tol) reasons[r] = kNegativeLimit;
-    else if (modes[r] == inactive && c[start + r] < -vel_tol) reasons[r] = kCrossed;
+    reasons[r] = Violation::none;
+    if (modes[r] == active && lam[start + r] < -lam_tol) reasons[r] = Violation::negative_limit;
+    else if (modes[r] == inactive && c[start + r] < -vel_tol) reasons[r] = Violation::crossed;
   }
 }
 
-std::vector<int> JointLimit::repairs(const char* reason) const {
-  if (is(reason, kNegativeLimit)) return {inactive};
-  if (is(reason, kCrossed)) return {active};
+std::vector<int> JointLimit::repairs(Violation reason) const {
+  if (reason == Violation::negative_limit) return {inactive};
+  if (reason == Violation::crossed) return {active};
   return {};
 }
 

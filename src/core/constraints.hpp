@@ -30,10 +30,15 @@ inline Eigen::Matrix3d skew(const Eigen::Vector3d& w) {
   return s;
 }
 
-// Modes, one per unit (the codes are the Python binding's, see NCPDynamics._piece_modes)
+// Modes, one per unit: the names and order of rs_ocp.dynamics.modes.Mode (the binding passes the numbers)
 enum Mode : int { separated = 0, sticking = 1, sliding = 2,   // contacts
-                  stuck = 3, slipping = 4,                    // joint friction (sliding: slipping)
+                  stuck = 3, slipping = 4,                    // joint friction
                   inactive = 5, active = 6 };                 // joint limits
+
+// Why a solution contradicts a unit's mode: the names of rs_ocp.dynamics.modes.Violation; message() is its value
+enum class Violation : int { none = 0, approaching, negative_normal, outside_cone, contact_not_opposed,
+                             beyond_friction, joint_not_opposed, negative_limit, crossed };
+const char* message(Violation v);
 
 // The row types of one mode set, per row of lambda (nc): a velocity row holds c_r = 0; a fixed row
 // lambda_r = target_r; any other row has an equation of its piece (Constraint::own_equations)
@@ -114,9 +119,9 @@ class Constraint {
   virtual Index sliding_normal_row(const int* modes) const { (void)modes; return -1; }
   // per unit, why the solution (lam, c) contradicts its mode, or nullptr
   virtual void violations(const VectorXd& lam, const VectorXd& c, const int* modes, double lam_tol, double vel_tol,
-                          const char** reasons) const = 0;
+                          Violation* reasons) const = 0;
   // the modes a unit with that violation may take instead
-  virtual std::vector<int> repairs(const char* reason) const = 0;
+  virtual std::vector<int> repairs(Violation reason) const = 0;
 
   // -- the moves of the mode search (mode_system.polish) -------------------------------------------------------
   // a unit that slides, and its tangential speed under c: true and speed set; then stick() makes it stick
@@ -165,8 +170,8 @@ class PointContact final : public Constraint {
                      OwnEquations& out) const override;
   Index sliding_normal_row(const int* modes) const override { return modes[0] == sliding ? start + 2 : -1; }
   void violations(const VectorXd& lam, const VectorXd& c, const int* modes, double lam_tol, double vel_tol,
-                  const char** reasons) const override;
-  std::vector<int> repairs(const char* reason) const override;
+                  Violation* reasons) const override;
+  std::vector<int> repairs(Violation reason) const override;
   bool sliding_speed(const VectorXd& c, const int* modes, double& speed) const override;
   void stick(int* modes) const override { modes[0] = sticking; }
   bool slip(int* modes) const override;
@@ -200,8 +205,8 @@ class JointFriction final : public JointPiece {
   void identify(const VectorXd& lam, const VectorXd& c, double lam_tol, double vel_tol, int* modes) const override;
   bool row_types(const VectorXd& lam_ref, const int* modes, RowTypes& out) const override;
   void violations(const VectorXd& lam, const VectorXd& c, const int* modes, double lam_tol, double vel_tol,
-                  const char** reasons) const override;
-  std::vector<int> repairs(const char* reason) const override;
+                  Violation* reasons) const override;
+  std::vector<int> repairs(Violation reason) const override;
 
  private:
   std::vector<int> joints_;
@@ -218,8 +223,8 @@ class JointLimit final : public JointPiece {
   void identify(const VectorXd& lam, const VectorXd& c, double lam_tol, double vel_tol, int* modes) const override;
   bool row_types(const VectorXd& lam_ref, const int* modes, RowTypes& out) const override;
   void violations(const VectorXd& lam, const VectorXd& c, const int* modes, double lam_tol, double vel_tol,
-                  const char** reasons) const override;
-  std::vector<int> repairs(const char* reason) const override;
+                  Violation* reasons) const override;
+  std::vector<int> repairs(Violation reason) const override;
   bool release_speed(const VectorXd& c, const int* modes, double vel_tol, double& speed) const override;
   void release(const VectorXd& c, double vel_tol, int* modes) const override;
   void add_gap_slope(const MatrixXd& J, const VectorXd& db_dgap, MatrixXd& C) const override;

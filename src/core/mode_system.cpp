@@ -238,11 +238,11 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
       stuck_children(current);
       continue;
     }
-    std::vector<const char*>& reasons = w.reasons;
-    reasons.assign(n_units_, nullptr);
+    std::vector<Violation>& reasons = w.reasons;
+    reasons.assign(n_units_, Violation::none);
     for (std::size_t i = 0; i < pieces_.size(); ++i)
       pieces_[i]->violations(lam, c, unit_modes(current, i), lam_tol, vel_tol, reasons.data() + unit_start_[i]);
-    if (std::none_of(reasons.begin(), reasons.end(), [](const char* r) { return r != nullptr; })) {
+    if (std::none_of(reasons.begin(), reasons.end(), [](Violation r) { return r != Violation::none; })) {
       sol.lam = lam;
       sol.modes = current;
       std::swap(sol.selection, sel);
@@ -253,8 +253,8 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
     std::set<std::string> distinct;
     for (std::size_t i = 0; i < pieces_.size(); ++i) {
       for (Index unit = unit_start_[i]; unit < unit_start_[i] + pieces_[i]->units(); ++unit) {
-        if (!reasons[unit]) continue;
-        distinct.insert(reasons[unit]);
+        if (reasons[unit] == Violation::none) continue;
+        distinct.insert(message(reasons[unit]));
         std::vector<int> alts = pieces_[i]->repairs(reasons[unit]);
         if (!alts.empty()) violated.push_back({unit, alts});
       }

@@ -140,7 +140,7 @@ class Step {
     std::vector<int> current;
     std::vector<std::vector<int>> queue;
     std::vector<std::size_t> seen;
-    std::vector<const char*> reasons;
+    std::vector<Violation> reasons;
   };
   void bind(std::shared_ptr<Constraint> piece);
   // the bare kernels of time_step (see bench.cpp)

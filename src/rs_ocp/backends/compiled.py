@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..costs import ControlTerm, FrameTerm, StateTerm
+from ..dynamics.modes import Mode
 from ..dynamics.step_data import Selection, StepSolution
 from .base import Backend, Bounds, DDPPasses, Estimate, Policy
 
@@ -23,8 +24,7 @@ except ImportError as exc:   # a source checkout without a build, or a failed bu
 else:
     IMPORT_ERROR = ""
 
-# the core's mode numbers (src/core/constraints.hpp, enum Mode) by name
-MODE_NAMES = {0: "separated", 1: "sticking", 2: "sliding", 3: "stuck", 4: "sliding", 5: "inactive", 6: "active"}
+MODES = list(Mode)   # the core's enum Mode (src/core/constraints.hpp) numbers them in this order
 
 
 def available() -> bool:
@@ -91,7 +91,7 @@ class CompiledBackend(Backend):
     def _piece_modes(self, flat: list[int]) -> list[list[str]]:
         out, k = [], 0
         for piece in self.dynamics.pieces:
-            out.append([MODE_NAMES[m] for m in flat[k:k + piece.units]])
+            out.append([MODES[m] for m in flat[k:k + piece.units]])
             k += piece.units
         return out
 

@@ -30,6 +30,7 @@ import numpy as np
 import pinocchio as pin
 
 from ..validation import real_number
+from .modes import Mode, Violation
 
 
 @dataclass(frozen=True)
@@ -88,7 +89,7 @@ class Constraint(ABC):
     kind: str
     size: int
     start: int = 0
-    repairs: dict[str, tuple[str, ...]] = {}
+    repairs: dict[Violation, tuple[Mode, ...]] = {}
     moves_with_configuration: bool = False   # its rows of J depend on q
     has_gaps: bool = False                   # ``gaps`` gives values
 
@@ -105,28 +106,28 @@ class Constraint(ABC):
         """One name per mode unit (a contact, or a row)."""
 
     @abstractmethod
-    def identify(self, lam: np.ndarray, c: np.ndarray, lam_tol: float, vel_tol: float) -> list[str]:
+    def identify(self, lam: np.ndarray, c: np.ndarray, lam_tol: float, vel_tol: float) -> list[Mode]:
         """The mode of each unit from this piece's impulses and constraint velocities (size,)."""
 
     @abstractmethod
-    def row_types(self, lam: np.ndarray, modes: list[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def row_types(self, lam: np.ndarray, modes: list[Mode]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(velocity, fixed, target), each (size,): the rows that hold c_r = 0, the impulse rows fixed at
         lambda_r = target_r in these modes (given this piece's impulses lam); any other row has an equation of
         its own (``sliding_equations``)."""
 
-    def sliding_equations(self, lam: np.ndarray, c: np.ndarray, modes: list[str], G: np.ndarray,
+    def sliding_equations(self, lam: np.ndarray, c: np.ndarray, modes: list[Mode], G: np.ndarray,
                           C: np.ndarray | None) -> ImpulseEquations | None:
         """The equations of the rows that are neither velocity nor fixed rows (lam, c: the full (nc,)
         vectors; G (nc, nc); C (nc, ntheta)); None when there are none."""
         return None
 
     @abstractmethod
-    def violations(self, lam: np.ndarray, c: np.ndarray, modes: list[str], lam_tol: float, vel_tol: float
-                   ) -> list[str]:
-        """The units whose mode the solution (lam, c of this piece) contradicts: one reason each, '' if none."""
+    def violations(self, lam: np.ndarray, c: np.ndarray, modes: list[Mode], lam_tol: float, vel_tol: float
+                   ) -> list[Violation | None]:
+        """Why the solution (lam, c of this piece) contradicts each unit's mode: a Violation, or None."""
 
     @abstractmethod
-    def boundaries(self, lam: np.ndarray, c: np.ndarray, modes: list[str]) -> Boundaries:
+    def boundaries(self, lam: np.ndarray, c: np.ndarray, modes: list[Mode]) -> Boundaries:
         """The mode-boundary functions (see Boundaries) at this piece's (lam, c)."""
 
     @property
@@ -134,29 +135,29 @@ class Constraint(ABC):
         """The number of mode units (a contact, or a row)."""
         return self.size
 
-    def sliding_normal_row(self, modes: list[str]) -> int | None:
+    def sliding_normal_row(self, modes: list[Mode]) -> int | None:
         """The global row whose null-space coefficient couples the mode system to a slip direction (a sliding
         contact's normal row), or None."""
         return None
 
     # The moves of the mode search (mode_system.polish); c: this piece's constraint velocities (size,)
-    def sliding_speed(self, c: np.ndarray, modes: list[str]) -> float | None:
+    def sliding_speed(self, c: np.ndarray, modes: list[Mode]) -> float | None:
         """The tangential speed of a sliding unit (the search may make it stick: ``stuck``), else None."""
         return None
 
-    def stuck(self, modes: list[str]) -> list[str]:
+    def stuck(self, modes: list[Mode]) -> list[Mode]:
         """``modes`` with the sliding unit sticking."""
         return list(modes)
 
-    def slipped(self, modes: list[str]) -> list[str] | None:
+    def slipped(self, modes: list[Mode]) -> list[Mode] | None:
         """``modes`` with a sticking unit sliding instead, or None where there is none."""
         return None
 
-    def release_speed(self, c: np.ndarray, modes: list[str], vel_tol: float) -> float | None:
+    def release_speed(self, c: np.ndarray, modes: list[Mode], vel_tol: float) -> float | None:
         """The fastest held velocity row that moves away (above vel_tol) and can let go, else None."""
         return None
 
-    def released(self, c: np.ndarray, modes: list[str], vel_tol: float) -> list[str]:
+    def released(self, c: np.ndarray, modes: list[Mode], vel_tol: float) -> list[Mode]:
         """``modes`` with the units that move away let go."""
         return list(modes)
 
@@ -191,10 +192,10 @@ class PointContact(Constraint):
     kind = "contact"
     size = 3
     moves_with_configuration = has_gaps = True
-    repairs = {"separated contact approaching the ground": ("sticking", "sliding"),
-               "negative normal impulse": ("separated",),
-               "sticking impulse outside the friction cone": ("sliding",),
-               "sliding contact not opposed by its friction": ("sticking",)}
+    repairs = {Violation.APPROACHING: (Mode.STICKING, Mode.SLIDING),
+               Violation.NEGATIVE_NORMAL: (Mode.SEPARATED,),
+               Violation.OUTSIDE_CONE: (Mode.SLIDING,),
+               Violation.CONTACT_NOT_OPPOSED: (Mode.STICKING,)}
 
     def __init__(self, contact: ContactPoint, index: int, frame_id: int, joint_id: int, placement: pin.SE3,
                  ground_height: float = 0.0):
@@ -217,22 +218,24 @@ class PointContact(Constraint):
 
     def identify(self, lam, c, lam_tol, vel_tol):
         if lam[2] <= lam_tol:
-            return ["separated"]
+            return [Mode.SEPARATED]
         if np.linalg.norm(lam[:2]) < self.mu * lam[2] - lam_tol:   # inside the cone: it sticks
-            return ["sticking"]
-        return ["sliding" if np.linalg.norm(c[:2]) > vel_tol else "sticking"]
+            return [Mode.STICKING]
+        return [Mode.SLIDING if np.linalg.norm(c[:2]) > vel_tol else Mode.STICKING]
 
     def row_types(self, lam, modes):
         mode = modes[0]
-        velocity = np.array({"separated": [False] * 3, "sticking": [True] * 3, "sliding": [False, False, True]}[mode])
-        frictionless = mode == "sliding" and self.mu == 0.0          # lambda_T = 0
-        return velocity, np.array([mode == "separated" or frictionless] * 2 + [mode == "separated"]), np.zeros(3)
+        velocity = np.array({Mode.SEPARATED: [False] * 3, Mode.STICKING: [True] * 3,
+                             Mode.SLIDING: [False, False, True]}[mode])
+        frictionless = mode == Mode.SLIDING and self.mu == 0.0          # lambda_T = 0
+        separated = mode == Mode.SEPARATED
+        return velocity, np.array([separated or frictionless] * 2 + [separated]), np.zeros(3)
 
     def sliding_equations(self, lam, c, modes, G, C):
         """On the cone's boundary, against the slip: |lambda_T| - mu lambda_N = 0 and c_T x lambda_T = 0 (the
         sign, c_T . lambda_T < 0, is checked by ``violations``). This is lambda_T = -mu lambda_N c_T / |c_T|
         without the division by |c_T|, which a slow slip makes ill-conditioned."""
-        if modes[0] != "sliding" or self.mu == 0.0:
+        if modes[0] != Mode.SLIDING or self.mu == 0.0:
             return None
         x, y, n = self.start, self.start + 1, self.start + 2
         norm = np.hypot(lam[x], lam[y])
@@ -247,40 +250,40 @@ class PointContact(Constraint):
 
     def violations(self, lam, c, modes, lam_tol, vel_tol):
         mode = modes[0]
-        if mode == "separated":
-            return ["separated contact approaching the ground" if c[2] < -vel_tol else ""]
+        if mode == Mode.SEPARATED:
+            return [Violation.APPROACHING if c[2] < -vel_tol else None]
         if lam[2] < -lam_tol:
-            return ["negative normal impulse"]
-        if mode == "sticking" and np.linalg.norm(lam[:2]) > self.mu * lam[2] + lam_tol:
-            return ["sticking impulse outside the friction cone"]
-        if mode == "sliding" and not lam[:2] @ c[:2] < 0.0:
-            return ["sliding contact not opposed by its friction"]
-        return [""]
+            return [Violation.NEGATIVE_NORMAL]
+        if mode == Mode.STICKING and np.linalg.norm(lam[:2]) > self.mu * lam[2] + lam_tol:
+            return [Violation.OUTSIDE_CONE]
+        if mode == Mode.SLIDING and not lam[:2] @ c[:2] < 0.0:
+            return [Violation.CONTACT_NOT_OPPOSED]
+        return [None]
 
     def sliding_normal_row(self, modes):
-        return self.start + 2 if modes[0] == "sliding" else None
+        return self.start + 2 if modes[0] == Mode.SLIDING else None
 
     def sliding_speed(self, c, modes):
-        return float(np.linalg.norm(c[:2])) if modes[0] == "sliding" else None
+        return float(np.linalg.norm(c[:2])) if modes[0] == Mode.SLIDING else None
 
     def stuck(self, modes):
-        return ["sticking"]
+        return [Mode.STICKING]
 
     def slipped(self, modes):
-        return ["sliding"] if modes[0] == "sticking" else None
+        return [Mode.SLIDING] if modes[0] == Mode.STICKING else None
 
     def release_speed(self, c, modes, vel_tol):
-        return float(c[2]) if modes[0] != "separated" and c[2] > vel_tol else None
+        return float(c[2]) if modes[0] != Mode.SEPARATED and c[2] > vel_tol else None
 
     def released(self, c, modes, vel_tol):
-        return ["separated"]
+        return [Mode.SEPARATED]
 
     def boundaries(self, lam, c, modes):
         mode = modes[0]
-        if mode == "separated":    # the normal velocity stays positive
+        if mode == Mode.SEPARATED:    # the normal velocity stays positive
             return Boundaries(np.array([c[2]]), np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), np.zeros(1, int))
         phi, A, Bc = [lam[2]], [[0.0, 0.0, 1.0]], [[0.0, 0.0, 0.0]]
-        if mode == "sticking":     # inside the cone: mu lambda_N - |lambda_T| > 0
+        if mode == Mode.STICKING:     # inside the cone: mu lambda_N - |lambda_T| > 0
             norm = np.linalg.norm(lam[:2])
             direction = lam[:2] / norm if norm > 0 else np.zeros(2)
             phi.append(self.mu * lam[2] - norm)
@@ -340,11 +343,11 @@ class _RowPiece(Constraint):
 
 class JointFriction(_RowPiece):
     """Dry friction F (one value per dof) on a set of joints: |lambda_r| <= F_r dt. Modes per row: stuck,
-    sliding."""
+    slipping."""
 
     kind = "friction"
-    repairs = {"stuck impulse beyond the friction level": ("sliding",),
-               "sliding joint not opposed by its friction": ("stuck",)}
+    repairs = {Violation.BEYOND_FRICTION: (Mode.SLIPPING,),
+               Violation.JOINT_NOT_OPPOSED: (Mode.STUCK,)}
 
     def __init__(self, model: pin.Model, levels: dict[str, np.ndarray]):
         order = sorted(levels, key=lambda name: model.joints[model.getJointId(name)].idx_v)
@@ -369,29 +372,29 @@ class JointFriction(_RowPiece):
 
     def identify(self, lam, c, lam_tol, vel_tol):
         # inside the box it is stuck whatever residual velocity the solver left; on its edge, moving, it slides
-        return ["sliding" if abs(lam_r) >= bound - lam_tol and abs(c_r) > vel_tol else "stuck"
+        return [Mode.SLIPPING if abs(lam_r) >= bound - lam_tol and abs(c_r) > vel_tol else Mode.STUCK
                 for lam_r, c_r, bound in zip(lam, c, self.bound)]
 
     def row_types(self, lam, modes):
         # a sliding row is on the edge of the box the solver's impulse chose: lambda = F dt sign(lambda)
-        return self._row_types(modes, "stuck", self.bound * np.sign(lam))
+        return self._row_types(modes, Mode.STUCK, self.bound * np.sign(lam))
 
     def violations(self, lam, c, modes, lam_tol, vel_tol):
         out = []
         for lam_r, c_r, bound, mode in zip(lam, c, self.bound, modes):
-            if mode == "stuck" and abs(lam_r) > bound + lam_tol:
-                out.append("stuck impulse beyond the friction level")
-            elif mode == "sliding" and not c_r * lam_r < 0.0:
-                out.append("sliding joint not opposed by its friction")
+            if mode == Mode.STUCK and abs(lam_r) > bound + lam_tol:
+                out.append(Violation.BEYOND_FRICTION)
+            elif mode == Mode.SLIPPING and not c_r * lam_r < 0.0:
+                out.append(Violation.JOINT_NOT_OPPOSED)
             else:
-                out.append("")
+                out.append(None)
         return out
 
     def boundaries(self, lam, c, modes):
         n = self.size
         phi, A, Bc = np.empty(n), np.zeros((n, n)), np.zeros((n, n))
         for r, mode in enumerate(modes):
-            if mode == "stuck":        # inside the box
+            if mode == Mode.STUCK:        # inside the box
                 phi[r] = self.bound[r] - abs(lam[r])
                 A[r, r] = -np.sign(lam[r])
             else:                      # still moving the same way
@@ -406,7 +409,7 @@ class JointLimit(_RowPiece):
 
     kind = "limit"
     has_gaps = True
-    repairs = {"negative limit impulse": ("inactive",), "inactive limit being crossed": ("active",)}
+    repairs = {Violation.NEGATIVE_LIMIT: (Mode.INACTIVE,), Violation.CROSSED: (Mode.ACTIVE,)}
 
     def __init__(self, names: list[str]):
         self.joint_names = list(names)
@@ -425,34 +428,34 @@ class JointLimit(_RowPiece):
         core.add_limits([model.getJointId(n) for n in self.joint_names])
 
     def identify(self, lam, c, lam_tol, vel_tol):
-        return ["active" if lam_r > lam_tol else "inactive" for lam_r in lam]
+        return [Mode.ACTIVE if lam_r > lam_tol else Mode.INACTIVE for lam_r in lam]
 
     def row_types(self, lam, modes):
-        return self._row_types(modes, "active", np.zeros(self.size))
+        return self._row_types(modes, Mode.ACTIVE, np.zeros(self.size))
 
     def violations(self, lam, c, modes, lam_tol, vel_tol):
         out = []
         for lam_r, c_r, mode in zip(lam, c, modes):
-            if mode == "active" and lam_r < -lam_tol:
-                out.append("negative limit impulse")
-            elif mode == "inactive" and c_r < -vel_tol:
-                out.append("inactive limit being crossed")
+            if mode == Mode.ACTIVE and lam_r < -lam_tol:
+                out.append(Violation.NEGATIVE_LIMIT)
+            elif mode == Mode.INACTIVE and c_r < -vel_tol:
+                out.append(Violation.CROSSED)
             else:
-                out.append("")
+                out.append(None)
         return out
 
     def release_speed(self, c, modes, vel_tol):
-        held = [c_r for c_r, mode in zip(c, modes) if mode == "active"]
+        held = [c_r for c_r, mode in zip(c, modes) if mode == Mode.ACTIVE]
         return float(max(held)) if held and max(held) > vel_tol else None
 
     def released(self, c, modes, vel_tol):
-        return ["inactive" if mode == "active" and c_r > vel_tol else mode for c_r, mode in zip(c, modes)]
+        return [Mode.INACTIVE if mode == Mode.ACTIVE and c_r > vel_tol else mode for c_r, mode in zip(c, modes)]
 
     def boundaries(self, lam, c, modes):
         n = self.size
         phi, A, Bc = np.empty(n), np.zeros((n, n)), np.zeros((n, n))
         for r, mode in enumerate(modes):
-            if mode == "active":
+            if mode == Mode.ACTIVE:
                 phi[r], A[r, r] = lam[r], 1.0
             else:
                 phi[r], Bc[r, r] = c[r], 1.0

@@ -43,6 +43,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .constraints import Constraint, ImpulseEquations
+from .modes import Mode
 from .step_data import Configuration, Selection
 
 
@@ -52,7 +53,7 @@ def tolerances(solver_tol: float, lam: np.ndarray) -> tuple[float, float]:
     return 1e3 * solver_tol * scale, 1e3 * solver_tol
 
 
-def identify(pieces: Sequence[Constraint], lam: np.ndarray, c: np.ndarray, solver_tol: float) -> list[list[str]]:
+def identify(pieces: Sequence[Constraint], lam: np.ndarray, c: np.ndarray, solver_tol: float) -> list[list[Mode]]:
     """The modes of every piece (one list per piece) from impulses and constraint velocities (nc,)."""
     lam_tol, vel_tol = tolerances(solver_tol, lam)
     return [p.identify(lam[p.rows], c[p.rows], lam_tol, vel_tol) for p in pieces]
@@ -155,7 +156,7 @@ def _solve_modes(pieces, cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray,
 
 
 def polish(pieces: Sequence[Constraint], cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray,
-           modes: list[list[str]], solver_tol: float, max_newton: int = 60, max_solves: int = 24):
+           modes: list[list[Mode]], solver_tol: float, max_newton: int = 60, max_solves: int = 24):
     """Solve the mode system from PGS's impulses lam_pgs (nc,). Returns (lam, c, modes, selection, reason):
     reason '' when lam solves the mode equations of the returned modes and agrees with them, else why PGS's
     impulses are kept (lam, c then PGS's, modes PGS's).
@@ -201,7 +202,7 @@ def _releasable(pieces, modes, c, vel_tol) -> list[int]:
     return [i for _, i in sorted(((s, i) for s, i in speeds if s is not None), reverse=True)]
 
 
-def _stuck(pieces, modes, c) -> list[list[list[str]]]:
+def _stuck(pieces, modes, c) -> list[list[list[Mode]]]:
     """``modes`` with one sliding contact sticking, for each one, slowest first: PGS stopped at its iteration
     cap leaves tangential velocities of 1e-6 where a contact sticks, and the sliding equations then have no
     solution."""
@@ -210,7 +211,7 @@ def _stuck(pieces, modes, c) -> list[list[list[str]]]:
     return [[pieces[i].stuck(m) if j == i else list(m) for j, m in enumerate(modes)] for _, i in sliding]
 
 
-def _repaired(pieces, modes, reasons) -> list[list[list[str]]]:
+def _repaired(pieces, modes, reasons) -> list[list[list[Mode]]]:
     """Mode sets that mend the violations: all violated units at once on their first alternative (a cube's
     two pulled corners let go together), then each violated unit on each of its alternatives."""
     def with_units(changes):
@@ -226,21 +227,21 @@ def _repaired(pieces, modes, reasons) -> list[list[list[str]]]:
     return children
 
 
-def _slipping(pieces, modes) -> list[list[list[str]]]:
+def _slipping(pieces, modes) -> list[list[list[Mode]]]:
     """``modes`` with one sticking contact sliding, for each one: tangential rows that cannot be held."""
     slipped = [p.slipped(m) for p, m in zip(pieces, modes)]
     return [[new if j == i else list(m) for j, m in enumerate(modes)]
             for i, new in enumerate(slipped) if new is not None]
 
 
-def _released(pieces, modes, i, c, vel_tol) -> list[list[str]]:
+def _released(pieces, modes, i, c, vel_tol) -> list[list[Mode]]:
     """``modes`` with piece i released: a contact separates, a limit's rows that move away become inactive."""
     new = pieces[i].released(c[pieces[i].rows], modes[i], vel_tol)
     return [new if j == i else list(m) for j, m in enumerate(modes)]
 
 
 def impulse_derivatives(pieces: Sequence[Constraint], cfg: Configuration, lam: np.ndarray, c: np.ndarray,
-                        modes: list[list[str]], selection: Selection | None, C: np.ndarray,
+                        modes: list[list[Mode]], selection: Selection | None, C: np.ndarray,
                         velocity_dq_at: Callable[[np.ndarray], np.ndarray],
                         force_dq_at: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
     """d lambda / d theta (nc, ntheta) of the mode system at its solution. ``velocity_dq_at(xi)`` returns
@@ -275,7 +276,7 @@ def impulse_derivatives(pieces: Sequence[Constraint], cfg: Configuration, lam: n
     return dlam
 
 
-def margins(pieces: Sequence[Constraint], lam: np.ndarray, c: np.ndarray, modes: list[list[str]],
+def margins(pieces: Sequence[Constraint], lam: np.ndarray, c: np.ndarray, modes: list[list[Mode]],
             dlam: np.ndarray, dc: np.ndarray) -> list[list[float]]:
     """Per piece and unit, the first-order distance in theta = (dq, dv, u) to the nearest boundary of its
     mode: min over its boundary functions of phi / ||d phi / d theta|| (inf where phi does not move)."""

@@ -325,7 +325,8 @@ class NCPDynamics(BackendDynamics):
 
     def modes(self, x, u) -> list[tuple[str, str]]:
         """The identified mode of each constraint unit at (x, u): [(name, mode)], mode in separated / sticking /
-        sliding (contacts), stuck / sliding (joint friction, per dof), active / inactive (limit rows)."""
+        sliding (contacts), stuck / slipping (joint friction, per dof), active / inactive (limit rows): a Mode
+        (rs_ocp.dynamics.modes), which compares equal to its name."""
         return [(name, mode) for name, mode, _ in self.mode_report(x, u)]
 
     def mode_report(self, x, u) -> list[tuple[str, str, float]]:
