@@ -37,4 +37,4 @@ def lq_problem(horizon=20, seed=0):
     return rs_ocp.Problem(name="lq", dynamics=dyn, running_cost=running, terminal_cost=terminal,
                           x0=rng.standard_normal(nx), horizon=horizon, dt=0.1, success_fn=lambda xs, us: True,
                           success_description="always",
-                          defaults=rs_ocp.SolverDefaults(eps0=0.1, alpha0=1e-2, eps_min=1e-3, alpha_min=1e-9))
+                          defaults=rs_ocp.SolverDefaults(rs_ocp.AdaptiveSchedule(0.1, 1e-2, 1e-3, 1e-9)))

@@ -81,7 +81,7 @@ def measure(name: str, backend: str) -> Worst:
     ref, fast = make_pair(name, backend)
     worst = Worst()
     rng = np.random.default_rng(7)
-    eps = ref.defaults.eps0
+    eps = ref.defaults.schedule.eps0
     us = ref.initial_controls() + 0.3 * eps * rng.standard_normal((ref.horizon, ref.nu))
     xs = ref.rollout(us)
     _points(ref, fast, xs, us, worst)

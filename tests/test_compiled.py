@@ -99,7 +99,7 @@ def test_whole_solves_agree(name, method, iterations):
     relative (rounding differences of 1e-15 in the step grow through a few iterations of a non-smooth solve;
     most agree to 1e-14)."""
     fast, ref = pair(name)
-    smoothing = Smoothing(fast.defaults.samples)
+    smoothing = Smoothing(fast.defaults.ddp.samples)
     a, b = (rs_ocp.solve(p, method=method, smoothing=smoothing, seed=0, max_iter=iterations) for p in (fast, ref))
     assert a.iterations == b.iterations
     assert a.cost == pytest.approx(b.cost, rel=1e-6)

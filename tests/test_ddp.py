@@ -89,7 +89,8 @@ def test_same_seed_same_result_bit_for_bit():
 
 def test_default_options_resample_as_the_problem_recommends():
     base = problems.make("pendulum", horizon=100, dt=0.02)
-    frozen = dataclasses.replace(base, defaults=dataclasses.replace(base.defaults, resample="sub-problem"))
+    ddp = dataclasses.replace(base.defaults.ddp, options=rs_ocp.DDPOptions(resample="sub-problem"))
+    frozen = dataclasses.replace(base, defaults=dataclasses.replace(base.defaults, ddp=ddp))
     kw = dict(smoothing=Smoothing(samples=4), seed=7, max_iter=8)
     by_default = solve(frozen, **kw)
     explicit = solve(base, options=rs_ocp.DDPOptions(resample="sub-problem"), **kw)
@@ -116,7 +117,7 @@ def test_line_search_rejects_non_finite_rollouts():
         name="nan", dynamics=dyn, running_cost=rs_ocp.ControlCost(1, 1, 1e-3),
         terminal_cost=rs_ocp.StateCost(dyn.state, 1, np.array([1.0]), np.array([8.0])), x0=np.zeros(1),
         horizon=2, dt=1.0, success_fn=lambda xs, us: True, success_description="-",
-        defaults=rs_ocp.SolverDefaults(eps0=0.1, alpha0=1e-3, eps_min=1e-3, alpha_min=1e-6))
+        defaults=rs_ocp.SolverDefaults(rs_ocp.AdaptiveSchedule(eps0=0.1, alpha0=1e-3, eps_min=1e-3, alpha_min=1e-6)))
     res = solve(problem, max_iter=30)
     assert np.all(np.isfinite(res.xs)) and np.isfinite(res.cost)
     assert res.history[0].step < 1.0          # the full Newton step (u = 4) was rejected
@@ -225,7 +226,7 @@ def test_a_step_whose_noise_free_rollout_breaks_is_refused():
         name="breaks", dynamics=dyn, running_cost=rs_ocp.ControlCost(1, 1, 1e-4),
         terminal_cost=rs_ocp.StateCost(dyn.state, 1, np.array([1.0]), np.array([25.0])), x0=np.zeros(1),
         horizon=20, dt=1.0, success_fn=lambda xs, us: True, success_description="-",
-        defaults=rs_ocp.SolverDefaults(eps0=0.5, alpha0=1e-6, eps_min=0.5, alpha_min=1e-6, samples=4))
+        defaults=rs_ocp.SolverDefaults(rs_ocp.AdaptiveSchedule(eps0=0.5, alpha0=1e-6, eps_min=0.5, alpha_min=1e-6)))
     smoothed = rs_ocp.SmoothedDynamics.for_sub_problem(dyn, Smoothing(4), 0.5, problem.horizon, seed=0, level=0)
     optimum = 1.0 - 0.5 * smoothed.samples.mean(axis=1)       # (N, 1): each node's smoothed step is highest there
     assert np.all(np.isfinite(smoothed.rollout(problem.x0, optimum)[0]))
@@ -257,8 +258,8 @@ def test_a_cost_that_is_nan_is_a_divergence_never_a_success(method):
     problem = rs_ocp.Problem(
         name="nan-cost", dynamics=dyn, running_cost=rs_ocp.ControlCost(1, 1, 1e-3),
         terminal_cost=NaNBeyond(), x0=np.full(1, 2.0), horizon=3, dt=1.0, success_fn=lambda xs, us: True,
-        success_description="always", defaults=rs_ocp.SolverDefaults(eps0=0.1, alpha0=1e-3, eps_min=1e-3,
-                                                                     alpha_min=1e-6))
+        success_description="always",
+        defaults=rs_ocp.SolverDefaults(rs_ocp.AdaptiveSchedule(eps0=0.1, alpha0=1e-3, eps_min=1e-3, alpha_min=1e-6)))
     res = solve(problem, method=method, max_iter=5)
     assert res.status == "diverged" and not res.success and not np.isfinite(res.cost)
     assert "cost" in res.message

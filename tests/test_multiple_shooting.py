@@ -211,7 +211,7 @@ def test_iterate_that_blows_up_the_true_dynamics_is_not_returned():
         name="unstable", dynamics=dyn, running_cost=rs_ocp.ControlCost(1, 1, 1e-3),
         terminal_cost=rs_ocp.StateCost(dyn.state, 1, np.array([1.0]), np.array([1.0])), x0=np.full(1, 0.01),
         horizon=200, dt=1.0, success_fn=lambda xs, us: True, success_description="-",
-        defaults=rs_ocp.SolverDefaults(eps0=0.1, alpha0=1e-3, eps_min=1e-3, alpha_min=1e-6))
+        defaults=rs_ocp.SolverDefaults(rs_ocp.AdaptiveSchedule(eps0=0.1, alpha0=1e-3, eps_min=1e-3, alpha_min=1e-6)))
     with np.errstate(over="ignore", invalid="ignore"):
         res = solve(problem, method="ipopt", schedule=rs_ocp.NoSmoothing(1e-8), max_iter=1)
     assert res.status == "diverged" and "non-finite" in res.message
@@ -257,7 +257,7 @@ def test_the_problem_chooses_ipopts_hessian_unless_the_caller_does(monkeypatch):
 
     monkeypatch.setattr(IpoptSolver, "__init__", spy)
     cartpole = problems.make("cartpole-friction", horizon=10)
-    assert cartpole.defaults.ipopt_hessian == "block-bfgs"
+    assert cartpole.defaults.ipopt.options.hessian == "block-bfgs"
     for options in (None, IpoptOptions(hessian="gauss-newton")):
         solve(cartpole, method="ipopt", max_iter=1, options=options)
     assert chosen == ["block-bfgs", "gauss-newton"]
@@ -265,31 +265,31 @@ def test_the_problem_chooses_ipopts_hessian_unless_the_caller_does(monkeypatch):
 
 def test_ipopt_gets_its_own_budgets_redraws_warmup_and_polish_from_the_problem(monkeypatch):
     lift = problems.make("cube-lift")
-    assert rs_ocp.make_schedule(lift, "adaptive").warmup_iters == lift.defaults.warmup_iters == 100
-    assert rs_ocp.make_schedule(lift, "adaptive", "ipopt").warmup_iters == lift.defaults.ipopt_warmup_iters == 20
+    assert rs_ocp.make_schedule(lift, "adaptive").warmup_iters == lift.defaults.schedule.warmup_iters == 100
+    assert rs_ocp.make_schedule(lift, "adaptive", "ipopt").warmup_iters == lift.defaults.ipopt.warmup_iters == 20
     cube = problems.make("cube-slide")
     d = cube.defaults
-    assert d.ipopt_warmup_iters is None
-    assert rs_ocp.make_schedule(cube, "adaptive", "ipopt").warmup_iters == d.warmup_iters
-    assert rs_ocp.make_schedule(cube, "adaptive", "ipopt").redraws == d.ipopt_redraws == 3
-    assert rs_ocp.make_schedule(cube, "adaptive").redraws == d.redraws == 0
+    assert d.ipopt.warmup_iters is None
+    assert rs_ocp.make_schedule(cube, "adaptive", "ipopt").warmup_iters == d.schedule.warmup_iters
+    assert rs_ocp.make_schedule(cube, "adaptive", "ipopt").redraws == d.ipopt.redraws == 3
+    assert rs_ocp.make_schedule(cube, "adaptive").redraws == d.schedule.redraws == 0
     quadrotor = problems.make("quadrotor-takeoff", horizon=10)
-    assert quadrotor.defaults.ipopt_polish and not quadrotor.defaults.polish
+    assert quadrotor.defaults.ipopt.polish and not quadrotor.defaults.schedule.polish
     assert rs_ocp.make_schedule(quadrotor, "adaptive", "ipopt").polish
     assert not rs_ocp.make_schedule(quadrotor, "adaptive", "ddp").polish
     assert not rs_ocp.make_schedule(cube, "adaptive", "ipopt").polish   # None: the problem's own polish
     pendulum = problems.make("pendulum", horizon=20)
-    assert pendulum.defaults.ipopt_redraws is None
-    assert rs_ocp.make_schedule(pendulum, "adaptive", "ipopt").redraws == pendulum.defaults.redraws
+    assert pendulum.defaults.ipopt.redraws is None
+    assert rs_ocp.make_schedule(pendulum, "adaptive", "ipopt").redraws == pendulum.defaults.schedule.redraws
     budgets = {}
     monkeypatch.setattr(rs_ocp.solvers, "run_continuation",
                         lambda *a, method, max_iter, max_iter_per_level, smoothing, **k: budgets.update(
                             {method: (max_iter, max_iter_per_level, smoothing.samples)}))
     for method in ("ddp", "ipopt"):
         solve(cube, method=method, smoothing=Smoothing())
-    assert budgets == {"ddp": (d.max_iter, d.max_iter_per_level, d.samples),
-                       "ipopt": (d.ipopt_max_iter, d.ipopt_max_iter_per_level, d.ipopt_samples)}
-    assert d.max_iter != d.ipopt_max_iter and d.samples != d.ipopt_samples
+    assert budgets == {"ddp": (d.ddp.max_iter, d.ddp.max_iter_per_level, d.ddp.samples),
+                       "ipopt": (d.ipopt.max_iter, d.ipopt.max_iter_per_level, d.ipopt.samples)}
+    assert d.ddp.max_iter != d.ipopt.max_iter and d.ddp.samples != d.ipopt.samples
     solve(cube, method="ipopt", smoothing=Smoothing(2))
     assert budgets["ipopt"][2] == 2   # the caller's M wins
     from rs_ocp.studies import _schedule_runs
@@ -304,8 +304,8 @@ def test_the_cli_and_the_benchmark_take_each_backends_default_m(monkeypatch):
 
     from rs_ocp import bench, cli
     cube = problems.make("cube-slide")
-    assert cube.defaults.samples != cube.defaults.ipopt_samples
-    for method, expected in (("ddp", cube.defaults.samples), ("ipopt", cube.defaults.ipopt_samples)):
+    assert cube.defaults.ddp.samples != cube.defaults.ipopt.samples
+    for method, expected in (("ddp", cube.defaults.ddp.samples), ("ipopt", cube.defaults.ipopt.samples)):
         args = argparse.Namespace(samples=None, max_samples=None, method=method, smoothing="adaptive",
                                   estimator="first-order")
         assert cli._smoothing_args(args, cube).samples == expected
@@ -317,4 +317,4 @@ def test_the_cli_and_the_benchmark_take_each_backends_default_m(monkeypatch):
 
     monkeypatch.setattr(bench, "_timed_solve", timed_solve)
     bench.solve_times("cube-slide", method="ipopt")
-    assert seen == [cube.defaults.ipopt_samples] * 2   # compiled, then reference
+    assert seen == [cube.defaults.ipopt.samples] * 2   # compiled, then reference

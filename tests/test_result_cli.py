@@ -102,7 +102,7 @@ def test_a_user_problem_without_defaults_runs_through_solve_and_compare(tmp_path
     assert problem.defaults is None
     result = solve(problem, smoothing=Smoothing(), seed=0)
     assert problem.defaults is None                       # solve derived them for itself
-    assert result.extra["defaults"]["eps0"] > 0 and result.success
+    assert result.extra["defaults"]["schedule"]["eps0"] > 0 and result.success
     assert main(["solve", "plain.py:make", "--smoothing", "adaptive", "--out", "solved", "--quiet"]) == 0
     assert Result.load(tmp_path / "solved").success
     assert main(["compare", "plain.py:make", "--seeds", "2", "--workers", "1", "--out", "compared"]) == 0

@@ -35,9 +35,10 @@ def test_polish_ends_the_adaptive_sequence_with_the_true_problem():
 
 def test_the_default_adaptive_schedule_carries_the_problems_redraws_and_polish():
     base = lq_problem()
-    tuned = dataclasses.replace(base, defaults=dataclasses.replace(base.defaults, redraws=2, polish=True))
+    own = dataclasses.replace(base.defaults.schedule, redraws=2, polish=True)
+    tuned = dataclasses.replace(base, defaults=dataclasses.replace(base.defaults, schedule=own))
     schedule = make_schedule(tuned, "adaptive")
-    assert schedule.redraws == 2 and list(schedule)[-1] == (0.0, base.defaults.alpha_min)
+    assert schedule.redraws == 2 and list(schedule)[-1] == (0.0, base.defaults.schedule.alpha_min)
     assert make_schedule(base, "adaptive").redraws == 0 and list(make_schedule(base, "adaptive"))[-1][0] > 0
 
 

@@ -103,7 +103,7 @@ def test_a_time_varying_reference_is_tracked():
                             dt=dt, horizon=60, x0=[0, 1], t=t,
                             running=[Residual(x[0] - ca.sin(t * dt), 10.0), Residual(u, 1e-4)],
                             terminal=Residual(x[0] - np.sin(60 * dt), 10.0),
-                            defaults=rs_ocp.SolverDefaults(1.0, 1e-3, 1e-3, 1e-8))
+                            defaults=rs_ocp.SolverDefaults(rs_ocp.AdaptiveSchedule(1.0, 1e-3, 1e-3, 1e-8)))
     res = rs_ocp.solve(prob, max_iter=20)
     assert res.status == "converged"
     assert np.abs(res.xs[:, 0] - np.sin(dt * np.arange(61))).max() < 0.02
@@ -113,12 +113,12 @@ def test_derived_defaults_follow_the_documented_rule():
     prob = friction_systems.block()
     # J0 = 10 (1 m short), N = 100, d2l/du2 = 2e-4: u_budget = sqrt(2 J0 / (N luu)) = sqrt(1000) N
     assert control_budget(prob) == pytest.approx(np.sqrt(1000.0))
-    assert prob.defaults.eps0 == pytest.approx(np.sqrt(1000.0) / 4)
-    assert prob.defaults.alpha_min == pytest.approx(prob.defaults.alpha0 / 1000)
+    assert prob.defaults.schedule.eps0 == pytest.approx(np.sqrt(1000.0) / 4)
+    assert prob.defaults.schedule.alpha_min == pytest.approx(prob.defaults.schedule.alpha0 / 1000)
     bounded = friction_systems.block()
     bounded.u_lower, bounded.u_upper = np.array([-2.0]), np.array([2.0])
     from rs_ocp.defaults import derive_defaults
-    assert derive_defaults(bounded).eps0 == 2.0       # half the control range
+    assert derive_defaults(bounded).schedule.eps0 == 2.0       # half the control range
 
 
 @pytest.mark.parametrize("name", ["pendulum", "block"])

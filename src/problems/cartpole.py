@@ -12,7 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from rs_ocp import ControlCost, NCPDynamics, Problem, SolverDefaults, StateCost
+from rs_ocp import (AdaptiveSchedule, ControlCost, IpoptOptions, MethodDefaults, NCPDynamics, Problem, SolverDefaults,
+                    StateCost)
 from rs_ocp.dynamics import state_names
 
 from .pendulum import wrap_angle
@@ -56,9 +57,11 @@ def make(cart_mass: float = 1.0, pole_mass: float = 0.2, length: float = 0.5, ca
         name="cartpole-friction", dynamics=dynamics, running_cost=running, terminal_cost=terminal,
         x0=np.zeros(4), horizon=horizon, dt=dt, success_fn=upright_success,
         success_description="|theta_N - pi| < 0.1 rad and |s_N| < 0.1 m",
-        defaults=SolverDefaults(eps0=eps0, alpha0=8e-2, eps_min=5e-2 * eps0 / 12, alpha_min=1e-4, samples=8,
-                                max_iter=150, max_iter_per_level=10, warmup_iters=12,
-                                ipopt_hessian="block-bfgs"),
+        defaults=SolverDefaults(AdaptiveSchedule(eps0=eps0, alpha0=8e-2, eps_min=5e-2 * eps0 / 12, alpha_min=1e-4,
+                                                 warmup_iters=12),
+                                ddp=MethodDefaults(samples=8, max_iter=150, max_iter_per_level=10),
+                                ipopt=MethodDefaults(samples=8, max_iter=400, max_iter_per_level=30,
+                                                     options=IpoptOptions(hessian="block-bfgs"))),
         params=dict(cart_mass=cart_mass, pole_mass=pole_mass, length=length, cart_friction=cart_friction,
                     pole_friction=pole_friction, horizon=horizon, dt=dt, w_u=w_u, w_position=w_position,
                     w_angle=w_angle, w_velocity=w_velocity),

@@ -16,7 +16,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults, StateCost
+from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, FramePositionCost, MethodDefaults, NCPDynamics,
+                    Problem, SolverDefaults, StateCost)
 from rs_ocp.dynamics import state_names
 
 from .vertical_lift import optimal_vertical_lift
@@ -42,11 +43,16 @@ def corner_contacts(half_side: float, mu: float, bottom_only: bool = True) -> li
             for sz in heights for sx in (-1, 1) for sy in (-1, 1)]
 
 
-def _defaults(eps0: float, alpha0: float, **task) -> SolverDefaults:
+def _defaults(eps0: float, alpha0: float, samples: int, max_iter: int, warmup_iters: int,
+              ipopt_warmup_iters: int | None = None) -> SolverDefaults:
     """The cubes' solver defaults: noise eps0 [N] and precision alpha0 both shrunk to 1/200 and 1/500, 10
-    iterations per sub-problem, Ipopt with 3 redraws and M = 8; ``task`` the fields each task sets itself."""
-    return SolverDefaults(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500,
-                          max_iter_per_level=10, ipopt_redraws=3, ipopt_samples=8, **task)
+    iterations per sub-problem for RDDP (M = ``samples``, ``max_iter`` in all, a first sub-problem of
+    ``warmup_iters``), Ipopt with 3 redraws, M = 8 and its own warm-up where given."""
+    return SolverDefaults(AdaptiveSchedule(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500,
+                                           warmup_iters=warmup_iters),
+                          ddp=MethodDefaults(samples=samples, max_iter=max_iter, max_iter_per_level=10),
+                          ipopt=MethodDefaults(samples=8, max_iter=400, max_iter_per_level=30, redraws=3,
+                                               warmup_iters=ipopt_warmup_iters))
 
 
 def _make(name: str, target_offset: np.ndarray, mass: float, half_side: float, mu: float, horizon: int,

@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from rs_ocp import ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults, StateCost
+from rs_ocp import (AdaptiveSchedule, ControlCost, FramePositionCost, IpoptOptions, MethodDefaults, NCPDynamics,
+                    Problem, SolverDefaults, StateCost)
 from rs_ocp.dynamics import state_names
 
 
@@ -55,8 +56,10 @@ def make(masses=(1.0, 1.0), lengths=(0.5, 0.5), friction: float = 0.1, actuated:
         name="double-pendulum-friction", dynamics=dynamics, running_cost=ControlCost(4, 1, w_u),
         terminal_cost=terminal, x0=np.zeros(4), horizon=horizon, dt=dt, success_fn=success,
         success_description="tip within 5 cm of the upright position at the final time",
-        defaults=SolverDefaults(eps0=eps0, alpha0=5e-2, eps_min=5e-3, alpha_min=1e-4, samples=4, max_iter=150,
-                                max_iter_per_level=10, warmup_iters=12, ipopt_hessian="block-bfgs"),
+        defaults=SolverDefaults(AdaptiveSchedule(eps0=eps0, alpha0=5e-2, eps_min=5e-3, alpha_min=1e-4, warmup_iters=12),
+                                ddp=MethodDefaults(samples=4, max_iter=150, max_iter_per_level=10),
+                                ipopt=MethodDefaults(samples=4, max_iter=400, max_iter_per_level=30,
+                                                     options=IpoptOptions(hessian="block-bfgs"))),
         params=dict(masses=tuple(masses), lengths=tuple(lengths), friction=friction, actuated=actuated,
                     horizon=horizon, dt=dt, w_u=w_u, w_p=w_p, w_v=w_v),
         state_names=state_names(dynamics.model), control_names=("shoulder torque [N m]",),

@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from rs_ocp import ControlCost, FramePositionCost, NCPDynamics, PinocchioDynamics, Problem, SolverDefaults
+from rs_ocp import (AdaptiveSchedule, ControlCost, FramePositionCost, MethodDefaults, NCPDynamics, PinocchioDynamics,
+                    Problem, SolverDefaults)
 from rs_ocp.dynamics import state_names
 
 
@@ -56,8 +57,8 @@ def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float =
         terminal_cost=terminal,
         x0=np.zeros(2), horizon=horizon, dt=dt, success_fn=swing_up_success,
         success_description="|theta_N - pi| < 0.05 rad after wrapping",
-        defaults=defaults or SolverDefaults(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7, samples=4,
-                                            max_iter=60, max_iter_per_level=40),
+        defaults=defaults or SolverDefaults(AdaptiveSchedule(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7),
+                                            ddp=MethodDefaults(samples=4, max_iter=60, max_iter_per_level=40)),
         params=dict(mass=mass, length=length, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, friction=friction),
         state_names=state_names(dynamics.model), control_names=("torque [N m]",),
         target=np.array([0.0, 0.0, length]),
@@ -70,8 +71,9 @@ def make_friction(friction: float = 1.0, horizon: int = 200, dt: float = 1e-2, *
     if not friction > 0:
         raise ValueError(f"pendulum-friction: parameter friction must be > 0 (the smooth swing-up is 'pendulum'), "
                          f"got {friction}")
-    defaults = SolverDefaults(eps0=12.0 * friction, alpha0=6e-3, eps_min=1e-2 * friction, alpha_min=5e-6,
-                              samples=4, max_iter=150, max_iter_per_level=10, warmup_iters=12)
+    defaults = SolverDefaults(AdaptiveSchedule(eps0=12.0 * friction, alpha0=6e-3, eps_min=1e-2 * friction,
+                                               alpha_min=5e-6, warmup_iters=12),
+                              ddp=MethodDefaults(samples=4, max_iter=150, max_iter_per_level=10))
     return make(friction=friction, horizon=horizon, dt=dt, defaults=defaults, **params)
 
 

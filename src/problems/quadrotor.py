@@ -22,7 +22,7 @@ The ground carries the drone's weight for free, so the optimum waits on the grou
 that decreases to zero (for N = 100, dt = 20 ms: lift-off at t = 1.24 s, true cost 0.312023, 2.0 cm short;
 ``vertical_optimum`` computes it). The defaults shrink the noise gently (rho = gamma = 1.5, 15 iterations
 per level, from eps0 = one hover thrust, 2.45 N); the Ipopt backend ends with the true problem
-(``ipopt_polish``) within 600 iterations. Results and their history: docs/problems/quadrotor-takeoff.md,
+(``defaults.ipopt.polish``) within 600 iterations. Results and their history: docs/problems/quadrotor-takeoff.md,
 docs/problems/history.md.
 """
 
@@ -31,7 +31,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults, StateCost
+from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, FramePositionCost, IpoptOptions, MethodDefaults,
+                    NCPDynamics, Problem, SolverDefaults, StateCost)
 from rs_ocp.dynamics import state_names
 
 from .vertical_lift import optimal_vertical_lift
@@ -101,9 +102,11 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
         terminal_cost=terminal,
         x0=x0, horizon=horizon, dt=dt, success_fn=success,
         success_description="base within 5 cm of the target one metre above the start at the final time",
-        defaults=SolverDefaults(eps0=2 * hover, alpha0=2e-4, eps_min=hover / 100, alpha_min=1e-6, samples=4,
-                                max_iter=300, max_iter_per_level=15, warmup_iters=20, rho=1.5, gamma=1.5,
-                                ipopt_hessian="block-bfgs", ipopt_polish=True, ipopt_max_iter=600),
+        defaults=SolverDefaults(AdaptiveSchedule(eps0=2 * hover, alpha0=2e-4, eps_min=hover / 100, alpha_min=1e-6,
+                                                 rho=1.5, gamma=1.5, warmup_iters=20),
+                                ddp=MethodDefaults(samples=4, max_iter=300, max_iter_per_level=15),
+                                ipopt=MethodDefaults(samples=4, max_iter=600, max_iter_per_level=30, polish=True,
+                                                     options=IpoptOptions(hessian="block-bfgs"))),
         u_lower=np.zeros(4), u_upper=max_thrust * np.ones(4),
         params=dict(mass=mass, leg=leg, mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_w=w_w,
                     max_thrust=max_thrust),

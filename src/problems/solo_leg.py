@@ -37,7 +37,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from rs_ocp import ContactPoint, ControlCost, FramePositionCost, NCPDynamics, Problem, SolverDefaults, StateCost
+from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, FramePositionCost, MethodDefaults, NCPDynamics,
+                    Problem, SolverDefaults, StateCost)
 from rs_ocp.dynamics import state_names
 
 LEG_JOINTS = ("FL_HFE", "FL_KFE")
@@ -97,9 +98,10 @@ def make(mu: float = 0.9, height: float = 0.3, horizon: int = 320, dt: float = 2
         x0=x0, horizon=horizon, dt=dt, success_fn=success, u_lower=-max_torque * np.ones(2),
         u_upper=max_torque * np.ones(2),
         success_description=f"base within 3 cm of {height:g} m above its start at the final time",
-        defaults=SolverDefaults(eps0=1.0, alpha0=1e-2, eps_min=1e-2, alpha_min=1e-4, samples=16, max_iter=300,
-                                max_iter_per_level=20, warmup_iters=20, redraws=3, polish=True,
-                                resample="iteration"),
+        defaults=SolverDefaults(AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=1e-2, alpha_min=1e-4, warmup_iters=20,
+                                                 redraws=3, polish=True),
+                                ddp=MethodDefaults(samples=16, max_iter=300, max_iter_per_level=20),
+                                ipopt=MethodDefaults(samples=16, max_iter=400, max_iter_per_level=30)),
         params=dict(mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_v=w_v, knee_stop=knee_stop,
                     hip_range=hip_range, max_torque=max_torque, hold_torque=hold_torque),
         state_names=state_names(dynamics.model), control_names=("hip torque [N m]", "knee torque [N m]"),

@@ -3,7 +3,7 @@
 from .costs import ControlCost, Cost, CostDerivatives, FramePositionCost, StateCost, SumCost
 from .dynamics import (ContactPoint, Dynamics, LinearDynamics, MultibodyStateSpace, NCPDynamics, PinocchioDynamics,
                        StateSpace, actuation_matrix, finite_difference_jacobians)
-from .problem import Problem, SolverDefaults
+from .problem import MethodDefaults, Problem, SolverDefaults
 from .result import IterationRecord, Result, ResultFileError
 from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
 from .smoothing import Estimate, SmoothedDynamics, Smoothing
@@ -25,6 +25,7 @@ def __getattr__(name: str):
 __all__ = [
     "AdaptiveSchedule", "ContactPoint", "ControlCost", "Cost", "CostDerivatives", "DDPOptions", "Dynamics",
     "Estimate", "FixedSchedule", "FramePositionCost", "IpoptOptions", "IterationRecord", "LinearDynamics", "METHODS",
+    "MethodDefaults",
     "MultibodyStateSpace", "NCPDynamics", "NoSmoothing", "PinocchioDynamics", "Problem", "Result", "ResultFileError",
     "Schedule", "SmoothedDynamics", "Smoothing", "SolverDefaults", "StateCost", "StateSpace", "SumCost",
     "actuation_matrix", "finite_difference_jacobians", "make_schedule", "solve",

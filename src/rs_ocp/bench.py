@@ -51,7 +51,7 @@ def _node(problem: Problem, samples: int, seed: int) -> tuple[np.ndarray, np.nda
     """A state of the problem's rollout under smoothing-sized random controls (after 5 steps, so that contacts
     are loaded) and ``samples`` controls around a control there: (x (nx,), us (samples, nu))."""
     rng = np.random.default_rng(seed)
-    eps = problem.defaults.eps0
+    eps = problem.defaults.schedule.eps0
     u = problem.initial_controls()[0] + eps * rng.standard_normal(problem.nu)
     x = problem.x0
     for _ in range(5):
@@ -80,7 +80,7 @@ def sample_times(compiled: Problem, reference: Problem, samples: int = 8, number
 
 def _iteration_time(problem: Problem, us_init, samples: int, iterations: int, seed: int) -> float:
     """Seconds per iteration of DDP (samples == 0) or RDDP with M = samples at the problem's final noise."""
-    d = problem.defaults
+    d = problem.defaults.schedule
     if samples == 0:
         kwargs = dict(schedule=NoSmoothing(1e-300))
     else:
@@ -101,7 +101,7 @@ def iteration_times(problems_by_backend: dict[str, Problem], samples: Sequence[i
     {"variant", "samples", backend: seconds per iteration, backend + "_ratio_to_ddp"}.
     """
     first = next(iter(problems_by_backend.values()))
-    d = first.defaults
+    d = first.defaults.schedule
     warm = _timed_solve(first, smoothing=Smoothing(samples=4), schedule=FixedSchedule(d.eps0, d.alpha_min),
                         seed=seed, max_iter=3)
     counts = [0] + [int(m) for m in samples]
@@ -200,7 +200,7 @@ def backend_iteration_times(problem: Problem, samples: int = 4, iterations: int 
     "ratio_to_ddp"}."""
     from .solvers.ddp import DDPOptions
 
-    schedule = FixedSchedule(problem.defaults.eps0, 1e-12)
+    schedule = FixedSchedule(problem.defaults.schedule.eps0, 1e-12)
     smoothing = Smoothing(samples=samples)
     best = {"ddp": (np.inf, 0), "ipopt": (np.inf, 0)}
     for _ in range(rounds):

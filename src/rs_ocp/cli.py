@@ -222,7 +222,7 @@ def _cmd_benchmark(args) -> int:
     if args.backends:
         rows = bench.backend_iteration_times(fast, iterations=max(args.iterations, 1))
         print(f"{args.problem}: time per iteration of RDDP and Ipopt on the same smoothed problem "
-              f"(M=4, eps={fast.defaults.eps0:g}, frozen samples), same run")
+              f"(M=4, eps={fast.defaults.schedule.eps0:g}, frozen samples), same run")
         print(format_table(["backend", "ms per iteration", "iterations", "ratio to DDP"],
                            [[r["backend"], 1e3 * r["seconds_per_iteration"], r["iterations"], r["ratio_to_ddp"]]
                             for r in rows]))

@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .problem import Problem, SolverDefaults
+from .problem import MethodDefaults, Problem, SolverDefaults
+from .schedule import AdaptiveSchedule
 
 
 
@@ -74,5 +75,7 @@ def derive_defaults(problem: Problem, samples: int = 4) -> SolverDefaults:
     if not (np.isfinite(alpha0) and alpha0 > 0):
         raise ValueError(f"{problem.name}: cannot derive solver defaults: the smoothed gradient at the initial "
                          f"guess is {alpha0} at eps0 = {eps0:g}; give SolverDefaults")
-    return SolverDefaults(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 1000.0, alpha_min=alpha0 / 1000.0,
-                          samples=samples, max_iter=200, max_iter_per_level=10, warmup_iters=10)
+    return SolverDefaults(AdaptiveSchedule(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 1000.0, alpha_min=alpha0 / 1000.0,
+                                           warmup_iters=10),
+                          ddp=MethodDefaults(samples=samples, max_iter=200, max_iter_per_level=10),
+                          ipopt=MethodDefaults(samples=samples, max_iter=400, max_iter_per_level=30))

@@ -13,61 +13,73 @@ import numpy as np
 
 from .validation import as_finite_array, positive_int, real_number
 from .costs import Cost
+from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
 from .dynamics.base import Dynamics
 
 
 @dataclass(frozen=True)
-class SolverDefaults:
-    """A problem's recommended solver settings, used whenever the caller does not say otherwise.
+class MethodDefaults:
+    """One method's part of SolverDefaults: its sample count M, its iteration budgets (of the whole solve and
+    of one sub-problem), the schedule settings in which it differs from the shared schedule (None: the
+    schedule's own warmup_iters, redraws, polish), and its options (a DDPOptions for "ddp", an IpoptOptions
+    for "ipopt"; None: the method's defaults). A direct method's iterates are infeasible until they converge
+    and it keeps one draw of the samples per sub-problem, so Ipopt often needs budgets, samples or redraws of
+    its own (docs/tutorials/direct_vs_ddp.md)."""
 
-    eps0 is the initial noise in the units of the problem's controls; alpha0 the initial precision on
-    ||Q_u||_inf; the adaptive schedule divides them by rho and gamma after each sub-problem and stops once
-    eps < eps_min and alpha < alpha_min; warmup_iters is the least number of iterations of its first
-    sub-problem, redraws the number of redrawn sub-problems it allows and polish whether it ends with the true
-    problem (see AdaptiveSchedule); resample is when the DDP backend draws new samples, "iteration" (the
-    paper's RDDP) or "sub-problem" (see DDPOptions); ipopt_hessian is the Ipopt backend's Hessian,
-    "gauss-newton" (of the cost), "block-bfgs" or "limited-memory" (see IpoptOptions); ipopt_max_iter and
-    ipopt_max_iter_per_level are its iteration budgets (a direct method's iterates are infeasible until they
-    converge, so it gets budgets of its own), ipopt_redraws its schedule's redraws (None: redraws),
-    ipopt_samples its M (None: samples), ipopt_warmup_iters its warm-up (None: warmup_iters) and ipopt_polish
-    its polish (None: polish): Ipopt keeps one draw of the samples per sub-problem, where RDDP draws anew at
-    every iteration, so a draw whose sub-problem does not leave the start, or whose few samples make a
-    spurious stationary point, is more often its end, and on an open-loop unstable system the controls that
-    are optimal under one frozen draw, however small its noise, can be far from optimal on the true dynamics
-    (the measurements are in docs/tutorials/direct_vs_ddp.md).
-    """
-
-    eps0: float
-    alpha0: float
-    eps_min: float
-    alpha_min: float
     samples: int = 4
     max_iter: int = 200
     max_iter_per_level: int = 50
-    warmup_iters: int = 1
-    rho: float = 2.0
-    gamma: float = 2.0
-    redraws: int = 0
-    polish: bool = False
-    resample: str = "iteration"
-    ipopt_hessian: str = "gauss-newton"
-    ipopt_max_iter: int = 400
-    ipopt_max_iter_per_level: int = 30
-    ipopt_redraws: int | None = None
-    ipopt_samples: int | None = None
-    ipopt_warmup_iters: int | None = None
-    ipopt_polish: bool | None = None
+    warmup_iters: int | None = None
+    redraws: int | None = None
+    polish: bool | None = None
+    options: object | None = None
 
-    def for_method(self, method: str) -> SolverDefaults:
-        """These defaults as a backend ("ddp" or "ipopt") uses them: for Ipopt its own budgets, and its redraws,
-        M, warm-up and polish where the problem gives them."""
-        if method != "ipopt":
-            return self
-        return replace(self, max_iter=self.ipopt_max_iter, max_iter_per_level=self.ipopt_max_iter_per_level,
-                       redraws=self.redraws if self.ipopt_redraws is None else self.ipopt_redraws,
-                       samples=self.samples if self.ipopt_samples is None else self.ipopt_samples,
-                       warmup_iters=self.warmup_iters if self.ipopt_warmup_iters is None else self.ipopt_warmup_iters,
-                       polish=self.polish if self.ipopt_polish is None else self.ipopt_polish)
+    def __post_init__(self):
+        positive_int("samples", self.samples)
+        positive_int("max_iter", self.max_iter)
+        positive_int("max_iter_per_level", self.max_iter_per_level)
+
+
+IPOPT_DEFAULTS = MethodDefaults(max_iter=400, max_iter_per_level=30)
+
+
+@dataclass(frozen=True)
+class SolverDefaults:
+    """A problem's recommended solver settings, used whenever the caller does not say otherwise: the noise
+    schedule (an AdaptiveSchedule: eps0 in the units of the controls, alpha0, eps_min, alpha_min, rho, gamma,
+    warm-up, redraws, polish; "fixed" takes its eps0 and alpha_min, "none" its alpha_min) and each method's
+    MethodDefaults (``ddp``, ``ipopt``)."""
+
+    schedule: AdaptiveSchedule
+    ddp: MethodDefaults = MethodDefaults()
+    ipopt: MethodDefaults = IPOPT_DEFAULTS
+
+    def __post_init__(self):
+        if not isinstance(self.schedule, AdaptiveSchedule):
+            raise TypeError(f"schedule must be a rs_ocp.AdaptiveSchedule, got {type(self.schedule).__name__}")
+        for name in ("ddp", "ipopt"):
+            if not isinstance(getattr(self, name), MethodDefaults):
+                raise TypeError(f"{name} must be a rs_ocp.MethodDefaults, got {type(getattr(self, name)).__name__}")
+
+    def for_method(self, method: str) -> MethodDefaults:
+        """The MethodDefaults of "ddp" or "ipopt"."""
+        if method not in ("ddp", "ipopt"):
+            raise ValueError(f"method must be 'ddp' or 'ipopt', got {method!r}")
+        return getattr(self, method)
+
+    def schedule_for(self, kind: str, method: str) -> Schedule:
+        """The schedule of a kind for a method: "none" (the true problem to alpha_min), "fixed" (eps0 to
+        alpha_min) or "adaptive" (``schedule`` with the method's own warm-up, redraws and polish)."""
+        s = self.schedule
+        if kind == "none":
+            return NoSmoothing(s.alpha_min)
+        if kind == "fixed":
+            return FixedSchedule(s.eps0, s.alpha_min)
+        if kind == "adaptive":
+            m = self.for_method(method)
+            changes = {k: getattr(m, k) for k in ("warmup_iters", "redraws", "polish") if getattr(m, k) is not None}
+            return replace(s, **changes)
+        raise ValueError(f"schedule must be one of ('none', 'fixed', 'adaptive') or a Schedule, got {kind!r}")
 
 
 @dataclass

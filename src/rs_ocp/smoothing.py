@@ -36,7 +36,7 @@ class Smoothing:
     Parameters
     ----------
     samples : M >= 1, Monte-Carlo samples per node; None (the default): the problem's for the backend
-        (SolverDefaults.for_method(method).samples), filled in by ``solve``.
+        (``problem.defaults.for_method(method).samples``), filled in by ``solve``.
     estimator : "first-order" (mean of sample Jacobians) or "zero-order" (variance-reduced, eq. MC_RS).
     max_samples : None (the default): M is fixed. An integer > samples: a variance-driven sample count (DDP
         backend): M starts at ``samples``, doubles (up to max_samples) while the Monte-Carlo noise floor of

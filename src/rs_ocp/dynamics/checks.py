@@ -53,7 +53,7 @@ def random_state(problem, rng: np.random.Generator, xs: np.ndarray, us: np.ndarr
     if getattr(dyn, "contacts", None) and rng.random() < 1 / 3:
         x = x.copy()
         x[_height_index(dyn)] -= 0.02 * rng.random()
-    u = us[t] + float(rng.choice([0.0, 0.3, 1.0])) * problem.defaults.eps0 * rng.standard_normal(problem.nu)
+    u = us[t] + float(rng.choice([0.0, 0.3, 1.0])) * problem.defaults.schedule.eps0 * rng.standard_normal(problem.nu)
     return x, u
 
 
@@ -65,7 +65,8 @@ def _height_index(dyn) -> int:
 
 def random_rollout(problem, rng: np.random.Generator):
     """(xs, us): the true rollout of the initial guess plus eps0 noise, clipped to the control bounds."""
-    us = problem.initial_controls() + problem.defaults.eps0 * rng.standard_normal((problem.horizon, problem.nu))
+    eps0 = problem.defaults.schedule.eps0
+    us = problem.initial_controls() + eps0 * rng.standard_normal((problem.horizon, problem.nu))
     if problem.u_lower is not None or problem.u_upper is not None:
         us = np.clip(us, problem.u_lower, problem.u_upper)
     return problem.rollout(us), us

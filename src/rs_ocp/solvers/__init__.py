@@ -8,7 +8,7 @@ from typing import Callable
 from ..validation import positive_int
 from ..problem import Problem
 from ..result import Result
-from ..schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
+from ..schedule import Schedule
 from ..smoothing import Smoothing
 from ._continuation import run_continuation
 from .ddp import DDPOptions, DDPSolver
@@ -19,17 +19,9 @@ SCHEDULES = ("none", "fixed", "adaptive")
 
 
 def make_schedule(problem: Problem, kind: str, method: str = "ddp") -> Schedule:
-    """The problem's default schedule of a kind, 'none', 'fixed' (eps0, alpha_min) or 'adaptive', for a
-    backend (SolverDefaults.for_method: Ipopt's redraws and polish where the problem gives them)."""
-    d = problem.defaults.for_method(method)
-    if kind == "none":
-        return NoSmoothing(d.alpha_min)
-    if kind == "fixed":
-        return FixedSchedule(d.eps0, d.alpha_min)
-    if kind == "adaptive":
-        return AdaptiveSchedule(d.eps0, d.alpha0, d.eps_min, d.alpha_min, rho=d.rho, gamma=d.gamma,
-                                warmup_iters=d.warmup_iters, redraws=d.redraws, polish=d.polish)
-    raise ValueError(f"schedule must be one of {SCHEDULES} or a Schedule, got {kind!r}")
+    """The problem's default schedule of a kind, "none", "fixed" or "adaptive", for a method
+    (SolverDefaults.schedule_for; defaults derived where the problem has none)."""
+    return problem.with_defaults().defaults.schedule_for(kind, method)
 
 
 def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = None,
@@ -52,8 +44,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     max_iter, max_iter_per_level : the iteration budgets of the whole solve and of one sub-problem (problem
         defaults, Ipopt's own for method "ipopt"; a schedule of a single sub-problem gets all of max_iter).
     callback : called with each IterationRecord; returning True stops the solve (status "stopped").
-    options : the method's options (DDPOptions for "ddp", IpoptOptions for "ipopt"); by default DDP resamples
-        as ``problem.defaults.resample`` says and Ipopt uses ``problem.defaults.ipopt_hessian``.
+    options : the method's options (DDPOptions for "ddp", IpoptOptions for "ipopt"); by default the problem's
+        (``problem.defaults.ddp.options`` / ``.ipopt.options``), else the method's defaults.
     backend : "auto" (the backend the problem's dynamics were built on), "reference", "compiled" or "casadi"
         (rs_ocp.backends); the problem itself is not changed. The Result records it (``Result.backend``, and
         what ran each pass in ``Result.extra["backend"]``).
@@ -94,17 +86,15 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     max_iter_per_level = positive_int("max_iter_per_level", max_iter_per_level)
     if seed is not None:
         seed = positive_int("seed", seed, minimum=0)
-    if method == "ddp":
-        if options is not None and not isinstance(options, DDPOptions):
-            raise TypeError(f"options for method 'ddp' must be DDPOptions, got {type(options).__name__}")
-        solver = DDPSolver(problem, options or DDPOptions(resample=problem.defaults.resample))
-    else:
-        if smoothing.variance_driven:
-            raise ValueError("smoothing.max_samples (a variance-driven sample count) is implemented by the DDP "
-                             "backend only; give method='ddp' or a fixed M (max_samples=None)")
-        if options is not None and not isinstance(options, IpoptOptions):
-            raise TypeError(f"options for method 'ipopt' must be IpoptOptions, got {type(options).__name__}")
-        solver = IpoptSolver(problem, options or IpoptOptions(hessian=problem.defaults.ipopt_hessian))
+    kind, solver_class = (DDPOptions, DDPSolver) if method == "ddp" else (IpoptOptions, IpoptSolver)
+    options = options if options is not None else d.options if d.options is not None else kind()
+    if not isinstance(options, kind):
+        raise TypeError(f"options for method {method!r} must be {kind.__name__} (the argument, or the problem's "
+                        f"defaults.{method}.options), got {type(options).__name__}")
+    if method == "ipopt" and smoothing.variance_driven:
+        raise ValueError("smoothing.max_samples (a variance-driven sample count) is implemented by the DDP "
+                         "backend only; give method='ddp' or a fixed M (max_samples=None)")
+    solver = solver_class(problem, options)
     return run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
                             max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
                             verbose=verbose)
