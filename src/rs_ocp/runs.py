@@ -54,7 +54,7 @@ from .solvers import METHODS, SCHEDULES, solve
 from .solvers._continuation import stop_on_sigterm
 
 MAX_POOL_RESTARTS = 3
-CROCODDYL_METHODS = ("crocoddyl-ddp", "crocoddyl-fddp")
+CROCODDYL_METHODS = {"crocoddyl-ddp": "ddp", "crocoddyl-fddp": "fddp"}   # run method: its crocoddyl solver
 
 
 def _frozen(value):
@@ -82,8 +82,8 @@ class Run:
     max_samples: int | None = None
 
     def __post_init__(self):
-        if self.method not in METHODS + CROCODDYL_METHODS:
-            raise ValueError(f"method must be one of {METHODS + CROCODDYL_METHODS}, got {self.method!r}")
+        if self.method not in (*METHODS, *CROCODDYL_METHODS):
+            raise ValueError(f"method must be one of {(*METHODS, *CROCODDYL_METHODS)}, got {self.method!r}")
         if self.schedule not in SCHEDULES:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
         Smoothing(self.samples, self.estimator, self.max_samples)   # checks samples, estimator and max_samples
@@ -112,7 +112,7 @@ class Run:
         if self.method in CROCODDYL_METHODS:
             from .baselines import solve_crocoddyl
 
-            return solve_crocoddyl(problem, self.method.removeprefix("crocoddyl-"))
+            return solve_crocoddyl(problem, CROCODDYL_METHODS[self.method])
         smoothing = None if self.schedule == "none" else Smoothing(self.samples, self.estimator, self.max_samples)
         return solve(problem, method=self.method, smoothing=smoothing, schedule=self.schedule, seed=self.seed,
                      max_iter=self.max_iter)

@@ -122,61 +122,65 @@ def _last_finite(problem: Problem, outcome: LevelOutcome, level_start: np.ndarra
                                                 f"whose true rollout is finite", outcome.detail)
 
 
-def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, us: np.ndarray, *,
-                     method: str, smoothing: Smoothing, seed: int | None, max_iter: int,
-                     max_iter_per_level: int, callback: Callable | None = None, verbose: bool = False,
-                     printer: Callable[[str], None] = print) -> Result:
-    """Solve the schedule's sub-problems in order and return the Result of the last iterate."""
-    history: list[IterationRecord] = []
-    start = time.perf_counter()
-    us_start = np.array(us, copy=True)
-    ends: list[dict] = []   # how each sub-problem ended (Result.extra["sub_problems"])
-    rng = np.random.default_rng(seed) if solver.resample == "iteration" else None
-    models: list[SmoothedDynamics] = []
+class _Continuation:
+    """One run of the outer loop: the per-iteration log and the evaluation counts of its sub-problems."""
 
-    def evaluations() -> tuple[int, int]:
-        return sum(m.dynamics_evals for m in models), sum(m.jacobian_evals for m in models)
+    def __init__(self, problem: Problem, schedule: Schedule, solver: LevelSolver, smoothing: Smoothing,
+                 seed: int | None, callback: Callable | None, verbose: bool, printer: Callable[[str], None]):
+        self.problem, self.schedule, self.solver, self.smoothing, self.seed = problem, schedule, solver, smoothing, seed
+        self.callback, self.verbose, self.printer = callback, verbose, printer
+        self.history: list[IterationRecord] = []
+        self.ends: list[dict] = []   # how each sub-problem ended (Result.extra["sub_problems"])
+        self.models: list[SmoothedDynamics] = []
+        self.start = time.perf_counter()
+        self.interrupt = _Interrupt()
 
-    def log(fields: dict) -> bool:
-        """Record one iteration, as it ends."""
-        record = IterationRecord(iteration=len(history), time=time.perf_counter() - start,
-                                 dynamics_evals=evaluations()[0], **fields)
-        history.append(record)
-        if verbose:
+    def evaluations(self) -> tuple[int, int]:
+        return sum(m.dynamics_evals for m in self.models), sum(m.jacobian_evals for m in self.models)
+
+    def log(self, fields: dict) -> bool:
+        """Record one iteration, as it ends; whether the solve is asked to stop."""
+        record = IterationRecord(iteration=len(self.history), time=time.perf_counter() - self.start,
+                                 dynamics_evals=self.evaluations()[0], **fields)
+        self.history.append(record)
+        if self.verbose:
             if record.iteration % 20 == 0:
-                printer(_TABLE_HEADER)
-            printer(_format_row(record))
-        asked = bool(callback(record)) if callback is not None else False
-        return asked or interrupt.requested
+                self.printer(_TABLE_HEADER)
+            self.printer(_format_row(record))
+        asked = bool(self.callback(record)) if self.callback is not None else False
+        return asked or self.interrupt.requested
 
-    with sigint_stops() as interrupt:
+    def walk(self, us: np.ndarray, max_iter: int, max_iter_per_level: int) -> LevelOutcome:
+        """Solve the schedule's sub-problems in order from the controls us (see the module docstring): the
+        outcome of the last one solved."""
+        problem, schedule, solver = self.problem, self.schedule, self.solver
+        rng = np.random.default_rng(self.seed) if solver.resample == "iteration" else None
         outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
         start_cost = problem.true_cost(us) if schedule.redraws else float("nan")  # only a redraw reads it
         levels = iter(schedule)
         level_noise = next(levels, None)
         following = next(levels, None)   # None: level_noise is the schedule's last sub-problem
         level, redraws, redrawn = 0, 0, False
-        while level_noise is not None and not interrupt.requested:
+        while level_noise is not None and not self.interrupt.requested:
             eps, alpha = level_noise
-            model = SmoothedDynamics.for_sub_problem(problem.dynamics, smoothing, eps, problem.horizon, seed, level,
-                                                     rng)
+            model = SmoothedDynamics.for_sub_problem(problem.dynamics, self.smoothing, eps, problem.horizon,
+                                                     self.seed, level, rng)
             min_iter = schedule.warmup_iters if level == 0 or redrawn else 1
-            budget = max_iter - len(history)
+            budget = max_iter - len(self.history)
             if not model.is_true and not (following is None and solver.finish_last):
                 budget = min(max(max_iter_per_level, min_iter), budget)
             if budget <= 0:
-                outcome = LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent "
-                                                               f"before sub-problem {level} (eps={eps:.3g})")
-                break
+                return LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent before "
+                                                            f"sub-problem {level} (eps={eps:.3g})")
             level_start = outcome.us
-            models.append(model)
-            outcome = solver.solve_level(level, model, alpha, level_start, budget, min_iter, log)
-            ends.append(dict(level=level, eps=eps, alpha=alpha, status=outcome.status, iterations=len(history),
-                             **(outcome.detail or {})))
+            self.models.append(model)
+            outcome = solver.solve_level(level, model, alpha, level_start, budget, min_iter, self.log)
+            self.ends.append(dict(level=level, eps=eps, alpha=alpha, status=outcome.status,
+                                  iterations=len(self.history), **(outcome.detail or {})))
             if outcome.status == "diverged":
                 outcome = _last_finite(problem, outcome, level_start, level)
             if outcome.status in ("diverged", "stopped", "solver_error"):
-                break
+                return outcome
             level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew
             redrawn = bool(schedule.redraws) and not model.is_true and \
                 schedule.redraw(start_cost, problem.true_cost(outcome.us), redraws)
@@ -185,35 +189,54 @@ def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, 
                 outcome = LevelOutcome(level_start, outcome.status, outcome.message)
             else:
                 level_noise, following = following, next(levels, None)
-    wall = time.perf_counter() - start
+        return outcome
 
-    us = outcome.us
-    xs = problem.rollout(us)
-    cost = problem.true_cost(us, xs)
-    status, message = outcome.status, outcome.message
-    if not np.isfinite(cost):   # a non-finite cost is never a success, whatever the task's test says
-        status = "diverged"
-        message = (message + "; " if message else "") + f"the true cost of the returned controls is {cost}"
-    message = message or f"{status}: {STATUSES.get(status, status)}"
-    if status == "converged" and np.array_equal(us, us_start) and history:
-        message = (f"converged at the initial guess, no step taken: ||Q_u||_inf = {history[0].qu_inf:.3g} there, "
-                   f"below the precision. On non-smooth dynamics that is a stationary point of stuck friction or "
-                   f"inactive contacts (zero Jacobians), not necessarily an optimum; smoothing moves away from it")
-    success = bool(np.isfinite(cost)) and problem.success(xs, us)
-    extra = {"backend": {"name": problem.backend, **getattr(solver, "kernels", {})},
-             "problem_params": problem.params, "defaults": dataclasses.asdict(problem.defaults), "sub_problems": ends,
-             "max_samples": smoothing.max_samples if schedule.smoothed else None}
-    if interrupt.requested:
-        status, extra["interrupted"] = "stopped", interrupt.signal_name
-        message = (f"interrupted by {interrupt.signal_name}{' (Ctrl-C)' if interrupt.signal_name == 'SIGINT' else ''} "
-                   f"after {len(history)} iterations: the last iterate is returned")
-    dynamics_evals, jacobian_evals = evaluations()
-    if verbose:
-        printer(f"{method} / smoothing={schedule.name}: {message}; true cost {cost:.6e}; "
-                f"{len(history)} iterations; {dynamics_evals} dynamics evaluations; {wall:.2f} s")
-    return Result(problem=problem.name, method=method, backend=problem.backend, smoothing=schedule.name,
-                  samples=smoothing.samples if schedule.smoothed else 0, seed=seed,
-                  status=status, success=success, message=message, cost=cost, xs=xs, us=us,
-                  iterations=len(history), dynamics_evals=dynamics_evals, jacobian_evals=jacobian_evals,
-                  wall_time=wall, history=history, estimator=smoothing.estimator,
-                  max_gap=float(getattr(solver, "max_gap", 0.0)), extra=extra)
+    def result(self, outcome: LevelOutcome, us_start: np.ndarray, method: str) -> Result:
+        """The Result of the outcome's controls, rolled out on the true dynamics."""
+        problem, schedule, smoothing, history = self.problem, self.schedule, self.smoothing, self.history
+        wall = time.perf_counter() - self.start
+        us = outcome.us
+        xs = problem.rollout(us)
+        cost = problem.true_cost(us, xs)
+        status, message = outcome.status, outcome.message
+        if not np.isfinite(cost):   # a non-finite cost is never a success, whatever the task's test says
+            status = "diverged"
+            message = (message + "; " if message else "") + f"the true cost of the returned controls is {cost}"
+        message = message or f"{status}: {STATUSES.get(status, status)}"
+        if status == "converged" and np.array_equal(us, us_start) and history:
+            message = (f"converged at the initial guess, no step taken: ||Q_u||_inf = {history[0].qu_inf:.3g} "
+                       f"there, below the precision. On non-smooth dynamics that is a stationary point of stuck "
+                       f"friction or inactive contacts (zero Jacobians), not necessarily an optimum; smoothing "
+                       f"moves away from it")
+        success = bool(np.isfinite(cost)) and problem.success(xs, us)
+        extra = {"backend": {"name": problem.backend, **getattr(self.solver, "kernels", {})},
+                 "problem_params": problem.params, "defaults": dataclasses.asdict(problem.defaults),
+                 "sub_problems": self.ends, "max_samples": smoothing.max_samples if schedule.smoothed else None}
+        if self.interrupt.requested:
+            name = self.interrupt.signal_name
+            status, extra["interrupted"] = "stopped", name
+            message = (f"interrupted by {name}{' (Ctrl-C)' if name == 'SIGINT' else ''} after {len(history)} "
+                       f"iterations: the last iterate is returned")
+        dynamics_evals, jacobian_evals = self.evaluations()
+        if self.verbose:
+            self.printer(f"{method} / smoothing={schedule.name}: {message}; true cost {cost:.6e}; "
+                         f"{len(history)} iterations; {dynamics_evals} dynamics evaluations; {wall:.2f} s")
+        return Result(problem=problem.name, method=method, backend=problem.backend, smoothing=schedule.name,
+                      samples=smoothing.samples if schedule.smoothed else 0, seed=self.seed,
+                      status=status, success=success, message=message, cost=cost, xs=xs, us=us,
+                      iterations=len(history), dynamics_evals=dynamics_evals, jacobian_evals=jacobian_evals,
+                      wall_time=wall, history=history, estimator=smoothing.estimator,
+                      max_gap=float(getattr(self.solver, "max_gap", 0.0)), extra=extra)
+
+
+def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, us: np.ndarray, *,
+                     method: str, smoothing: Smoothing, seed: int | None, max_iter: int,
+                     max_iter_per_level: int, callback: Callable | None = None, verbose: bool = False,
+                     printer: Callable[[str], None] = print) -> Result:
+    """Solve the schedule's sub-problems in order and return the Result of the last iterate."""
+    run = _Continuation(problem, schedule, solver, smoothing, seed, callback, verbose, printer)
+    us_start = np.array(us, copy=True)
+    with sigint_stops() as interrupt:
+        run.interrupt = interrupt
+        outcome = run.walk(us, max_iter, max_iter_per_level)
+    return run.result(outcome, us_start, method)

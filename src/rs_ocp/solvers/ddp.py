@@ -156,6 +156,43 @@ class DDPSolver:
     def _increase(self, reg: float) -> float:
         return min(max(reg * self.options.reg_factor, 1e-9), self.options.reg_max)
 
+    def _regularised_backward(self, lin: _Linearization, reg: float, us) -> tuple[Policy | None, float]:
+        """The backward pass at reg, raised until Q_uu + reg I is positive definite or reg reaches reg_max:
+        (policy, or None, the reg it ended at)."""
+        policy = self.backward(lin, reg, us)
+        while policy is None and reg < self.options.reg_max:
+            reg = self._increase(reg)
+            policy = self.backward(lin, reg, us)
+        return policy, reg
+
+    @staticmethod
+    def _resized_samples(floor: float, alpha: float, m: int, m_least: int, m_most: int | None) -> int | None:
+        """The variance-driven M for the next iteration given the noise floor (None: keep M): doubled while
+        the floor is above alpha / 2, halved while it is below alpha / 8, within [m_least, m_most]."""
+        if m_most is None:
+            return None
+        if floor > 0.5 * alpha and m < m_most:
+            return min(2 * m, m_most)      # too noisy for alpha: more samples from the next iteration
+        if floor < alpha / 8 and m > m_least:
+            return max(m // 2, m_least)    # far below alpha: fewer
+        return None
+
+    def _line_search(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy):
+        """The first step length of DDPOptions.steps whose smoothed cost decreases by the Armijo fraction of the
+        predicted decrease and whose noise-free rollout is finite: (step, us, smoothed cost, true cost), or
+        None. The samples' mean can stay finite where the noise-free rollout of the same controls (the motion
+        the user runs) overflows: such a step is refused like one that does not descend."""
+        opt = self.options
+        for a in opt.steps:
+            with np.errstate(over="ignore", invalid="ignore"):
+                _, us_new, cost_new = self.forward(model, lin, us, policy, a)
+            predicted = -(a * policy.dv1 + a * a * policy.dv2)
+            if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:
+                true_new = cost_new if model.is_true else self._true_cost(us_new)
+                if np.isfinite(true_new):
+                    return a, us_new, cost_new, true_new
+        return None
+
     # -- one sub-problem ------------------------------------------------------------------------------------
     def solve_level(self, level, model: SmoothedDynamics, alpha, us, budget, min_iter, log) -> LevelOutcome:
         opt = self.options
@@ -176,10 +213,7 @@ class DDPSolver:
                 if isinstance(lin, str):
                     return LevelOutcome(us, "diverged", f"sub-problem {level}: {lin} of the current controls "
                                                         f"is not finite (eps={eps:.3g})")
-            policy = self.backward(lin, reg, us)
-            while policy is None and reg < opt.reg_max:
-                reg = self._increase(reg)
-                policy = self.backward(lin, reg, us)
+            policy, reg = self._regularised_backward(lin, reg, us)
             if policy is None:
                 return LevelOutcome(us, "stalled", f"sub-problem {level}: Q_uu not positive definite at "
                                                    f"reg={reg:.1e}")
@@ -189,25 +223,12 @@ class DDPSolver:
             floor, resize_to, m = float("nan"), None, model.smoothing.samples
             if watch and done >= min_iter and (done - min_iter) % opt.noise_every == 0:
                 floor = self.noise_floor(model, us, reg)
-                if m_most is not None and floor > 0.5 * alpha and m < m_most:
-                    resize_to = min(2 * m, m_most)      # too noisy for alpha: more samples from the next iteration
-                elif m_most is not None and floor < alpha / 8 and m > m_least:
-                    resize_to = max(m // 2, m_least)    # far below alpha: fewer
-                elif opt.noise_stop > 0 and np.isfinite(floor) and policy.qu_inf < opt.noise_stop * floor:
+                resize_to = self._resized_samples(floor, alpha, m, m_least, m_most)
+                if resize_to is None and opt.noise_stop > 0 and np.isfinite(floor) and \
+                        policy.qu_inf < opt.noise_stop * floor:
                     return LevelOutcome(us, "converged", detail=dict(qu_inf=policy.qu_inf, end="noise",
                                                                      noise_floor=floor, samples=m))
-            accepted = None
-            for a in opt.steps:
-                with np.errstate(over="ignore", invalid="ignore"):
-                    _, us_new, cost_new = self.forward(model, lin, us, policy, a)
-                predicted = -(a * policy.dv1 + a * a * policy.dv2)
-                if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:
-                    # the samples' mean can stay finite where the noise-free rollout of the same controls (the
-                    # motion the user runs) overflows: such a step is refused like one that does not descend
-                    true_new = cost_new if model.is_true else self._true_cost(us_new)
-                    if np.isfinite(true_new):
-                        accepted = (a, us_new, cost_new, true_new)
-                        break
+            accepted = self._line_search(model, lin, us, policy)
             if accepted is None:
                 record_cost, step = lin.cost, 0.0
                 if true_cost is None:
