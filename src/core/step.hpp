@@ -177,6 +177,20 @@ class Step {
   void velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out,
                    const std::vector<Index>* position = nullptr);
   void force_dq(const Configuration& cfg, const VectorXd& w, MatrixXd& out);
+  // the parts of derivatives(): d v+ / d theta at fixed impulses (A), d c / d theta at fixed impulses (C, the
+  // free rows only when asked), d lambda / d theta from PGS's impulses (least squares) or from the selected
+  // mode system (its right-hand side R; d v+ updated in place when the impulses' derivatives are not asked
+  // for), and Fx, Fu from d v+
+  void fixed_impulse_slope(const Configuration& cfg, const VectorXd& u, const VectorXd& lam, MatrixXd& A);
+  void constraint_velocity_slope(const Configuration& cfg, const Solution& sol, const Rows& rw, const MatrixXd& A,
+                                 bool free_rows_only, MatrixXd& C);
+  void unpolished_impulse_slope(const Configuration& cfg, const Rows& rw, const OwnEquations& own,
+                                const MatrixXd& C, MatrixXd& dlam);
+  void mode_system_slope(const Configuration& cfg, const Solution& sol, const Rows& rw, const OwnEquations& own,
+                         const MatrixXd& C, MatrixXd& R);
+  void polished_impulse_slope(const Configuration& cfg, const Solution& sol, const Rows& rw, const OwnEquations& own,
+                              const MatrixXd& C, bool impulses, MatrixXd& dv_next, MatrixXd& dlam);
+  void state_jacobians(const Configuration& cfg, const Solution& sol, const MatrixXd& dv_next, Derivatives& d);
   int* unit_modes(std::vector<int>& modes, std::size_t piece) const { return modes.data() + unit_start_[piece]; }
   const int* unit_modes(const std::vector<int>& modes, std::size_t piece) const {
     return modes.data() + unit_start_[piece];
