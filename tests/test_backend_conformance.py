@@ -3,7 +3,7 @@ the way Crocoddyl checks each C++ action model against its Python twin with one 
 
 For each (problem, backend) pair, at the states of a reference rollout of noisy controls over the first 40
 nodes, the same quantities are computed by both backends on the same arrays and compared relative to their
-scale (max(1, max |reference|)):
+scale (each row's largest entry, at least 1e-3 of the largest overall; see Worst.compare):
 
 - step and jacobians: x+, and (Fx, Fu), at the nodes where the reference polished an exact mode and both
   found the same modes (a state between several solutions of the Coulomb problem is counted, at most 2);
@@ -34,9 +34,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 import friction_systems  # noqa: E402
 
 NODES = 40
-# relative to the quantity's scale; the backends differ by rounding only (the compiled core sums in another order
-# and factorises with Eigen instead of LAPACK): about 1e-13 at worst, so these leave a margin of 10-100
-TOLERANCES = {"step": 1e-13, "jacobians": 1e-11, "smoothed": 1e-11, "rollout": 1e-12, "cost_derivatives": 1e-12,
+# relative to each row's scale; the backends differ by rounding only (the compiled core sums in another order and
+# factorises with Eigen instead of LAPACK): at worst 2e-15 (step), 5e-12 (jacobians), 7e-13 (smoothed), 4e-15
+# (rollout), 2e-16 (costs), 2e-13 (backward) and 2e-14 (line search), so these leave a margin of 14-70; a
+# relative error of 1e-9 in the compiled Fu's position rows fails the smoothed check on every compiled pair
+TOLERANCES = {"step": 1e-13, "jacobians": 1e-10, "smoothed": 1e-11, "rollout": 1e-12, "cost_derivatives": 1e-14,
               "backward": 1e-11, "line_search": 1e-12}
 
 SHIPPED = ["pendulum", "pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift",
@@ -65,14 +67,20 @@ class Worst:
         self.mode_disagreements = 0
 
     def compare(self, quantity: str, a, b) -> None:
-        a, b = np.asarray(a, float), np.asarray(b, float)
+        """Record max |a - b| / scale, the scale of each entry its row's (the last axis'): max |b| over the row,
+        at least 1e-3 of the largest |b| (and 1), so that an error in a small block of a matrix (the position
+        rows of Fu, dt times the velocity rows) is not hidden by the large ones, nor rounding noise in a row
+        that is zero magnified."""
+        a, b = np.atleast_1d(np.asarray(a, float)), np.atleast_1d(np.asarray(b, float))
         assert a.shape == b.shape, f"{quantity}: shapes {a.shape} and {b.shape}"
         both = np.isfinite(a) & np.isfinite(b)
         assert np.array_equal(np.isfinite(a), np.isfinite(b)), f"{quantity}: not finite at different entries"
         if not both.any():
             return
-        scale = max(1.0, float(np.max(np.abs(b[both]))))
-        error = float(np.max(np.abs(a[both] - b[both]))) / scale
+        magnitude = np.where(both, np.abs(b), 0.0)
+        floor = max(1.0, float(magnitude.max())) * (1e-3 if b.ndim > 1 else 1.0)
+        scale = np.maximum(magnitude.max(axis=-1, keepdims=True), floor)
+        error = float(np.max(np.where(both, np.abs(a - b), 0.0) / scale))
         self.values[quantity] = max(self.values.get(quantity, 0.0), error)
 
 
@@ -102,7 +110,8 @@ def _points(ref, fast, xs, us, worst: Worst) -> None:
         a, b = fast.dynamics.backend.linearize(x, u), ref.dynamics.backend.linearize(x, u)
         worst.compare("step", fast.dynamics.backend.step(x, u), ref.dynamics.backend.step(x, u))
         worst.compare("step", a[0], b[0])
-        worst.compare("jacobians", np.hstack(a[1:]), np.hstack(b[1:]))
+        worst.compare("jacobians", a[1], b[1])
+        worst.compare("jacobians", a[2], b[2])
 
 
 def _layers(ref, fast, smoothing: Smoothing, eps: float):
@@ -159,8 +168,8 @@ def test_backend_agrees_with_the_reference(name, backend):
     worst = measure(name, backend)
     assert worst.mode_disagreements <= 2
     assert set(worst.values) == set(TOLERANCES), f"quantities not compared: {set(TOLERANCES) - set(worst.values)}"
-    for quantity, tolerance in TOLERANCES.items():
-        assert worst.values[quantity] <= tolerance, f"{quantity}: {worst.values[quantity]:.2e} > {tolerance:.0e}"
+    over = [f"{q}: {worst.values[q]:.2e} > {tol:.0e}" for q, tol in TOLERANCES.items() if worst.values[q] > tol]
+    assert not over, "; ".join(over)
 
 
 if __name__ == "__main__":
