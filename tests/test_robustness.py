@@ -134,7 +134,9 @@ def test_problem_checks_bounds_and_a_state_assigned_later():
 
 
 def small_result(seed=0):
-    return solve(problems.make("pendulum", horizon=20), smoothing=Smoothing(2), seed=seed, max_iter=2)
+    """Two iterations of RDDP from controls that depend on the seed (so two seeds give two trajectories)."""
+    us = np.random.default_rng(seed).normal(0.0, 1.0, (20, 1))
+    return solve(problems.make("pendulum", horizon=20), smoothing=Smoothing(2), seed=seed, max_iter=2, us_init=us)
 
 
 def test_a_save_cut_short_leaves_the_previous_result_whole(tmp_path, monkeypatch):

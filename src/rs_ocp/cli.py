@@ -136,6 +136,10 @@ def _cmd_solve(args) -> int:
     writable_folder(out, overwrite=args.overwrite)
     if args.animate and getattr(problem.dynamics, "model", None) is None:
         raise ValueError(f"--animate: problem {args.problem!r} has no Pinocchio model to draw")
+    if problem.defaults.derivation is not None:   # defaults derived from the problem: say what and why
+        from .defaults import describe_derivation
+
+        print("\n".join(describe_derivation(problem.defaults.derivation)))
     result = solve(problem, method=args.method, smoothing=smoothing, schedule=args.smoothing, seed=args.seed,
                    max_iter=args.max_iter, verbose=not args.quiet)
     for name in _PICTURES:   # an earlier run's pictures must not stand beside this result

@@ -48,11 +48,13 @@ class SolverDefaults:
     """A problem's recommended solver settings, used whenever the caller does not say otherwise: the noise
     schedule (an AdaptiveSchedule: eps0 in the units of the controls, alpha0, eps_min, alpha_min, rho, gamma,
     warm-up, redraws, polish; "fixed" takes its eps0 and alpha_min, "none" its alpha_min) and each method's
-    MethodDefaults (``ddp``, ``ipopt``)."""
+    MethodDefaults (``ddp``, ``ipopt``); ``derivation``: what rs_ocp.defaults.derive_defaults chose and why,
+    for derived ones."""
 
     schedule: AdaptiveSchedule
     ddp: MethodDefaults = MethodDefaults()
     ipopt: MethodDefaults = IPOPT_DEFAULTS
+    derivation: dict | None = field(default=None, compare=False)   # how derive_defaults chose them
 
     def __post_init__(self):
         if not isinstance(self.schedule, AdaptiveSchedule):

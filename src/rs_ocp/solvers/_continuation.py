@@ -41,6 +41,7 @@ class LevelOutcome:
     status: str
     message: str = ""
     detail: dict | None = None     # what the backend adds to Result.extra["sub_problems"] (DDP: qu_inf)
+    best: tuple[float, np.ndarray] | None = None   # (true cost, us) of the best iterate the backend rolled out
 
 
 class LevelSolver(Protocol):
@@ -122,6 +123,14 @@ def _last_finite(problem: Problem, outcome: LevelOutcome, level_start: np.ndarra
                                                 f"whose true rollout is finite", outcome.detail)
 
 
+BLOWN_UP = 100.0   # a sub-problem that ends above this multiple of the initial guess's true cost has blown up
+
+
+def _blown_up(cost: float, start_cost: float) -> bool:
+    """Whether a true cost is non-finite, or above BLOWN_UP times a finite, positive start's."""
+    return not np.isfinite(cost) or (np.isfinite(start_cost) and start_cost > 0 and cost > BLOWN_UP * start_cost)
+
+
 class _Continuation:
     """One run of the outer loop: the per-iteration log and the evaluation counts of its sub-problems."""
 
@@ -134,6 +143,13 @@ class _Continuation:
         self.models: list[SmoothedDynamics] = []
         self.start = time.perf_counter()
         self.interrupt = _Interrupt()
+        self.start_cost = float("nan")     # the true cost of the initial guess
+        self.best: tuple[float, np.ndarray, str] | None = None   # the best true iterate seen: (cost, us, where)
+
+    def consider(self, cost: float, us: np.ndarray, where: str) -> None:
+        """Keep (cost, us) as the best true iterate if its true cost is finite and the lowest so far."""
+        if np.isfinite(cost) and (self.best is None or cost < self.best[0]):
+            self.best = (float(cost), np.array(us, copy=True), where)
 
     def evaluations(self) -> tuple[int, int]:
         return sum(m.dynamics_evals for m in self.models), sum(m.jacobian_evals for m in self.models)
@@ -156,7 +172,8 @@ class _Continuation:
         problem, schedule, solver = self.problem, self.schedule, self.solver
         rng = np.random.default_rng(self.seed) if solver.resample == "iteration" else None
         outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
-        start_cost = problem.true_cost(us) if schedule.redraws else float("nan")  # only a redraw reads it
+        start_cost = self.start_cost = problem.true_cost(us)
+        self.consider(start_cost, us, "the initial guess")
         levels = iter(schedule)
         level_noise = next(levels, None)
         following = next(levels, None)   # None: level_noise is the schedule's last sub-problem
@@ -177,13 +194,21 @@ class _Continuation:
             outcome = solver.solve_level(level, model, alpha, level_start, budget, min_iter, self.log)
             self.ends.append(dict(level=level, eps=eps, alpha=alpha, status=outcome.status,
                                   iterations=len(self.history), **(outcome.detail or {})))
+            if outcome.best is not None:
+                self.consider(*outcome.best, f"an iterate of sub-problem {level}")
             if outcome.status == "diverged":
                 outcome = _last_finite(problem, outcome, level_start, level)
+            end_cost = problem.true_cost(outcome.us)
+            self.consider(end_cost, outcome.us, f"the end of sub-problem {level}")
             if outcome.status in ("diverged", "stopped", "solver_error"):
                 return outcome
+            if _blown_up(end_cost, start_cost) and self.best is not None:
+                # the next noise level does not start from a blown-up iterate, but from the best one so far
+                self.ends[-1]["restarted_from"] = self.best[2]
+                outcome = LevelOutcome(self.best[1], outcome.status, outcome.message, outcome.detail)
             level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew
             redrawn = bool(schedule.redraws) and not model.is_true and \
-                schedule.redraw(start_cost, problem.true_cost(outcome.us), redraws)
+                schedule.redraw(start_cost, end_cost, redraws)
             if redrawn:
                 redraws += 1
                 outcome = LevelOutcome(level_start, outcome.status, outcome.message)
@@ -199,9 +224,21 @@ class _Continuation:
         xs = problem.rollout(us)
         cost = problem.true_cost(us, xs)
         status, message = outcome.status, outcome.message
-        if not np.isfinite(cost):   # a non-finite cost is never a success, whatever the task's test says
-            status = "diverged"
-            message = (message + "; " if message else "") + f"the true cost of the returned controls is {cost}"
+        returned = "the last iterate"
+        worse = not np.isfinite(cost) or (np.isfinite(self.start_cost) and cost > self.start_cost)
+        if worse and status != "stopped" and self.best is not None and not self.best[0] >= cost:
+            # never worse than the start without saying so: the best true iterate seen, and why
+            message = ((message + "; " if message else "") + f"the last iterate's true cost {cost:.6g} is "
+                       f"above the initial guess's {self.start_cost:.6g}: the best true iterate seen is returned, "
+                       f"{self.best[2]} (true cost {self.best[0]:.6g})")
+            status, us, returned = "diverged", self.best[1], self.best[2]
+            xs = problem.rollout(us)
+            cost = problem.true_cost(us, xs)
+        elif worse and (status != "stopped" or not np.isfinite(cost)):
+            status = "diverged"   # a non-finite cost is never a success, whatever the task's test says
+            above = f", above the initial guess's {self.start_cost:.6g}" if np.isfinite(cost) else ""
+            message = (message + "; " if message else "") + \
+                f"the true cost of the returned controls is {cost:.6g}{above}"
         message = message or f"{status}: {STATUSES.get(status, status)}"
         if status == "converged" and np.array_equal(us, us_start) and history:
             message = (f"converged at the initial guess, no step taken: ||Q_u||_inf = {history[0].qu_inf:.3g} "
@@ -210,6 +247,7 @@ class _Continuation:
                        f"moves away from it")
         success = bool(np.isfinite(cost)) and problem.success(xs, us)
         extra = {"backend": {"name": problem.backend, **getattr(self.solver, "kernels", {})},
+                 "returned": returned, "start_cost": self.start_cost,
                  "problem_params": problem.params, "defaults": dataclasses.asdict(problem.defaults),
                  "sub_problems": self.ends, "max_samples": smoothing.max_samples if schedule.smoothed else None}
         if self.interrupt.requested:

@@ -49,7 +49,10 @@ class DDPOptions:
     from default_rng((seed, k)) exactly as the Ipopt backend does, so both solve the same smoothed problem);
     bounds: keep the problem's control bounds (box-QP backward pass), or ignore them (False); noise_stop: z of
     the noise-aware stop, a sub-problem also ends when ||Q_u||_inf < z * its noise floor (0: never);
-    noise_every: iterations between two estimates of the noise floor in a sub-problem (see noise_floor)."""
+    noise_every: iterations between two estimates of the noise floor in a sub-problem (see noise_floor);
+    true_growth: a step is refused when the true cost of its noise-free rollout is above this multiple of that
+    of the controls the sub-problem started from (inf: only non-finite rollouts are refused): a smoothed step
+    can descend on the samples' mean while the motion the user runs flies off."""
 
     reg_init: float = 1e-9
     reg_min: float = 1e-9
@@ -61,12 +64,16 @@ class DDPOptions:
     bounds: bool = True
     noise_stop: float = 0.0
     noise_every: int = 5
+    true_growth: float = 1e3
 
     def __post_init__(self):
         if self.resample not in RESAMPLING:
             raise ValueError(f"resample must be one of {RESAMPLING}, got {self.resample!r}")
         real_number("noise_stop", self.noise_stop, minimum=0.0)
         positive_int("noise_every", self.noise_every)
+        if isinstance(self.true_growth, bool) or not isinstance(self.true_growth, (int, float)) or \
+                not self.true_growth >= 1.0:
+            raise ValueError(f"true_growth must be a number >= 1 (inf: no limit), got {self.true_growth!r}")
 
 
 @dataclass
@@ -177,19 +184,22 @@ class DDPSolver:
             return max(m // 2, m_least)    # far below alpha: fewer
         return None
 
-    def _line_search(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy):
+    def _line_search(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy, true_cost: float):
         """The first step length of DDPOptions.steps whose smoothed cost decreases by the Armijo fraction of the
-        predicted decrease and whose noise-free rollout is finite: (step, us, smoothed cost, true cost), or
-        None. The samples' mean can stay finite where the noise-free rollout of the same controls (the motion
-        the user runs) overflows: such a step is refused like one that does not descend."""
+        predicted decrease and whose noise-free rollout is finite and costs at most true_growth times
+        ``true_cost``, the true cost of the controls the sub-problem started from: (step, us, smoothed cost,
+        true cost), or None. The samples' mean can stay finite, or fall, where the noise-free rollout of the
+        same controls (the motion the user runs) overflows or flies off: such a step is refused like one that
+        does not descend."""
         opt = self.options
+        limit = opt.true_growth * true_cost if np.isfinite(true_cost) and true_cost > 0 else np.inf
         for a in opt.steps:
             with np.errstate(over="ignore", invalid="ignore"):
                 _, us_new, cost_new = self.forward(model, lin, us, policy, a)
             predicted = -(a * policy.dv1 + a * a * policy.dv2)
             if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:
                 true_new = cost_new if model.is_true else self._true_cost(us_new)
-                if np.isfinite(true_new):
+                if np.isfinite(true_new) and true_new <= limit:
                     return a, us_new, cost_new, true_new
         return None
 
@@ -206,19 +216,24 @@ class DDPSolver:
         if m_most is not None and self._samples_carried is not None:   # the M the last sub-problem ended with
             model.resize(self._samples_carried)
         true_cost = None    # of the current controls us, once computed: it does not change until a step is taken
+        best = None         # (true cost, us) of the best accepted iterate
+        level_true_cost = None   # of the controls the sub-problem started from: what steps may not outgrow
+
+        def end(status: str, message: str = "", detail: dict | None = None) -> LevelOutcome:
+            return LevelOutcome(us, status, message, detail, best)
         for done in range(budget):
             if lin is None or model.resamples:
                 model.next_iteration()
                 lin = self.linearize(model, us)
                 if isinstance(lin, str):
-                    return LevelOutcome(us, "diverged", f"sub-problem {level}: {lin} of the current controls "
+                    return end("diverged", f"sub-problem {level}: {lin} of the current controls "
                                                         f"is not finite (eps={eps:.3g})")
             policy, reg = self._regularised_backward(lin, reg, us)
             if policy is None:
-                return LevelOutcome(us, "stalled", f"sub-problem {level}: Q_uu not positive definite at "
+                return end("stalled", f"sub-problem {level}: Q_uu not positive definite at "
                                                    f"reg={reg:.1e}")
             if done >= min_iter and policy.qu_inf < alpha:  # Algorithm 1's repeat-until: one step at least
-                return LevelOutcome(us, "converged", detail=dict(qu_inf=policy.qu_inf, end="alpha",
+                return end("converged", detail=dict(qu_inf=policy.qu_inf, end="alpha",
                                                                  samples=model.smoothing.samples))
             floor, resize_to, m = float("nan"), None, model.smoothing.samples
             if watch and done >= min_iter and (done - min_iter) % opt.noise_every == 0:
@@ -226,29 +241,33 @@ class DDPSolver:
                 resize_to = self._resized_samples(floor, alpha, m, m_least, m_most)
                 if resize_to is None and opt.noise_stop > 0 and np.isfinite(floor) and \
                         policy.qu_inf < opt.noise_stop * floor:
-                    return LevelOutcome(us, "converged", detail=dict(qu_inf=policy.qu_inf, end="noise",
+                    return end("converged", detail=dict(qu_inf=policy.qu_inf, end="noise",
                                                                      noise_floor=floor, samples=m))
-            accepted = self._line_search(model, lin, us, policy)
+            if true_cost is None:
+                true_cost = lin.cost if model.is_true else self._true_cost(us)
+            if level_true_cost is None:
+                level_true_cost = true_cost
+            accepted = self._line_search(model, lin, us, policy, level_true_cost)
             if accepted is None:
                 record_cost, step = lin.cost, 0.0
-                if true_cost is None:
-                    true_cost = record_cost if model.is_true else self._true_cost(us)
                 reg = self._increase(reg)
             else:
                 step, us, record_cost, true_cost = accepted
+                if best is None or true_cost < best[0]:
+                    best = (true_cost, us)
                 lin = None
                 reg = max(reg / opt.reg_factor, opt.reg_min)
             stop = log(dict(level=level, eps=eps, alpha=alpha, smoothed_cost=record_cost, true_cost=true_cost,
                             qu_inf=policy.qu_inf, step=step, reg=reg, noise_floor=floor,
                             samples=0 if model.is_true else m))
             if stop:
-                return LevelOutcome(us, "stopped")
+                return end("stopped")
             if resize_to is not None:
                 model.resize(resize_to)
                 self._samples_carried = resize_to
                 lin = None
             if accepted is None and reg >= opt.reg_max:
-                return LevelOutcome(us, "stalled", f"sub-problem {level}: no descent step at reg={opt.reg_max:.0e}")
-        return LevelOutcome(us, "max_iter", f"sub-problem {level} (eps={eps:.3g}) not solved to alpha={alpha:.3g} "
+                return end("stalled", f"sub-problem {level}: no descent step at reg={opt.reg_max:.0e}")
+        return end("max_iter", f"sub-problem {level} (eps={eps:.3g}) not solved to alpha={alpha:.3g} "
                                             f"within {budget} iterations",
                             detail=dict(end="budget", samples=0 if model.is_true else model.smoothing.samples))

@@ -344,18 +344,20 @@ class IpoptSolver:
             ev.xbar = p.rollout(us_new)
         self.xbar = ev.states(w)
         self.max_gap = float(np.max(np.abs(ev.constraints(w)))) if ev.m else 0.0
-        return LevelOutcome(us_new, status, message)
+        return LevelOutcome(us_new, status, message, best=run.best)
 
 
 class _Run:
     """The Ipopt solves of one sub-problem (a warm-up is a solve of its own): their iterations, logged live
     from Ipopt's iteration callback (one record per iteration, with the true cost of the iterate), the last
-    iterate whose true rollout is finite, and whether the user's callback asked to stop."""
+    iterate whose true rollout is finite, the one of lowest true cost, and whether the user's callback asked to
+    stop."""
 
     def __init__(self, solver: IpoptSolver, ev: ShootingEvaluator, level: int, eps: float, alpha: float, log):
         self.solver, self.ev, self.log = solver, ev, log
         self.fields = dict(level=level, eps=eps, alpha=alpha)
         self.iterations, self.stopped, self.last_finite = 0, False, None
+        self.best: tuple[float, np.ndarray] | None = None   # the iterate of lowest true cost, with it
         self._nlp = None
         self._calls = 0
 
@@ -375,6 +377,8 @@ class _Run:
         true_cost = self.solver.problem.true_cost(us)
         if np.isfinite(true_cost):
             self.last_finite = us
+            if self.best is None or true_cost < self.best[0]:
+                self.best = (float(true_cost), us)
         self.iterations += 1
         stop = self.log(dict(self.fields, smoothed_cost=float(it["obj"][-1]), true_cost=true_cost,
                              qu_inf=float(it["inf_du"][-1]), step=float(it["alpha_pr"][-1]),
