@@ -82,7 +82,28 @@ BAD_CLI = [
     (["study", "schedule", "--problems", "cartpole-friction,cube-fly"], "unknown problem name"),
     (["study", "samples", "--samples", "four"], "--samples"),
     (["study", "samples", "--samples", "1,0"], "--samples"),
+    # entries given twice would be counted twice in a table; a Problem field is not a physical parameter
+    (["compare", "pendulum", "--methods", "ddp,ddp"], "--methods: 'ddp' is given twice"),
+    (["compare", "pendulum", "--variants", "adaptive,adaptive"], "--variants: 'adaptive' is given twice"),
+    (["study", "samples", "--samples", "2,2"], "--samples: 2 is given twice"),
+    (["study", "schedule", "--problems", "pendulum-friction,pendulum-friction"], "given twice"),
+    (["solve", "pendulum", "--param", "mass=1", "--param", "mass=2"], "--param: mass is given twice"),
+    (["solve", "pendulum", "--param", "defaults=1"], "unknown parameter 'defaults'"),
+    (["solve", "cube-lift", "--param", "lift=-0.3"], "parameter lift must be > 0"),
+    (["solve", "quadrotor-takeoff", "--param", "height=-1"], "parameter height must be > 0"),
+    (["compare", "pendulum", "--connect-timeout", "nan"], "--connect-timeout"),
+    (["compare", "pendulum", "--connect-timeout", "-1"], "--connect-timeout"),
+    (["compare", "pendulum", "--connect-timeout", "inf"], "--connect-timeout"),
+    (["compare", "pendulum", "--scheduler", " "], "--scheduler"),
 ]
+
+
+def test_version(capsys):
+    import rs_ocp
+
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0 and capsys.readouterr().out.strip() == f"rs-ocp {rs_ocp.__version__}"
 
 
 @pytest.mark.parametrize("argv,needle", BAD_CLI)

@@ -8,6 +8,8 @@ Success: |theta_N - pi| < 0.05 rad after wrapping to (-pi, pi].
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 
@@ -40,7 +42,7 @@ def swing_up_success(xs: np.ndarray, us: np.ndarray, tol: float = 0.05) -> bool:
 
 
 def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float = 5e-3, w_p: float = 2.0,
-         w_u: float = 2e-5, friction: float = 0.0, defaults: SolverDefaults | None = None) -> Problem:
+         w_u: float = 2e-5, friction: float = 0.0) -> Problem:
     """The pendulum swing-up from rest, hanging, with zero initial controls; with joint dry friction of level
     ``friction`` [N m] (the NCP step) when it is > 0, smooth dynamics (ABA) otherwise."""
     if friction < 0:
@@ -57,7 +59,7 @@ def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float =
         terminal_cost=terminal,
         x0=np.zeros(2), horizon=horizon, dt=dt, success_fn=swing_up_success,
         success_description="|theta_N - pi| < 0.05 rad after wrapping",
-        defaults=defaults or SolverDefaults(AdaptiveSchedule(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7),
+        defaults=SolverDefaults(AdaptiveSchedule(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7),
                                             ddp=MethodDefaults(samples=4, max_iter=60, max_iter_per_level=40)),
         params=dict(mass=mass, length=length, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, friction=friction),
         state_names=state_names(dynamics.model), control_names=("torque [N m]",),
@@ -74,7 +76,7 @@ def make_friction(friction: float = 1.0, horizon: int = 200, dt: float = 1e-2, *
     defaults = SolverDefaults(AdaptiveSchedule(eps0=12.0 * friction, alpha0=6e-3, eps_min=1e-2 * friction,
                                                alpha_min=5e-6, warmup_iters=12),
                               ddp=MethodDefaults(samples=4, max_iter=150, max_iter_per_level=10))
-    return make(friction=friction, horizon=horizon, dt=dt, defaults=defaults, **params)
+    return dataclasses.replace(make(friction=friction, horizon=horizon, dt=dt, **params), defaults=defaults)
 
 
 make_friction.extends = make   # the parameters it forwards (problems.parameters)

@@ -30,6 +30,7 @@ import ast
 import contextlib
 import os
 import sys
+import math
 import tempfile
 from pathlib import Path
 
@@ -39,6 +40,7 @@ import problems
 from . import plotting
 from .smoothing import ESTIMATORS, Smoothing
 from .solvers import METHODS, SCHEDULES, solve
+from . import __version__
 from .runs import StudyInterrupted
 from .studies import STUDIES, compare, format_table, seed_list
 
@@ -58,6 +60,8 @@ def parse_params(pairs: list[str] | None) -> dict:
         key, sep, value = pair.partition("=")
         if not sep or not key:
             raise ValueError(f"--param must be KEY=VALUE, got {pair!r}")
+        if key in out:
+            raise ValueError(f"--param: {key} is given twice; give each parameter once")
         try:
             out[key] = ast.literal_eval(value)
         except (ValueError, SyntaxError):
@@ -66,6 +70,17 @@ def parse_params(pairs: list[str] | None) -> dict:
             except ValueError:
                 out[key] = value
     return out
+
+
+def distinct(flag: str, items: list) -> list:
+    """``items`` of a comma-separated flag, or ValueError naming the flag and the entry given twice (it would
+    be counted twice in a table)."""
+    seen = set()
+    for item in items:
+        if item in seen:
+            raise ValueError(f"{flag}: {item!r} is given twice")
+        seen.add(item)
+    return items
 
 
 def parse_seeds(text: str) -> int | list[int]:
@@ -165,11 +180,11 @@ def _cmd_solve(args) -> int:
 
 
 def _cmd_compare(args) -> int:
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    methods = distinct("--methods", [m.strip() for m in args.methods.split(",") if m.strip()])
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"--methods: unknown method {m!r}; known: {', '.join(METHODS)}")
-    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    variants = distinct("--variants", [v.strip() for v in args.variants.split(",") if v.strip()])
     for v in variants:
         if v not in SCHEDULES:
             raise ValueError(f"--variants: unknown smoothing {v!r}; known: {', '.join(SCHEDULES)}")
@@ -184,7 +199,7 @@ def _cmd_compare(args) -> int:
     writable_folder(out)
     with _executor(args) as (workers, executor):
         compare(args.problem, out, seeds, args.samples, methods, params, variants=variants, resume=True,
-                workers=workers, executor=executor)
+                workers=workers, executor=executor, overwrite=args.overwrite)
     print(f"wrote {out}/summary.md, summary.json, convergence.png, trajectories.png and the results")
     return 0
 
@@ -254,7 +269,8 @@ def _cmd_study(args) -> int:
     if args.name == "samples":
         kwargs = dict(problem_name=args.problem, sample_counts=_counts(args.samples or "1,2,4,8,16,32"))
     else:
-        names = [n.strip() for n in args.problems.split(",") if n.strip()] if args.problems else None
+        names = distinct("--problems", [n.strip() for n in args.problems.split(",") if n.strip()]) \
+            if args.problems else None
         kwargs = {"problem_names": names} if names else {}
     if args.name == "sample-count":
         counts = _counts(args.samples or "1,4,8,16")
@@ -279,6 +295,10 @@ def _check_workers(args) -> int:
     if args.dask and args.scheduler:
         raise ValueError("--dask and --scheduler: give one (--dask starts a local cluster, --scheduler connects to "
                          "a running one)")
+    if args.scheduler is not None and not args.scheduler.strip():
+        raise ValueError("--scheduler: give the address of a Dask scheduler (e.g. tcp://HOST:8786), got ''")
+    if not (math.isfinite(args.connect_timeout) and args.connect_timeout > 0):
+        raise ValueError(f"--connect-timeout must be a finite number of seconds > 0, got {args.connect_timeout}")
     return workers
 
 
@@ -315,11 +335,12 @@ def _counts(text: str) -> list[int]:
         raise ValueError(f"--samples must be comma-separated integers, got {text!r}") from None
     if not counts or min(counts) < 1:
         raise ValueError(f"--samples must be positive sample counts, got {text!r}")
-    return counts
+    return distinct("--samples", counts)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="rs-ocp", description="Randomized smoothing for optimal control of non-smooth dynamics")
+    parser.add_argument("--version", action="version", version=f"rs-ocp {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("list", help="list the problems")
 
@@ -356,6 +377,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--variants", default="none,fixed,adaptive", help="comma-separated smoothing schedules")
     p.add_argument("--seeds", default="10", help="seeds of the smoothed variants: a count K (0..K-1), a range "
                                                  "A-B or a list a,b,c")
+    p.add_argument("--overwrite", action="store_true", help="replace the runs of a folder made with other "
+                                                            "problem parameters (refused otherwise)")
     parallel(p)
 
     p = sub.add_parser("study", help="one of the studies: samples, schedule, estimator, baselines, sample-count "

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Sequence
 
@@ -11,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .result import Result  # noqa: E402
+from .result import Result, write_atomic  # noqa: E402
 
 
 def label_of(result: Result) -> str:
@@ -28,8 +29,9 @@ def _save(fig, path):
     is laid out by tight_layout before, so no bbox_inches="tight" (which draws the figure once more: it took
     half the time of a convergence figure's savefig)."""
     if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=120)
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(path, lambda f: fig.savefig(f, dpi=120, format=path.suffix.lstrip(".") or "png"))
     return fig
 
 
@@ -219,6 +221,11 @@ def animation(result: Result, model, path: str | Path, target=None, fps: int = 2
     anim = FuncAnimation(fig, draw, frames=len(idx))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    anim.save(path, writer=PillowWriter(fps=fps))
-    plt.close(fig)
+    partial = path.with_name(f".{path.name}.tmp{path.suffix}")   # renamed into place once complete
+    try:
+        anim.save(partial, writer=PillowWriter(fps=fps))
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
+        plt.close(fig)
     return path

@@ -14,10 +14,11 @@
   bytes)}. Non-finite numbers are written as null.
 - ``trajectory.npz``: arrays xs (N+1, nx) and us (N, nu).
 
-Each file is written to a temporary file beside it and renamed into place (atomic on POSIX), the npz first and
-result.json last, so a folder whose result.json exists holds a complete result or a detectably inconsistent
-one; ``load`` checks the arrays against result.json and raises ResultFileError, naming the file, for anything
-missing, truncated or inconsistent.
+Both files are written to temporary files beside them and, once both are complete, renamed into place (atomic
+on POSIX), the npz first and result.json last: a write that fails leaves the folder as it was, and a folder
+whose result.json exists holds a complete result or a detectably inconsistent one; ``load`` checks the arrays
+against result.json and raises ResultFileError, naming the file, for anything missing, truncated or
+inconsistent. ``write_atomic`` / ``write_text_atomic`` do the same for any file (summaries, figures).
 """
 
 from __future__ import annotations
@@ -136,8 +137,16 @@ class Result:
         xs, us = np.ascontiguousarray(self.xs, float), np.ascontiguousarray(self.us, float)
         doc = self.to_dict()
         doc["arrays"] = {"xs": list(xs.shape), "us": list(us.shape), "sha256": _digest(xs, us)}
-        _write_atomic(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us))
-        _write_atomic(directory / "result.json", lambda f: f.write(json.dumps(doc, indent=1).encode()))
+        # both files complete before either replaces its old copy: a write that fails (a full disk) leaves
+        # the folder's earlier result whole
+        npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us))
+        try:
+            js = _write_temporary(directory / "result.json", lambda f: f.write(json.dumps(doc, indent=1).encode()))
+        except BaseException:
+            _remove(npz)
+            raise
+        os.replace(npz, directory / "trajectory.npz")
+        os.replace(js, directory / "result.json")
         return directory
 
     @classmethod
@@ -181,10 +190,21 @@ def _digest(xs: np.ndarray, us: np.ndarray) -> str:
     return h.hexdigest()
 
 
-def _write_atomic(path: Path, write) -> None:
+def write_atomic(path: str | Path, write) -> None:
     """write(file) into a temporary file beside ``path``, flushed to disk, then renamed onto ``path`` with the
     mode of a new file under the umask (0644 under 022: mkstemp's own is 0600); on any error the temporary
     file is removed and ``path`` is left as it was."""
+    path = Path(path)
+    os.replace(_write_temporary(path, write), path)
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """``text`` into ``path`` atomically (write_atomic)."""
+    write_atomic(path, lambda f: f.write(text.encode()))
+
+
+def _write_temporary(path: Path, write) -> str:
+    """The name of a complete temporary file beside ``path`` holding what write(file) wrote."""
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         os.fchmod(fd, 0o666 & ~_umask())
@@ -192,13 +212,17 @@ def _write_atomic(path: Path, write) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        _remove(tmp)
         raise
+    return tmp
+
+
+def _remove(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 def _umask() -> int:

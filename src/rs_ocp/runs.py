@@ -33,7 +33,9 @@ import functools
 import hashlib
 import json
 import multiprocessing
+import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -48,7 +50,7 @@ import problems
 
 from .validation import positive_int
 from .problem import Problem
-from .result import Result, ResultFileError
+from .result import Result, ResultFileError, write_text_atomic
 from .smoothing import Smoothing
 from .solvers import METHODS, SCHEDULES, solve
 from .solvers._continuation import stop_on_sigterm
@@ -137,13 +139,108 @@ class _Terminated(KeyboardInterrupt):
     """Raised in the job's main thread by a SIGTERM while a local pool runs (see _terminate_workers_on_sigterm)."""
 
 
-def run_fingerprint(problem: Problem, variant: str, seed: int) -> str:
-    """What a saved run must match to be loaded instead of re-solved: the problem's name, parameters and solver
-    defaults, the variant (method, schedule, M, estimator) and the seed, hashed."""
-    doc = {"problem": problem.name, "params": problem.params, "defaults": dataclasses.asdict(problem.defaults),
-           "variant": variant, "seed": seed}
+def run_fingerprint(run: Run, problem: Problem) -> str:
+    """What a saved run must match to be loaded instead of re-solved, hashed: everything the run was asked for
+    (the problem's name or file and factory, the keywords given to it, the variant, method, schedule, M,
+    estimator, budget and seed: the Run's fields, with those left to the problem's defaults resolved, so that
+    two descriptions of one solve match) and what the problem made of them (its name, its own record of its
+    parameters and its solver defaults). A factory that does not copy a keyword into Problem.params is still
+    told apart by the keywords it was called with."""
+    asked = dataclasses.asdict(run)
+    if run.method in METHODS:   # the settings a run leaves to the problem's defaults, as they resolve
+        d = problem.defaults.for_method(run.method)
+        asked["max_iter"] = d.max_iter if run.max_iter is None else run.max_iter
+        if run.schedule == "none":
+            asked.update(samples=None, estimator=None, max_samples=None)   # no smoothing: unused
+        elif run.samples is None:
+            asked["samples"] = d.samples
+    doc = {"run": asked, "problem": problem.name, "params": problem.params,
+           "defaults": dataclasses.asdict(problem.defaults)}
     text = json.dumps(doc, sort_keys=True, default=lambda o: np.asarray(o).tolist())
     return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+LOCK = ".rs_ocp.lock"
+MANIFEST = "job.json"
+_HELD: dict[Path, int] = {}   # folders this process owns, and how many nested jobs hold them
+
+
+@contextlib.contextmanager
+def owned_folder(root: Path, problem_params: dict[str, dict], overwrite: bool = False):
+    """Own the output folder ``root`` for a job: a lock file holding this process's pid (another live owner on
+    this machine: ValueError naming it; a dead one's lock is taken over), and the folder's manifest
+    (job.json: each problem's parameters), which refuses runs of a problem made there with other parameters
+    unless ``overwrite``, naming the parameters that differ. ``problem_params``: {problem: {name: value}}."""
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    key = root.resolve()
+    if key not in _HELD:
+        _take_lock(root / LOCK)
+    _HELD[key] = _HELD.get(key, 0) + 1
+    try:
+        _check_manifest(root / MANIFEST, problem_params, overwrite)
+        yield root
+    finally:
+        _HELD[key] -= 1
+        if not _HELD[key]:
+            del _HELD[key]
+            (root / LOCK).unlink(missing_ok=True)
+
+
+def _take_lock(lock: Path) -> None:
+    me = f"{os.getpid()} {socket.gethostname()}"
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            owner = lock.read_text(errors="replace").split() if lock.exists() else []
+            if len(owner) == 2 and owner[1] == socket.gethostname() and owner[0].isdigit() and \
+                    _alive(int(owner[0])):
+                raise ValueError(f"--out: {lock.parent} is in use by process {owner[0]} (lock file {lock}); wait "
+                                 f"for that job to end, or choose another folder") from None
+            if len(owner) == 2 and owner[1] != socket.gethostname():
+                raise ValueError(f"--out: {lock.parent} is locked by process {owner[0]} on {owner[1]} (lock file "
+                                 f"{lock}); remove the lock if that job is over") from None
+            lock.unlink(missing_ok=True)   # its owner is gone: taken over
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(me)
+        return
+    raise ValueError(f"--out: cannot take the lock {lock}")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _check_manifest(path: Path, problem_params: dict[str, dict], overwrite: bool) -> None:
+    def normal(params):
+        return json.loads(json.dumps(params, sort_keys=True, default=lambda o: np.asarray(o).tolist()))
+
+    recorded = {}
+    if path.exists():
+        try:
+            recorded = json.loads(path.read_text()).get("params", {})
+        except (OSError, ValueError, AttributeError):
+            recorded = {}
+    merged = dict(recorded)
+    for problem, params in problem_params.items():
+        new, old = normal(params), recorded.get(problem)
+        if old is not None and old != new and not overwrite:
+            names = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+            raise ValueError(f"--out: {path.parent} holds runs of {problem} made with other parameters ("
+                             + ", ".join(f"{k}: {old.get(k, '(default)')} there, {new.get(k, '(default)')} now"
+                                         for k in names)
+                             + "); pass --overwrite to replace them, or choose another folder")
+        merged[problem] = new
+    if merged != recorded or not path.exists():
+        write_text_atomic(path, json.dumps({"params": merged}, indent=1, sort_keys=True))
 
 
 def _saved_run(directory: Path, fingerprint: str) -> tuple[Result | None, str]:
@@ -222,7 +319,7 @@ def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, worke
     results: list[Result | None] = [None] * len(jobs)
     todo: list[tuple[int, str]] = []
     for index, (run, directory) in enumerate(jobs):
-        fingerprint = run_fingerprint(run.make_problem(), run.variant, run.seed)
+        fingerprint = run_fingerprint(run, run.make_problem())
         saved, why = _saved_run(directory, fingerprint) if resume else (None, "")
         if why:
             progress.log(why)
@@ -314,7 +411,7 @@ def _run_on_local_pool(workers: int, jobs, todo, keep, results, log) -> None:
     for attempt in range(MAX_POOL_RESTARTS + 1):
         cancel = context.Event()
         pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                                   initargs=(_sigint_ignored(), cancel))
+                                   initargs=(_sigint_ignored(), cancel, os.getpid()))
         try:
             with _terminate_workers_on_sigterm(pool, cancel):
                 _run_on(pool, jobs, todo, keep, cancel)
@@ -368,12 +465,20 @@ class RunCancelled(Exception):
     """A run that a pool worker did not start because the job was ending (a Ctrl-C, another run's error)."""
 
 
-def _init_worker(sigint_ignored: bool, cancel) -> None:
+def _init_worker(sigint_ignored: bool, cancel, parent: int) -> None:
     """A pool worker ignores SIGINT between runs (so that a Ctrl-C does not kill it while idle), lets its solves
-    stop on it at the end of their iteration unless the job itself ignores it, and starts no run once the job
-    sets ``cancel`` (a multiprocessing Event)."""
+    stop on it at the end of their iteration unless the job itself ignores it, starts no run once the job
+    sets ``cancel`` (a multiprocessing Event), and ends within a second of its job's process ``parent``
+    (killed with SIGKILL, it cannot end its workers itself)."""
     _WORKER.update(sigint=not sigint_ignored, cancel=cancel)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_end_with, args=(parent,), daemon=True, name="rs_ocp-end-with-job").start()
+
+
+def _end_with(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(1)
 
 
 def _execute(run: Run) -> Result:

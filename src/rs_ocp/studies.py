@@ -38,8 +38,8 @@ import numpy as np
 
 import problems
 
-from .result import Result, summarize
-from .runs import Run, execute_runs
+from .result import Result, summarize, write_text_atomic
+from .runs import Run, execute_runs, owned_folder
 from .solvers import SCHEDULES
 
 NON_SMOOTH = ("pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift", "cube-slide")
@@ -73,12 +73,16 @@ def variant_key(method: str, schedule: str, samples: int, default_samples: int,
 
 
 def _execute(root: Path, runs: list[Run], by_problem: bool, log, workers: int, executor,
-             resume: bool = True) -> Grouped:
-    """execute_runs on ``runs``, each in root/[<problem>/]<variant>/seed<k>/; the Results grouped."""
+             resume: bool = True, overwrite: bool = False) -> Grouped:
+    """execute_runs on ``runs``, each in root/[<problem>/]<variant>/seed<k>/, with root owned by this job
+    (runs.owned_folder: one job at a time, and no runs of other parameters unless ``overwrite``); the
+    Results grouped."""
     jobs = [(run, (root / run.make_problem().name if by_problem else root) / run.variant / f"seed{run.seed}")
             for run in runs]
     grouped: Grouped = {}
-    for run, result in zip(runs, execute_runs(jobs, resume=resume, workers=workers, executor=executor, log=log)):
+    with owned_folder(root, {run.problem: dict(run.params) for run in runs}, overwrite):
+        results = execute_runs(jobs, resume=resume, workers=workers, executor=executor, log=log)
+    for run, result in zip(runs, results):
         grouped.setdefault(run.problem, {}).setdefault(run.variant, []).append(result)
     return grouped
 
@@ -102,7 +106,7 @@ def _schedule_runs(name: str, params: dict | None, methods: Sequence[str], sched
 def compare(problem_name: str, out: str | Path, seeds: Seeds, samples: int | None = None, methods=("ddp",),
             params: dict | None = None, log: Callable[[str], None] | None = None,
             variants: Sequence[str] = SCHEDULES, resume: bool = False, workers: int = 1,
-            executor: Executor | None = None) -> list[dict]:
+            executor: Executor | None = None, overwrite: bool = False) -> list[dict]:
     """For each method: the classical solver vs smoothing with fixed and with adaptive noise, all from the
     problem's initial guess under its default schedules, the smoothed variants over ``seeds`` seeds.
 
@@ -110,13 +114,15 @@ def compare(problem_name: str, out: str | Path, seeds: Seeds, samples: int | Non
     convergence_time.png (seed 0 of each variant: true cost and ||Q_u|| against iterations and against wall
     time) and trajectories.png; returns the summary rows. ``resume`` loads the Results already saved there
     instead of solving again. ``workers`` / ``executor``: where the runs execute (rs_ocp.runs.execute_runs);
-    ``log``: the progress lines' destination (default stdout)."""
+    ``log``: the progress lines' destination (default stdout). The folder is owned by the job
+    (rs_ocp.runs.owned_folder): a folder in use by another job, or holding runs of the problem made with other
+    parameters, is refused (the latter unless ``overwrite``)."""
     from . import plotting
 
     out = Path(out)
     runs = _schedule_runs(problem_name, params, methods, variants, seeds, samples)
     problem = runs[0].make_problem()
-    grouped = _execute(out, runs, False, log, workers, executor, resume)[runs[0].problem]   # a file: by its path
+    grouped = _execute(out, runs, False, log, workers, executor, resume, overwrite)[runs[0].problem]
     rows = []
     for results in grouped.values():
         rows.append(dict(variant=plotting.label_of(results[0]), smoothing=results[0].smoothing, **summarize(results),
@@ -124,9 +130,9 @@ def compare(problem_name: str, out: str | Path, seeds: Seeds, samples: int | Non
     headers = list(rows[0])
     table = format_table(headers, [[row[h] for h in headers] for row in rows])
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.md").write_text(f"# {problem.name}: success = {problem.success_description}\n\n"
+    write_text_atomic(out / "summary.md", f"# {problem.name}: success = {problem.success_description}\n\n"
                                     f"```\n{table}\n```\n")
-    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    write_text_atomic(out / "summary.json", json.dumps(rows, indent=1))
     first = [results[0] for results in grouped.values()]
     first_seed = seed_list(seeds)[0]
     plotting.close(
@@ -164,10 +170,10 @@ def _write_summary(out: Path, title: str, rows: list[dict], columns: list[tuple[
     """summary.json (the rows) and summary.md (a table of ``columns``: (header, key, format)); returns the
     table's lines."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    write_text_atomic(out / "summary.json", json.dumps(rows, indent=1))
     lines = ["| " + " | ".join(h for h, _, _ in columns) + " |", "|" + "---|" * len(columns)]
     lines += ["| " + " | ".join(format(r[k], f) for _, k, f in columns) + " |" for r in rows]
-    (out / "summary.md").write_text(f"# {title}\n\n" + "\n".join(lines) + "\n")
+    write_text_atomic(out / "summary.md", f"# {title}\n\n" + "\n".join(lines) + "\n")
     return lines
 
 

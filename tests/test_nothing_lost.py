@@ -1,0 +1,183 @@
+"""The ways a user lost results, each reproduced: one owner per output folder, a folder made with other
+parameters refused, run fingerprints covering what a run was asked for, saves and summaries that fail
+part-way leaving the earlier files whole, and pool workers that end with their job."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rs_ocp import Result, Smoothing, solve
+from rs_ocp import result as result_module
+from rs_ocp.runs import LOCK, Run, run_fingerprint
+from rs_ocp.studies import compare
+
+FACTORY = '''
+import problems
+
+
+def make(mass: float = 1.0, horizon: int = 20):
+    """pendulum-friction whose Problem.params does not record the mass it was asked for."""
+    problem = problems.make("pendulum-friction", mass=mass, horizon=horizon)
+    problem.params = {"horizon": horizon}
+    return problem
+'''
+
+
+def quick_compare(out, params, seeds=1, **kwargs):
+    return compare("pendulum-friction", out, seeds, params=dict(horizon=20, **params), variants=("adaptive",),
+                   resume=True, log=lambda line: None, **kwargs)
+
+
+def test_a_folder_in_use_by_a_live_job_is_refused_and_a_dead_jobs_lock_taken_over(tmp_path):
+    """Loss path 1: two jobs into one folder. A lock held by a live process refuses the second job by name;
+    the lock of a process that has ended is taken over; the job removes its lock when it ends."""
+    owner = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (tmp_path / LOCK).write_text(f"{owner.pid} {os.uname().nodename}")
+        with pytest.raises(ValueError, match=f"in use by process {owner.pid}"):
+            quick_compare(tmp_path, dict(friction=1.0))
+        assert not (tmp_path / "ddp-adaptive").exists()     # nothing was written
+    finally:
+        owner.kill()
+        owner.wait()
+    rows = quick_compare(tmp_path, dict(friction=1.0))
+    assert rows[0]["seeds"] == 1 and not (tmp_path / LOCK).exists()
+
+
+def test_a_folder_made_with_other_parameters_is_refused_unless_overwrite(tmp_path):
+    """Loss path 2: re-running compare with another --param into the same folder overwrote its runs without a
+    word; it is refused, naming the parameter and both values, unless overwrite is asked for."""
+    quick_compare(tmp_path, dict(friction=1.0))
+    first = Result.load(tmp_path / "ddp-adaptive" / "seed0")
+    with pytest.raises(ValueError, match=r"friction: 1.0 there, 2.0 now.*--overwrite"):
+        quick_compare(tmp_path, dict(friction=2.0))
+    assert Result.load(tmp_path / "ddp-adaptive" / "seed0").cost == first.cost     # kept
+    quick_compare(tmp_path, dict(friction=2.0), overwrite=True)
+    second = Result.load(tmp_path / "ddp-adaptive" / "seed0")
+    assert second.cost != first.cost and second.extra["problem_params"]["friction"] == 2.0
+    assert json.loads((tmp_path / "job.json").read_text())["params"]["pendulum-friction"]["friction"] == 2.0
+
+
+def test_the_fingerprint_covers_the_keywords_a_factory_does_not_record(tmp_path):
+    """Loss path 3: a factory that does not copy a keyword into Problem.params; runs asked for other values
+    had the same fingerprint, so a re-run loaded the old runs as the new ones."""
+    (tmp_path / "quiet.py").write_text(FACTORY)
+    a, b = (Run.of(f"{tmp_path / 'quiet.py'}:make", "ddp-adaptive", 0, dict(mass=m)) for m in (1.0, 2.0))
+    pa, pb = a.make_problem(), b.make_problem()
+    assert pa.params == pb.params and pa.defaults == pb.defaults    # the problems cannot tell them apart
+    assert pa.true_cost(pa.initial_controls() + 3.0) != pb.true_cost(pb.initial_controls() + 3.0)   # a 1 or 2 kg bob
+    assert run_fingerprint(a, pa) != run_fingerprint(b, pb)
+    assert run_fingerprint(a, pa) == run_fingerprint(Run.of(f"{tmp_path / 'quiet.py'}:make", "ddp-adaptive", 0,
+                                                            dict(mass=1.0)), pa)
+
+
+def full_disk_on(call: int):
+    """A stand-in for the temporary-file writer that raises ENOSPC on its ``call``-th use."""
+    calls = []
+    real = result_module._write_temporary
+
+    def writer(path, write):
+        calls.append(path)
+        if len(calls) == call:
+            raise OSError(28, "No space left on device")
+        return real(path, write)
+    return writer
+
+
+def test_an_overwrite_that_fails_part_way_keeps_the_old_result_whole(tmp_path, monkeypatch):
+    """Loss path 4: solve --overwrite on a nearly full disk wrote the new trajectory.npz beside the old
+    result.json, and the folder held neither. Now the disk fills while result.json is written, after the npz:
+    the old result still loads, and no temporary file is left."""
+    old = solve_short(0)
+    old.save(tmp_path)
+    monkeypatch.setattr(result_module, "_write_temporary", full_disk_on(2))
+    with pytest.raises(OSError):
+        solve_short(1).save(tmp_path)
+    monkeypatch.undo()
+    back = Result.load(tmp_path)
+    np.testing.assert_array_equal(back.us, old.us)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["result.json", "trajectory.npz"]
+
+
+def test_summaries_and_figures_that_fail_part_way_leave_the_old_ones_whole(tmp_path, monkeypatch):
+    """Loss path 5: summary.md and the figures were written in place, so a write that failed part-way left a
+    good summary empty and a good figure truncated. A failing writer now leaves both as they were."""
+    quick_compare(tmp_path, dict(friction=1.0))
+    before = {name: (tmp_path / name).read_bytes() for name in ("summary.md", "summary.json", "convergence.png")}
+    real = result_module._write_temporary
+
+    def failing(path, write):
+        if path.name in before:
+            def partial(f):
+                f.write(b"partial")
+                raise OSError(27, "File too large")
+            return real(path, partial)
+        return real(path, write)
+
+    monkeypatch.setattr(result_module, "_write_temporary", failing)
+    for name in ("summary.md", "convergence.png"):
+        (tmp_path / name).touch()
+    with pytest.raises(OSError):
+        quick_compare(tmp_path, dict(friction=1.0))
+    monkeypatch.undo()
+    for name, content in before.items():
+        assert (tmp_path / name).read_bytes() == content, name
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_pool_workers_end_with_their_job_after_a_sigkill(tmp_path):
+    """Loss path 6: after kill -9 of `compare --workers 2`, the pool workers stayed alive (solving for no
+    one). They now end within seconds of their job."""
+    job = subprocess.Popen([sys.executable, "-m", "rs_ocp.cli", "compare", "cartpole-friction", "--variants",
+                            "adaptive", "--seeds", "6", "--workers", "2", "--out", str(tmp_path / "out")],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    workers = []
+    deadline = time.time() + 60
+    while time.time() < deadline and len(workers) < 2:
+        time.sleep(0.5)
+        workers = children_running("spawn_main", job.pid)
+    assert len(workers) >= 2, "the job's pool did not start"
+    job.send_signal(signal.SIGKILL)
+    job.wait()
+    deadline = time.time() + 15
+    while time.time() < deadline and any(alive(p) for p in workers):
+        time.sleep(0.5)
+    assert not any(alive(p) for p in workers)
+
+
+def children_running(marker: str, parent: int) -> list[int]:
+    """The pids of the processes whose parent is ``parent`` and whose command line holds ``marker``."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == parent and marker in cmdline:
+            out.append(int(entry.name))
+    return out
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def solve_short(seed):
+    us = np.random.default_rng(seed).normal(0.0, 1.0, (20, 1))
+    import problems
+
+    return solve(problems.make("pendulum", horizon=20), smoothing=Smoothing(2), seed=seed, max_iter=2, us_init=us)
