@@ -7,8 +7,7 @@ import problems
 import rs_ocp
 from tests.conftest import lq_problem
 
-pytest.importorskip("crocoddyl")
-from rs_ocp.baselines import solve_crocoddyl  # noqa: E402
+from rs_ocp.baselines import solve_crocoddyl  # noqa: E402  (crocoddyl is in the test extra: no skip)
 
 
 @pytest.mark.parametrize("solver", ["ddp", "fddp"])

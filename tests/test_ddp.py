@@ -275,3 +275,46 @@ def test_the_result_says_how_each_sub_problem_ended():
     assert all(e["qu_inf"] < e["alpha"] for e in ends if e["status"] == "converged")
     assert any(e["status"] == "converged" for e in ends)
     assert [e["eps"] for e in ends] == sorted((e["eps"] for e in ends), reverse=True)
+
+
+@pytest.mark.parametrize("schedule,resample", [("none", "iteration"), ("fixed", "sub-problem")])
+def test_accepted_steps_decrease_the_cost_they_are_judged_on(schedule, resample):
+    """The Armijo test accepts a step only if it lowers the cost of the sub-problem it solves: on the true
+    problem (classical DDP) and on one frozen smoothed problem (one sample set), the recorded cost never rises
+    from one iteration to the next, and the steps taken lower it. (Here full steps descend, so a flipped sign
+    of the predicted decrease passes this; the scripted line search below is the test that catches it.)"""
+    problem = problems.make("pendulum", horizon=100, dt=0.02)
+    us = np.random.default_rng(3).normal(0.0, 2.0, (problem.horizon, problem.nu))
+    res = solve(problem, smoothing=Smoothing(4) if schedule == "fixed" else None, schedule=schedule, seed=0,
+                us_init=us, max_iter=25, options=rs_ocp.DDPOptions(resample=resample))
+    costs = [h.smoothed_cost for h in res.history]
+    assert len(costs) >= 10
+    assert all(b <= a for a, b in zip(costs, costs[1:]))
+    taken = [(a, h) for a, h in zip(costs, res.history[1:]) if h.step > 0]
+    assert taken and all(h.smoothed_cost < a for a, h in taken)
+
+
+def test_the_line_search_takes_the_first_step_with_sufficient_decrease():
+    """Step lengths 1, 1/2, ... on a scripted rollout: a full step that raises the cost by 1e-9 is refused
+    (a flipped sign of the predicted decrease in the Armijo test would take it), a half step that lowers it
+    by less than the Armijo fraction of its predicted decrease is refused too, and the quarter step, which
+    lowers it enough, is taken."""
+    from rs_ocp.backends import Policy
+    from rs_ocp.solvers.ddp import DDPSolver, _Linearization
+
+    problem = lq_problem()
+    solver = DDPSolver(problem)
+    options = solver.options
+    us = np.zeros((problem.horizon, problem.nu))
+    lin = _Linearization(None, None, None, type("C", (), {"cost": 10.0})())
+    policy = Policy(np.zeros_like(us), np.zeros((problem.horizon, problem.nu, 2)), dv1=-2.0, dv2=1.0, qu_inf=1.0)
+
+    def predicted(a):
+        return -(a * policy.dv1 + a * a * policy.dv2)     # 2a - a^2: 1 at a = 1, 0.75 at 1/2, 0.4375 at 1/4
+
+    scripted = {1.0: 10.0 + 1e-9, 0.5: 10.0 - 0.5 * options.armijo * predicted(0.5), 0.25: 10.0 - 0.3}
+    solver.forward = lambda model, lin, us, policy, a: (None, us + a, scripted.get(a, 10.0 + 1.0))
+    model = rs_ocp.SmoothedDynamics.true(problem.dynamics)
+    step, us_new, cost, true_cost = solver._line_search(model, lin, us, policy, 10.0)
+    assert step == 0.25 and cost == true_cost == 10.0 - 0.3
+    assert lin.cost - cost >= options.armijo * predicted(step)

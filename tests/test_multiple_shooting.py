@@ -31,7 +31,7 @@ def test_same_frozen_smoothing_same_true_cost_on_the_pendulum():
     ddp = solve(problem, smoothing=Smoothing(4), schedule=schedule, seed=0,
                 options=rs_ocp.DDPOptions(resample="sub-problem"))
     assert ipopt.success and ddp.success
-    assert ipopt.cost == pytest.approx(ddp.cost, rel=1e-2)
+    assert ipopt.cost == pytest.approx(ddp.cost, rel=1e-6)   # the same frozen smoothed problem: they agree to 2e-8
 
 
 def test_classical_ipopt_stays_at_the_hanging_position():

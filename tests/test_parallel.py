@@ -238,7 +238,7 @@ def test_a_run_that_always_kills_its_worker_ends_the_job_with_the_others_saved(t
 
 
 def test_a_study_on_a_dask_cluster_started_by_dasks_own_commands_survives_a_killed_worker(tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed   # in the test extra: a missing one fails, it is not skipped
     scheduler_file = tmp_path / "scheduler.json"
     dask = [sys.executable, "-m", "dask"]
     procs = [subprocess.Popen(dask + ["scheduler", "--scheduler-file", str(scheduler_file), "--host", "127.0.0.1",

@@ -3,10 +3,8 @@
 import numpy as np
 import pytest
 
-pytest.importorskip("example_robot_data")
-
-import problems  # noqa: E402
-from tests.test_ncp_step import fd_check  # noqa: E402
+import problems  # example-robot-data is in the test extra: a missing one fails, it is not skipped
+from tests.test_ncp_step import fd_check
 
 G = 9.81
 

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from rs_ocp import Result
@@ -14,7 +15,12 @@ from rs_ocp.studies import estimator_study, sample_count_study, samples_study, s
 def test_samples_study_saves_and_resumes(tmp_path):
     lines = []
     rows = samples_study(tmp_path, "pendulum", sample_counts=(1, 4), seeds=2, log=lines.append)
-    assert [r["samples"] for r in rows] == [1, 4] and all(0.0 <= r["success_rate"] <= 1.0 for r in rows)
+    assert [r["samples"] for r in rows] == [1, 4]
+    for row, m in zip(rows, (1, 4)):   # each row's rate and median are those of its saved runs
+        saved = [Result.load(tmp_path / "runs" / "pendulum" / ("ddp-adaptive" if m == 4 else f"ddp-adaptive-M{m}")
+                             / f"seed{s}") for s in (0, 1)]
+        assert row["success_rate"] == np.mean([r.success for r in saved])
+        assert row["median_cost"] == pytest.approx(np.median([r.cost for r in saved]), rel=1e-12)
     first = Result.load(tmp_path / "runs" / "pendulum" / "ddp-adaptive-M1" / "seed1")
     assert first.samples == 1 and first.seed == 1
     assert Result.load(tmp_path / "runs" / "pendulum" / "ddp-adaptive" / "seed0").samples == 4   # the default M
@@ -68,7 +74,6 @@ def test_studies_share_the_adaptive_runs(tmp_path):
 
 
 def test_baselines_study_table(tmp_path):
-    pytest.importorskip("crocoddyl")
     from rs_ocp.studies import baselines_study
 
     rows = baselines_study(tmp_path, ["pendulum-friction"], seeds=1, log=lambda s: None)
