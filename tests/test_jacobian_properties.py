@@ -5,7 +5,7 @@ tolerance of rs_ocp.dynamics.checks (the differences' own error estimate plus ro
 import numpy as np
 import pinocchio as pin
 import pytest
-from hypothesis import HealthCheck, assume, event, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import problems
@@ -15,6 +15,8 @@ from rs_ocp.dynamics.checks import check_jacobians, random_rollout, random_state
 PROBLEMS = ["pendulum", "pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift",
             "quadrotor-takeoff", "solo-leg-jump"]   # cube-slide has cube-lift's dynamics
 EXAMPLES = {"cube-lift": 40, "quadrotor-takeoff": 40, "solo-leg-jump": 30}
+MIN_CHECKED_SHARE = 0.6   # of the random states, the share that must be exact modes away from their boundaries
+# (measured: 75-100 % per problem and backend; a flipped sign of the slipping friction impulse: 0 of 8)
 
 
 @pytest.mark.parametrize("backend", ["compiled", "reference"])
@@ -25,18 +27,24 @@ def test_step_jacobian_equals_central_differences_at_random_states(name, backend
     xs, us = random_rollout(problem, np.random.default_rng(0))
     examples = EXAMPLES.get(name, 25) if backend == "compiled" else 8   # the reference is 15-30x slower
 
+    outcomes = []
+
     @settings(max_examples=examples, deadline=None, derandomize=True, database=None,
-              suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+              suppress_health_check=[HealthCheck.too_slow])
     @given(st.integers(0, 2**32 - 1))
     def check(seed):
         x, u = random_state(problem, np.random.default_rng(seed), xs, us)
         result = check_jacobians(problem.dynamics, x, u)
         event(result.ambiguous or "checked")
-        assume(not result.ambiguous)
-        event("modes: " + ", ".join(sorted(set(result.modes))))
-        assert result.agrees, (x, u, result)
+        outcomes.append(result.ambiguous)
+        if not result.ambiguous:   # an exact mode, away from its boundaries: the Jacobian must agree
+            event("modes: " + ", ".join(sorted(set(result.modes))))
+            assert result.agrees, (x, u, result)
 
     check()
+    # the states not checked are counted, not filtered out unseen: most must be exact modes, checked
+    checked = sum(not why for why in outcomes)
+    assert checked >= MIN_CHECKED_SHARE * len(outcomes), (checked, len(outcomes), sorted(set(outcomes)))
 
 
 def test_sliding_cube_on_four_coplanar_corners():

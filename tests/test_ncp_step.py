@@ -264,6 +264,7 @@ def test_batched_linearization_equals_per_sample():
     for i, u in enumerate(us):
         x1, fx, fu = dyn.linearize(x, u)
         np.testing.assert_allclose(xs[i], x1, atol=1e-12)
+        np.testing.assert_allclose(fxs[i], fx, atol=1e-9)
         np.testing.assert_allclose(fus[i], fu, atol=1e-9)
 
 

@@ -76,6 +76,7 @@ def test_batched_step_equals_loop():
     xs, fxs, fus = dyn.linearize_batch(x, us)
     for i, u in enumerate(us):
         np.testing.assert_allclose(xs[i], dyn.step(x, u), rtol=0, atol=1e-14)
+        np.testing.assert_array_equal(fxs[i], dyn.linearize(x, u)[1])
         np.testing.assert_array_equal(fus[i], dyn.linearize(x, u)[2])
 
 

@@ -12,18 +12,35 @@ def layer(dynamics, smoothing, eps, seed, horizon=1):
     return SmoothedDynamics.for_sub_problem(dynamics, smoothing, eps, horizon, seed, 0)
 
 
+def gaussian_expectation(g, points: int = 80) -> float:
+    """E[g(Z)], Z ~ N(0, 1), by Gauss-Hermite quadrature (exact for polynomials of degree < 2 points)."""
+    z, w = np.polynomial.hermite_e.hermegauss(points)
+    return float(np.sum(w * g(z)) / np.sqrt(2.0 * np.pi))
+
+
 @pytest.mark.parametrize("estimator", ["first-order", "zero-order"])
 @pytest.mark.parametrize("u0,eps", [(0.3, 0.5), (1.2, 1.0), (-2.0, 0.2)])
-def test_estimators_match_closed_form_within_standard_errors(sine, estimator, u0, eps):
-    est = layer(sine, Smoothing(samples=20000, estimator=estimator), eps, 1).estimate(0, np.zeros(1),
-                                                                                       np.array([u0]))
+def test_estimators_match_closed_form_within_their_true_spread(sine, estimator, u0, eps):
+    """x+ = sin(u): E[sin(u + eps Z)] = exp(-eps^2/2) sin u and its derivative exp(-eps^2/2) cos u. The
+    tolerance is 4 standard deviations of an M-sample mean, the spread of each estimator's sample computed by
+    quadrature (not from the estimate under test), and the estimate's own standard errors must equal it."""
+    m = 20000
+    est = layer(sine, Smoothing(samples=m, estimator=estimator), eps, 1).estimate(0, np.zeros(1), np.array([u0]))
     damping = np.exp(-eps**2 / 2)
-    value_err = abs(est.x_next[0, 0] - damping * np.sin(u0))
-    grad_err = abs(est.fu[0, 0, 0] - damping * np.cos(u0))
-    assert value_err < 4 * est.x_stderr[0, 0]
-    assert grad_err < 4 * est.fu_stderr[0, 0, 0]
-    # the standard errors are those of an M-sample mean: tiny here, so the check is sharp
-    assert est.x_stderr[0, 0] < 0.01 and est.fu_stderr[0, 0, 0] < 0.02
+
+    def spread(g, mean):
+        return np.sqrt(max(gaussian_expectation(lambda z: g(z) ** 2) - mean**2, 0.0) / m)
+
+    value, gradient = damping * np.sin(u0), damping * np.cos(u0)
+    value_sd = spread(lambda z: np.sin(u0 + eps * z), value)
+    if estimator == "first-order":
+        grad_sd = spread(lambda z: np.cos(u0 + eps * z), gradient)
+    else:
+        grad_sd = spread(lambda z: (np.sin(u0 + eps * z) - np.sin(u0)) * z / eps, gradient)
+    assert abs(est.x_next[0, 0] - value) < 4 * value_sd
+    assert abs(est.fu[0, 0, 0] - gradient) < 4 * grad_sd
+    assert est.x_stderr[0, 0] == pytest.approx(value_sd, rel=0.05)
+    assert est.fu_stderr[0, 0, 0] == pytest.approx(grad_sd, rel=0.05)
 
 
 def test_estimator_is_biased_away_from_unsmoothed_value(sine):
