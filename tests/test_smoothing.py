@@ -133,3 +133,49 @@ def test_samples_must_be_integer():
 def test_unknown_estimator_rejected():
     with pytest.raises(ValueError, match="estimator"):
         Smoothing(estimator="second-order")
+
+
+def flying_cube():
+    """cube-lift's cube 1 m up, moving and turning: no corner near the ground, so its step is linear in the force
+    u (the corners' contacts are inactive), and the smoothed mean over samples z is the step at u + eps mean(z)."""
+    import problems
+
+    problem = problems.make("cube-lift")
+    x = problem.x0.copy()
+    x[2] += 1.0
+    x[7:] = [0.3, -0.2, 0.1, 0.5, -0.4, 0.2]
+    return problem, x
+
+
+@pytest.mark.parametrize("backend", ["compiled", "reference"])
+def test_the_smoothed_layer_is_the_closed_form_where_the_step_is_linear_in_u(backend):
+    problem, x = flying_cube()
+    dyn = problem.on_backend(backend).dynamics
+    layer_ = SmoothedDynamics.for_sub_problem(dyn, Smoothing(6), 5.0, problem.horizon, 2, 0)
+    u = np.array([1.0, -2.0, 12.0])
+    z = layer_.samples[3]
+    x_next, fx, fu = layer_.linearize(3, x, u)
+    exact_next, exact_fx, exact_fu = dyn.linearize(x, u + 5.0 * z.mean(axis=0))
+    np.testing.assert_allclose(x_next, exact_next, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fu, exact_fu, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fx, exact_fx, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["compiled", "reference"])
+def test_the_smoothed_linearization_is_the_derivative_of_the_smoothed_step(backend):
+    """SmoothedDynamics.linearize against central differences of SmoothedDynamics.step on the same frozen
+    samples, in x (along the state manifold) and in u, at a state in the air and one resting on the ground
+    with a push that does not switch any corner's mode within the differences' step."""
+    problem, flying = flying_cube()
+    dyn = problem.on_backend(backend).dynamics
+    state = dyn.state
+    layer_ = SmoothedDynamics.for_sub_problem(dyn, Smoothing(4), 2.0, problem.horizon, 5, 0)
+    for x, u in ((flying, np.array([1.0, -2.0, 12.0])), (problem.x0, np.array([9.0, 0.0, 2.0]))):
+        x_next, fx, fu = layer_.linearize(0, x, u)
+        h = 1e-6
+        cols_u = [state.difference(layer_.step(0, x, u - h * e), layer_.step(0, x, u + h * e)) / (2 * h)
+                  for e in np.eye(dyn.nu)]
+        cols_x = [state.difference(layer_.step(0, state.integrate(x, -h * e), u),
+                                   layer_.step(0, state.integrate(x, h * e), u)) / (2 * h) for e in np.eye(dyn.ndx)]
+        np.testing.assert_allclose(fu, np.column_stack(cols_u), rtol=0, atol=1e-6 * max(1.0, np.abs(fu).max()))
+        np.testing.assert_allclose(fx, np.column_stack(cols_x), rtol=0, atol=1e-6 * max(1.0, np.abs(fx).max()))
