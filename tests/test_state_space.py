@@ -45,8 +45,24 @@ def _central_difference(f, n, h=1e-6):
 def test_integrate_jacobian(dx, dy):
     x = CUBE_STATE.integrate(problems.make("cube-slide").x0, dx)
     y = CUBE_STATE.integrate(x, dy)
+    assume(not JLOG6_BAND[0] <= np.linalg.norm(dy[3:6]) <= JLOG6_BAND[1])   # the same band in exp6 (below)
     fd = _central_difference(lambda d: CUBE_STATE.difference(y, CUBE_STATE.integrate(x, dy + d)), 12)
     np.testing.assert_allclose(CUBE_STATE.integrate_jacobian(x, dy), fd, atol=1e-6)
+
+
+@pytest.mark.parametrize("angle", [1e-4, 1.52e-4, 2e-4, 5e-4, 1e-3])
+def test_integrate_jacobian_in_pinocchios_small_angle_band(angle):
+    """Pinocchio's exp6 and its Jacobian have the same band as Jlog6: a rotation of 1.52e-4 rad with 1 m of
+    translation on each axis gave 3e-5 against differences (found by a newer Hypothesis's draw on a fresh
+    machine). Measured over 60 angles from 5e-5 to 2e-3 rad and three axes, with 1 m of translation: at most
+    3.5e-5; this bounds it at 5e-5 per metre."""
+    x = problems.make("cube-slide").x0
+    for axis in np.eye(3):
+        dy = np.zeros(12)
+        dy[0], dy[3:6] = 1.0, angle * axis
+        y = CUBE_STATE.integrate(x, dy)
+        fd = _central_difference(lambda d: CUBE_STATE.difference(y, CUBE_STATE.integrate(x, dy + d)), 12)
+        assert np.abs(CUBE_STATE.integrate_jacobian(x, dy) - fd).max() < 5e-5
 
 
 @settings(max_examples=20, deadline=None, derandomize=True)

@@ -1,0 +1,161 @@
+"""A mutation check of the test suite: small, plausible bugs planted one at a time in a copy of the source, the
+tests that should catch each run against it, and the outcome tabulated (caught, by which test; or missed).
+
+    python examples/mutation_check.py [--only NAME] [--out rs_ocp_out/mutation.json]
+
+The mutants are in the Python source (the step, the smoothing estimators, the DDP passes and line search,
+the schedule, the continuation, the costs, the result files); the copy runs with the installed compiled core
+(rs_ocp/_core*.so copied in), so a mutant of the reference is caught by the tests that hold the compiled
+backend to it. Mutants of the C++ core need a rebuild each and are not in this list (see docs: the planted
+C++ Jacobian error of tests/test_backend_conformance.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@dataclass(frozen=True)
+class Mutant:
+    name: str
+    path: str          # relative to src/
+    before: str        # the exact text replaced (must occur once)
+    after: str
+    tests: tuple[str, ...]
+
+
+MUTANTS = [
+    Mutant("sliding contact friction opposes the slip: sign flipped", "rs_ocp/dynamics/constraints.py",
+           "if mode == Mode.SLIDING and not lam[:2] @ c[:2] < 0.0:",
+           "if mode == Mode.SLIDING and not lam[:2] @ c[:2] > 0.0:",
+           ("tests/test_backend_conformance.py", "tests/test_jacobian_properties.py", "tests/test_ncp_step.py")),
+    Mutant("joint friction's slipping impulse: sign flipped", "rs_ocp/dynamics/constraints.py",
+           "return self._row_types(modes, Mode.STUCK, self.bound * np.sign(lam))",
+           "return self._row_types(modes, Mode.STUCK, -self.bound * np.sign(lam))",
+           ("tests/test_jacobian_properties.py", "tests/test_backend_conformance.py")),
+    Mutant("stuck friction bound check loosened", "rs_ocp/dynamics/constraints.py",
+           "if mode == Mode.STUCK and abs(lam_r) > bound + lam_tol:",
+           "if mode == Mode.STUCK and abs(lam_r) > 2 * bound + lam_tol:",
+           ("tests/test_ncp_step.py", "tests/test_backend_conformance.py", "tests/test_jacobian_properties.py")),
+    Mutant("reference estimator averages over M + 1 samples", "rs_ocp/backends/base.py",
+           "return Estimate(x_next, fxs.mean(axis=0), fus.mean(axis=0), x_stderr,",
+           "return Estimate(x_next, fxs.mean(axis=0), fus.sum(axis=0) / (len(fus) + 1), x_stderr,",
+           ("tests/test_backend_conformance.py", "tests/test_smoothing.py")),
+    Mutant("reference estimator's standard error with ddof 0", "rs_ocp/backends/base.py",
+           "return values.std(axis=0, ddof=1) / np.sqrt(m)", "return values.std(axis=0, ddof=0) / np.sqrt(m)",
+           ("tests/test_backend_conformance.py", "tests/test_smoothing.py")),
+    Mutant("zero-order estimator without the 1/eps", "rs_ocp/backends/base.py",
+           "fus = diffs[:, :, None] * z[:, None, :] / eps", "fus = diffs[:, :, None] * z[:, None, :]",
+           ("tests/test_backend_conformance.py", "tests/test_smoothing.py")),
+    Mutant("Armijo test: sign of the predicted decrease flipped", "rs_ocp/solvers/ddp.py",
+           "predicted = -(a * policy.dv1 + a * a * policy.dv2)", "predicted = (a * policy.dv1 + a * a * policy.dv2)",
+           ("tests/test_ddp.py",)),
+    Mutant("line search accepts without the Armijo test", "rs_ocp/solvers/ddp.py",
+           "if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:",
+           "if np.isfinite(cost_new):", ("tests/test_ddp.py",)),
+    Mutant("line search ignores the true-cost growth limit", "rs_ocp/solvers/ddp.py",
+           "if np.isfinite(true_new) and true_new <= limit:", "if np.isfinite(true_new):",
+           ("tests/test_never_worse.py",)),
+    Mutant("backward pass: value Hessian not symmetrised, feedback term dropped", "rs_ocp/backends/base.py",
+           "vxx = qxx + K[t].T @ (quu @ K[t] + qux) + qux.T @ K[t]", "vxx = qxx + qux.T @ K[t]",
+           ("tests/test_backend_conformance.py", "tests/test_ddp.py")),
+    Mutant("backward pass: predicted decrease without its quadratic term", "rs_ocp/backends/base.py",
+           "dv2 += 0.5 * k[t] @ quu_k", "dv2 += 0.0 * k[t] @ quu_k",
+           ("tests/test_backend_conformance.py", "tests/test_ddp.py")),
+    Mutant("backward pass: ||Q_u|| over the clamped controls too", "rs_ocp/backends/base.py",
+           "qu_inf = max(qu_inf, float(np.max(np.abs(qu[free]))))", "qu_inf = max(qu_inf, float(np.max(np.abs(qu))))",
+           ("tests/test_backend_conformance.py", "tests/test_box_qp.py", "tests/test_ddp.py")),
+    Mutant("reference line search does not clip to the bounds", "rs_ocp/backends/base.py",
+           "us_new[t] = np.clip(us_new[t], lower, upper)", "us_new[t] = us_new[t]",
+           ("tests/test_backend_conformance.py", "tests/test_box_qp.py")),
+    Mutant("regularisation not lowered after a step", "rs_ocp/solvers/ddp.py",
+           "reg = max(reg / opt.reg_factor, opt.reg_min)", "reg = reg",
+           ("tests/test_ddp.py", "tests/test_readme.py")),
+    Mutant("adaptive schedule stops on eps alone", "rs_ocp/schedule.py",
+           "if eps < self.eps_min and alpha < self.alpha_min:", "if eps < self.eps_min:",
+           ("tests/test_schedule.py",)),
+    Mutant("adaptive schedule divides alpha by rho", "rs_ocp/schedule.py",
+           "eps, alpha = eps / self.rho, alpha / self.gamma", "eps, alpha = eps / self.rho, alpha / self.rho",
+           ("tests/test_schedule.py",)),
+    Mutant("redraw when the sub-problem improved", "rs_ocp/schedule.py",
+           "return redraws_done < self.redraws and not end_cost < (1.0 - self.redraw_tol) * start_cost",
+           "return redraws_done < self.redraws and end_cost < (1.0 - self.redraw_tol) * start_cost",
+           ("tests/test_schedule.py",)),
+    Mutant("a result worse than the start returned as it is", "rs_ocp/solvers/_continuation.py",
+           "worse = not np.isfinite(cost) or (np.isfinite(self.start_cost) and cost > self.start_cost)",
+           "worse = not np.isfinite(cost)", ("tests/test_never_worse.py",)),
+    Mutant("control cost gradient without its factor 2", "rs_ocp/costs.py",
+           "out.lu[:] = 2.0 * self.weight * (u - self.reference)", "out.lu[:] = self.weight * (u - self.reference)",
+           ("tests/test_cost_derivatives.py", "tests/test_backend_conformance.py")),
+    Mutant("frame cost gradient off by 1e-4", "rs_ocp/costs.py",
+           "out.lx[:nv] = 2.0 * self.weight * jac.T @ r", "out.lx[:nv] = 2.0 * self.weight * jac.T @ r * (1 + 1e-4)",
+           ("tests/test_cost_derivatives.py",)),
+    Mutant("a result's trajectory not checked against its json", "rs_ocp/result.py",
+           'or _digest(xs, us) != expected.get("sha256")):', "):",
+           ("tests/test_robustness.py", "tests/test_nothing_lost.py")),
+    Mutant("save replaces the npz before the json is written", "rs_ocp/result.py",
+           'npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us))',
+           'write_atomic(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us))\n'
+           '        npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us))',
+           ("tests/test_nothing_lost.py", "tests/test_robustness.py")),
+    Mutant("impulses applied 2.5 times over", "rs_ocp/dynamics/pinocchio_step.py",
+           "v_next = v_free + cfg.minv @ (cfg.J.T @ lam)\n", "v_next = v_free + 2.5 * cfg.minv @ (cfg.J.T @ lam)\n",
+           ("tests/test_energy.py", "tests/test_backend_conformance.py")),
+]
+
+
+def run_mutant(mutant: Mutant, work: Path) -> dict:
+    """Apply ``mutant`` to a fresh copy of src/ under ``work`` and run its tests: dict(name, caught, by)."""
+    src = work / "src"
+    if src.exists():
+        shutil.rmtree(src)
+    shutil.copytree(ROOT / "src", src, ignore=shutil.ignore_patterns("__pycache__"))
+    if not list((src / "rs_ocp").glob("_core*.so")):   # the compiled core of the installed package
+        for core in (Path(sysconfig.get_paths()["platlib"]) / "rs_ocp").glob("_core*.so"):
+            shutil.copy2(core, src / "rs_ocp" / core.name)
+    target = src / mutant.path
+    text = target.read_text()
+    if text.count(mutant.before) != 1:
+        return dict(name=mutant.name, caught=None, by=f"the text to replace occurs {text.count(mutant.before)} times")
+    target.write_text(text.replace(mutant.before, mutant.after))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")]))
+    run = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *mutant.tests],
+                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
+    failed = [line.split(" ")[1] for line in run.stdout.splitlines() if line.startswith("FAILED ")]
+    return dict(name=mutant.name, caught=run.returncode != 0, by=failed[0] if failed else
+                ("" if run.returncode == 0 else f"exit {run.returncode}"))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", default=None, help="run only the mutants whose name contains this")
+    parser.add_argument("--out", default="rs_ocp_out/mutation.json")
+    args = parser.parse_args(argv)
+    mutants = [m for m in MUTANTS if args.only is None or args.only in m.name]
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for mutant in mutants:
+            row = run_mutant(mutant, Path(tmp))
+            rows.append(row)
+            print(f"{'CAUGHT' if row['caught'] else 'MISSED' if row['caught'] is False else 'ERROR '}  "
+                  f"{row['name']}  {row['by']}", flush=True)
+    print(f"{sum(bool(r['caught']) for r in rows)} of {len(rows)} mutants caught")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(rows, indent=1))
+    return 0 if all(r["caught"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
