@@ -81,7 +81,7 @@ MUTANTS = [
            ("tests/test_backend_conformance.py", "tests/test_box_qp.py")),
     Mutant("regularisation not lowered after a step", "rs_ocp/solvers/ddp.py",
            "reg = max(reg / opt.reg_factor, opt.reg_min)", "reg = reg",
-           ("tests/test_ddp.py", "tests/test_readme.py")),
+           ("tests/test_never_worse.py", "tests/test_ddp.py")),
     Mutant("adaptive schedule stops on eps alone", "rs_ocp/schedule.py",
            "if eps < self.eps_min and alpha < self.alpha_min:", "if eps < self.eps_min:",
            ("tests/test_schedule.py",)),

@@ -150,17 +150,18 @@ def _ddp_passes(ref, fast, us, eps: float, rng, worst: Worst) -> None:
     if slow_solver.bounded:   # the box QP is active somewhere, or the bounds would not be compared
         assert np.any(pb.K == 0.0)
     step = 0.5
-    xs_new, us_new, cost = quick_solver.forward(quick, lin, us, pb, step)
     bounds: Bounds = slow_solver.passes.bounds
     state = ref.dynamics.state
-    expected = np.array([us[t] + step * pb.k[t] + pb.K[t] @ state.difference(lin.xs[t], xs_new[t])
-                         for t in range(ref.horizon)])
-    if bounds.bounded:
-        expected = np.clip(expected, bounds.lower, bounds.upper)
-    worst.compare("line_search", us_new, expected)
-    worst.compare("line_search", xs_new[1:], np.array([slow.step(t, xs_new[t], us_new[t])
-                                                       for t in range(ref.horizon)]))
-    worst.compare("line_search", cost, ref.cost(xs_new, us_new))
+    for solver, model in ((quick_solver, quick), (slow_solver, slow)):   # the reference's own rollout too
+        xs_new, us_new, cost = solver.forward(model, lin, us, pb, step)
+        expected = np.array([us[t] + step * pb.k[t] + pb.K[t] @ state.difference(lin.xs[t], xs_new[t])
+                             for t in range(ref.horizon)])
+        if bounds.bounded:
+            expected = np.clip(expected, bounds.lower, bounds.upper)
+        worst.compare("line_search", us_new, expected)
+        worst.compare("line_search", xs_new[1:], np.array([slow.step(t, xs_new[t], us_new[t])
+                                                           for t in range(ref.horizon)]))
+        worst.compare("line_search", cost, ref.cost(xs_new, us_new))
 
 
 @pytest.mark.parametrize("name,backend", CASES)

@@ -328,3 +328,17 @@ def test_step_is_a_function_of_state_and_control_alone(name):
         dyn.step(x, u + rng.uniform(-1.0, 1.0, problem.nu) * 10.0)
         assert np.array_equal(dyn.step(x, u), first)
         assert np.array_equal(dyn.linearize(x, u)[0], first)
+
+
+@pytest.mark.parametrize("factor,expected", [(0.999, None), (1.001, "BEYOND_FRICTION"), (1.9, "BEYOND_FRICTION")])
+def test_a_stuck_joint_with_an_impulse_beyond_its_friction_level_violates_its_mode(factor, expected):
+    """The mode search's check of a stuck joint: an impulse above F dt (by any margin beyond the tolerance)
+    contradicts 'stuck' and is repaired to 'slipping'; one within the box does not."""
+    from rs_ocp.dynamics.modes import Mode, Violation
+
+    piece = next(p for p in problems.make("pendulum-friction").dynamics.pieces if p.kind == "friction")
+    bound = float(piece.bound[0])
+    (why,) = piece.violations(np.array([factor * bound]), np.array([0.0]), [Mode.STUCK], 1e-12, 1e-12)
+    assert why == (None if expected is None else Violation[expected])
+    if why is not None:
+        assert piece.repairs[why] == (Mode.SLIPPING,)

@@ -80,3 +80,22 @@ def test_derived_defaults_back_off_a_first_noise_that_blows_the_system_up():
     assert d.schedule.eps0 == pytest.approx(probes[0]["eps"] / 2 ** (len(probes) - 1))
     result = solve(untuned_problems.cartpole_stiff(horizon=20), max_iter=1)
     assert result.extra["defaults"]["derivation"]["probes"]
+
+
+def test_the_regularisation_rises_on_a_refused_step_and_falls_on_a_taken_one():
+    """Levenberg-Marquardt on Q_uu, as DDPOptions says: each sub-problem starts at reg_init; a refused step
+    multiplies reg by reg_factor (at least to 1e-9, at most reg_max), a taken one divides it (at least to
+    reg_min). The bounded pendulum (seed 1) refuses steps and takes the next ones in the same sub-problem; its
+    Gauss-Newton Q_uu never needs a raise."""
+    result = solve(untuned_problems.pendulum_bounded(), smoothing=Smoothing(), seed=1)
+    o = rs_ocp.DDPOptions()
+    previous, level = None, None
+    for h in result.history:
+        start = o.reg_init if h.level != level else previous
+        if h.step > 0:
+            assert h.reg == max(start / o.reg_factor, o.reg_min)
+        else:
+            assert h.reg == min(max(start * o.reg_factor, 1e-9), o.reg_max)
+        previous, level = h.reg, h.level
+    history = result.history
+    assert any(a.level == b.level and a.step == 0 and b.step > 0 for a, b in zip(history, history[1:]))
