@@ -29,6 +29,15 @@ def _stick_slip(v_free, impulse_bound):
     return ca.if_else(ca.fabs(v_free) <= impulse_bound, 0, v_free - ca.sign(v_free) * impulse_bound)
 
 
+def _pendulum_step(friction: float):
+    """The step (x, u, dt) -> x+ of a 1 kg, 1 m point-mass pendulum, x = (angle from hanging, rate), with
+    ``friction`` [N m] of dry friction at its joint."""
+    def step(x, u, dt):
+        v = _stick_slip(x[1] + dt * (u[0] - G * ca.sin(x[0])), dt * friction)
+        return ca.vertcat(x[0] + dt * v, v)
+    return step
+
+
 def cartpole_stiff(friction: float = 0.1, horizon: int = 150, dt: float = 0.01, w_terminal: float = 1e6):
     """Cart-pole swing-up, dry friction on the pole's joint, a stiff terminal weight (1e6 on position and angle)."""
     x, u = ca.SX.sym("x", 4), ca.SX.sym("u", 1)
@@ -72,13 +81,8 @@ def pendulum_bounded(max_torque: float = 3.0, friction: float = 0.3, horizon: in
     """Swing a pendulum (1 kg, 1 m) up with torques bounded by ``max_torque`` (a third of gravity's): it must
     pump; dry friction at the joint."""
     x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
-
-    def step(x, u, dt):
-        v = _stick_slip(x[1] + dt * (u[0] - G * ca.sin(x[0])), dt * friction)
-        return ca.vertcat(x[0] + dt * v, v)
-
     return symbolic_problem(
-        "pendulum-bounded", x, u, step=step, dt=dt, horizon=horizon, x0=[0, 0],
+        "pendulum-bounded", x, u, step=_pendulum_step(friction), dt=dt, horizon=horizon, x0=[0, 0],
         running=Residual(u, 1e-3), terminal=[Residual(ca.vertcat(ca.sin(x[0]), 1 + ca.cos(x[0])), 10.0),
                                              Residual(x[1], 1.0)],
         u_lower=[-max_torque], u_upper=[max_torque],
@@ -109,13 +113,8 @@ def two_masses(friction: float = 2.0, stiffness: float = 20.0, horizon: int = 15
 def pendulum_stiff(friction: float = 1.0, horizon: int = 100, dt: float = 0.02):
     """A pendulum swing-up against 1 N m of dry friction with a stiff terminal weight (1e6) and no bounds."""
     x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
-
-    def step(x, u, dt):
-        v = _stick_slip(x[1] + dt * (u[0] - G * ca.sin(x[0])), dt * friction)
-        return ca.vertcat(x[0] + dt * v, v)
-
     return symbolic_problem(
-        "pendulum-stiff", x, u, step=step, dt=dt, horizon=horizon, x0=[0, 0],
+        "pendulum-stiff", x, u, step=_pendulum_step(friction), dt=dt, horizon=horizon, x0=[0, 0],
         running=Residual(u, 1e-2), terminal=Residual(ca.vertcat(x[0] - np.pi, x[1]), 1e6),
         success=lambda xs, us: abs(xs[-1, 0] - np.pi) < 0.05, success_description="within 0.05 rad of upright",
         params=dict(friction=friction))

@@ -1,6 +1,7 @@
 """The ways a user lost results, each reproduced: one owner per output folder, a folder made with other
-parameters refused, run fingerprints covering what a run was asked for, saves and summaries that fail
-part-way leaving the earlier files whole, and pool workers that end with their job."""
+parameters refused, run fingerprints covering what a run was asked for, summaries and figures that fail
+part-way leaving the earlier files whole (a save cut short: tests/test_robustness.py), and pool workers that
+end with their job."""
 
 import json
 import os
@@ -10,10 +11,9 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
-from rs_ocp import Result, Smoothing, solve
+from rs_ocp import Result
 from rs_ocp import result as result_module
 from rs_ocp.runs import LOCK, Run, run_fingerprint
 from rs_ocp.studies import compare
@@ -76,34 +76,6 @@ def test_the_fingerprint_covers_the_keywords_a_factory_does_not_record(tmp_path)
     assert run_fingerprint(a, pa) != run_fingerprint(b, pb)
     assert run_fingerprint(a, pa) == run_fingerprint(Run.of(f"{tmp_path / 'quiet.py'}:make", "ddp-adaptive", 0,
                                                             dict(mass=1.0)), pa)
-
-
-def full_disk_on(call: int):
-    """A stand-in for the temporary-file writer that raises ENOSPC on its ``call``-th use."""
-    calls = []
-    real = result_module._write_temporary
-
-    def writer(path, write):
-        calls.append(path)
-        if len(calls) == call:
-            raise OSError(28, "No space left on device")
-        return real(path, write)
-    return writer
-
-
-def test_an_overwrite_that_fails_part_way_keeps_the_old_result_whole(tmp_path, monkeypatch):
-    """Loss path 4: solve --overwrite on a nearly full disk wrote the new trajectory.npz beside the old
-    result.json, and the folder held neither. Now the disk fills while result.json is written, after the npz:
-    the old result still loads, and no temporary file is left."""
-    old = solve_short(0)
-    old.save(tmp_path)
-    monkeypatch.setattr(result_module, "_write_temporary", full_disk_on(2))
-    with pytest.raises(OSError):
-        solve_short(1).save(tmp_path)
-    monkeypatch.undo()
-    back = Result.load(tmp_path)
-    np.testing.assert_array_equal(back.us, old.us)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["result.json", "trajectory.npz"]
 
 
 def test_summaries_and_figures_that_fail_part_way_leave_the_old_ones_whole(tmp_path, monkeypatch):
@@ -174,10 +146,3 @@ def alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
-
-
-def solve_short(seed):
-    us = np.random.default_rng(seed).normal(0.0, 1.0, (20, 1))
-    import problems
-
-    return solve(problems.make("pendulum", horizon=20), smoothing=Smoothing(2), seed=seed, max_iter=2, us_init=us)

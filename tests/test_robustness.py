@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import problems
+from rs_ocp import result as result_module
 import rs_ocp
 from rs_ocp import Result, ResultFileError, Smoothing, solve
 from rs_ocp.cli import main
@@ -160,8 +161,10 @@ def small_result(seed=0):
     return solve(problems.make("pendulum", horizon=20), smoothing=Smoothing(2), seed=seed, max_iter=2, us_init=us)
 
 
-def test_a_save_cut_short_leaves_the_previous_result_whole(tmp_path, monkeypatch):
-    """A disk that fills while trajectory.npz is written (a patched writer raises ENOSPC): the folder still
+@pytest.mark.parametrize("fails", ["npz", "json"])
+def test_a_save_cut_short_leaves_the_previous_result_whole(tmp_path, monkeypatch, fails):
+    """A disk that fills while trajectory.npz is written, or later, while result.json is (issue 36's loss
+    path 4: solve --overwrite then left the new npz beside the old json, and neither loaded): the folder still
     holds the earlier result, complete, and no temporary file."""
     first = small_result(0)
     first.save(tmp_path)
@@ -169,7 +172,8 @@ def test_a_save_cut_short_leaves_the_previous_result_whole(tmp_path, monkeypatch
     def full_disk(*args, **kwargs):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(np, "savez", full_disk)
+    monkeypatch.setattr(np, "savez", full_disk) if fails == "npz" else \
+        monkeypatch.setattr(result_module.json, "dumps", full_disk)
     with pytest.raises(OSError):
         small_result(1).save(tmp_path)
     monkeypatch.undo()
