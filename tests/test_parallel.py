@@ -20,7 +20,11 @@ from rs_ocp.studies import compare, samples_study
 
 ROOT = Path(__file__).resolve().parents[1]
 # the compare of these tests: 1 classical run and 5 seeds of RDDP with fixed noise (150 iterations each)
-COMPARE = dict(problem_name="pendulum-friction", seeds=5, params={"horizon": 60}, variants=("none", "fixed"))
+# 8 runs: after a signal on the second saved run, the pool has at most its workers and its call queue (one
+# more) in hand, so some runs are never started however the cores are shared (6 raced under load)
+RUNS = 8
+COMPARE = dict(problem_name="pendulum-friction", seeds=RUNS - 1, params={"horizon": 60},
+               variants=("none", "fixed"))
 
 
 def assert_same(a: Result, b: Result) -> None:
@@ -51,7 +55,7 @@ def sequential(tmp_path_factory) -> Path:
 
 def assert_same_as_sequential(folder: Path, sequential: Path) -> None:
     expected, got = saved_runs(sequential), saved_runs(folder)
-    assert sorted(got) == sorted(expected) and len(got) == 6
+    assert sorted(got) == sorted(expected) and len(got) == RUNS
     for key in expected:
         assert_same(got[key], expected[key])
 
@@ -59,7 +63,7 @@ def assert_same_as_sequential(folder: Path, sequential: Path) -> None:
 def test_a_compare_on_two_processes_equals_the_sequential_one(tmp_path, sequential):
     lines = []
     compare(out=tmp_path, log=lines.append, workers=2, **COMPARE)
-    assert sum(": solved" in line for line in lines) == 6
+    assert sum(": solved" in line for line in lines) == RUNS
     assert tables_without_wall_times(tmp_path) == tables_without_wall_times(sequential)
     assert (tmp_path / "summary.md").read_text().splitlines()[:3] == \
         (sequential / "summary.md").read_text().splitlines()[:3]
@@ -87,7 +91,8 @@ def _start(script: str) -> subprocess.Popen:
 
 def _start_compare_cli(out: Path, workers: int) -> subprocess.Popen:
     """`rs-ocp compare` of COMPARE's runs into ``out`` on ``workers`` processes, started as by _start."""
-    argv = ["compare", "pendulum-friction", "--param", "horizon=60", "--seeds", "5", "--variants", "none,fixed",
+    argv = ["compare", "pendulum-friction", "--param", "horizon=60", "--seeds", str(RUNS - 1), "--variants",
+            "none,fixed",
             "--workers", str(workers), "--out", str(out)]
     return _start(f"import sys\nfrom rs_ocp.cli import main\nsys.exit(main({argv!r}))")
 
@@ -107,10 +112,10 @@ def test_a_parallel_job_killed_with_sigkill_resumes_to_the_sequential_results(tm
     os.killpg(proc.pid, signal.SIGKILL)   # the job and its workers
     proc.communicate()
     kept = len(list(tmp_path.rglob("result.json")))
-    assert 2 <= kept < 6
+    assert 2 <= kept < RUNS
     lines = []
     compare(out=tmp_path, log=lines.append, workers=2, resume=True, **COMPARE)
-    assert sum(": loaded" in line for line in lines) == kept and sum(": solved" in line for line in lines) == 6 - kept
+    assert sum(": loaded" in line for line in lines) == kept and sum(": solved" in line for line in lines) == RUNS - kept
     assert_same_as_sequential(tmp_path, sequential)
 
 
@@ -123,7 +128,7 @@ def test_ctrl_c_stops_the_workers_runs_keeps_them_as_stopped_and_a_re_run_resume
     assert "interrupted (Ctrl-C)" in err and "Traceback" not in err
     saved = saved_runs(tmp_path)
     stopped = [r for r in saved.values() if r.extra.get("interrupted")]
-    assert len(saved) < 6 and stopped and all(r.status == "stopped" and r.iterations < 150 for r in stopped)
+    assert len(saved) < RUNS and stopped and all(r.status == "stopped" and r.iterations < 150 for r in stopped)
     lines = []
     compare(out=tmp_path, log=lines.append, workers=2, resume=True, **COMPARE)
     assert sum(": loaded" in line for line in lines) == len(saved) - len(stopped)
@@ -162,7 +167,7 @@ def test_sigterm_to_a_pool_job_ends_its_workers_keeps_the_finished_runs_and_a_re
         time.sleep(0.05)
     assert not any(_alive(pid) for pid in workers), "a worker outlived the job"
     saved = saved_runs(tmp_path)
-    assert 2 <= len(saved) < 6 and not any(r.extra.get("interrupted") for r in saved.values())
+    assert 2 <= len(saved) < RUNS and not any(r.extra.get("interrupted") for r in saved.values())
     lines = []
     compare(out=tmp_path, log=lines.append, workers=2, resume=True, **COMPARE)
     assert sum(": loaded" in line for line in lines) == len(saved)

@@ -381,6 +381,11 @@ def _run_on(executor: Executor, jobs, todo, keep, cancel=None) -> None:
                 keep(*futures[future], future.result())
         raise
     except BaseException as exc:
+        if isinstance(exc, _Terminated):
+            # the workers are ended: the pool's manager thread fails the pending futures itself, and cancelling
+            # them here races it (Python 3.11's terminate_broken raises InvalidStateError on a cancelled one)
+            raise StudyInterrupted("terminated (SIGTERM): the finished runs are saved, the workers ended and their "
+                                   "runs in flight lost; run the same command again to resume", 143) from None
         for future in futures:
             future.cancel()
         in_flight = [f for f in futures if f not in finished and not f.cancelled()]
@@ -395,9 +400,6 @@ def _run_on(executor: Executor, jobs, todo, keep, cancel=None) -> None:
                             pass
             except KeyboardInterrupt:   # a second Ctrl-C: stop waiting
                 pass
-        if isinstance(exc, _Terminated):
-            raise StudyInterrupted("terminated (SIGTERM): the finished runs are saved, the workers ended and their "
-                                   "runs in flight lost; run the same command again to resume", 143) from None
         if isinstance(exc, KeyboardInterrupt):
             raise StudyInterrupted("interrupted (Ctrl-C): the finished runs are saved, the runs in flight saved as "
                                    "stopped or cancelled; run the same command again to resume") from None
@@ -412,10 +414,15 @@ def _run_on_local_pool(workers: int, jobs, todo, keep, results, log) -> None:
         cancel = context.Event()
         pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
                                    initargs=(_sigint_ignored(), cancel, os.getpid()))
+        terminated = False
         try:
+            _spawn_workers(pool, workers)
             with _terminate_workers_on_sigterm(pool, cancel):
                 _run_on(pool, jobs, todo, keep, cancel)
             return
+        except StudyInterrupted as exc:
+            terminated = exc.returncode == 143
+            raise
         except BrokenProcessPool as exc:
             todo = [(i, fp) for i, fp in todo if results[i] is None]
             if attempt == MAX_POOL_RESTARTS:
@@ -428,8 +435,25 @@ def _run_on_local_pool(workers: int, jobs, todo, keep, results, log) -> None:
             log(f"a worker process died ({exc}); re-running the {len(todo)} unfinished runs on a fresh pool")
         finally:
             # wait=True: with wait=False the pool's manager thread can still be closing its wake-up pipe when the
-            # interpreter exits, and concurrent.futures' exit hook then writes to it (an EBADF traceback)
-            pool.shutdown(wait=True, cancel_futures=True)
+            # interpreter exits, and concurrent.futures' exit hook then writes to it (an EBADF traceback). After a
+            # SIGTERM the workers are gone and that thread fails the pending futures itself: cancelling them too
+            # races it (Python 3.11's terminate_broken raises InvalidStateError on a cancelled one)
+            pool.shutdown(wait=True, cancel_futures=not terminated)
+
+
+def _spawn_workers(pool: ProcessPoolExecutor, workers: int) -> None:
+    """Start the pool's ``workers`` processes now (a no-op task each: a spawn pool starts one per submit while
+    none is idle), with SIGINT ignored for the moment they are started: they inherit that across exec, so a
+    Ctrl-C while they still import their modules (seconds) does not print a KeyboardInterrupt traceback from
+    each; their initializer keeps SIGINT ignored between runs and each run takes it up (_execute)."""
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main_thread else None
+    try:
+        started = [pool.submit(int) for _ in range(workers)]
+    finally:
+        if in_main_thread:
+            signal.signal(signal.SIGINT, previous)
+    del started   # their results do not matter; the runs queue behind them
 
 
 @contextlib.contextmanager
