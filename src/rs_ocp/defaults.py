@@ -35,29 +35,20 @@ from .schedule import AdaptiveSchedule
 def gradient_at_initial_guess(problem: Problem, eps: float, samples: int = 4, seed: int = 0) -> float:
     """||Q_u||_inf of DDP's first backward pass on the problem smoothed with noise eps (M samples drawn from
     default_rng(seed), as the first iteration of an RDDP solve with that seed draws them), at its initial guess
-    (clipped to the control bounds), with DDPOptions' regularisation."""
-    from .backends import Bounds
+    (clipped to the control bounds), with DDPOptions' regularisation: DDPSolver's own linearization and pass."""
     from .smoothing import Smoothing, SmoothedDynamics
-    from .solvers.ddp import DDPOptions
+    from .solvers.ddp import DDPSolver
 
-    options = DDPOptions()
-    bounded = problem.u_lower is not None or problem.u_upper is not None
-    lower = problem.u_lower if problem.u_lower is not None else np.full(problem.nu, -np.inf)
-    upper = problem.u_upper if problem.u_upper is not None else np.full(problem.nu, np.inf)
-    us = np.clip(problem.initial_controls(), lower, upper)
+    solver = DDPSolver(problem)
+    us = np.clip(problem.initial_controls(), solver.lower, solver.upper) if solver.bounded else \
+        problem.initial_controls()
     model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(samples), eps, problem.horizon, seed, 0,
                                              np.random.default_rng(seed))
     model.next_iteration()
-    xs, est = model.rollout(problem.x0, us, derivatives=True)
-    passes = problem.dynamics.backend.ddp_passes(problem, Bounds(bounded, lower, upper))
-    costs = passes.cost_derivatives(xs, us) if np.all(np.isfinite(xs)) else None
-    if costs is None or not np.isfinite(costs.cost):
+    lin = solver.linearize(model, us)
+    if isinstance(lin, str):
         return float("nan")
-    reg = options.reg_init
-    policy = passes.backward(est.fx, est.fu, costs, reg, us)
-    while policy is None and reg < options.reg_max:
-        reg = min(max(reg * options.reg_factor, 1e-9), options.reg_max)
-        policy = passes.backward(est.fx, est.fu, costs, reg, us)
+    policy, _ = solver._regularised_backward(lin, solver.options.reg_init, us)
     return float("nan") if policy is None else float(policy.qu_inf)
 
 
