@@ -211,6 +211,26 @@ def test_the_polish_gets_the_rest_of_the_budget_and_is_never_redrawn():
     assert res.history[-1].eps == 0.0
 
 
+@pytest.mark.parametrize("later", ["worse", "better"])
+def test_the_polish_starts_from_the_best_true_iterate_seen(later):
+    """A smaller noise can move the iterate away from a better true trajectory that a larger noise had found:
+    the polish (classical DDP on the true problem) then starts from that better one, and says so; where the
+    last smoothed solution is the best, from it."""
+    problem = lq_problem()
+    optimum = rs_ocp.solve(problem, schedule="none").us
+    found = optimum + 0.05                                   # sub-problem 0's solution, near the optimum
+    last = found + (1.0 if later == "worse" else -0.04)      # sub-problem 1's: farther from, or nearer to it
+    assert (problem.true_cost(last) > problem.true_cost(found)) == (later == "worse")
+    schedule = AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=0.6, alpha_min=2e-3, polish=True)
+    levels = len(list(schedule))
+    solver = ControlsSolver([lambda us: found] + [lambda us: last] * (levels - 2) + [lambda us: us])
+    res = _run(solver, schedule, max_iter=100, per_level=5)
+    assert [c[1] for c in solver.calls][-1] == 0.0 and len(solver.calls) == levels
+    np.testing.assert_array_equal(solver.starts[-1], found if later == "worse" else last)
+    polish = res.extra["sub_problems"][-1]
+    assert polish.get("started_from") == ("the end of sub-problem 0" if later == "worse" else None)
+
+
 def test_polish_takes_a_coarse_schedule_to_a_stationary_point_of_the_true_problem():
     p = problems.make("pendulum-friction")   # dry friction 1 N m; the noise stops at 1.5 N m, not 0.01
     results = {}

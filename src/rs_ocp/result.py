@@ -9,8 +9,10 @@
   "backend", what ran: {"name", and for DDP "costs", "backward", "line_search"}; "problem_params", the
   problem's parameters; "defaults", the solver defaults it ran with (derived ones included); "sub_problems",
   how each sub-problem ended (level, eps, alpha, status: "converged" when ||Q_u||_inf < alpha, with that
-  qu_inf, or "max_iter"..., and the iterations so far); "interrupted", the signal that stopped it ("SIGINT"
-  for a Ctrl-C, "SIGTERM"); what a study adds), "arrays" (the shapes of xs and us and the SHA-256 of their
+  qu_inf, or "max_iter"..., and the iterations so far); "first_success", the number of iterations after which the
+  true rollout of an iterate first met the task's criterion (0: the initial guess did; null: none did); "starts",
+  each start's outcome of a multi-start solve (see rs_ocp.multistart); "interrupted", the signal that stopped it
+  ("SIGINT" for a Ctrl-C, "SIGTERM"); what a study adds), "arrays" (the shapes of xs and us and the SHA-256 of their
   bytes)}. Non-finite numbers are written as null.
 - ``trajectory.npz``: arrays xs (N+1, nx) and us (N, nu).
 
@@ -127,7 +129,7 @@ class Result:
             doc[key] = getattr(self, key)
         doc["x_final"] = self.x_final.tolist()
         doc["history"] = [asdict(r) for r in self.history]
-        return _finite_or_null(doc)
+        return finite_or_null(doc)
 
     def save(self, directory: str | Path) -> Path:
         """Write trajectory.npz, then result.json, into ``directory`` (created if missing), each atomically
@@ -233,27 +235,31 @@ def _umask() -> int:
 
 def summarize(results: list[Result]) -> dict:
     """Statistics of several runs of one variant: seeds, success_rate, median_cost, median_iterations,
-    median_dynamics_evals, median_jacobian_evals, median_wall_time, max_gap."""
+    median_first_success (iterations until the true rollout first met the criterion, a run that never did
+    counting as infinite), median_dynamics_evals, median_jacobian_evals, median_wall_time, max_gap."""
     def median(key):
         return float(np.median([getattr(r, key) for r in results]))
 
+    first = [r.extra.get("first_success") for r in results]
     return dict(seeds=len(results), success_rate=float(np.mean([r.success for r in results])),
                 median_cost=median("cost"), median_iterations=median("iterations"),
+                median_first_success=float(np.median([math.inf if f is None else f for f in first])),
                 median_dynamics_evals=median("dynamics_evals"), median_jacobian_evals=median("jacobian_evals"),
                 median_wall_time=median("wall_time"), max_gap=float(np.max([r.max_gap for r in results])))
 
 
-def _finite_or_null(obj):
+def finite_or_null(obj):
+    """obj with every non-finite float (nested in dicts, lists, numpy values) as None: strict JSON."""
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     if isinstance(obj, dict):
-        return {k: _finite_or_null(v) for k, v in obj.items()}
+        return {k: finite_or_null(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_finite_or_null(v) for v in obj]
+        return [finite_or_null(v) for v in obj]
     if isinstance(obj, np.generic):
-        return _finite_or_null(obj.item())
+        return finite_or_null(obj.item())
     if isinstance(obj, np.ndarray):
-        return _finite_or_null(obj.tolist())
+        return finite_or_null(obj.tolist())
     return obj
 
 

@@ -53,11 +53,13 @@ class AdaptiveSchedule(Schedule):
     (the paper's closing section proposes detecting when the noise or the sample count must grow).
 
     ``polish`` (False: Algorithm 1 as published) ends the schedule with one more sub-problem, the true problem
-    (eps = 0, precision alpha_min), warm-started from the last smoothed solution: classical DDP (or Ipopt) from
-    where the noise left the iterate. At eps_min the sub-problem is still an average over M samples, a frozen
-    draw of them when the backend freezes them, and its solution can stop short of the true problem's local
-    optimum (the Solo leg: jumps that end 26 cm up, which the true problem's gradient takes to 29 cm, see
-    problems.solo_leg). The continuation gives that last sub-problem the rest of the iteration budget.
+    (eps = 0, precision alpha_min), warm-started from the last smoothed solution, or from the best true iterate seen
+    so far where that one's true cost is lower (a smoothed sub-problem's optimum is not the true one's, and a later,
+    smaller noise can move the iterate away from a better true trajectory that a larger noise had found): classical
+    DDP (or Ipopt) from the best point the continuation knows. At eps_min the sub-problem is still an average over M
+    samples, a frozen draw of them when the backend freezes them, and its solution can stop short of the true
+    problem's local optimum (the Solo leg: jumps that end 26 cm up, which the true problem's gradient takes to 29
+    cm, see problems.solo_leg). The continuation gives that last sub-problem the rest of the iteration budget.
     """
 
     eps0: float

@@ -3,10 +3,10 @@ previous solution, keep the per-iteration history, and build the Result.
 
 A backend provides a LevelSolver: ``solve_level(level, model, alpha, us, budget, min_iter, log) ->
 LevelOutcome``, which solves the sub-problem whose dynamics are ``model`` (a SmoothedDynamics) to precision
-alpha within ``budget`` iterations, taking at least ``min_iter`` (the schedule's warm-up on the first
-sub-problem and on a redrawn one, else 1) before it tests alpha, calling ``log(record)`` after each iteration
-(log returns True when the user's callback asks to stop). The continuation builds each sub-problem's smoothed
-dynamics: noise eps from the schedule, samples frozen from default_rng((seed, level)) or, for a backend whose
+alpha within ``budget`` iterations, taking at least ``min_iter`` (the schedule's warm-up on the first sub-problem
+and on a redrawn one, else 1) before it tests alpha, calling ``log(record, us)`` after each iteration with the
+iterate's controls (log returns True when the user's callback asks to stop). The continuation builds each
+sub-problem's smoothed dynamics: noise eps from the schedule, samples frozen from default_rng((seed, level)) or, for a backend whose
 ``resample`` is "iteration", redrawn at every iteration from one default_rng(seed) for the whole solve.
 ``level`` numbers the sub-problems solved, redrawn ones included, so a redrawn sub-problem's frozen samples
 are new. A sub-problem on the true problem (eps = 0, a schedule's last) gets the rest of the whole solve's
@@ -49,7 +49,7 @@ class LevelSolver(Protocol):
     finish_last: bool   # the schedule's last sub-problem gets the rest of the whole solve's budget
 
     def solve_level(self, level: int, model: SmoothedDynamics, alpha: float, us: np.ndarray, budget: int,
-                    min_iter: int, log: Callable[[dict], bool]) -> LevelOutcome: ...
+                    min_iter: int, log: Callable[..., bool]) -> LevelOutcome: ...
 
 
 _TABLE_HEADER = f"{'iter':>5} {'level':>5} {'eps':>9} {'alpha':>9} {'cost':>12} {'true cost':>12} " \
@@ -145,6 +145,15 @@ class _Continuation:
         self.interrupt = _Interrupt()
         self.start_cost = float("nan")     # the true cost of the initial guess
         self.best: tuple[float, np.ndarray, str] | None = None   # the best true iterate seen: (cost, us, where)
+        self.first_success: int | None = None   # iterations done when the true rollout first met the criterion
+
+    def check_success(self, us: np.ndarray) -> None:
+        """Until the task's criterion is first met: whether the true rollout of us meets it, after the
+        iterations logged so far (0: the initial guess)."""
+        if self.first_success is None:
+            xs = self.problem.rollout(us)
+            if np.all(np.isfinite(xs)) and self.problem.success(xs, us):
+                self.first_success = len(self.history)
 
     def consider(self, cost: float, us: np.ndarray, where: str) -> None:
         """Keep (cost, us) as the best true iterate if its true cost is finite and the lowest so far."""
@@ -154,11 +163,14 @@ class _Continuation:
     def evaluations(self) -> tuple[int, int]:
         return sum(m.dynamics_evals for m in self.models), sum(m.jacobian_evals for m in self.models)
 
-    def log(self, fields: dict) -> bool:
-        """Record one iteration, as it ends; whether the solve is asked to stop."""
+    def log(self, fields: dict, us: np.ndarray | None = None) -> bool:
+        """Record one iteration, as it ends, with its controls ``us`` (N, nu) where the solver gives them;
+        whether the solve is asked to stop."""
         record = IterationRecord(iteration=len(self.history), time=time.perf_counter() - self.start,
                                  dynamics_evals=self.evaluations()[0], **fields)
         self.history.append(record)
+        if us is not None:
+            self.check_success(us)
         if self.verbose:
             if record.iteration % 20 == 0:
                 self.printer(_TABLE_HEADER)
@@ -174,6 +186,7 @@ class _Continuation:
         outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
         start_cost = self.start_cost = problem.true_cost(us)
         self.consider(start_cost, us, "the initial guess")
+        self.check_success(us)
         levels = iter(schedule)
         level_noise = next(levels, None)
         following = next(levels, None)   # None: level_noise is the schedule's last sub-problem
@@ -190,10 +203,15 @@ class _Continuation:
                 return LevelOutcome(outcome.us, "max_iter", f"iteration budget max_iter={max_iter} spent before "
                                                             f"sub-problem {level} (eps={eps:.3g})")
             level_start = outcome.us
+            started_from = None
+            if model.is_true and self.best is not None and self.best[0] < problem.true_cost(level_start):
+                level_start, started_from = self.best[1], self.best[2]   # the polish from the best true point
             self.models.append(model)
             outcome = solver.solve_level(level, model, alpha, level_start, budget, min_iter, self.log)
             self.ends.append(dict(level=level, eps=eps, alpha=alpha, status=outcome.status,
                                   iterations=len(self.history), **(outcome.detail or {})))
+            if started_from is not None:
+                self.ends[-1]["started_from"] = started_from
             if outcome.best is not None:
                 self.consider(*outcome.best, f"an iterate of sub-problem {level}")
             if outcome.status == "diverged":
@@ -249,7 +267,8 @@ class _Continuation:
         extra = {"backend": {"name": problem.backend, **getattr(self.solver, "kernels", {})},
                  "returned": returned, "start_cost": self.start_cost,
                  "problem_params": problem.params, "defaults": dataclasses.asdict(problem.defaults),
-                 "sub_problems": self.ends, "max_samples": smoothing.max_samples if schedule.smoothed else None}
+                 "sub_problems": self.ends, "first_success": self.first_success,
+                 "max_samples": smoothing.max_samples if schedule.smoothed else None}
         if self.interrupt.requested:
             name = self.interrupt.signal_name
             status, extra["interrupted"] = "stopped", name

@@ -259,7 +259,7 @@ class DDPSolver:
                 reg = max(reg / opt.reg_factor, opt.reg_min)
             stop = log(dict(level=level, eps=eps, alpha=alpha, smoothed_cost=record_cost, true_cost=true_cost,
                             qu_inf=policy.qu_inf, step=step, reg=reg, noise_floor=floor,
-                            samples=0 if model.is_true else m))
+                            samples=0 if model.is_true else m), us)
             if stop:
                 return end("stopped")
             if resize_to is not None:

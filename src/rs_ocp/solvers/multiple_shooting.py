@@ -382,6 +382,6 @@ class _Run:
         self.iterations += 1
         stop = self.log(dict(self.fields, smoothed_cost=float(it["obj"][-1]), true_cost=true_cost,
                              qu_inf=float(it["inf_du"][-1]), step=float(it["alpha_pr"][-1]),
-                             reg=float(it["regularization_size"][-1])))
+                             reg=float(it["regularization_size"][-1])), us)
         self.stopped = self.stopped or stop
         return stop
