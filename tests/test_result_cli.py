@@ -108,6 +108,16 @@ def test_a_user_problem_without_defaults_runs_through_solve_and_compare(tmp_path
     assert main(["compare", "plain.py:make", "--seeds", "2", "--workers", "1", "--out", "compared"]) == 0
     summary = (tmp_path / "compared" / "summary.md").read_text()
     assert "RDDP adaptive (M=4)" in summary and "double-integrator" in summary
+    # a multi-start of the user's problem on two worker processes, which build it again from the file
+    capsys.readouterr()
+    assert main(["solve", "plain.py:make", "--starts", "3", "--workers", "2", "--quiet", "--out", "starts"]) == 0
+    table = capsys.readouterr().out
+    rows = [line.split() for line in table.splitlines() if line.split()[:1] in (["0"], ["1"], ["2"])]
+    assert len(rows) == 3 and table.count("<- returned") == 1
+    multi = Result.load(tmp_path / "starts")
+    assert [s["start"] for s in multi.extra["starts"]] == [0, 1, 2] and multi.success
+    assert main(["solve", "plain.py:make", "--workers", "2", "--out", "one"]) == 2
+    assert "--starts" in capsys.readouterr().err
 
 
 def test_results_are_readable_by_others_under_the_umask(tmp_path, short_result):

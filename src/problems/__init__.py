@@ -163,4 +163,20 @@ def check_params(name: str, params: dict) -> dict:
 def make(name: str, **params) -> Problem:
     """Build the problem ``name`` with its parameters (see each module's ``make``), checked first
     (check_params)."""
-    return _entry(name)[0](**check_params(name, params))
+    params = check_params(name, params)
+    problem = _entry(name)[0](**params)
+    problem.origin = origin(name, params)
+    return problem
+
+
+def origin(name: str, params: dict) -> tuple:
+    """(name, parameters) as Problem.origin records them: a factory file.py:function by its absolute path (a
+    worker may run in another directory), the parameters as sorted (name, value) pairs, lists as tuples."""
+    where, sep, function = name.rpartition(":")
+    if sep and where.endswith(".py"):
+        name = f"{Path(where).resolve()}:{function}"
+    return name, tuple(sorted((k, _frozen(v)) for k, v in params.items()))
+
+
+def _frozen(value):
+    return tuple(_frozen(v) for v in value) if isinstance(value, (list, tuple)) else value

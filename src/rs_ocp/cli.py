@@ -42,6 +42,7 @@ from .smoothing import ESTIMATORS, Smoothing
 from .solvers import METHODS, SCHEDULES, solve
 from . import __version__
 from .runs import StudyInterrupted
+from .validation import positive_int
 from .studies import STUDIES, compare, format_table, seed_list
 
 DEFAULT_OUT = Path("rs_ocp_out")
@@ -155,8 +156,17 @@ def _cmd_solve(args) -> int:
         from .defaults import describe_derivation
 
         print("\n".join(describe_derivation(problem.defaults.derivation)))
-    result = solve(problem, method=args.method, smoothing=smoothing, schedule=args.smoothing, seed=args.seed,
-                   max_iter=args.max_iter, verbose=not args.quiet)
+    starts = positive_int("--starts", args.starts)
+    if starts == 1 and (args.first_success or args.dask or args.scheduler or args.workers is not None):
+        raise ValueError("--workers, --dask, --scheduler and --first-success run the starts of a multi-start: "
+                         "give --starts K > 1")
+    with contextlib.ExitStack() as stack:
+        workers, executor = stack.enter_context(_executor(args)) if starts > 1 else (1, None)
+        result = solve(problem, method=args.method, smoothing=smoothing, schedule=args.smoothing, seed=args.seed,
+                       max_iter=args.max_iter, verbose=not args.quiet and starts == 1, starts=starts,
+                       workers=workers, executor=executor, first_success=args.first_success)
+    if starts > 1:
+        print(_starts_table(result))
     for name in _PICTURES:   # an earlier run's pictures must not stand beside this result
         (out / name).unlink(missing_ok=True)
     result.save(out)
@@ -179,6 +189,21 @@ def _cmd_solve(args) -> int:
     return 0
 
 
+def _starts_table(result) -> str:
+    """The starts of a multi-start Result, one line each, the returned one marked."""
+    lines = [f"{'start':>5} {'seed':>10} {'success':>7} {'true cost':>12} {'iters':>5} {'first ok':>8} "
+             f"{'time [s]':>8}  status"]
+    for s in result.extra["starts"]:
+        mark = " <- returned" if s["start"] == result.extra["start"] else ""
+        if s["status"] == "not run":
+            lines.append(f"{s['start']:>5} {s['seed']:>10} {'':>7} {'':>12} {'':>5} {'':>8} {'':>8}  not run")
+            continue
+        first = "-" if s["first_success"] is None else s["first_success"]
+        lines.append(f"{s['start']:>5} {s['seed']:>10} {s['success']!s:>7} {s['cost']:12.6g} {s['iterations']:>5} "
+                     f"{first!s:>8} {s['wall_time']:8.1f}  {s['status']}{mark}")
+    return "\n".join(lines)
+
+
 def _cmd_compare(args) -> int:
     methods = distinct("--methods", [m.strip() for m in args.methods.split(",") if m.strip()])
     for m in methods:
@@ -199,7 +224,8 @@ def _cmd_compare(args) -> int:
     writable_folder(out)
     with _executor(args) as (workers, executor):
         compare(args.problem, out, seeds, args.samples, methods, params, variants=variants, resume=True,
-                workers=workers, executor=executor, overwrite=args.overwrite)
+                workers=workers, executor=executor, overwrite=args.overwrite,
+                starts=positive_int("--starts", args.starts))
     print(f"wrote {out}/summary.md, summary.json, convergence.png, trajectories.png and the results")
     return 0
 
@@ -370,6 +396,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no per-iteration table")
     p.add_argument("--animate", action="store_true", help="also write filmstrip.png and motion.gif")
     p.add_argument("--overwrite", action="store_true", help="replace a result already in the output folder")
+    p.add_argument("--starts", type=int, default=1, help="a multi-start: K solves with independent noise streams "
+                                                         "from --seed, the best returned")
+    p.add_argument("--first-success", action="store_true", help="end a multi-start once a start succeeds")
+    parallel(p)
 
     p = sub.add_parser("compare", help="classical vs fixed-noise vs adaptive-noise smoothing")
     common(p)
@@ -379,6 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                  "A-B or a list a,b,c")
     p.add_argument("--overwrite", action="store_true", help="replace the runs of a folder made with other "
                                                             "problem parameters (refused otherwise)")
+    p.add_argument("--starts", type=int, default=1, help="each smoothed run a multi-start of K solves from its seed")
     parallel(p)
 
     p = sub.add_parser("study", help="one of the studies: samples, schedule, estimator, baselines, sample-count "

@@ -107,7 +107,8 @@ class Problem:
     Crocoddyl's quasi-static guess holds the torques that keep a robot standing; every solver starts from it.
     ``horizon`` N counts the controls (N + 1 states); the running cost of node t is ``running_cost.at(t)``.
     ``defaults``: the recommended solver settings; None (the default): derived where they are needed
-    (``with_defaults``, rs_ocp.defaults.derive_defaults).
+    (``with_defaults``, rs_ocp.defaults.derive_defaults). ``origin``: (name, sorted (parameter, value) pairs)
+    of the ``problems.make`` call that built it (None otherwise), so that a worker process can build it again.
     """
 
     name: str
@@ -127,6 +128,7 @@ class Problem:
     u_init: np.ndarray | None = None
     state_names: tuple[str | None, ...] | None = None   # labels of plots (default x[i], u[j]); None: not drawn
     control_names: tuple[str, ...] | None = None
+    origin: tuple | None = None
 
     def __post_init__(self):
         self.horizon = positive_int("horizon", self.horizon)

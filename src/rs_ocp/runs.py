@@ -59,18 +59,14 @@ MAX_POOL_RESTARTS = 3
 CROCODDYL_METHODS = {"crocoddyl-ddp": "ddp", "crocoddyl-fddp": "fddp"}   # run method: its crocoddyl solver
 
 
-def _frozen(value):
-    """Lists as tuples, recursively: problem parameters as hashable values."""
-    return tuple(_frozen(v) for v in value) if isinstance(value, (list, tuple)) else value
-
-
 @dataclasses.dataclass(frozen=True)
 class Run:
     """One solve of a job. ``method``: "ddp", "ipopt", "crocoddyl-ddp" or "crocoddyl-fddp" (unsmoothed);
     ``schedule``: "none", "fixed" or "adaptive" (the problem's defaults); ``samples``: M (None: the problem's
     default); ``params``: the problem's parameters as sorted (name, value) pairs (``Run.of`` takes a dict);
     ``max_iter``: the iteration budget (None: the problem's default); ``max_samples``: a variance-driven M up
-    to that many (Smoothing.max_samples; None: M fixed)."""
+    to that many (Smoothing.max_samples; None: M fixed); ``starts``: a multi-start of that many solves from the
+    seed (solve's ``starts``; its starts run one after another in the run's process)."""
 
     problem: str
     variant: str
@@ -82,6 +78,7 @@ class Run:
     params: tuple = ()
     max_iter: int | None = None
     max_samples: int | None = None
+    starts: int = 1
 
     def __post_init__(self):
         if self.method not in (*METHODS, *CROCODDYL_METHODS):
@@ -90,15 +87,16 @@ class Run:
             raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
         Smoothing(self.samples, self.estimator, self.max_samples)   # checks samples, estimator and max_samples
         positive_int("seed", self.seed, minimum=0)
+        positive_int("starts", self.starts)
+        if self.starts > 1 and (self.schedule == "none" or self.method in CROCODDYL_METHODS):
+            raise ValueError(f"starts={self.starts}: a multi-start needs a smoothed schedule (its starts differ by "
+                             f"their noise streams only)")
 
     @classmethod
     def of(cls, problem: str, variant: str, seed: int, params: dict | None = None, **fields) -> "Run":
         """A Run with ``params`` as a dict; a user's factory ``file.py:function`` by its absolute path."""
-        where, sep, function = problem.rpartition(":")
-        if sep and where.endswith(".py"):
-            problem = f"{Path(where).resolve()}:{function}"
-        return cls(problem, variant, seed, params=tuple(sorted((k, _frozen(v)) for k, v in (params or {}).items())),
-                   **fields)
+        problem, params = problems.origin(problem, params or {})
+        return cls(problem, variant, seed, params=params, **fields)
 
     @property
     def label(self) -> str:
@@ -117,7 +115,7 @@ class Run:
             return solve_crocoddyl(problem, CROCODDYL_METHODS[self.method])
         smoothing = None if self.schedule == "none" else Smoothing(self.samples, self.estimator, self.max_samples)
         return solve(problem, method=self.method, smoothing=smoothing, schedule=self.schedule, seed=self.seed,
-                     max_iter=self.max_iter)
+                     max_iter=self.max_iter, starts=self.starts)
 
 
 @functools.lru_cache(maxsize=16)
@@ -298,15 +296,18 @@ def _clock(seconds: float) -> str:
     return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
 
 
-def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, workers: int = 1,
-                 executor: Executor | None = None, log: Callable[[str], None] | None = None) -> list[Result]:
+def execute_runs(jobs: Sequence[tuple[Run, Path | None]], *, resume: bool = True, workers: int = 1,
+                 executor: Executor | None = None, log: Callable[[str], None] | None = None,
+                 keep: Callable[[int, Result], None] | None = None) -> list[Result]:
     """Execute (or, with ``resume``, load) every run, saving each Result in its folder; returns the Results in
-    the order of ``jobs``. ``jobs``: (run, folder) pairs. ``workers``: 1 runs them in this process, N > 1 in a
-    pool of N processes; ``executor``: a concurrent.futures.Executor or a dask.distributed Client instead (see
-    the module docstring). ``log``: where the progress lines go (default: stdout, with a progress bar on a
-    terminal). StudyInterrupted after a Ctrl-C, once the runs in flight are saved; a run's exception is raised
-    once the runs in flight are saved; RuntimeError when the local pool broke more than MAX_POOL_RESTARTS
-    times."""
+    the order of ``jobs``. ``jobs``: (run, folder) pairs; a run is anything with ``execute()`` and ``label``
+    that pickles (a Run, a multi-start's Start). ``workers``: 1 runs them in this process, N > 1 in a pool of
+    N processes; ``executor``: a concurrent.futures.Executor or a dask.distributed Client instead (see the
+    module docstring). ``log``: where the progress lines go (default: stdout, with a progress bar on a
+    terminal). ``keep``: called with (index, Result) as each run comes back, instead of saving it (nothing is
+    loaded or saved; the folders are ignored); an exception it raises ends the job like a run's. StudyInterrupted
+    after a Ctrl-C, once the runs in flight are saved; a run's exception is raised once the runs in flight are
+    saved; RuntimeError when the local pool broke more than MAX_POOL_RESTARTS times."""
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     if executor is not None and not isinstance(executor, Executor):
@@ -319,6 +320,9 @@ def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, worke
     results: list[Result | None] = [None] * len(jobs)
     todo: list[tuple[int, str]] = []
     for index, (run, directory) in enumerate(jobs):
+        if keep is not None:
+            todo.append((index, ""))
+            continue
         fingerprint = run_fingerprint(run, run.make_problem())
         saved, why = _saved_run(directory, fingerprint) if resume else (None, "")
         if why:
@@ -329,8 +333,13 @@ def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, worke
         else:
             todo.append((index, fingerprint))
 
-    def keep(index: int, fingerprint: str, result: Result) -> None:
+    def kept(index: int, fingerprint: str, result: Result) -> None:
         run, directory = jobs[index]
+        if keep is not None:
+            results[index] = result
+            progress.report(run.label, result, loaded=False)
+            keep(index, result)
+            return
         result.extra["fingerprint"] = fingerprint
         result.save(directory)
         results[index] = result
@@ -345,11 +354,11 @@ def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, worke
         if not parallel:
             with stop_on_sigterm():
                 for index, fingerprint in todo:
-                    keep(index, fingerprint, jobs[index][0].execute())
+                    kept(index, fingerprint, jobs[index][0].execute())
         elif executor is not None:
-            _run_on(executor, jobs, todo, keep)
+            _run_on(executor, jobs, todo, kept)
         else:
-            _run_on_local_pool(workers, jobs, todo, keep, results, progress.log)
+            _run_on_local_pool(workers, jobs, todo, kept, results, progress.log)
     finally:
         progress.close()
     return results   # type: ignore[return-value]
@@ -483,6 +492,12 @@ def _sigint_ignored() -> bool:
 
 
 _WORKER: dict = {"sigint": False, "cancel": None}   # in a pool worker: see _init_worker
+
+
+def worker_cancel_event():
+    """In a local pool's worker, the Event its job sets when it ends early (else None): a run may poll it to
+    stop before its end."""
+    return _WORKER["cancel"]
 
 
 class RunCancelled(Exception):

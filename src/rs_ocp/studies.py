@@ -38,7 +38,7 @@ import numpy as np
 
 import problems
 
-from .result import Result, summarize, write_text_atomic
+from .result import Result, finite_or_null, summarize, write_text_atomic
 from .runs import Run, execute_runs, owned_folder
 from .solvers import SCHEDULES
 
@@ -62,13 +62,15 @@ def seed_list(seeds: Seeds) -> list[int]:
 
 
 def variant_key(method: str, schedule: str, samples: int, default_samples: int,
-                estimator: str = "first-order", max_samples: int | None = None) -> str:
+                estimator: str = "first-order", max_samples: int | None = None, starts: int = 1) -> str:
     """The folder name of a variant (see the module docstring)."""
     key = f"{method}-{schedule}"
     if schedule != "none" and (samples != default_samples or max_samples is not None):
         key += f"-M{samples}" + (f"-{max_samples}" if max_samples is not None else "")
     if schedule != "none" and estimator != "first-order":
         key += f"-{estimator}"
+    if starts > 1:
+        key += f"-starts{starts}"
     return key
 
 
@@ -88,17 +90,19 @@ def _execute(root: Path, runs: list[Run], by_problem: bool, log, workers: int, e
 
 
 def _schedule_runs(name: str, params: dict | None, methods: Sequence[str], schedules: Sequence[str], seeds: Seeds,
-                   samples: int | None = None, max_samples: int | None = None) -> list[Run]:
+                   samples: int | None = None, max_samples: int | None = None, starts: int = 1) -> list[Run]:
     """For each method and schedule, its runs: one for the classical solver (deterministic, seed 0), one per
-    seed for the smoothed ones, with M = ``samples`` (default: the problem's for that method) and
-    ``max_samples``."""
+    seed for the smoothed ones, with M = ``samples`` (default: the problem's for that method),
+    ``max_samples`` and ``starts`` (each smoothed run a multi-start of that many)."""
     defaults = Run.of(name, "", 0, params).make_problem().defaults
     runs = []
     for method in methods:
         default = defaults.for_method(method).samples
         m = samples if samples is not None else default
-        runs += [Run.of(name, variant_key(method, kind, m, default, max_samples=max_samples), seed, params,
-                        method=method, schedule=kind, samples=m, max_samples=max_samples)
+        runs += [Run.of(name, variant_key(method, kind, m, default, max_samples=max_samples,
+                                          starts=1 if kind == "none" else starts), seed, params,
+                        method=method, schedule=kind, samples=m, max_samples=max_samples,
+                        starts=1 if kind == "none" else starts)
                  for kind in schedules for seed in ([0] if kind == "none" else seed_list(seeds))]
     return runs
 
@@ -106,9 +110,10 @@ def _schedule_runs(name: str, params: dict | None, methods: Sequence[str], sched
 def compare(problem_name: str, out: str | Path, seeds: Seeds, samples: int | None = None, methods=("ddp",),
             params: dict | None = None, log: Callable[[str], None] | None = None,
             variants: Sequence[str] = SCHEDULES, resume: bool = False, workers: int = 1,
-            executor: Executor | None = None, overwrite: bool = False) -> list[dict]:
+            executor: Executor | None = None, overwrite: bool = False, starts: int = 1) -> list[dict]:
     """For each method: the classical solver vs smoothing with fixed and with adaptive noise, all from the
-    problem's initial guess under its default schedules, the smoothed variants over ``seeds`` seeds.
+    problem's initial guess under its default schedules, the smoothed variants over ``seeds`` seeds (each a
+    multi-start of ``starts`` solves).
 
     Writes every Result under out/<variant>/seed<k>/, summary.md, summary.json, convergence.png and
     convergence_time.png (seed 0 of each variant: true cost and ||Q_u|| against iterations and against wall
@@ -120,7 +125,7 @@ def compare(problem_name: str, out: str | Path, seeds: Seeds, samples: int | Non
     from . import plotting
 
     out = Path(out)
-    runs = _schedule_runs(problem_name, params, methods, variants, seeds, samples)
+    runs = _schedule_runs(problem_name, params, methods, variants, seeds, samples, starts=starts)
     problem = runs[0].make_problem()
     grouped = _execute(out, runs, False, log, workers, executor, resume, overwrite)[runs[0].problem]
     rows = []
@@ -132,7 +137,7 @@ def compare(problem_name: str, out: str | Path, seeds: Seeds, samples: int | Non
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "summary.md", f"# {problem.name}: success = {problem.success_description}\n\n"
                                     f"```\n{table}\n```\n")
-    write_text_atomic(out / "summary.json", json.dumps(rows, indent=1))
+    write_text_atomic(out / "summary.json", json.dumps(finite_or_null(rows), indent=1))
     first = [results[0] for results in grouped.values()]
     first_seed = seed_list(seeds)[0]
     plotting.close(
@@ -170,7 +175,7 @@ def _write_summary(out: Path, title: str, rows: list[dict], columns: list[tuple[
     """summary.json (the rows) and summary.md (a table of ``columns``: (header, key, format)); returns the
     table's lines."""
     out.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(out / "summary.json", json.dumps(rows, indent=1))
+    write_text_atomic(out / "summary.json", json.dumps(finite_or_null(rows), indent=1))
     lines = ["| " + " | ".join(h for h, _, _ in columns) + " |", "|" + "---|" * len(columns)]
     lines += ["| " + " | ".join(format(r[k], f) for _, k, f in columns) + " |" for r in rows]
     write_text_atomic(out / "summary.md", f"# {title}\n\n" + "\n".join(lines) + "\n")

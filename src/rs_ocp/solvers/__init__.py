@@ -27,7 +27,8 @@ def make_schedule(problem: Problem, kind: str, method: str = "ddp") -> Schedule:
 def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = None,
           schedule: Schedule | str | None = None, *, seed: int | None = 0, us_init=None,
           max_iter: int | None = None, max_iter_per_level: int | None = None,
-          callback: Callable | None = None, verbose: bool = False, options=None, backend: str = "auto") -> Result:
+          callback: Callable | None = None, verbose: bool = False, options=None, backend: str = "auto",
+          starts: int = 1, workers: int = 1, executor=None, first_success: bool = False) -> Result:
     """Solve ``problem`` with a backend under a noise schedule.
 
     Parameters
@@ -49,6 +50,13 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     backend : "auto" (the backend the problem's dynamics were built on), "reference", "compiled" or "casadi"
         (rs_ocp.backends); the problem itself is not changed. The Result records it (``Result.backend``, and
         what ran each pass in ``Result.extra["backend"]``).
+    starts : K > 1 runs a multi-start: K smoothed solves with independent noise streams from ``seed``, the best
+        by true cost among those meeting the problem's criterion returned, every start's outcome in
+        ``Result.extra["starts"]`` (rs_ocp.multistart).
+    workers, executor : where the starts run: 1 in this process, N > 1 on a pool of N local processes, or a
+        concurrent.futures.Executor / dask.distributed Client (the problem must come from problems.make).
+    first_success : end the multi-start once a start meets the criterion (faster; on workers, which start
+        that is depends on timing).
 
     Returns
     -------
@@ -94,6 +102,21 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     if method == "ipopt" and smoothing.variance_driven:
         raise ValueError("smoothing.max_samples (a variance-driven sample count) is implemented by the DDP "
                          "backend only; give method='ddp' or a fixed M (max_samples=None)")
+    starts, workers = positive_int("starts", starts), positive_int("workers", workers)
+    if starts > 1 or workers > 1 or executor is not None or first_success:
+        if starts == 1:
+            raise ValueError("workers, executor, first_success: they apply to a multi-start; give starts > 1")
+        if not schedule.smoothed:
+            raise ValueError(f"starts={starts}: the starts differ by their noise streams only, and schedule "
+                             f"{schedule.name!r} does not smooth; give smoothing or a smoothing schedule")
+        from ..multistart import solve_starts
+
+        kwargs = dict(method=method, smoothing=smoothing, schedule=schedule, us_init=us, max_iter=max_iter,
+                      max_iter_per_level=max_iter_per_level, verbose=verbose, options=options)
+        if callback is not None:
+            kwargs["callback"] = callback
+        return solve_starts(problem, starts, seed, kwargs, workers=workers, executor=executor,
+                            first_success=first_success)
     solver = solver_class(problem, options)
     return run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
                             max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
