@@ -14,16 +14,47 @@ def leg():
     return problems.make("solo-leg-jump")
 
 
+@pytest.fixture(scope="module")
+def heavy():
+    return problems.make("solo-leg-jump-heavy")
+
+
 def test_dimensions_and_actuation(leg):
     dyn, model = leg.dynamics, leg.dynamics.model
     assert (model.nq, model.nv, dyn.nu) == (3, 3, 2)
     assert [model.names[j] for j in range(1, model.njoints)] == ["root_joint", "FL_HFE", "FL_KFE"]
     np.testing.assert_array_equal(dyn.B, [[0, 0], [1, 0], [0, 1]])     # the base is not actuated
-    assert sum(i.mass for i in model.inertias) == pytest.approx(2.5, abs=1e-3)   # the whole robot
     assert leg.x0[0] == pytest.approx(0.32, abs=1e-3)    # stretched: hip height = the leg's length
     assert leg.target[2] - leg.x0[0] == pytest.approx(0.3)
-    assert leg.u_lower.tolist() == [-8.0, -8.0] and leg.u_upper.tolist() == [8.0, 8.0]
     np.testing.assert_allclose(model.armature, [0.0, 4.5e-6 * 81, 4.5e-6 * 81])   # Solo's rotors behind 9:1
+
+
+def test_the_default_is_the_leg_test_stand_and_the_heavy_variant_the_whole_robot(leg, heavy):
+    """The ODRI leg test stand: 650 g with the leg (leg_test_stand_v1/README.md), Solo's actuator limit
+    0.025 N m/A x 12 A x 9 = 2.7 N m; the leg's links are solo12's in both models."""
+    model, whole = leg.dynamics.model, heavy.dynamics.model
+    assert sum(i.mass for i in model.inertias) == pytest.approx(0.65, abs=1e-9)
+    assert sum(i.mass for i in whole.inertias) == pytest.approx(2.5, abs=1e-3)
+    for j in (2, 3):
+        assert model.inertias[j].isApprox(whole.inertias[j])
+    assert leg.u_upper.tolist() == [2.7, 2.7] and heavy.u_upper.tolist() == [8.0, 8.0]
+    assert leg.params["model"] == "test-stand" and heavy.params["model"] == "whole-robot"
+    assert heavy.name == "solo-leg-jump-heavy" and heavy.params["hold_torque"] == 1.0
+    with pytest.raises(ValueError, match="model"):
+        problems.make("solo-leg-jump", model="quadruped")
+    with pytest.raises(ValueError, match="model"):
+        problems.make("solo-leg-jump-heavy", model="test-stand")
+
+
+def test_the_guide_stops_the_carriage_at_a_hip_height_of_7_cm(leg):
+    x = leg.x0.copy()
+    x[1:3] = [1.2, -2.4]                                  # folded: the foot well above the ground
+    x[0] = 0.1
+    lowest = x[0]
+    for _ in range(round(0.5 / leg.dt)):
+        x = leg.dynamics.step(x, np.zeros(2))
+        lowest = min(lowest, x[0])
+    assert lowest >= 0.07 - 1e-9 and lowest < 0.07 + 1e-3   # it fell onto the stop, not through it
 
 
 def test_under_zero_torque_it_stays_standing(leg):
@@ -52,10 +83,11 @@ def test_the_initial_guess_holds_the_stance_and_classical_ddp_stays_from_it(leg)
     import rs_ocp
 
     us = leg.initial_controls()
-    np.testing.assert_array_equal(us, np.tile([0.0, 1.0], (leg.horizon, 1)))
+    np.testing.assert_array_equal(us, np.tile([0.0, leg.params["hold_torque"]], (leg.horizon, 1)))
     np.testing.assert_allclose(leg.rollout(us)[-1], leg.x0, atol=1e-6)
     res = rs_ocp.solve(leg)
-    assert res.history[0].qu_inf == pytest.approx(2 * leg.params["w_u"] * 1.0, rel=1e-9) and not res.success
+    assert res.history[0].qu_inf == pytest.approx(2 * leg.params["w_u"] * leg.params["hold_torque"], rel=1e-9)
+    assert not res.success
     np.testing.assert_allclose(res.xs[-1, :3], leg.x0[:3], atol=1e-6)
     with pytest.raises(ValueError, match="hold_torque"):
         problems.make("solo-leg-jump", hold_torque=-1.0)
@@ -91,7 +123,7 @@ def test_in_flight_the_vertical_momentum_changes_by_the_weight_impulse_only(leg)
 
     rng = np.random.default_rng(0)
     x = leg.x0.copy()
-    x[:3] = [1.5, 0.5, -1.0]
+    x[:3] = [0.8, 0.5, -1.0]                             # in the air, below the guide's upper stop
     for _ in range(40):
         x_next = leg.dynamics.step(x, rng.uniform(-0.5, 0.5, 2))   # joint torques are internal forces
         assert momentum(x_next) - momentum(x) == pytest.approx(-mass * G * leg.dt, rel=0.02)
@@ -115,10 +147,10 @@ def test_jacobians_on_the_ground_and_in_the_air():
     assert set(fd_check(dyn, air, np.array([0.5, -0.4]))) == {"separated", "inactive"}
 
 
-def test_a_folded_leg_rests_on_the_ground_instead_of_passing_through_it(leg):
-    x = leg.x0.copy()
+def test_a_folded_whole_robot_rests_on_its_body_instead_of_passing_through_the_ground(heavy):
+    x = heavy.x0.copy()
     x[:3] = [0.05, 1.2, -2.6]                            # low, the knee folded
-    for _ in range(round(1.0 / leg.dt)):
-        x = leg.dynamics.step(x, np.zeros(2))
+    for _ in range(round(1.0 / heavy.dt)):
+        x = heavy.dynamics.step(x, np.zeros(2))
     assert x[0] == pytest.approx(0.025, abs=1e-6)        # the body's underside on the ground
     assert np.abs(x[3:]).max() < 1e-6

@@ -29,8 +29,10 @@ _REGISTRY: dict[str, tuple[Callable[..., Problem], str]] = {
     "cube-lift": (cube.make_lift, "lift a cube resting on the ground (corner contacts, Coulomb friction)"),
     "cube-slide": (cube.make_slide, "slide a cube along the ground (corner contacts, Coulomb friction)"),
     "quadrotor-takeoff": (quadrotor.make, "quadrotor take-off from the ground to 1 m (landing contacts)"),
-    "solo-leg-jump": (solo_leg.make, "one Solo leg (hip, knee, vertical base) jumps 30 cm (foot contact; "
-                                     "needs example-robot-data)"),
+    "solo-leg-jump": (solo_leg.make, "the ODRI leg test stand (one Solo leg on a vertical guide, 0.65 kg) jumps "
+                                     "30 cm (foot contact; needs example-robot-data)"),
+    "solo-leg-jump-heavy": (solo_leg.make_heavy, "the whole 2.5 kg Solo on one leg jumps 30 cm, torques up to "
+                                                 "8 N m (needs example-robot-data)"),
 }
 
 
