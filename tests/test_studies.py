@@ -113,3 +113,23 @@ def test_an_unknown_problem_name_fails_before_any_run(study, tmp_path):
     with pytest.raises(ValueError, match="unknown problem name 'cube-fly'"):
         study(tmp_path, ["pendulum-friction", "cube-fly"], seeds=1, log=lambda s: None)
     assert not (tmp_path / "runs").exists()
+
+
+def test_starts_study_sets_one_start_against_the_best_of_k(tmp_path):
+    """The one-start row is the seeds' single solves (a multi-start's start 0), the best-of-K row the multi-starts'
+    Results: never less successful, never costlier in median, the gaps against problems.BEST_KNOWN."""
+    import problems
+    import rs_ocp
+    from rs_ocp.studies import starts_study
+
+    rows = starts_study(tmp_path, ["pendulum-friction"], starts=3, seeds=[10, 11, 12], log=lambda line: None)
+    one, multi = rows
+    assert (one["starts"], multi["starts"]) == ("1 start", "best of 3") and one["seeds"] == 3
+    single = [rs_ocp.solve(problems.make("pendulum-friction"), smoothing=rs_ocp.Smoothing(), seed=s)
+              for s in (10, 11, 12)]
+    assert one["median_cost"] == np.median([r.cost for r in single])
+    assert one["success_rate"] == np.mean([r.success for r in single])
+    assert multi["success_rate"] >= one["success_rate"] and multi["median_cost"] <= one["median_cost"]
+    best = problems.BEST_KNOWN["pendulum-friction"][0]
+    assert multi["gap"] == pytest.approx(multi["median_cost"] / best - 1, rel=1e-12)
+    assert json.loads((tmp_path / "starts" / "summary.json").read_text())[1]["starts"] == "best of 3"

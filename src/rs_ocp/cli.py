@@ -2,11 +2,13 @@
 
     rs-ocp list
     rs-ocp solve PROBLEM [--method ddp] [--smoothing adaptive] [--samples M] [--max-samples M'] [--seed S] [--out DIR]
-                 [--overwrite]
-    rs-ocp compare PROBLEM [--methods ddp,ipopt] [--seeds K] [--out DIR] [--workers N | --dask | --scheduler ADDR]
+                 [--overwrite] [--starts K [--first-success] [--workers N | --dask | --scheduler ADDR]]
+    rs-ocp compare PROBLEM [--methods ddp,ipopt] [--seeds K] [--starts K] [--out DIR]
+                   [--workers N | --dask | --scheduler ADDR]
     rs-ocp study samples [--problem cartpole-friction] [--samples 1,2,4,8,16,32] [--seeds 10]
     rs-ocp study schedule|estimator|baselines [--problems a,b] [--seeds 10] [--out rs_ocp_out/studies]
     rs-ocp study sample-count [--problems a,b] [--samples 1,4,8,16] [--max-samples 32] [--seeds 10-19]
+    rs-ocp study starts [--problems a,b] [--starts 4] [--seeds 10-19]
     rs-ocp benchmark PROBLEM [--samples 1,4,8,16] [--reference] [--backends] [--crocoddyl] [--solve]
 
 PROBLEM is a registered name (``rs-ocp list``) or a user's factory, ``path/to/file.py:function`` or
@@ -21,6 +23,7 @@ and running the same ``compare`` or ``study`` again loads the finished runs and 
 ``compare`` and ``study`` run their runs on ``--workers`` local processes (default: the machine's cores; 1: one
 after another in this process), or on a Dask cluster: ``--dask`` starts a LocalCluster of ``--workers``
 processes, ``--scheduler ADDRESS`` connects to a running scheduler (see rs_ocp.runs and docs/parallel.md).
+``solve --starts K`` runs a multi-start (rs_ocp.multistart) on them the same way.
 """
 
 from __future__ import annotations
@@ -303,6 +306,8 @@ def _cmd_study(args) -> int:
         if args.max_samples < 2:
             raise ValueError(f"--max-samples must be >= 2, got {args.max_samples}")
         kwargs.update(sample_counts=counts, max_samples=args.max_samples)
+    if args.name == "starts":
+        kwargs.update(starts=positive_int("--starts", args.starts, minimum=2))
     with _executor(args) as (workers, executor):
         STUDIES[args.name](out, seeds=seeds, workers=workers, executor=executor, **kwargs)
     print(f"wrote {out / args.name}/summary.md, summary.json, the figures; every Result under {out / 'runs'}")
@@ -412,13 +417,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--starts", type=int, default=1, help="each smoothed run a multi-start of K solves from its seed")
     parallel(p)
 
-    p = sub.add_parser("study", help="one of the studies: samples, schedule, estimator, baselines, sample-count "
-                                     "(resumable: saved Results are loaded, not re-solved)")
+    p = sub.add_parser("study", help="one of the studies: samples, schedule, estimator, baselines, sample-count, "
+                                     "starts (resumable: saved Results are loaded, not re-solved)")
     p.add_argument("name")
     p.add_argument("--problem", default="cartpole-friction", help="the problem of the samples study")
     p.add_argument("--samples", default=None, help="the sample counts of the samples study (1,2,4,8,16,32) and "
                                                    "the fixed ones of sample-count (1,4,8,16)")
     p.add_argument("--max-samples", type=int, default=32, help="the cap of sample-count's variance-driven M")
+    p.add_argument("--starts", type=int, default=4, help="the starts of each multi-start of the starts study")
     p.add_argument("--problems", default=None, help="comma-separated problems of the other studies "
                                                     "(default: every non-smooth problem)")
     p.add_argument("--seeds", default="10", help="a count K (0..K-1), a range A-B or a list a,b,c")

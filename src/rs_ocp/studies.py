@@ -30,6 +30,7 @@ other backend.
 from __future__ import annotations
 
 import json
+import math
 from concurrent.futures import Executor
 from pathlib import Path
 from typing import Callable, Sequence
@@ -371,5 +372,40 @@ def sample_count_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOT
     return rows
 
 
+def starts_study(out: str | Path, problem_names: Sequence[str] = NON_SMOOTH, starts: int = 4, seeds: Seeds = 10,
+                 log: Callable[[str], None] | None = None, workers: int = 1,
+                 executor: Executor | None = None) -> list[dict]:
+    """RDDP (adaptive, the problem's defaults) as a multi-start of ``starts`` solves per seed against one start
+    (the multi-start's start 0, which is the single solve of that seed) on each problem: success, median true
+    cost and its gap to problems.BEST_KNOWN, median iterations to the first success, median wall time. Writes
+    out/starts/{summary.md, summary.json}."""
+    out, problem_names = Path(out), _known(problem_names)
+    runs = [run for name in problem_names for run in _schedule_runs(name, None, ["ddp"], ["adaptive"], seeds,
+                                                                     starts=starts)]
+    grouped = _execute(out / "runs", runs, True, log, workers, executor)
+    rows = []
+    for name, by_variant in grouped.items():
+        results = next(iter(by_variant.values()))
+        best = problems.BEST_KNOWN.get(name, (math.nan, ""))[0]
+        first = [r.extra["starts"][0] for r in results]
+        single = dict(success_rate=float(np.mean([s["success"] for s in first])),
+                      median_cost=float(np.median([s["cost"] for s in first])),
+                      median_first_success=float(np.median([math.inf if s["first_success"] is None
+                                                             else s["first_success"] for s in first])),
+                      median_wall_time=float(np.median([s["wall_time"] for s in first])))
+        multi = summarize(results)
+        for label, row in (("1 start", single), (f"best of {starts}", multi)):
+            rows.append(dict(problem=name, starts=label, seeds=len(results), best_known=best,
+                             gap=row["median_cost"] / best - 1, **{k: row[k] for k in single}))
+    lines = _write_summary(out / "starts", f"One start vs a multi-start of {starts} ({len(seed_list(seeds))} seeds)",
+                           rows, [("problem", "problem", "s"), ("starts", "starts", "s"), ("seeds", "seeds", "d"),
+                                  ("success", "success_rate", ".0%"), ("median true cost", "median_cost", ".4g"),
+                                  ("gap to best known", "gap", "+.1%"),
+                                  ("median iterations to success", "median_first_success", ".0f"),
+                                  ("median wall [s]", "median_wall_time", ".3g")])
+    (log or print)("\n".join(lines))
+    return rows
+
+
 STUDIES = {"samples": samples_study, "schedule": schedule_study, "estimator": estimator_study,
-           "baselines": baselines_study, "sample-count": sample_count_study}
+           "baselines": baselines_study, "sample-count": sample_count_study, "starts": starts_study}
