@@ -6,8 +6,9 @@ LevelOutcome``, which solves the sub-problem whose dynamics are ``model`` (a Smo
 alpha within ``budget`` iterations, taking at least ``min_iter`` (the schedule's warm-up on the first sub-problem
 and on a redrawn one, else 1) before it tests alpha, calling ``log(record, us)`` after each iteration with the
 iterate's controls (log returns True when the user's callback asks to stop). The continuation builds each
-sub-problem's smoothed dynamics: noise eps from the schedule, samples frozen from default_rng((seed, level)) or, for a backend whose
-``resample`` is "iteration", redrawn at every iteration from one default_rng(seed) for the whole solve.
+sub-problem's smoothed dynamics: noise eps from the schedule, samples frozen from default_rng((seed, level)) or,
+for a backend whose ``resample`` is "iteration", redrawn at every iteration from one default_rng(seed) for the
+whole solve.
 ``level`` numbers the sub-problems solved, redrawn ones included, so a redrawn sub-problem's frozen samples
 are new. A sub-problem on the true problem (eps = 0, a schedule's last) gets the rest of the whole solve's
 budget and is never redrawn (it has no samples); so does the schedule's last sub-problem for a backend whose
