@@ -1,14 +1,15 @@
 """Is the Solo-leg jump feasible under its torque bounds? A search on the true dynamics, then DDP.
 
-RDDP solves solo-leg-jump on 9 of 10 seeds (docs/problems/solo-leg-jump.md). This script checks that the task
-itself is achievable, without gradients, then polishes the best controls found with classical DDP (no smoothing). Two
-searches: ``--search squat`` (default, seconds) tries a hand-made feedback law, the motion a person would
+This script checks that the task itself is achievable, without gradients or smoothing, then polishes the best
+controls found with classical DDP (no smoothing): the hand-made jump that RDDP's results are compared with.
+Two searches: ``--search squat`` (default, seconds) tries a hand-made feedback law, the motion a person would
 script: crouch by PD-tracking a knee angle with the foot kept under the hip, then push with full torques
 until the knee is straight, then hold the leg, over a grid of crouch depths, crouch durations and hip
 pushes; ``--search de`` runs scipy's differential evolution over ``--segments`` piecewise-constant hip and
 knee torques (minutes, no prior knowledge of the motion). Both minimise the problem's true cost by rollouts
 alone. It prints the costs and heights and draws the polished motion (filmstrip.png, convergence.png) into
 ``--out``. ``--controls FILE`` polishes a saved (N, 2) control sequence (numpy .npy) instead of searching.
+``--problem solo-leg-jump-heavy`` runs it on the whole robot on one leg.
 
     python examples/solo_leg_feasibility.py                           # about 1 min
     python examples/solo_leg_feasibility.py --search de --seed 0      # about 15 min
@@ -56,6 +57,7 @@ def squat_and_push(problem, knee_target: float, crouch_time: float, hip_share: f
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--problem", choices=("solo-leg-jump", "solo-leg-jump-heavy"), default="solo-leg-jump")
     parser.add_argument("--search", choices=("squat", "de"), default="squat")
     parser.add_argument("--segments", type=int, default=8)
     parser.add_argument("--generations", type=int, default=60)
@@ -63,9 +65,9 @@ def main(argv=None) -> None:
     parser.add_argument("--controls", default=None, help="polish these controls (.npy, (N, 2)); no search")
     parser.add_argument("--out", default="rs_ocp_out/solo-leg-feasible")
     parser.add_argument("--param", action="append", metavar="KEY=VALUE",
-                        help="problem parameter (repeatable), e.g. max_torque=8")
+                        help="problem parameter (repeatable), e.g. max_torque=3")
     args = parser.parse_args(argv)
-    problem = problems.make("solo-leg-jump", **parse_params(args.param))
+    problem = problems.make(args.problem, **parse_params(args.param))
     n, nu = problem.horizon, problem.nu
     z0 = problem.x0[0]
     out = Path(args.out)
@@ -106,8 +108,8 @@ def main(argv=None) -> None:
     source = args.controls if args.controls else f"a gradient-free search ({args.search})"
     plotting.close(
         plotting.filmstrip(result, problem.dynamics.model, out / "filmstrip.png", frames=8, target=problem.target,
-                           dt=problem.dt, title=f"solo-leg-jump: classical DDP from {source} (not RDDP)"),
-        plotting.convergence([result], path=out / "convergence.png", title="solo-leg-jump: DDP from the search"))
+                           dt=problem.dt, title=f"{problem.name}: classical DDP from {source} (not RDDP)"),
+        plotting.convergence([result], path=out / "convergence.png", title=f"{problem.name}: DDP from the search"))
 
 
 if __name__ == "__main__":

@@ -41,11 +41,12 @@ _REGISTRY: dict[str, tuple[Callable[..., Problem], str]] = {
 BEST_KNOWN: dict[str, tuple[float, str]] = {
     "pendulum": (0.183827, "classical Ipopt from RDDP seed 17"),
     "pendulum-friction": (0.127999, "classical DDP from RDDP seed 19"),
-    "cartpole-friction": (0.724351, "classical DDP from RDDP seed 16"),
+    "cartpole-friction": (0.717945, "classical DDP from start 2 of the 4-start RDDP solve of seed 13"),
     "double-pendulum-friction": (0.317374, "classical DDP from R-Ipopt seed 2"),
     "cube-lift": (0.0054952, "the closed-form best straight lift, problems.cube.vertical_optimum"),
     "cube-slide": (0.153743, "classical DDP from RDDP seed 11"),
     "quadrotor-takeoff": (0.312023, "the closed form problems.quadrotor.vertical_optimum"),
+    "solo-leg-jump": (1.71203, "classical DDP from RDDP seed 8 (1147 iterations)"),
     "solo-leg-jump-heavy": (3.62977, "classical DDP from the hand-made jump of examples/solo_leg_feasibility.py"),
 }
 
