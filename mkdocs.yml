@@ -17,6 +17,7 @@ nav:
       - cube-slide: problems/cube-slide.md
       - quadrotor-takeoff: problems/quadrotor-takeoff.md
       - solo-leg-jump: problems/solo-leg-jump.md
+      - solo-leg-jump-heavy: problems/solo-leg-jump-heavy.md
       - Measurement history: problems/history.md
   - Studies: studies.md
   - Tutorials:
