@@ -113,7 +113,7 @@ def test_bad_multi_start_arguments_are_refused_by_name(pendulum, kwargs, name):
 
 def test_workers_need_a_problem_a_worker_can_build_again(pendulum):
     handmade = lq_problem()
-    assert handmade.origin is None and pendulum.origin == ("pendulum-friction", ())
+    assert handmade.origin is None and pendulum.origin == ("problems:make", (("name", "pendulum-friction"),))
     with pytest.raises(ValueError, match="problems.make"):
         rs_ocp.solve(handmade, smoothing=rs_ocp.Smoothing(), starts=2, workers=2)
     with pytest.raises(ValueError, match="callback"):
@@ -123,5 +123,7 @@ def test_workers_need_a_problem_a_worker_can_build_again(pendulum):
 def test_the_origin_survives_the_copies_a_solve_makes(pendulum):
     assert pendulum.with_defaults().origin == pendulum.origin == pendulum.on_backend("reference").origin
     light = problems.make("pendulum-friction", friction=0.5)
-    assert light.origin == ("pendulum-friction", (("friction", 0.5),))
+    assert light.origin == ("problems:make", (("friction", 0.5), ("name", "pendulum-friction")))
+    from rs_ocp.multistart import rebuilt
+    assert rebuilt(light.origin).params["friction"] == 0.5
     assert dataclasses.replace(light).origin == light.origin

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rs_ocp import Result, runs
+from rs_ocp import Result, workers
 from rs_ocp.runs import Run, execute_runs
 from rs_ocp.studies import compare, samples_study
 
@@ -234,7 +234,7 @@ def test_a_worker_killed_during_a_run_is_replaced_and_the_run_re_run(tmp_path):
 
 
 def test_a_run_that_always_kills_its_worker_ends_the_job_with_the_others_saved(tmp_path, monkeypatch):
-    monkeypatch.setattr(runs, "MAX_POOL_RESTARTS", 1)
+    monkeypatch.setattr(workers, "MAX_POOL_RESTARTS", 1)
     (tmp_path / "marker").mkdir()
     with pytest.raises(RuntimeError, match="the process pool broke 2 times.*pendulum ddp-adaptive seed=0"):
         execute_runs(small_jobs(tmp_path / "pool", 0, 10, tmp_path / "marker", others=3), workers=2,

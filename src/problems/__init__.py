@@ -181,12 +181,13 @@ def make(name: str, **params) -> Problem:
     (check_params)."""
     params = check_params(name, params)
     problem = _entry(name)[0](**params)
-    problem.origin = origin(name, params)
+    name, params = normalized(name, params)
+    problem.origin = ("problems:make", tuple(sorted((("name", name),) + params)))
     return problem
 
 
-def origin(name: str, params: dict) -> tuple:
-    """(name, parameters) as Problem.origin records them: a factory file.py:function by its absolute path (a
+def normalized(name: str, params: dict) -> tuple:
+    """(name, parameters) as runs and Problem.origin record them: a factory file.py:function by its absolute path (a
     worker may run in another directory), the parameters as sorted (name, value) pairs, lists as tuples."""
     where, sep, function = name.rpartition(":")
     if sep and where.endswith(".py"):

@@ -10,9 +10,9 @@ seed, success, cost, status, iterations, first_success, wall_time), ``extra["sta
 
 Where the starts run: ``workers=1`` in this process, one after another; ``workers=N > 1`` on a pool of N local
 processes, or on ``executor`` (a concurrent.futures.Executor or a dask.distributed Client), through the run
-machinery of rs_ocp.runs. A worker builds the problem again from its origin (the registered name or factory
-and the parameters that ``problems.make`` recorded in ``Problem.origin``), with the solver defaults and
-backend of the problem given here, so only problems made by ``problems.make`` run on workers.
+engine of rs_ocp.workers (that of ``rs-ocp compare`` and the studies). A worker builds the problem again from
+``Problem.origin``, the factory and parameters that made it (``problems.make`` records them), with the
+solver defaults and backend of the problem given here, so a problem made by hand runs its starts here only.
 
 ``first_success=True`` ends the multi-start once a start meets the criterion (its polish done): in this
 process the starts after it are not run; on a local pool the starts in flight stop at the end of their
@@ -26,6 +26,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import importlib
 import time
 from concurrent.futures import Executor
 
@@ -34,6 +35,7 @@ import numpy as np
 from .problem import Problem, SolverDefaults
 from .result import Result
 from .validation import positive_int
+from .workers import StudyInterrupted, execute, worker_cancel_event
 
 STATUS_NOT_RUN = "not run"   # a start that first_success made unnecessary
 
@@ -70,8 +72,8 @@ def outcome(k: int, seed: int | None, result: Result | None) -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class Start:
-    """One start of a multi-start on a worker: the problem rebuilt from ``origin`` (problems.make's name and
-    parameters) with ``defaults`` on ``backend``, solved with ``seed`` and the solve's keyword arguments."""
+    """One start of a multi-start on a worker: the problem rebuilt from ``origin`` (Problem.origin) with
+    ``defaults`` on ``backend``, solved with ``seed`` and the solve's keyword arguments."""
 
     origin: tuple
     defaults: SolverDefaults
@@ -82,21 +84,25 @@ class Start:
 
     @property
     def label(self) -> str:
-        return f"{self.origin[0]} start {self.index} (seed {self.seed})"
+        return f"{dict(self.origin[1]).get('name', self.origin[0])} start {self.index} (seed {self.seed})"
 
     def execute(self) -> Result:
-        from .runs import worker_cancel_event
         from .solvers import solve
 
-        problem = dataclasses.replace(_rebuilt(*self.origin), defaults=self.defaults).on_backend(self.backend)
+        problem = dataclasses.replace(rebuilt(self.origin), defaults=self.defaults).on_backend(self.backend)
         return solve(problem, seed=self.seed, callback=_stop_when_cancelled(worker_cancel_event()), **self.kwargs)
 
 
-@functools.lru_cache(maxsize=8)
-def _rebuilt(name: str, params: tuple) -> Problem:
-    import problems
+def rebuilt(origin: tuple) -> Problem:
+    """The problem of Problem.origin (factory, parameters): the factory ("package.module:function") called with
+    the parameters (sorted (name, value) pairs), once per process."""
+    return _rebuilt(*origin)
 
-    return problems.make(name, **dict(params))
+
+@functools.lru_cache(maxsize=8)
+def _rebuilt(factory: str, params: tuple) -> Problem:
+    module, _, function = factory.partition(":")
+    return getattr(importlib.import_module(module), function)(**dict(params))
 
 
 def _stop_when_cancelled(cancel):
@@ -149,16 +155,13 @@ def _on_workers(problem: Problem, seeds: list, kwargs: dict, results: list, work
                 first_success: bool) -> str | None:
     """The starts on a local pool of ``workers`` processes or on ``executor``; fills ``results`` in place.
     The signal's name if a Ctrl-C or a SIGTERM ended it, else None."""
-    from .runs import StudyInterrupted, execute_runs
-
     if problem.origin is None:
         raise ValueError("starts on workers: the problem must be made by problems.make(name, ...) (a registered "
                          "problem or a factory file.py:function), so that a worker can build it again; solve this "
                          "one with workers=1")
     if kwargs.get("callback") is not None:
         raise ValueError("callback: a callback runs in this process only; give workers=1 with a callback")
-    jobs = [(Start(problem.origin, problem.defaults, problem.backend, k, s, kwargs), None)
-            for k, s in enumerate(seeds)]
+    tasks = [Start(problem.origin, problem.defaults, problem.backend, k, s, kwargs) for k, s in enumerate(seeds)]
 
     def keep(index: int, result: Result) -> None:
         already = any(r is not None and r.success for r in results)
@@ -167,7 +170,7 @@ def _on_workers(problem: Problem, seeds: list, kwargs: dict, results: list, work
             raise _Enough
 
     try:
-        execute_runs(jobs, workers=workers, executor=executor, keep=keep, log=lambda line: None)
+        execute(tasks, keep, workers=workers, executor=executor, log=lambda line: None)
     except _Enough:
         pass
     except StudyInterrupted as exc:

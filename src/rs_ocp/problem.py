@@ -107,8 +107,9 @@ class Problem:
     Crocoddyl's quasi-static guess holds the torques that keep a robot standing; every solver starts from it.
     ``horizon`` N counts the controls (N + 1 states); the running cost of node t is ``running_cost.at(t)``.
     ``defaults``: the recommended solver settings; None (the default): derived where they are needed
-    (``with_defaults``, rs_ocp.defaults.derive_defaults). ``origin``: (name, sorted (parameter, value) pairs)
-    of the ``problems.make`` call that built it (None otherwise), so that a worker process can build it again.
+    (``with_defaults``, rs_ocp.defaults.derive_defaults). ``origin``: (factory, parameters) that built it, the factory
+    as "package.module:function" and the parameters as sorted (name, value) pairs (``problems.make`` sets it;
+    None otherwise), so that a worker process can build it again (rs_ocp.multistart).
     """
 
     name: str

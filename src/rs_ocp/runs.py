@@ -9,7 +9,7 @@ killed at any point keeps every run that had come back, and the same job run aga
 from the Results afterwards, so a job gives the same tables whatever executed it and in whatever order the runs
 ended (wall times aside: they are measured).
 
-Where the runs execute (``execute_runs``):
+Where the runs execute (``execute_runs``, on the engine of rs_ocp.workers):
 
 - ``workers=1``: in this process, one after another. A Ctrl-C (or a SIGTERM, ``kill``) stops the solve at
   the end of its iteration; that run is saved as stopped and the job ends (StudyInterrupted).
@@ -19,7 +19,7 @@ Where the runs execute (``execute_runs``):
   stopped runs are saved, and the job ends. A SIGTERM reaches only the job's own process, which ends its
   workers at once (their runs in flight are lost, as stopped runs are re-solved anyway) and then itself. A
   worker that dies (killed, out of memory) breaks the pool: the
-  finished runs are kept and a fresh pool re-runs the unfinished ones, at most ``MAX_POOL_RESTARTS`` times.
+  finished runs are kept and a fresh pool re-runs the unfinished ones, at most ``workers.MAX_POOL_RESTARTS`` times.
 - ``executor=``: any concurrent.futures.Executor, or a dask.distributed Client (its executor is used). Dask's
   scheduler re-runs the task of a worker that dies on another worker; a Ctrl-C cancels the runs on the
   cluster that have not come back (they are solved again by the next run of the job).
@@ -32,15 +32,11 @@ import dataclasses
 import functools
 import hashlib
 import json
-import multiprocessing
 import os
-import signal
 import socket
 import sys
-import threading
 import time
-from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -53,9 +49,8 @@ from .problem import Problem
 from .result import Result, ResultFileError, write_text_atomic
 from .smoothing import Smoothing
 from .solvers import METHODS, SCHEDULES, solve
-from .solvers._continuation import stop_on_sigterm
+from .workers import StudyInterrupted, as_executor, execute, executor_workers
 
-MAX_POOL_RESTARTS = 3
 CROCODDYL_METHODS = {"crocoddyl-ddp": "ddp", "crocoddyl-fddp": "fddp"}   # run method: its crocoddyl solver
 
 
@@ -95,7 +90,7 @@ class Run:
     @classmethod
     def of(cls, problem: str, variant: str, seed: int, params: dict | None = None, **fields) -> "Run":
         """A Run with ``params`` as a dict; a user's factory ``file.py:function`` by its absolute path."""
-        problem, params = problems.origin(problem, params or {})
+        problem, params = problems.normalized(problem, params or {})
         return cls(problem, variant, seed, params=params, **fields)
 
     @property
@@ -121,20 +116,6 @@ class Run:
 @functools.lru_cache(maxsize=16)
 def _problem(name: str, params: tuple) -> Problem:
     return problems.make(name, **dict(params)).with_defaults()
-
-
-class StudyInterrupted(Exception):
-    """A Ctrl-C (SIGINT) or a SIGTERM stopped a study or a comparison: the runs in flight were saved as stopped
-    (or, on a cluster or after a SIGTERM to a pool, lost) and are solved again when the same command runs
-    again; the finished runs are loaded. ``returncode``: the shell's code of the signal (130, 143)."""
-
-    def __init__(self, message: str, returncode: int = 130):
-        super().__init__(message)
-        self.returncode = returncode
-
-
-class _Terminated(KeyboardInterrupt):
-    """Raised in the job's main thread by a SIGTERM while a local pool runs (see _terminate_workers_on_sigterm)."""
 
 
 def run_fingerprint(run: Run, problem: Problem) -> str:
@@ -296,33 +277,21 @@ def _clock(seconds: float) -> str:
     return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
 
 
-def execute_runs(jobs: Sequence[tuple[Run, Path | None]], *, resume: bool = True, workers: int = 1,
-                 executor: Executor | None = None, log: Callable[[str], None] | None = None,
-                 keep: Callable[[int, Result], None] | None = None) -> list[Result]:
+def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, workers: int = 1,
+                 executor: Executor | None = None, log: Callable[[str], None] | None = None) -> list[Result]:
     """Execute (or, with ``resume``, load) every run, saving each Result in its folder; returns the Results in
-    the order of ``jobs``. ``jobs``: (run, folder) pairs; a run is anything with ``execute()`` and ``label``
-    that pickles (a Run, a multi-start's Start). ``workers``: 1 runs them in this process, N > 1 in a pool of
-    N processes; ``executor``: a concurrent.futures.Executor or a dask.distributed Client instead (see the
-    module docstring). ``log``: where the progress lines go (default: stdout, with a progress bar on a
-    terminal). ``keep``: called with (index, Result) as each run comes back, instead of saving it (nothing is
-    loaded or saved; the folders are ignored); an exception it raises ends the job like a run's. StudyInterrupted
-    after a Ctrl-C, once the runs in flight are saved; a run's exception is raised once the runs in flight are
-    saved; RuntimeError when the local pool broke more than MAX_POOL_RESTARTS times."""
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
-    if executor is not None and not isinstance(executor, Executor):
-        if not hasattr(executor, "get_executor"):
-            raise TypeError(f"executor must be a concurrent.futures.Executor or a dask.distributed Client, got "
-                            f"{type(executor).__name__}")
-        executor = executor.get_executor()
-    parallel = executor is not None or workers > 1
-    progress = Progress(len(jobs), log, workers=_executor_workers(executor) if executor is not None else workers)
+    the order of ``jobs``. ``jobs``: (run, folder) pairs. ``workers``: 1 runs them in this process, N > 1 in a
+    pool of N processes; ``executor``: a concurrent.futures.Executor or a dask.distributed Client instead (see
+    the module docstring and rs_ocp.workers). ``log``: where the progress lines go (default: stdout, with a
+    progress bar on a terminal). StudyInterrupted after a Ctrl-C, once the runs in flight are saved; a run's
+    exception is raised once the runs in flight are saved; RuntimeError when the local pool broke more than
+    workers.MAX_POOL_RESTARTS times."""
+    workers = positive_int("workers", workers)
+    executor = as_executor(executor)
+    progress = Progress(len(jobs), log, workers=executor_workers(executor) if executor is not None else workers)
     results: list[Result | None] = [None] * len(jobs)
-    todo: list[tuple[int, str]] = []
+    fingerprints: dict[int, str] = {}
     for index, (run, directory) in enumerate(jobs):
-        if keep is not None:
-            todo.append((index, ""))
-            continue
         fingerprint = run_fingerprint(run, run.make_problem())
         saved, why = _saved_run(directory, fingerprint) if resume else (None, "")
         if why:
@@ -331,16 +300,11 @@ def execute_runs(jobs: Sequence[tuple[Run, Path | None]], *, resume: bool = True
             results[index] = saved
             progress.report(run.label, saved, loaded=True)
         else:
-            todo.append((index, fingerprint))
+            fingerprints[index] = fingerprint
 
-    def kept(index: int, fingerprint: str, result: Result) -> None:
+    def keep(index: int, result: Result) -> None:
         run, directory = jobs[index]
-        if keep is not None:
-            results[index] = result
-            progress.report(run.label, result, loaded=False)
-            keep(index, result)
-            return
-        result.extra["fingerprint"] = fingerprint
+        result.extra["fingerprint"] = fingerprints[index]
         result.save(directory)
         results[index] = result
         progress.report(run.label, result, loaded=False)
@@ -351,184 +315,8 @@ def execute_runs(jobs: Sequence[tuple[Run, Path | None]], *, resume: bool = True
                                    143 if sigterm else 130)
 
     try:
-        if not parallel:
-            with stop_on_sigterm():
-                for index, fingerprint in todo:
-                    kept(index, fingerprint, jobs[index][0].execute())
-        elif executor is not None:
-            _run_on(executor, jobs, todo, kept)
-        else:
-            _run_on_local_pool(workers, jobs, todo, kept, results, progress.log)
+        execute([run for run, _ in jobs], keep, indices=list(fingerprints), workers=workers, executor=executor,
+                log=progress.log)
     finally:
         progress.close()
     return results   # type: ignore[return-value]
-
-
-def _executor_workers(executor: Executor) -> int:
-    """The number of workers of an executor, for the time estimate (1 if it does not say)."""
-    client = getattr(executor, "_client", None)   # dask.distributed's ClientExecutor
-    if client is not None:
-        return max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values()))
-    return getattr(executor, "_max_workers", 1)
-
-
-def _run_on(executor: Executor, jobs, todo, keep, cancel=None) -> None:
-    """Submit the runs of ``todo`` to ``executor`` and keep each Result as it comes back. On an exception (a
-    Ctrl-C, a run's error, an interrupted run) the runs not started are cancelled and, on a pool of our own
-    (``cancel``: the Event that tells its workers not to start another run), the runs in flight (which a Ctrl-C
-    stops at the end of their iteration) are waited for and kept; then it is raised, a KeyboardInterrupt as
-    StudyInterrupted."""
-    futures: dict[Future, tuple[int, str]] = {executor.submit(_execute, jobs[i][0]): (i, fp) for i, fp in todo}
-    finished: set[Future] = set()
-    try:
-        for future in as_completed(futures):
-            finished.add(future)
-            keep(*futures[future], future.result())
-    except BrokenProcessPool:   # a worker died: keep what had finished before, the caller starts a new pool
-        for future in futures:
-            if future not in finished and future.done() and future.exception() is None:
-                keep(*futures[future], future.result())
-        raise
-    except BaseException as exc:
-        if isinstance(exc, _Terminated):
-            # the workers are ended: the pool's manager thread fails the pending futures itself, and cancelling
-            # them here races it (Python 3.11's terminate_broken raises InvalidStateError on a cancelled one)
-            raise StudyInterrupted("terminated (SIGTERM): the finished runs are saved, the workers ended and their "
-                                   "runs in flight lost; run the same command again to resume", 143) from None
-        for future in futures:
-            future.cancel()
-        in_flight = [f for f in futures if f not in finished and not f.cancelled()]
-        if cancel is not None and in_flight:
-            cancel.set()
-            try:
-                for future in as_completed(in_flight):
-                    if future.exception() is None:
-                        try:
-                            keep(*futures[future], future.result())
-                        except StudyInterrupted:
-                            pass
-            except KeyboardInterrupt:   # a second Ctrl-C: stop waiting
-                pass
-        if isinstance(exc, KeyboardInterrupt):
-            raise StudyInterrupted("interrupted (Ctrl-C): the finished runs are saved, the runs in flight saved as "
-                                   "stopped or cancelled; run the same command again to resume") from None
-        raise
-
-
-def _run_on_local_pool(workers: int, jobs, todo, keep, results, log) -> None:
-    """_run_on a fresh pool of ``workers`` processes; when a worker dies, the finished runs are kept and a new
-    pool re-runs the others, at most MAX_POOL_RESTARTS times."""
-    context = multiprocessing.get_context("spawn")
-    for attempt in range(MAX_POOL_RESTARTS + 1):
-        cancel = context.Event()
-        pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                                   initargs=(_sigint_ignored(), cancel, os.getpid()))
-        terminated = False
-        try:
-            _spawn_workers(pool, workers)
-            with _terminate_workers_on_sigterm(pool, cancel):
-                _run_on(pool, jobs, todo, keep, cancel)
-            return
-        except StudyInterrupted as exc:
-            terminated = exc.returncode == 143
-            raise
-        except BrokenProcessPool as exc:
-            todo = [(i, fp) for i, fp in todo if results[i] is None]
-            if attempt == MAX_POOL_RESTARTS:
-                raise RuntimeError(f"the process pool broke {attempt + 1} times (a worker died: {exc}); "
-                                   f"{len(todo)} runs unfinished, first {jobs[todo[0][0]][0].label}; the finished "
-                                   f"runs are saved. If no run ever finished, the workers may have failed to "
-                                   f"start: they are spawned and import the main module, so a script that starts "
-                                   f"a job needs `if __name__ == \"__main__\":` (and cannot be read from stdin)"
-                                   ) from None
-            log(f"a worker process died ({exc}); re-running the {len(todo)} unfinished runs on a fresh pool")
-        finally:
-            # wait=True: with wait=False the pool's manager thread can still be closing its wake-up pipe when the
-            # interpreter exits, and concurrent.futures' exit hook then writes to it (an EBADF traceback). After a
-            # SIGTERM the workers are gone and that thread fails the pending futures itself: cancelling them too
-            # races it (Python 3.11's terminate_broken raises InvalidStateError on a cancelled one)
-            pool.shutdown(wait=True, cancel_futures=not terminated)
-
-
-def _spawn_workers(pool: ProcessPoolExecutor, workers: int) -> None:
-    """Start the pool's ``workers`` processes now (a no-op task each: a spawn pool starts one per submit while
-    none is idle), with SIGINT ignored for the moment they are started: they inherit that across exec, so a
-    Ctrl-C while they still import their modules (seconds) does not print a KeyboardInterrupt traceback from
-    each; their initializer keeps SIGINT ignored between runs and each run takes it up (_execute)."""
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main_thread else None
-    try:
-        started = [pool.submit(int) for _ in range(workers)]
-    finally:
-        if in_main_thread:
-            signal.signal(signal.SIGINT, previous)
-    del started   # their results do not matter; the runs queue behind them
-
-
-@contextlib.contextmanager
-def _terminate_workers_on_sigterm(pool: ProcessPoolExecutor, cancel):
-    """While the pool runs, a SIGTERM to this process (which its workers do not get, unlike a terminal's Ctrl-C)
-    ends the workers and raises _Terminated here, so that no worker is left running its run to the end."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, frame):
-        cancel.set()
-        for process in list((getattr(pool, "_processes", None) or {}).values()):   # a private attribute
-            process.terminate()
-        raise _Terminated
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _sigint_ignored() -> bool:
-    return threading.current_thread() is threading.main_thread() and \
-        signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-
-
-_WORKER: dict = {"sigint": False, "cancel": None}   # in a pool worker: see _init_worker
-
-
-def worker_cancel_event():
-    """In a local pool's worker, the Event its job sets when it ends early (else None): a run may poll it to
-    stop before its end."""
-    return _WORKER["cancel"]
-
-
-class RunCancelled(Exception):
-    """A run that a pool worker did not start because the job was ending (a Ctrl-C, another run's error)."""
-
-
-def _init_worker(sigint_ignored: bool, cancel, parent: int) -> None:
-    """A pool worker ignores SIGINT between runs (so that a Ctrl-C does not kill it while idle), lets its solves
-    stop on it at the end of their iteration unless the job itself ignores it, starts no run once the job
-    sets ``cancel`` (a multiprocessing Event), and ends within a second of its job's process ``parent``
-    (killed with SIGKILL, it cannot end its workers itself)."""
-    _WORKER.update(sigint=not sigint_ignored, cancel=cancel)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    threading.Thread(target=_end_with, args=(parent,), daemon=True, name="rs_ocp-end-with-job").start()
-
-
-def _end_with(parent: int) -> None:
-    while os.getppid() == parent:
-        time.sleep(0.5)
-    os._exit(1)
-
-
-def _execute(run: Run) -> Result:
-    """Run.execute in a worker (a pool process, a Dask worker)."""
-    if _WORKER["cancel"] is not None and _WORKER["cancel"].is_set():
-        raise RunCancelled(run.label)
-    in_main_thread = threading.current_thread() is threading.main_thread()
-    if not (_WORKER["sigint"] and in_main_thread):
-        return run.execute()
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        return run.execute()
-    finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
