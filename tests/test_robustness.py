@@ -3,6 +3,7 @@ matching complete runs, and Ctrl-C that keeps the last iterate."""
 
 import json
 import os
+import re
 import signal
 from pathlib import Path
 
@@ -204,6 +205,39 @@ def test_load_names_the_file_and_what_is_wrong(tmp_path, damage):
     with pytest.raises(ResultFileError) as info:
         Result.load(tmp_path)
     assert ("result.json" if "json" in damage or damage == "not a result" else "trajectory.npz") in str(info.value)
+
+
+@pytest.mark.parametrize("key,value,named", [
+    ("iterations", "12", "'iterations' must be int"), ("success", 1, "'success' must be bool"),
+    ("samples", True, "'samples' must be int"), ("cost", "0.5", "'cost' must be int or float"),
+    ("extra", [], "'extra' must be dict"), ("x_final", ["a"], "'x_final' must be a list of numbers"),
+    ("history", [{"iteration": 0}], "history[0] is not an iteration record"),
+    ("history", [7], "history[0] is not an iteration record"), ("status", None, "'status' must be str"),
+])
+def test_load_names_a_field_of_the_wrong_type(tmp_path, key, value, named):
+    small_result(0).save(tmp_path)
+    js = tmp_path / "result.json"
+    doc = json.loads(js.read_text())
+    doc[key] = value
+    js.write_text(json.dumps(doc))
+    with pytest.raises(ResultFileError, match=re.escape(named)) as info:
+        Result.load(tmp_path)
+    assert "result.json" in str(info.value)
+
+
+def test_without_its_array_record_another_runs_trajectory_is_refused(tmp_path):
+    """A result.json of an older schema (no "arrays" record) is still checked against its trajectory: the final
+    state of the npz must be its x_final."""
+    small_result(0).save(tmp_path)
+    small_result(1).save(tmp_path / "other")
+    js = tmp_path / "result.json"
+    doc = json.loads(js.read_text())
+    del doc["arrays"]
+    js.write_text(json.dumps(doc))
+    assert Result.load(tmp_path).iterations == small_result(0).iterations     # its own trajectory: loaded
+    (tmp_path / "other" / "trajectory.npz").replace(tmp_path / "trajectory.npz")
+    with pytest.raises(ResultFileError, match="mixes two runs"):
+        Result.load(tmp_path)
 
 
 def small_runs(seeds: int, root):

@@ -30,7 +30,7 @@ import json
 import math
 import os
 import tempfile
-from dataclasses import asdict, astuple, dataclass, field
+from dataclasses import MISSING, asdict, astuple, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -168,7 +168,12 @@ class Result:
                 xs, us = arrays["xs"], arrays["us"]
         except Exception as exc:   # numpy raises OSError, EOFError, BadZipFile, KeyError, ValueError...
             raise ResultFileError(f"{npz}: cannot be read ({type(exc).__name__}: {exc})") from None
+        _check_fields(path, doc)
         expected = doc.get("arrays")
+        final = np.array([np.nan if v is None else v for v in doc["x_final"]], float)
+        if expected is None and (xs.ndim != 2 or xs.shape[1] != len(final) or
+                                 not np.allclose(xs[-1], final, equal_nan=True)):
+            raise ResultFileError(f"{npz}: its final state is not {path}'s x_final: the folder mixes two runs")
         if expected is not None and (list(xs.shape) != expected.get("xs") or list(us.shape) != expected.get("us")
                                      or _digest(xs, us) != expected.get("sha256")):
             raise ResultFileError(f"{npz}: its arrays (xs {xs.shape}, us {us.shape}) are not the ones {path} "
@@ -183,6 +188,37 @@ class Result:
         except (KeyError, TypeError, AttributeError) as exc:
             raise ResultFileError(f"{path}: incomplete or malformed result ({type(exc).__name__}: {exc})") from None
         return cls(xs=xs, us=us, history=history, **fields)
+
+
+_REAL = (int, float, type(None))   # null: a non-finite number (to_dict)
+FIELD_TYPES = {"problem": str, "method": str, "backend": str, "smoothing": str, "estimator": str, "samples": int,
+               "seed": (int, type(None)), "status": str, "success": bool, "message": str, "cost": _REAL,
+               "iterations": int, "dynamics_evals": int, "jacobian_evals": int, "wall_time": _REAL,
+               "max_gap": _REAL, "extra": dict, "x_final": list, "history": list}
+
+
+def _check_fields(path: Path, doc: dict) -> None:
+    """ResultFileError naming the field of ``doc`` (result.json) that is missing or of the wrong type (a count
+    given as a string, a bool as a number, a record that is not one), or an iteration record with other keys."""
+    for key, kind in FIELD_TYPES.items():
+        if key not in doc:
+            if key == "backend":   # results saved before it was recorded
+                continue
+            raise ResultFileError(f"{path}: field {key!r} is missing")
+        value = doc[key]
+        integral = kind is int or (isinstance(kind, tuple) and int in kind)
+        if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool and integral):
+            names = " or ".join(t.__name__ for t in (kind if isinstance(kind, tuple) else (kind,)))
+            raise ResultFileError(f"{path}: field {key!r} must be {names}, got {type(value).__name__} {value!r:.60}")
+    if not all(isinstance(v, _REAL) and not isinstance(v, bool) for v in doc["x_final"]):
+        raise ResultFileError(f"{path}: field 'x_final' must be a list of numbers")
+    names = {f.name for f in fields(IterationRecord)}
+    required = {f.name for f in fields(IterationRecord) if f.default is MISSING}
+    for k, record in enumerate(doc["history"]):
+        if not isinstance(record, dict) or not required <= set(record) <= names or not all(
+                isinstance(v, _REAL) and not isinstance(v, bool) for v in record.values()):
+            raise ResultFileError(f"{path}: history[{k}] is not an iteration record (numbers under the keys "
+                                  f"{', '.join(sorted(required))})")
 
 
 def _digest(xs: np.ndarray, us: np.ndarray) -> str:
