@@ -115,7 +115,8 @@ def test_a_parallel_job_killed_with_sigkill_resumes_to_the_sequential_results(tm
     assert 2 <= kept < RUNS
     lines = []
     compare(out=tmp_path, log=lines.append, workers=2, resume=True, **COMPARE)
-    assert sum(": loaded" in line for line in lines) == kept and sum(": solved" in line for line in lines) == RUNS - kept
+    assert sum(": loaded" in line for line in lines) == kept
+    assert sum(": solved" in line for line in lines) == RUNS - kept
     assert_same_as_sequential(tmp_path, sequential)
 
 

@@ -245,3 +245,30 @@ def test_polish_takes_a_coarse_schedule_to_a_stationary_point_of_the_true_proble
     assert [r.true_cost for r in polished.history[:coarse.iterations]] == [r.true_cost for r in coarse.history]
     assert polished.status == "converged" and polished.history[-1].qu_inf < 1e-3
     assert polished.cost < coarse.cost - 0.01 and polished.success and not coarse.success
+
+
+def test_a_sigterm_between_two_solves_of_a_job_stops_the_next_one_or_is_delivered_again():
+    """Within a job (stop_on_sigterm) a SIGTERM that comes while no solve runs (a result being saved) is not
+    the default death: the next solve stops on it before its first iteration, saved as stopped; one that no
+    solve takes up reaches the handler outside the job when the job ends."""
+    import os
+    import signal
+
+    from rs_ocp.solvers._continuation import stop_on_sigterm
+
+    problem = lq_problem()
+    received = []
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: received.append(signum))
+    try:
+        with stop_on_sigterm():
+            os.kill(os.getpid(), signal.SIGTERM)
+            res = rs_ocp.solve(problem, smoothing=Smoothing(4), seed=0)
+        assert res.status == "stopped" and res.extra["interrupted"] == "SIGTERM" and res.iterations == 0
+        assert received == []                           # taken up by the solve
+        with stop_on_sigterm():
+            os.kill(os.getpid(), signal.SIGTERM)       # no solve after it
+            assert received == []
+        assert received == [signal.SIGTERM]
+        assert rs_ocp.solve(problem, smoothing=Smoothing(4), seed=0).status != "stopped"   # nothing left over
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -18,6 +18,7 @@ budget and is never redrawn (it has no samples); so does the schedule's last sub
 from __future__ import annotations
 
 import dataclasses
+import os
 import signal
 import threading
 import time
@@ -72,16 +73,31 @@ class _Interrupt:
 _STOP_SIGNALS = [signal.SIGINT]   # the signals a solve in the main thread stops on; see stop_on_sigterm
 
 
+_PENDING: list[str] = []   # a SIGTERM that came between two solves of a job (stop_on_sigterm)
+
+
 @contextmanager
 def stop_on_sigterm():
     """Within it, a solve in the main thread stops on SIGTERM as on a Ctrl-C (a multi-run job, so that a
-    scheduler's or a user's ``kill`` saves the run in flight as stopped, see rs_ocp.runs). Outside a job a
-    SIGTERM keeps its default: a script looping over solves must end on it, not start the next solve."""
+    scheduler's or a user's ``kill`` saves the run in flight as stopped, see rs_ocp.runs); a SIGTERM between
+    two solves (while a result is saved) is kept, and the next solve stops on it before its first iteration.
+    One that no solve takes up (it came while the job's last result was saved) is delivered again as the job
+    ends. Outside a job a SIGTERM keeps its default: a script looping over solves must end on it, not start
+    the next solve."""
     _STOP_SIGNALS.append(signal.SIGTERM)
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: _PENDING.append("SIGTERM")) \
+        if in_main_thread else None
     try:
         yield
     finally:
         _STOP_SIGNALS.remove(signal.SIGTERM)
+        pending = bool(_PENDING)   # one that no solve took up (the job's last result was being saved)
+        _PENDING.clear()
+        if in_main_thread:
+            signal.signal(signal.SIGTERM, previous)
+            if pending:
+                os.kill(os.getpid(), signal.SIGTERM)   # delivered again, to the handler outside the job
 
 
 @contextmanager
@@ -104,6 +120,8 @@ def sigint_stops():
     for sig, before in previous.items():
         if before is not signal.SIG_IGN:
             signal.signal(sig, handler)
+    if _PENDING:   # a SIGTERM came while the job was between solves
+        interrupt.requested, interrupt.signal_name = True, _PENDING.pop()
     try:
         yield interrupt
     finally:
