@@ -306,15 +306,17 @@ def test_the_line_search_takes_the_first_step_with_sufficient_decrease():
     solver = DDPSolver(problem)
     options = solver.options
     us = np.zeros((problem.horizon, problem.nu))
-    lin = _Linearization(None, None, None, type("C", (), {"cost": 10.0})())
+    lin = _Linearization(None, None, None, type("C", (), {"cost": 10.0})(), 10.0)
     policy = Policy(np.zeros_like(us), np.zeros((problem.horizon, problem.nu, 2)), dv1=-2.0, dv2=1.0, qu_inf=1.0)
 
     def predicted(a):
         return -(a * policy.dv1 + a * a * policy.dv2)     # 2a - a^2: 1 at a = 1, 0.75 at 1/2, 0.4375 at 1/4
 
     scripted = {1.0: 10.0 + 1e-9, 0.5: 10.0 - 0.5 * options.armijo * predicted(0.5), 0.25: 10.0 - 0.3}
-    solver.forward = lambda model, lin, us, policy, a: (None, us + a, scripted.get(a, 10.0 + 1.0))
+    solver.forward = lambda model, lin, us, policy, a: (problem.rollout(us + a), us + a, scripted.get(a, 11.0),
+                                                        scripted.get(a, 11.0))
     model = rs_ocp.SmoothedDynamics.true(problem.dynamics)
-    step, us_new, cost, true_cost = solver._line_search(model, lin, us, policy, 10.0)
+    step, us_new, cost, (true_cost, violation, _) = solver._line_search(model, lin, us, policy, 10.0)
+    assert violation == 0.0   # no constraints
     assert step == 0.25 and cost == true_cost == 10.0 - 0.3
     assert lin.cost - cost >= options.armijo * predicted(step)

@@ -11,7 +11,8 @@ import pytest
 import problems
 
 ROOT = Path(__file__).resolve().parents[1]
-PAGES = ["index.md", "tutorials/new_problem.md", "tutorials/direct_vs_ddp.md", "tutorials/symbolic.md"]
+PAGES = ["index.md", "tutorials/new_problem.md", "tutorials/direct_vs_ddp.md", "tutorials/symbolic.md",
+         "tutorials/constraints.md"]
 
 
 @pytest.mark.parametrize("page", PAGES)
@@ -37,6 +38,12 @@ def test_page_code_runs(page, tmp_path):
         assert "pendulum classical DDP: False RDDP on seeds 0-2: [True, True, True]" in out
         wins = re.search(r"cartpole classical DDP: False RDDP on seeds 0-2: \[(.*)\]", out).group(1)
         assert wins.count("True") >= 2
+    if page == "tutorials/constraints.md":
+        costs = {name: float(c) for name, c in re.findall(r"(Ipopt|DDP): success True, cost ([\d.]+)", out)}
+        assert len(costs) == 2 and abs(costs["DDP"] - costs["Ipopt"]) < 1e-4 * costs["Ipopt"]
+        assert (tmp_path / "constraint_margins.png").stat().st_size > 0
+        iterations = re.search(r"from its own Result: (\d+) iterations \(cold: (\d+)\)", out).groups()
+        assert int(iterations[0]) < int(iterations[1]) / 2
     if page == "tutorials/direct_vs_ddp.md":
         costs = [float(c) for c in re.findall(r"same frozen smoothing: DDP ([\d.]+), Ipopt ([\d.]+)", out)[0]]
         assert abs(costs[0] - costs[1]) < 1e-2 * costs[0]

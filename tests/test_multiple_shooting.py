@@ -118,7 +118,7 @@ def test_dynamics_are_evaluated_once_per_iterate():
     records = []
     model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(4), 0.3, problem.horizon, 0, 0)
     outcome = solver.solve_level(0, model, 1e-8, problem.initial_controls(), 15, 1,
-                                 lambda f, us=None: records.append(f) or False)
+                                 lambda f, *_: records.append(f) or False)
     ev = solver.last_evaluator
     iterations = len(records)
     assert iterations > 3 and outcome.status in ("converged", "max_iter")
@@ -168,7 +168,7 @@ def test_ipopt_stops_only_where_the_gaps_are_within_the_feasibility_tolerance():
         model = SmoothedDynamics.for_sub_problem(problem.dynamics, Smoothing(4), 0.3, problem.horizon, 0, 0)
         records = []
         outcome = solver.solve_level(0, model, 10.0, problem.initial_controls(), 50, 1,
-                                     lambda f, us=None: records.append(f) or False)
+                                     lambda f, *_: records.append(f) or False)
         assert outcome.status == "converged" and solver.max_gap <= tol
         gaps.append(solver.max_gap)
         iterations.append(len(records))
@@ -242,7 +242,7 @@ def test_the_warm_up_is_taken_even_when_ipopt_stops_at_its_first_iterate():
         records = []
         solver = IpoptSolver(problem, IpoptOptions(feasibility_tol=1e-2))
         outcome = solver.solve_level(0, model, 1.0, problem.initial_controls(), 20, min_iter,
-                                     lambda f, us=None: records.append(f) or False)
+                                     lambda f, *_: records.append(f) or False)
         assert outcome.status == "converged" and len(records) == iterations
         assert [r["step"] > 0 for r in records] == [True] * iterations
 

@@ -93,7 +93,7 @@ def test_variance_driven_samples_shrink_back_when_alpha_is_far_above_the_noise()
                                              0, 1, np.random.default_rng(0))
     records = []
     us = 5.0 * np.ones((problem.horizon, problem.nu))
-    outcome = solver.solve_level(1, model, 1e-2, us, 10, 0, lambda r, us=None: records.append(r) or False)
+    outcome = solver.solve_level(1, model, 1e-2, us, 10, 0, lambda r, *_: records.append(r) or False)
     assert outcome.status == "converged"
     assert records[0]["samples"] == 16 and records[0]["noise_floor"] < 1e-2 / 8
     assert model.smoothing.samples == 8 and solver._samples_carried == 8

@@ -13,11 +13,14 @@ cube-lift: p* = (0, 0, h + lift); cube-slide: p* = (slide, 0, h). Success: ||p(q
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pinocchio as pin
 
 from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, FramePositionCost, MethodDefaults, NCPDynamics,
                     Problem, SolverDefaults, StateCost)
+from rs_ocp.constraints import FramePositionBound
 from rs_ocp.dynamics import state_names
 
 from .vertical_lift import optimal_vertical_lift
@@ -115,11 +118,16 @@ def vertical_optimum(problem: Problem) -> dict:
 
 def make_slide(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, slide: float = 0.3,
                horizon: int = 100, dt: float = 1e-2, w_u: float = 1e-4, w_p: float = 10.0,
-               w_v: float = 0.1) -> Problem:
-    """Slide the cube by ``slide`` metres along x on the ground in ``horizon * dt`` seconds."""
+               w_v: float = 0.1, constrained: bool = False) -> Problem:
+    """Slide the cube by ``slide`` metres along x on the ground in ``horizon * dt`` seconds; ``constrained``:
+    with the path constraint "the centre never more than 1 cm above its start" (it must slide, not hop)."""
     params = dict(mass=mass, half_side=half_side, mu=mu, slide=slide, horizon=horizon, dt=dt, w_u=w_u, w_p=w_p,
-                  w_v=w_v)
+                  w_v=w_v, **(dict(constrained=True) if constrained else {}))
     eps0, alpha0 = 3.0 * mu * mass * 9.81, 5e-2
     defaults = _defaults(eps0, alpha0, samples=4, max_iter=120, warmup_iters=12)
-    return _make("cube-slide", np.array([slide, 0.0, 0.0]), mass, half_side, mu, horizon, dt, w_u, w_p, w_v,
-                 defaults, params)
+    problem = _make("cube-slide", np.array([slide, 0.0, 0.0]), mass, half_side, mu, horizon, dt, w_u, w_p, w_v,
+                    defaults, params)
+    if constrained:
+        problem = dataclasses.replace(problem, constraints=(
+            FramePositionBound(problem.dynamics.model, "cube_center", upper=half_side + 0.01, axis="z"),))
+    return problem

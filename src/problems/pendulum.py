@@ -15,6 +15,7 @@ import pinocchio as pin
 
 from rs_ocp import (AdaptiveSchedule, ControlCost, FramePositionCost, MethodDefaults, NCPDynamics, PinocchioDynamics,
                     Problem, SolverDefaults)
+from rs_ocp.constraints import JointVelocityBound, StateEquality
 from rs_ocp.dynamics import state_names
 
 
@@ -42,9 +43,11 @@ def swing_up_success(xs: np.ndarray, us: np.ndarray, tol: float = 0.05) -> bool:
 
 
 def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float = 5e-3, w_p: float = 2.0,
-         w_u: float = 2e-5, friction: float = 0.0) -> Problem:
+         w_u: float = 2e-5, friction: float = 0.0, constrained: bool = False, max_velocity: float = 6.0) -> Problem:
     """The pendulum swing-up from rest, hanging, with zero initial controls; with joint dry friction of level
-    ``friction`` [N m] (the NCP step) when it is > 0, smooth dynamics (ABA) otherwise."""
+    ``friction`` [N m] (the NCP step) when it is > 0, smooth dynamics (ABA) otherwise. ``constrained``: with
+    the path constraint |theta_dot| <= max_velocity [rad/s] and the terminal equalities theta_N = pi,
+    theta_dot_N = 0 (rs_ocp.constraints)."""
     if friction < 0:
         raise ValueError(f"friction must be >= 0, got {friction}")
     model = build_model(mass, length)
@@ -53,6 +56,8 @@ def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float =
     else:
         dynamics = PinocchioDynamics(model, dt)
     running = ControlCost(dynamics.ndx, dynamics.nu, w_u)
+    constraints = () if not constrained else (JointVelocityBound(dynamics.state, max_velocity),
+                                              StateEquality(dynamics.state, [0, 1], [np.pi, 0.0], name="upright"))
     terminal = FramePositionCost(model, "tip", np.array([0.0, 0.0, length]), w_p, dynamics.nu)
     return Problem(
         name="pendulum-friction" if friction > 0 else "pendulum", dynamics=dynamics, running_cost=running,
@@ -61,7 +66,9 @@ def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float =
         success_description="|theta_N - pi| < 0.05 rad after wrapping",
         defaults=SolverDefaults(AdaptiveSchedule(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7),
                                             ddp=MethodDefaults(samples=4, max_iter=60, max_iter_per_level=40)),
-        params=dict(mass=mass, length=length, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, friction=friction),
+        params=dict(mass=mass, length=length, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, friction=friction,
+                    **(dict(constrained=True, max_velocity=max_velocity) if constrained else {})),
+        constraints=constraints,
         state_names=state_names(dynamics.model), control_names=("torque [N m]",),
         target=np.array([0.0, 0.0, length]),
     )

@@ -31,6 +31,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from rs_ocp.constraints import FramePositionBound, FramePositionEquality, StateEquality
 from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, FramePositionCost, IpoptOptions, MethodDefaults,
                     NCPDynamics, Problem, SolverDefaults, StateCost)
 from rs_ocp.dynamics import state_names
@@ -81,8 +82,12 @@ def vertical_optimum(problem: Problem) -> dict:
 
 
 def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 1.0, horizon: int = 100,
-         dt: float = 2e-2, w_p: float = 4.0, w_u: float = 1e-3, w_w: float = 1e-3, max_thrust: float = 5.0) -> Problem:
-    """Take off from rest on the ground to ``height`` metres above the start in ``horizon * dt`` seconds."""
+         dt: float = 2e-2, w_p: float = 4.0, w_u: float = 1e-3, w_w: float = 1e-3, max_thrust: float = 5.0,
+         constrained: bool = False) -> Problem:
+    """Take off from rest on the ground to ``height`` metres above the start in ``horizon * dt`` seconds.
+    ``constrained``: with the terminal equalities "base at the target and at rest" (its position, and all six
+    velocities zero) and the path constraint "base height >= its start" (rs_ocp.constraints); RDDP then ends
+    on a polish on the true problem, where the constraints are judged."""
     model = build_model(mass, leg)
     contacts = [ContactPoint(f"foot_{k}", mu=mu) for k in range(4)]
     dynamics = NCPDynamics(model, dt, contacts=contacts, actuation=thrust_map())
@@ -95,6 +100,10 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
     def success(xs, us):
         return bool(np.linalg.norm(xs[-1, :3] - target) < 0.05)
 
+    constraints = () if not constrained else (
+        FramePositionEquality(dynamics.model, "base_link", target),
+        StateEquality(dynamics.state, range(dynamics.model.nq, dynamics.nx), 0.0, name="base at rest"),
+        FramePositionBound(dynamics.model, "base_link", lower=q0[2], axis="z"))
     hover = mass * 9.81 / 4
     spin = StateCost(dynamics.state, 4, np.concatenate([np.zeros(9), w_w * np.ones(3)]), x0)
     return Problem(
@@ -104,12 +113,14 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
         success_description="base within 5 cm of the target one metre above the start at the final time",
         defaults=SolverDefaults(AdaptiveSchedule(eps0=2 * hover, alpha0=2e-4, eps_min=hover / 100, alpha_min=1e-6,
                                                  rho=1.5, gamma=1.5, warmup_iters=20),
-                                ddp=MethodDefaults(samples=4, max_iter=300, max_iter_per_level=15),
+                                ddp=MethodDefaults(samples=4, max_iter=300, max_iter_per_level=15,
+                                                   polish=True if constrained else None),
                                 ipopt=MethodDefaults(samples=4, max_iter=600, max_iter_per_level=30, polish=True,
                                                      options=IpoptOptions(hessian="block-bfgs"))),
         u_lower=np.zeros(4), u_upper=max_thrust * np.ones(4),
         params=dict(mass=mass, leg=leg, mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_w=w_w,
-                    max_thrust=max_thrust),
+                    max_thrust=max_thrust, **(dict(constrained=True) if constrained else {})),
+        constraints=constraints,
         state_names=state_names(dynamics.model), control_names=tuple(f"thrust {k} [N]" for k in range(1, 5)),
         target=target,
     )

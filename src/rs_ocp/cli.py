@@ -2,7 +2,7 @@
 
     rs-ocp list
     rs-ocp solve PROBLEM [--method ddp] [--smoothing adaptive] [--samples M] [--max-samples M'] [--seed S] [--out DIR]
-                 [--overwrite] [--starts K [--first-success] [--workers N | --dask | --scheduler ADDR]]
+                 [--overwrite] [--init DIR] [--starts K [--first-success] [--workers N | --dask | --scheduler ADDR]]
     rs-ocp compare PROBLEM [--methods ddp,ipopt] [--seeds K] [--starts K] [--out DIR]
                    [--workers N | --dask | --scheduler ADDR]
     rs-ocp study samples [--problem cartpole-friction] [--samples 1,2,4,8,16,32] [--seeds 10]
@@ -18,7 +18,8 @@ Bad input is reported as ``rs-ocp: error: ...`` on stderr with exit code 2, with
 solve starts or any folder is written. A Ctrl-C stops the solve at the end of its iteration: ``solve`` saves the
 last iterate (status "stopped"), ``compare`` and ``study`` save the stopped run and exit; all exit with code 130,
 and running the same ``compare`` or ``study`` again loads the finished runs and re-solves the stopped one.
-``solve`` refuses an output folder that already holds a result unless ``--overwrite`` is given.
+``solve`` refuses an output folder that already holds a result unless ``--overwrite`` is given; ``--init DIR``
+starts it from the Result saved in DIR (its controls, states and multipliers: rs_ocp.solve's ``init``).
 
 ``compare`` and ``study`` run their runs on ``--workers`` local processes (default: the machine's cores; 1: one
 after another in this process), or on a Dask cluster: ``--dask`` starts a LocalCluster of ``--workers``
@@ -42,6 +43,7 @@ import problems
 
 from . import plotting
 from .smoothing import ESTIMATORS, Smoothing
+from .result import Result, ResultFileError
 from .solvers import METHODS, SCHEDULES, solve
 from . import __version__
 from .runs import StudyInterrupted
@@ -159,6 +161,15 @@ def _cmd_solve(args) -> int:
         from .defaults import describe_derivation
 
         print("\n".join(describe_derivation(problem.defaults.derivation)))
+    init = None
+    if args.init is not None:
+        try:
+            init = Result.load(args.init)
+        except ResultFileError as exc:
+            raise ValueError(f"--init: {exc}") from None
+        if init.us.shape != (problem.horizon, problem.nu):
+            raise ValueError(f"--init: {args.init} holds controls of shape {init.us.shape}, problem "
+                             f"{problem.name!r} has (horizon, nu) = {(problem.horizon, problem.nu)}")
     starts = positive_int("--starts", args.starts)
     if starts == 1 and (args.first_success or args.dask or args.scheduler or args.workers is not None):
         raise ValueError("--workers, --dask, --scheduler and --first-success run the starts of a multi-start: "
@@ -167,7 +178,7 @@ def _cmd_solve(args) -> int:
         workers, executor = stack.enter_context(_executor(args)) if starts > 1 else (1, None)
         result = solve(problem, method=args.method, smoothing=smoothing, schedule=args.smoothing, seed=args.seed,
                        max_iter=args.max_iter, verbose=not args.quiet and starts == 1, starts=starts,
-                       workers=workers, executor=executor, first_success=args.first_success)
+                       workers=workers, executor=executor, first_success=args.first_success, init=init)
     if starts > 1:
         print(_starts_table(result))
     for name in _PICTURES:   # an earlier run's pictures must not stand beside this result
@@ -401,6 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no per-iteration table")
     p.add_argument("--animate", action="store_true", help="also write filmstrip.png and motion.gif")
     p.add_argument("--overwrite", action="store_true", help="replace a result already in the output folder")
+    p.add_argument("--init", default=None, metavar="DIR", help="start from the Result saved in DIR (controls, "
+                                                              "states, multipliers)")
     p.add_argument("--starts", type=int, default=1, help="a multi-start: K solves with independent noise streams "
                                                          "from --seed, the best returned")
     p.add_argument("--first-success", action="store_true", help="end a multi-start once a start succeeds")

@@ -15,6 +15,7 @@ from .validation import as_finite_array, positive_int, real_number
 from .costs import Cost
 from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
 from .dynamics.base import Dynamics
+from .constraints import check_constraints, max_violation
 
 
 @dataclass(frozen=True)
@@ -109,7 +110,9 @@ class Problem:
     ``defaults``: the recommended solver settings; None (the default): derived where they are needed
     (``with_defaults``, rs_ocp.defaults.derive_defaults). ``origin``: (factory, parameters) that built it, the factory
     as "package.module:function" and the parameters as sorted (name, value) pairs (``problems.make`` sets it;
-    None otherwise), so that a worker process can build it again (rs_ocp.multistart).
+    None otherwise), so that a worker process can build it again (rs_ocp.multistart). ``constraints``: state,
+    path and terminal constraints (rs_ocp.constraints), bound by both solvers; a constrained problem succeeds
+    only where the true rollout violates none by more than ``constraint_tol``.
     """
 
     name: str
@@ -130,15 +133,19 @@ class Problem:
     state_names: tuple[str | None, ...] | None = None   # labels of plots (default x[i], u[j]); None: not drawn
     control_names: tuple[str, ...] | None = None
     origin: tuple | None = None
+    constraints: tuple = ()
+    constraint_tol: float = 1e-4
 
     def __post_init__(self):
         self.horizon = positive_int("horizon", self.horizon)
         self.dt = real_number("dt", self.dt, minimum=0.0, strict=True)
+        self.constraint_tol = real_number("constraint_tol", self.constraint_tol, minimum=0.0, strict=True)
         self.validate()
 
     def validate(self) -> None:
         """Check x0 (finite, on the state manifold), the bounds (u_lower <= u_upper) and u_init, the costs'
-        dimensions; every solve calls it again, so a state assigned after construction is checked too."""
+        dimensions and the constraints (rs_ocp.constraints.check_constraints: shapes, nodes, a start that
+        violates one); every solve calls it again, so a state assigned after construction is checked too."""
         self.x0 = as_finite_array("x0", self.x0, (self.nx,))
         self.dynamics.state.check("x0", self.x0)
         for name in ("u_lower", "u_upper", "u_init"):
@@ -155,6 +162,9 @@ class Problem:
             if dims != (self.dynamics.ndx, self.nu):
                 raise ValueError(f"{name} is for (ndx, nu) = {dims}, the dynamics have "
                                  f"{(self.dynamics.ndx, self.nu)}")
+        u0 = self.u_init if self.u_init is not None else np.zeros(self.nu)
+        self.constraints = check_constraints(self.constraints, self.x0, u0, self.horizon, self.dynamics.ndx,
+                                             self.nu)
 
     def with_defaults(self) -> "Problem":
         """This problem if it has solver defaults, else a copy with defaults derived from it
@@ -232,6 +242,27 @@ class Problem:
         xs = self.rollout(us) if xs is None else xs
         return self.cost(xs, us) if np.all(np.isfinite(xs)) else float("nan")
 
+    def max_violation(self, xs: np.ndarray, us: np.ndarray) -> float:
+        """The largest violation of the constraints along xs (N+1, nx), us (N, nu) (0.0 without any)."""
+        return max_violation(self.constraints, xs, us)
+
+    def true_evaluation(self, us: np.ndarray) -> tuple[np.ndarray, float, float]:
+        """The true rollout of us (N, nu) and what is judged on it: (xs (N+1, nx), cost, max_violation)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            xs = self.rollout(us)
+            return xs, self.true_cost(us, xs), self.max_violation(xs, us)
+
+    def rank(self, cost: float, violation: float) -> tuple[float, float]:
+        """The order in which solvers prefer true iterates (smaller first): by the excess of the violation over
+        constraint_tol, then by cost; non-finite values last. Without constraints: by cost."""
+        excess = max(violation - self.constraint_tol, 0.0) if np.isfinite(violation) else np.inf
+        return (excess, cost if np.isfinite(cost) else np.inf)
+
     def success(self, xs: np.ndarray, us: np.ndarray) -> bool:
-        """Whether the trajectory achieves the task (see ``success_description``)."""
-        return bool(np.all(np.isfinite(xs))) and bool(self.success_fn(xs, us))
+        """Whether the trajectory achieves the task (see ``success_description``) and, for a constrained
+        problem, violates no constraint by more than ``constraint_tol``."""
+        if not np.all(np.isfinite(xs)):
+            return False
+        if self.constraints and not self.max_violation(xs, us) <= self.constraint_tol:
+            return False
+        return bool(self.success_fn(xs, us))

@@ -4,8 +4,9 @@
 
 - ``result.json``: {"schema": "rs_ocp.result/1", "problem", "method", "backend", "smoothing", "estimator",
   "samples", "seed", "status", "success", "message", "cost", "iterations", "dynamics_evals", "jacobian_evals",
-  "wall_time", "max_gap", "x_final" (list, nx), "history" (list of records: "iteration", "level", "eps",
-  "alpha", "smoothed_cost", "true_cost", "qu_inf", "step", "reg", "dynamics_evals", "time"), "extra" (dict:
+  "wall_time", "max_gap", "max_violation", "x_final" (list, nx), "history" (list of records: "iteration", "level",
+  "eps", "alpha", "smoothed_cost", "true_cost", "qu_inf", "step", "reg", "dynamics_evals", "time", "samples",
+  "noise_floor", "violation"), "extra" (dict:
   "backend", what ran: {"name", and for DDP "costs", "backward", "line_search"}; "problem_params", the
   problem's parameters; "defaults", the solver defaults it ran with (derived ones included); "sub_problems",
   how each sub-problem ended (level, eps, alpha, status: "converged" when ||Q_u||_inf < alpha, with that
@@ -14,7 +15,8 @@
   each start's outcome of a multi-start solve (see rs_ocp.multistart); "interrupted", the signal that stopped it
   ("SIGINT" for a Ctrl-C, "SIGTERM"); what a study adds), "arrays" (the shapes of xs and us and the SHA-256 of their
   bytes)}. Non-finite numbers are written as null.
-- ``trajectory.npz``: arrays xs (N+1, nx) and us (N, nu).
+- ``trajectory.npz``: arrays xs (N+1, nx) and us (N, nu), and each array of ``sensitivities`` under its key
+  prefixed by "sensitivity_".
 
 Both files are written to temporary files beside them and, once both are complete, renamed into place (atomic
 on POSIX), the npz first and result.json last: a write that fails leaves the folder as it was, and a folder
@@ -59,7 +61,8 @@ class IterationRecord:
     """One solver iteration. Costs are J of the iterate after the step: smoothed under the iteration's
     samples, and true (rolled out on the unsmoothed dynamics). dynamics_evals and time are cumulative.
     samples: the M of the iteration (0 where the backend does not say); noise_floor: the Monte-Carlo noise
-    floor of ||Q_u||_inf when the DDP backend estimated it at this iteration (else NaN)."""
+    floor of ||Q_u||_inf when the DDP backend estimated it at this iteration (else NaN); violation: the largest
+    constraint violation of the iterate's true rollout (0 without constraints; NaN where not computed)."""
 
     iteration: int
     level: int
@@ -74,6 +77,7 @@ class IterationRecord:
     time: float
     samples: int = 0
     noise_floor: float = float("nan")
+    violation: float = float("nan")
 
     def __eq__(self, other) -> bool:
         """Field by field, a NaN equal to a NaN (a quantity not estimated, a cost that diverged)."""
@@ -88,7 +92,12 @@ class Result:
     """What a solver returns. ``success`` is the task's criterion (Problem.success) on the returned
     trajectory; ``status`` (one of STATUSES) is the solver's own account; ``cost`` is the true cost of the
     returned controls rolled out on the true dynamics; xs (N+1, nx), us (N, nu); ``backend`` the
-    implementation that ran (rs_ocp.backends; "" in results saved before it was recorded)."""
+    implementation that ran (rs_ocp.backends; "" in results saved before it was recorded); ``max_violation``
+    the largest violation of the problem's constraints on that rollout (0 without any); ``sensitivities``
+    arrays of the solution: DDP's last backward pass's gains "K" (N, nu, ndx) and feed-forward "k" (N, nu),
+    Ipopt's multipliers of the dynamics "lam_dynamics" (N, ndx) and of the control bounds "lam_controls"
+    (N, nu), and both methods' multipliers of constraint k, "lam_constraint_<k>" (nodes, dim), in one
+    convention (L = J + lambda . g, lambda >= 0 on an active g <= 0)."""
 
     problem: str
     method: str
@@ -110,6 +119,8 @@ class Result:
     max_gap: float = 0.0
     extra: dict = field(default_factory=dict)
     backend: str = ""
+    max_violation: float = 0.0
+    sensitivities: dict = field(default_factory=dict)
 
     @property
     def x_final(self) -> np.ndarray:
@@ -120,12 +131,34 @@ class Result:
         problem (AdaptiveSchedule)."""
         return [b.iteration for a, b in zip(self.history, self.history[1:]) if b.level != a.level]
 
+    def closed_loop(self, problem, x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The policy u_t = us_t + K_t (x_t (-) xs_t) (clipped to the problem's control bounds) rolled out on
+        the true dynamics of ``problem`` from x0 (nx,) (problem.x0 when None): (xs (N+1, nx), us (N, nu)).
+        From the Result's own start it replays the Result exactly; from a perturbed one the gains K_t
+        ((N, nu, ndx), DDP's last backward pass) pull the motion back to the Result's. ValueError for a
+        Result without gains (Ipopt's)."""
+        if "K" not in self.sensitivities:
+            raise ValueError(f"closed_loop: this Result (method {self.method!r}) has no feedback gains; a DDP "
+                             f"solve returns them (Result.sensitivities['K'])")
+        from .validation import as_finite_array
+
+        x = problem.x0 if x0 is None else as_finite_array("x0", x0, (problem.nx,))
+        state, gains = problem.dynamics.state, self.sensitivities["K"]
+        lower = problem.u_lower if problem.u_lower is not None else -np.inf
+        upper = problem.u_upper if problem.u_upper is not None else np.inf
+        xs, us = np.empty_like(self.xs), np.empty_like(self.us)
+        xs[0] = x
+        for t in range(len(self.us)):
+            us[t] = np.clip(self.us[t] + gains[t] @ state.difference(self.xs[t], xs[t]), lower, upper)
+            xs[t + 1] = problem.dynamics.step(xs[t], us[t])
+        return xs, us
+
     def to_dict(self) -> dict:
         """The JSON document of ``result.json``."""
         doc = {"schema": SCHEMA}
         for key in ("problem", "method", "backend", "smoothing", "estimator", "samples", "seed", "status", "success",
                     "message", "cost", "iterations", "dynamics_evals", "jacobian_evals", "wall_time",
-                    "max_gap", "extra"):
+                    "max_gap", "max_violation", "extra"):
             doc[key] = getattr(self, key)
         doc["x_final"] = self.x_final.tolist()
         doc["history"] = [asdict(r) for r in self.history]
@@ -141,7 +174,8 @@ class Result:
         doc["arrays"] = {"xs": list(xs.shape), "us": list(us.shape), "sha256": _digest(xs, us)}
         # both files complete before either replaces its old copy: a write that fails (a full disk) leaves
         # the folder's earlier result whole
-        npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us))
+        arrays = {f"{_SENSITIVITY}{k}": np.asarray(v, float) for k, v in self.sensitivities.items()}
+        npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us, **arrays))
         try:
             js = _write_temporary(directory / "result.json", lambda f: f.write(json.dumps(doc, indent=1).encode()))
         except BaseException:
@@ -166,6 +200,7 @@ class Result:
         try:
             with np.load(npz) as arrays:
                 xs, us = arrays["xs"], arrays["us"]
+                sensitivities = {k[len(_SENSITIVITY):]: arrays[k] for k in arrays.files if k.startswith(_SENSITIVITY)}
         except Exception as exc:   # numpy raises OSError, EOFError, BadZipFile, KeyError, ValueError...
             raise ResultFileError(f"{npz}: cannot be read ({type(exc).__name__}: {exc})") from None
         _check_fields(path, doc)
@@ -184,17 +219,18 @@ class Result:
                                           "status", "success", "message", "iterations", "dynamics_evals",
                                           "jacobian_evals", "wall_time", "extra")}
             fields.update(cost=_nan_if_none(doc["cost"]), max_gap=_nan_if_none(doc["max_gap"]),
-                          backend=doc.get("backend", ""))
+                          backend=doc.get("backend", ""), max_violation=_nan_if_none(doc.get("max_violation", 0.0)))
         except (KeyError, TypeError, AttributeError) as exc:
             raise ResultFileError(f"{path}: incomplete or malformed result ({type(exc).__name__}: {exc})") from None
-        return cls(xs=xs, us=us, history=history, **fields)
+        return cls(xs=xs, us=us, history=history, sensitivities=sensitivities, **fields)
 
 
+_SENSITIVITY = "sensitivity_"   # the prefix of Result.sensitivities' arrays in trajectory.npz
 _REAL = (int, float, type(None))   # null: a non-finite number (to_dict)
 FIELD_TYPES = {"problem": str, "method": str, "backend": str, "smoothing": str, "estimator": str, "samples": int,
                "seed": (int, type(None)), "status": str, "success": bool, "message": str, "cost": _REAL,
                "iterations": int, "dynamics_evals": int, "jacobian_evals": int, "wall_time": _REAL,
-               "max_gap": _REAL, "extra": dict, "x_final": list, "history": list}
+               "max_gap": _REAL, "max_violation": _REAL, "extra": dict, "x_final": list, "history": list}
 
 
 def _check_fields(path: Path, doc: dict) -> None:
@@ -202,7 +238,7 @@ def _check_fields(path: Path, doc: dict) -> None:
     given as a string, a bool as a number, a record that is not one), or an iteration record with other keys."""
     for key, kind in FIELD_TYPES.items():
         if key not in doc:
-            if key == "backend":   # results saved before it was recorded
+            if key in ("backend", "max_violation"):   # results saved before they were recorded
                 continue
             raise ResultFileError(f"{path}: field {key!r} is missing")
         value = doc[key]

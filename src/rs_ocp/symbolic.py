@@ -267,11 +267,50 @@ class SymbolicCost(Cost):
                                hess[nx:, nx:].copy(), hess[nx:, :nx].copy())
 
 
+def symbolic_constraint(expression, x, u=None, *, kind: str = "inequality", terminal: bool = False, nodes=None,
+                        name: str = "symbolic"):
+    """A constraint (rs_ocp.constraints) from a CasADi expression in the symbols x (and u, for a path
+    constraint that uses the control): ``expression <= 0`` for kind "inequality", ``= 0`` for "equality",
+    with its exact Jacobians from CasADi. Terminal constraints (``terminal=True``) take x alone; pass it to
+    ``symbolic_problem(..., constraints=[...])`` or to ``Problem(constraints=...)``."""
+    from .constraints import FunctionConstraint
+
+    x = _symbol("x", x)
+    symbols = [("x", x)] + ([] if u is None else [("u", _symbol("u", u))])
+    if terminal and u is not None:
+        raise ValueError("u: a terminal constraint binds x_N alone; give u=None")
+    if isinstance(expression, (ca.SX, ca.MX)):
+        rows = expression.numel()
+    else:
+        rows = int(np.size(expression))
+    expression = _expression("expression", expression, rows, symbols)
+    inputs = [s for _, s in symbols]
+    outputs = [ca.densify(expression), ca.densify(ca.jacobian(expression, x))] + \
+        ([ca.densify(ca.jacobian(expression, u))] if u is not None else [])
+    function = _as_sx(ca.Function("constraint", inputs, outputs))
+    evaluate = _Evaluator(function)
+    nx = x.numel()
+    shapes = [(rows, nx)] + ([(rows, u.numel())] if u is not None else [])
+
+    def values(state, control):
+        out = evaluate(state, *([] if u is None else [control]))
+        return out[0].copy()
+
+    def jacobians(state, control):
+        out = evaluate(state, *([] if u is None else [control]))
+        mats = [out[1 + k].reshape(shape, order="F").copy() for k, shape in enumerate(shapes)]
+        return mats[0], (mats[1] if u is not None else None)
+
+    return FunctionConstraint(values, jacobians, rows, nx, kind=kind, terminal=terminal, nodes=nodes,
+                              uses_control=u is not None, name=name)
+
+
 def symbolic_problem(name: str, x, u, *, step=None, ode=None, integrator: str = "rk4", dt: float,
                      horizon: int, x0, running, terminal, t=None, success: Callable | None = None,
                      success_description: str = "", u_lower=None, u_upper=None,
                      state_names: Sequence[str] | None = None, control_names: Sequence[str] | None = None,
-                     defaults: SolverDefaults | None = None, params: dict | None = None) -> Problem:
+                     defaults: SolverDefaults | None = None, params: dict | None = None,
+                     constraints: Sequence = ()) -> Problem:
     """A Problem from CasADi symbols and expressions (see the module docstring).
 
     Parameters
@@ -289,6 +328,7 @@ def symbolic_problem(name: str, x, u, *, step=None, ode=None, integrator: str = 
     u_lower, u_upper : control bounds (nu,), kept by both backends.
     state_names, control_names : labels of the plots and tables.
     defaults : the solver defaults; derived (rs_ocp.defaults.derive_defaults) when None.
+    constraints : state, path and terminal constraints (symbolic_constraint, or any rs_ocp.constraints piece).
     """
     x, u = _symbol("x", x), _symbol("u", u)
     dt = real_number("dt", dt, minimum=0.0, strict=True)
@@ -326,7 +366,8 @@ def symbolic_problem(name: str, x, u, *, step=None, ode=None, integrator: str = 
         success_description=success_description or ("no success criterion given" if success is None else ""),
         defaults=defaults, u_lower=u_lower, u_upper=u_upper, params=dict(params or {}),
         state_names=tuple(state_names) if state_names is not None else None,
-        control_names=tuple(control_names) if control_names is not None else None)
+        control_names=tuple(control_names) if control_names is not None else None,
+        constraints=tuple(constraints))
     if defaults is None:
         from .defaults import derive_defaults
 

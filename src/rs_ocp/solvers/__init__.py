@@ -5,7 +5,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable
 
-from ..validation import positive_int
+import numpy as np
+
+from ..validation import as_finite_array, positive_int
 from ..problem import Problem
 from ..result import Result
 from ..schedule import Schedule
@@ -28,7 +30,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
           schedule: Schedule | str | None = None, *, seed: int | None = 0, us_init=None,
           max_iter: int | None = None, max_iter_per_level: int | None = None,
           callback: Callable | None = None, verbose: bool = False, options=None, backend: str = "auto",
-          starts: int = 1, workers: int = 1, executor=None, first_success: bool = False) -> Result:
+          starts: int = 1, workers: int = 1, executor=None, first_success: bool = False, xs_init=None,
+          init: Result | None = None) -> Result:
     """Solve ``problem`` with a backend under a noise schedule.
 
     Parameters
@@ -42,6 +45,13 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         "adaptive" when smoothing is given, else "none".
     seed : seeds the numpy Generator that draws every sample; same seed, same result.
     us_init : initial controls (N, nu); zeros when None.
+    xs_init : initial states (N+1, nx) of the multiple-shooting NLP (method "ipopt"; its first sub-problem's
+        shooting states, x0 first); None: the rollout of the initial controls. DDP, a single-shooting method
+        whose iterates are rollouts of their controls, refuses it.
+    init : a Result to start from (an earlier solve, of either method, of a problem of the same dimensions):
+        its controls, for Ipopt its states, and the multipliers it has (Ipopt's of the dynamics, bounds and
+        constraints; either method's of the constraints); us_init and xs_init, when also given, take
+        precedence.
     max_iter, max_iter_per_level : the iteration budgets of the whole solve and of one sub-problem (problem
         defaults, Ipopt's own for method "ipopt"; a schedule of a single sub-problem gets all of max_iter).
     callback : called with each IterationRecord; returning True stops the solve (status "stopped").
@@ -87,7 +97,21 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         smoothing = Smoothing(samples=d.samples) if schedule.smoothed else Smoothing(samples=1)
     elif smoothing.samples is None:
         smoothing = dataclasses.replace(smoothing, samples=d.samples)
+    if init is not None and not isinstance(init, Result):
+        raise TypeError(f"init must be a rs_ocp.Result (Result.load(folder)), got {type(init).__name__}")
+    if us_init is None and init is not None:
+        us_init = problem.check_controls(init.us, "init.us")
     us = problem.initial_controls() if us_init is None else problem.check_controls(us_init, "us_init")
+    if xs_init is not None:
+        if method != "ipopt":
+            raise ValueError("xs_init: method 'ddp' is single shooting, its iterates are the rollouts of their "
+                             "controls; give us_init (or init=result), or method='ipopt'")
+        xs_init = as_finite_array("xs_init", xs_init, (problem.horizon + 1, problem.nx))
+        if not np.allclose(xs_init[0], problem.x0):
+            raise ValueError(f"xs_init[0] must be the problem's x0 {problem.x0}, got {xs_init[0]}")
+    elif init is not None and method == "ipopt" and np.shape(init.xs) == (problem.horizon + 1, problem.nx) and \
+            np.all(np.isfinite(init.xs)) and np.allclose(init.xs[0], problem.x0):
+        xs_init = np.array(init.xs, float)   # a Result from another start state: its controls only
     max_iter = positive_int("max_iter", d.max_iter if max_iter is None else max_iter)
     if max_iter_per_level is None:  # a single sub-problem (fixed noise, none) gets the whole budget
         max_iter_per_level = d.max_iter_per_level if len(list(schedule)) > 1 else max_iter
@@ -113,11 +137,16 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
 
         kwargs = dict(method=method, smoothing=smoothing, schedule=schedule, us_init=us, max_iter=max_iter,
                       max_iter_per_level=max_iter_per_level, verbose=verbose, options=options)
-        if callback is not None:
-            kwargs["callback"] = callback
+        for key, value in (("callback", callback), ("xs_init", xs_init), ("init", init)):
+            if value is not None:
+                kwargs[key] = value
         return solve_starts(problem, starts, seed, kwargs, workers=workers, executor=executor,
                             first_success=first_success)
     solver = solver_class(problem, options)
+    if method == "ipopt" and (xs_init is not None or init is not None):
+        solver.warm_start(init.sensitivities if init is not None else {}, xs_init)
+    elif init is not None:
+        solver.warm_start(init.sensitivities)
     return run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
                             max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
                             verbose=verbose)

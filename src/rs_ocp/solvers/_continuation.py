@@ -43,12 +43,14 @@ class LevelOutcome:
     status: str
     message: str = ""
     detail: dict | None = None     # what the backend adds to Result.extra["sub_problems"] (DDP: qu_inf)
-    best: tuple[float, np.ndarray] | None = None   # (true cost, us) of the best iterate the backend rolled out
+    best: tuple[float, float, np.ndarray] | None = None   # (true cost, max violation, us) of the best iterate
+                                                           # the backend rolled out (Problem.rank)
 
 
 class LevelSolver(Protocol):
     resample: str       # "iteration" or "sub-problem"
     finish_last: bool   # the schedule's last sub-problem gets the rest of the whole solve's budget
+    final_sub_problem: bool   # set before each solve_level: whether its sub-problem is the schedule's last
 
     def solve_level(self, level: int, model: SmoothedDynamics, alpha: float, us: np.ndarray, budget: int,
                     min_iter: int, log: Callable[..., bool]) -> LevelOutcome: ...
@@ -162,34 +164,37 @@ class _Continuation:
         self.models: list[SmoothedDynamics] = []
         self.start = time.perf_counter()
         self.interrupt = _Interrupt()
-        self.start_cost = float("nan")     # the true cost of the initial guess
-        self.best: tuple[float, np.ndarray, str] | None = None   # the best true iterate seen: (cost, us, where)
+        self.start_cost = self.start_violation = float("nan")   # of the initial guess
+        self.best: tuple[float, float, np.ndarray, str] | None = None   # the best true iterate seen (Problem.rank):
+        #                                                                 (cost, max violation, us, where)
         self.first_success: int | None = None   # iterations done when the true rollout first met the criterion
 
-    def check_success(self, us: np.ndarray) -> None:
-        """Until the task's criterion is first met: whether the true rollout of us meets it, after the
-        iterations logged so far (0: the initial guess)."""
+    def check_success(self, us: np.ndarray, xs: np.ndarray | None = None) -> None:
+        """Until the task's criterion is first met: whether the true rollout of us (xs, rolled out here when
+        the solver does not give it) meets it, after the iterations logged so far (0: the initial guess)."""
         if self.first_success is None:
-            xs = self.problem.rollout(us)
-            if np.all(np.isfinite(xs)) and self.problem.success(xs, us):
+            xs = self.problem.rollout(us) if xs is None else xs
+            if self.problem.success(xs, us):
                 self.first_success = len(self.history)
 
-    def consider(self, cost: float, us: np.ndarray, where: str) -> None:
-        """Keep (cost, us) as the best true iterate if its true cost is finite and the lowest so far."""
-        if np.isfinite(cost) and (self.best is None or cost < self.best[0]):
-            self.best = (float(cost), np.array(us, copy=True), where)
+    def consider(self, cost: float, violation: float, us: np.ndarray, where: str) -> None:
+        """Keep (cost, violation, us) as the best true iterate if its true cost is finite and it ranks first
+        so far (Problem.rank: by the violation's excess over the tolerance, then by cost)."""
+        rank = self.problem.rank
+        if np.isfinite(cost) and (self.best is None or rank(cost, violation) < rank(*self.best[:2])):
+            self.best = (float(cost), float(violation), np.array(us, copy=True), where)
 
     def evaluations(self) -> tuple[int, int]:
         return sum(m.dynamics_evals for m in self.models), sum(m.jacobian_evals for m in self.models)
 
-    def log(self, fields: dict, us: np.ndarray | None = None) -> bool:
-        """Record one iteration, as it ends, with its controls ``us`` (N, nu) where the solver gives them;
-        whether the solve is asked to stop."""
+    def log(self, fields: dict, us: np.ndarray | None = None, xs: np.ndarray | None = None) -> bool:
+        """Record one iteration, as it ends, with its controls ``us`` (N, nu) and their true rollout ``xs``
+        (N+1, nx) where the solver gives them; whether the solve is asked to stop."""
         record = IterationRecord(iteration=len(self.history), time=time.perf_counter() - self.start,
                                  dynamics_evals=self.evaluations()[0], **fields)
         self.history.append(record)
         if us is not None:
-            self.check_success(us)
+            self.check_success(us, xs)
         if self.verbose:
             if record.iteration % 20 == 0:
                 self.printer(_TABLE_HEADER)
@@ -203,9 +208,10 @@ class _Continuation:
         problem, schedule, solver = self.problem, self.schedule, self.solver
         rng = np.random.default_rng(self.seed) if solver.resample == "iteration" else None
         outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
-        start_cost = self.start_cost = problem.true_cost(us)
-        self.consider(start_cost, us, "the initial guess")
-        self.check_success(us)
+        xs0, start_cost, self.start_violation = problem.true_evaluation(us)
+        self.start_cost = start_cost
+        self.consider(start_cost, self.start_violation, us, "the initial guess")
+        self.check_success(us, xs0)
         levels = iter(schedule)
         level_noise = next(levels, None)
         following = next(levels, None)   # None: level_noise is the schedule's last sub-problem
@@ -223,9 +229,11 @@ class _Continuation:
                                                             f"sub-problem {level} (eps={eps:.3g})")
             level_start = outcome.us
             started_from = None
-            if model.is_true and self.best is not None and self.best[0] < problem.true_cost(level_start):
-                level_start, started_from = self.best[1], self.best[2]   # the polish from the best true point
+            if model.is_true and self.best is not None and \
+                    problem.rank(*self.best[:2]) < problem.rank(*problem.true_evaluation(level_start)[1:]):
+                level_start, started_from = self.best[2], self.best[3]   # the polish from the best true point
             self.models.append(model)
+            solver.final_sub_problem = following is None
             outcome = solver.solve_level(level, model, alpha, level_start, budget, min_iter, self.log)
             self.ends.append(dict(level=level, eps=eps, alpha=alpha, status=outcome.status,
                                   iterations=len(self.history), **(outcome.detail or {})))
@@ -235,14 +243,14 @@ class _Continuation:
                 self.consider(*outcome.best, f"an iterate of sub-problem {level}")
             if outcome.status == "diverged":
                 outcome = _last_finite(problem, outcome, level_start, level)
-            end_cost = problem.true_cost(outcome.us)
-            self.consider(end_cost, outcome.us, f"the end of sub-problem {level}")
+            _, end_cost, end_violation = problem.true_evaluation(outcome.us)
+            self.consider(end_cost, end_violation, outcome.us, f"the end of sub-problem {level}")
             if outcome.status in ("diverged", "stopped", "solver_error"):
                 return outcome
             if _blown_up(end_cost, start_cost) and self.best is not None:
                 # the next noise level does not start from a blown-up iterate, but from the best one so far
-                self.ends[-1]["restarted_from"] = self.best[2]
-                outcome = LevelOutcome(self.best[1], outcome.status, outcome.message, outcome.detail)
+                self.ends[-1]["restarted_from"] = self.best[3]
+                outcome = LevelOutcome(self.best[2], outcome.status, outcome.message, outcome.detail)
             level += 1  # a redrawn sub-problem has a level of its own: its samples are drawn anew
             redrawn = bool(schedule.redraws) and not model.is_true and \
                 schedule.redraw(start_cost, end_cost, redraws)
@@ -258,19 +266,20 @@ class _Continuation:
         problem, schedule, smoothing, history = self.problem, self.schedule, self.smoothing, self.history
         wall = time.perf_counter() - self.start
         us = outcome.us
-        xs = problem.rollout(us)
-        cost = problem.true_cost(us, xs)
+        xs, cost, violation = problem.true_evaluation(us)
         status, message = outcome.status, outcome.message
         returned = "the last iterate"
-        worse = not np.isfinite(cost) or (np.isfinite(self.start_cost) and cost > self.start_cost)
-        if worse and status != "stopped" and self.best is not None and not self.best[0] >= cost:
+        rank, start_rank = problem.rank, problem.rank(self.start_cost, self.start_violation)
+        worse = not np.isfinite(cost) or (np.isfinite(self.start_cost) and rank(cost, violation) > start_rank)
+        if worse and status != "stopped" and self.best is not None and rank(*self.best[:2]) < rank(cost, violation):
             # never worse than the start without saying so: the best true iterate seen, and why
-            message = ((message + "; " if message else "") + f"the last iterate's true cost {cost:.6g} is "
-                       f"above the initial guess's {self.start_cost:.6g}: the best true iterate seen is returned, "
-                       f"{self.best[2]} (true cost {self.best[0]:.6g})")
-            status, us, returned = "diverged", self.best[1], self.best[2]
-            xs = problem.rollout(us)
-            cost = problem.true_cost(us, xs)
+            what = "true cost" if not problem.constraints else "(constraint violation, true cost)"
+            message = ((message + "; " if message else "") + f"the last iterate's {what} "
+                       f"{_pair(problem, cost, violation)} is worse than the initial guess's "
+                       f"{_pair(problem, self.start_cost, self.start_violation)}: the best true iterate seen is "
+                       f"returned, {self.best[3]} ({what} {_pair(problem, *self.best[:2])})")
+            status, us, returned = "diverged", self.best[2], self.best[3]
+            xs, cost, violation = problem.true_evaluation(us)
         elif worse and (status != "stopped" or not np.isfinite(cost)):
             status = "diverged"   # a non-finite cost is never a success, whatever the task's test says
             above = f", above the initial guess's {self.start_cost:.6g}" if np.isfinite(cost) else ""
@@ -302,7 +311,13 @@ class _Continuation:
                       status=status, success=success, message=message, cost=cost, xs=xs, us=us,
                       iterations=len(history), dynamics_evals=dynamics_evals, jacobian_evals=jacobian_evals,
                       wall_time=wall, history=history, estimator=smoothing.estimator,
-                      max_gap=float(getattr(self.solver, "max_gap", 0.0)), extra=extra)
+                      max_gap=float(getattr(self.solver, "max_gap", 0.0)), extra=extra,
+                      max_violation=float(violation),
+                      sensitivities=dict(getattr(self.solver, "sensitivities", {})))
+
+
+def _pair(problem: Problem, cost: float, violation: float) -> str:
+    return f"{cost:.6g}" if not problem.constraints else f"({violation:.3g}, {cost:.6g})"
 
 
 def run_continuation(problem: Problem, schedule: Schedule, solver: LevelSolver, us: np.ndarray, *,

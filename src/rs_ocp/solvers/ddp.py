@@ -26,6 +26,14 @@ Control bounds (problem.u_lower / u_upper) are kept as Crocoddyl's SolverBoxDDP 
 clamped controls are zero, the rollouts clip u to the box, and ||Q_u||_inf is measured on the controls that
 are not held at a bound by it. The noise of the smoothing is not clipped: f_eps is the expectation over the
 Gaussian around u, as in the Ipopt backend, and only the controls themselves are bounded.
+
+State, path and terminal constraints (problem.constraints) are taken by an augmented-Lagrangian outer loop
+folded into each sub-problem (rs_ocp.solvers.augmented_lagrangian): its terms bind the nominal rollout of the
+smoothed dynamics, the multipliers are updated whenever ||Q_u||_inf < alpha with a violation above the
+problem's constraint_tol, every DDPOptions.multiplier_every iterations while it is not, and once more when
+a sub-problem ends on its budget (for the next noise level); the sub-problem ends when both are met; a
+constrained problem's last sub-problem gets the rest of the iteration budget. The Result keeps the last
+backward pass's gains K_t, k_t (Result.sensitivities) and the constraints' multipliers.
 """
 
 from __future__ import annotations
@@ -39,6 +47,7 @@ from ..backends import Bounds, Policy
 from ..problem import Problem, TrajectoryCostDerivatives
 from ..smoothing import RESAMPLING, SmoothedDynamics
 from ._continuation import LevelOutcome
+from .augmented_lagrangian import AugmentedLagrangian
 
 
 @dataclass(frozen=True)
@@ -52,7 +61,11 @@ class DDPOptions:
     noise_every: iterations between two estimates of the noise floor in a sub-problem (see noise_floor);
     true_growth: a step is refused when the true cost of its noise-free rollout is above this multiple of that
     of the controls the sub-problem started from (inf: only non-finite rollouts are refused): a smoothed step
-    can descend on the samples' mean while the motion the user runs flies off."""
+    can descend on the samples' mean while the motion the user runs flies off; penalty_init, penalty_factor,
+    penalty_max: the augmented Lagrangian's penalty for a constrained problem (its start, its growth when the
+    violation does not fall fourfold between two multiplier updates, its cap); multiplier_every: iterations
+    after which the multipliers are updated even though ||Q_u||_inf is still above alpha (under smoothing a
+    sub-problem often ends on its budget before that)."""
 
     reg_init: float = 1e-9
     reg_min: float = 1e-9
@@ -65,6 +78,10 @@ class DDPOptions:
     noise_stop: float = 0.0
     noise_every: int = 5
     true_growth: float = 1e3
+    penalty_init: float = 1.0
+    penalty_factor: float = 10.0
+    penalty_max: float = 1e8
+    multiplier_every: int = 10
 
     def __post_init__(self):
         if self.resample not in RESAMPLING:
@@ -74,6 +91,10 @@ class DDPOptions:
         if isinstance(self.true_growth, bool) or not isinstance(self.true_growth, (int, float)) or \
                 not self.true_growth >= 1.0:
             raise ValueError(f"true_growth must be a number >= 1 (inf: no limit), got {self.true_growth!r}")
+        real_number("penalty_init", self.penalty_init, minimum=0.0, strict=True)
+        real_number("penalty_factor", self.penalty_factor, minimum=1.0)
+        real_number("penalty_max", self.penalty_max, minimum=self.penalty_init)
+        positive_int("multiplier_every", self.multiplier_every)
 
 
 @dataclass
@@ -81,7 +102,8 @@ class _Linearization:
     xs: np.ndarray                    # (N+1, nx)
     fx: np.ndarray                    # (N, ndx, ndx)
     fu: np.ndarray                    # (N, ndx, nu)
-    costs: TrajectoryCostDerivatives
+    costs: TrajectoryCostDerivatives   # with the augmented Lagrangian's terms of a constrained problem
+    plain_cost: float                  # the problem's own cost of the rollout, without them
 
     @property
     def cost(self) -> float:
@@ -104,6 +126,12 @@ class DDPSolver:
         self.upper = problem.u_upper if problem.u_upper is not None else np.full(nu, np.inf)
         self.passes = problem.dynamics.backend.ddp_passes(problem, Bounds(self.bounded, self.lower, self.upper))
         self._samples_carried: int | None = None   # a variance-driven M, from one sub-problem to the next
+        o = self.options
+        self.al = AugmentedLagrangian(problem, o.penalty_init, o.penalty_factor, o.penalty_max) \
+            if problem.constraints else None
+        self.finish_last = self.al is not None   # a constrained problem's last sub-problem: the rest of the budget
+        self.final_sub_problem = True   # whether the sub-problem solve_level is given is the schedule's last
+        self.sensitivities: dict = {}   # the last backward pass's gains, the multipliers (Result.sensitivities)
 
     @property
     def kernels(self) -> dict:
@@ -118,7 +146,10 @@ class DDPSolver:
         if not np.all(np.isfinite(xs)):
             return "the rollout"
         costs = self.passes.cost_derivatives(xs, us)
-        return _Linearization(xs, est.fx, est.fu, costs) if np.isfinite(costs.cost) else "the cost"
+        plain = costs.cost
+        if self.al is not None:
+            self.al.add_derivatives(costs, xs, us)
+        return _Linearization(xs, est.fx, est.fu, costs, plain) if np.isfinite(costs.cost) else "the cost"
 
     def backward(self, lin: _Linearization, reg: float, us: np.ndarray, keep_qu: bool = False) -> Policy | None:
         """The Gauss-Newton backward pass (the module docstring's equations, DDPPasses.backward) around the
@@ -149,16 +180,14 @@ class DDPSolver:
 
     def forward(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy, step: float):
         """Roll out u = u_bar + step k + K (x - x_bar) on the smoothed dynamics with its current samples:
-        (xs, us, cost)."""
+        (xs, us, cost with the augmented Lagrangian's terms, the problem's own cost)."""
         z, eps = model.node_samples(slice(0, self.problem.horizon))
         xs, us_new, cost, stepped = self.passes.forward(lin.xs, us, policy, step, z, eps)
         model.count(stepped, False)
-        return xs, us_new, cost
-
-    def _true_cost(self, us: np.ndarray) -> float:
-        """The true cost of us (N, nu), the noise-free rollout's; NaN where that rollout overflows."""
-        with np.errstate(over="ignore", invalid="ignore"):
-            return self.problem.true_cost(us)
+        plain = cost
+        if self.al is not None and np.isfinite(cost):
+            cost = cost + self.al.value(xs, us_new)
+        return xs, us_new, cost, plain
 
     def _increase(self, reg: float) -> float:
         return min(max(reg * self.options.reg_factor, 1e-9), self.options.reg_max)
@@ -184,24 +213,43 @@ class DDPSolver:
             return max(m // 2, m_least)    # far below alpha: fewer
         return None
 
+    def _true(self, model: SmoothedDynamics, us: np.ndarray, xs: np.ndarray | None = None, plain=None):
+        """(true cost, max violation, true rollout xs) of us (N, nu); on the true model the rollout xs and its
+        plain cost already computed are those."""
+        if model.is_true and xs is not None:
+            return plain, self.problem.max_violation(xs, us), xs
+        xs, cost, violation = self.problem.true_evaluation(us)
+        return cost, violation, xs
+
     def _line_search(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy, true_cost: float):
         """The first step length of DDPOptions.steps whose smoothed cost decreases by the Armijo fraction of the
         predicted decrease and whose noise-free rollout is finite and costs at most true_growth times
         ``true_cost``, the true cost of the controls the sub-problem started from: (step, us, smoothed cost,
-        true cost), or None. The samples' mean can stay finite, or fall, where the noise-free rollout of the
-        same controls (the motion the user runs) overflows or flies off: such a step is refused like one that
-        does not descend."""
+        (true cost, max violation, true rollout)), or None. The samples' mean can stay finite, or fall, where
+        the noise-free rollout of the same controls (the motion the user runs) overflows or flies off: such a
+        step is refused like one that does not descend."""
         opt = self.options
         limit = opt.true_growth * true_cost if np.isfinite(true_cost) and true_cost > 0 else np.inf
         for a in opt.steps:
             with np.errstate(over="ignore", invalid="ignore"):
-                _, us_new, cost_new = self.forward(model, lin, us, policy, a)
+                xs_new, us_new, cost_new, plain = self.forward(model, lin, us, policy, a)
             predicted = -(a * policy.dv1 + a * a * policy.dv2)
             if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:
-                true_new = cost_new if model.is_true else self._true_cost(us_new)
-                if np.isfinite(true_new) and true_new <= limit:
+                true_new = self._true(model, us_new, xs_new, plain)
+                if np.isfinite(true_new[0]) and true_new[0] <= limit:
                     return a, us_new, cost_new, true_new
         return None
+
+    def _multipliers(self) -> dict:
+        """The augmented Lagrangian's multipliers, per constraint (nodes, dim), as Result.sensitivities keys."""
+        return {f"lam_constraint_{k}": m for k, m in enumerate(self.al.state()["multipliers"])}
+
+    def warm_start(self, sensitivities: dict) -> None:
+        """Start the augmented Lagrangian from an earlier Result's constraint multipliers (init=result)."""
+        if self.al is not None:
+            keys = [f"lam_constraint_{k}" for k in range(len(self.problem.constraints))]
+            if all(k in sensitivities for k in keys):
+                self.al.load([sensitivities[k] for k in keys])
 
     # -- one sub-problem ------------------------------------------------------------------------------------
     def solve_level(self, level, model: SmoothedDynamics, alpha, us, budget, min_iter, log) -> LevelOutcome:
@@ -215,51 +263,81 @@ class DDPSolver:
         watch = not model.is_true and (m_most is not None or opt.noise_stop > 0)
         if m_most is not None and self._samples_carried is not None:   # the M the last sub-problem ended with
             model.resize(self._samples_carried)
-        true_cost = None    # of the current controls us, once computed: it does not change until a step is taken
-        best = None         # (true cost, us) of the best accepted iterate
+        true = None   # (true cost, max violation, true rollout) of the current controls us, once computed
+        best = None         # (true cost, max violation, us) of the best accepted iterate
         level_true_cost = None   # of the controls the sub-problem started from: what steps may not outgrow
+        p = self.problem
 
         def end(status: str, message: str = "", detail: dict | None = None) -> LevelOutcome:
+            if self.al is not None:   # the violation of the nominal rollout; one that ends on its budget
+                xs = lin.xs if isinstance(lin, _Linearization) else model.rollout(p.x0, us, derivatives=False)[0]
+                violation = self.al.violation(xs, us) if np.all(np.isfinite(xs)) else float("nan")
+                if status == "max_iter" and violation > p.constraint_tol:
+                    self.al.update(xs, us, solved=False)   # the multipliers, for the next noise level
+                self.sensitivities.update(self._multipliers())
+                detail = dict(detail or {}, violation=violation, penalty=self.al.penalty)
             return LevelOutcome(us, status, message, detail, best)
-        for done in range(budget):
+
+        def feasible(solved: bool) -> bool:
+            """Whether the nominal rollout meets the constraints; if not, the multipliers are updated (the
+            sub-problem goes on with the new augmented cost; ``solved``: to alpha)."""
+            nonlocal lin, since_update
+            since_update = 0
+            if self.al is None or self.al.violation(lin.xs, us) <= p.constraint_tol:
+                return True
+            self.al.update(lin.xs, us, solved)
+            lin = None
+            return False
+        if self.al is not None:
+            self.al.start_sub_problem(final=self.final_sub_problem)
+        since_update = 0   # iterations since the multipliers were last updated (or found feasible)
+        for done in range(budget):   # a multiplier update takes one pass of the budget
             if lin is None or model.resamples:
                 model.next_iteration()
                 lin = self.linearize(model, us)
                 if isinstance(lin, str):
                     return end("diverged", f"sub-problem {level}: {lin} of the current controls "
                                                         f"is not finite (eps={eps:.3g})")
+            if self.al is not None and since_update >= opt.multiplier_every and not feasible(False):
+                continue
             policy, reg = self._regularised_backward(lin, reg, us)
             if policy is None:
                 return end("stalled", f"sub-problem {level}: Q_uu not positive definite at "
                                                    f"reg={reg:.1e}")
+            self.sensitivities.update(K=policy.K, k=policy.k)
             if done >= min_iter and policy.qu_inf < alpha:  # Algorithm 1's repeat-until: one step at least
-                return end("converged", detail=dict(qu_inf=policy.qu_inf, end="alpha",
-                                                                 samples=model.smoothing.samples))
+                if feasible(True):
+                    return end("converged", detail=dict(qu_inf=policy.qu_inf, end="alpha",
+                                                        samples=model.smoothing.samples))
+                continue
             floor, resize_to, m = float("nan"), None, model.smoothing.samples
             if watch and done >= min_iter and (done - min_iter) % opt.noise_every == 0:
                 floor = self.noise_floor(model, us, reg)
                 resize_to = self._resized_samples(floor, alpha, m, m_least, m_most)
                 if resize_to is None and opt.noise_stop > 0 and np.isfinite(floor) and \
                         policy.qu_inf < opt.noise_stop * floor:
-                    return end("converged", detail=dict(qu_inf=policy.qu_inf, end="noise",
-                                                                     noise_floor=floor, samples=m))
-            if true_cost is None:
-                true_cost = lin.cost if model.is_true else self._true_cost(us)
+                    if feasible(True):
+                        return end("converged", detail=dict(qu_inf=policy.qu_inf, end="noise",
+                                                            noise_floor=floor, samples=m))
+                    continue
+            if true is None:
+                true = self._true(model, us, lin.xs, lin.plain_cost)
             if level_true_cost is None:
-                level_true_cost = true_cost
+                level_true_cost = true[0]
             accepted = self._line_search(model, lin, us, policy, level_true_cost)
             if accepted is None:
                 record_cost, step = lin.cost, 0.0
                 reg = self._increase(reg)
             else:
-                step, us, record_cost, true_cost = accepted
-                if best is None or true_cost < best[0]:
-                    best = (true_cost, us)
+                step, us, record_cost, true = accepted
+                if best is None or p.rank(true[0], true[1]) < p.rank(best[0], best[1]):
+                    best = (true[0], true[1], us)
                 lin = None
                 reg = max(reg / opt.reg_factor, opt.reg_min)
-            stop = log(dict(level=level, eps=eps, alpha=alpha, smoothed_cost=record_cost, true_cost=true_cost,
-                            qu_inf=policy.qu_inf, step=step, reg=reg, noise_floor=floor,
-                            samples=0 if model.is_true else m), us)
+            stop = log(dict(level=level, eps=eps, alpha=alpha, smoothed_cost=record_cost, true_cost=true[0],
+                            qu_inf=policy.qu_inf, step=step, reg=reg, noise_floor=floor, violation=true[1],
+                            samples=0 if model.is_true else m), us, true[2])
+            since_update += 1
             if stop:
                 return end("stopped")
             if resize_to is not None:

@@ -7,6 +7,10 @@ so Ipopt sees a deterministic NLP:
 
 with x_t = integrate(xbar_t, dx_t) (states in the tangent chart around the warm-start trajectory xbar, so
 free-flyer quaternions stay on their manifold), x_0 fixed, and w = (u_0, dx_1, u_1, ..., u_{N-1}, dx_N).
+The problem's constraints (rs_ocp.constraints) are rows of the NLP after the defects, on the shooting states
+x_t and controls u_t of the nodes they bind (g <= 0, h = 0), with exact Jacobians and their curvature left
+out of the Gauss-Newton Hessian; their multipliers, those of the dynamics and of the control bounds are
+returned (Result.sensitivities) and can start a later solve (init=result: states, controls, multipliers).
 The defects of all nodes are ONE batched casadi.Callback whose block-sparse Jacobian is computed by the
 Pinocchio step and the smoothing estimator, cached per iterate; the Hessian is the Gauss-Newton Hessian of the
 cost (default), that plus a damped BFGS block per node for the dynamics' curvature ("block-bfgs", the
@@ -83,7 +87,18 @@ class ShootingEvaluator:
         self.N, self.ndx, self.nu = problem.horizon, dyn.ndx, dyn.nu
         self.block = self.nu + self.ndx
         self.n = self.N * self.block
-        self.m = self.N * self.ndx
+        self.m_dynamics = self.N * self.ndx
+        self.constraint_rows = []   # (constraint index, constraint, node t, first row) of the rows after the defects
+        row = self.m_dynamics
+        for k, c in enumerate(problem.constraints):
+            for t in c.bound_nodes(self.N):
+                self.constraint_rows.append((k, c, t, row))
+                row += c.dim
+        self.m = row
+        self.lbg, self.ubg = np.zeros(self.m), np.zeros(self.m)
+        for k, c, t, r in self.constraint_rows:
+            if c.kind == "inequality":
+                self.lbg[r:r + c.dim] = -np.inf
         self.calls = {"constraints": 0, "jacobian": 0, "cost": 0, "gradient": 0, "hessian": 0}
         self._key = self._values = self._jac = None
         self.curvature: list[np.ndarray] | None = None   # per Hessian block (hessian "block-bfgs"), else None
@@ -125,6 +140,11 @@ class ShootingEvaluator:
                 cols.append(cc.ravel())
             rows.append(np.arange(r0, r0 + ndx))
             cols.append(self.dx_index(t + 1) + np.arange(ndx))
+        for k, c, t, r0 in self.constraint_rows:
+            for c0, width in self._constraint_blocks(c, t):
+                rr, cc = np.meshgrid(np.arange(r0, r0 + c.dim), np.arange(c0, c0 + width), indexing="ij")
+                rows.append(rr.ravel())
+                cols.append(cc.ravel())
         self.jac_sparsity, self._jac_order = csc_pattern(np.concatenate(rows), np.concatenate(cols),
                                                          (self.m, self.n))
         self._jac_csc = (np.array(self.jac_sparsity.row()), np.array(self.jac_sparsity.colind()))
@@ -135,6 +155,12 @@ class ShootingEvaluator:
             hcols.append(start + j)
         self.hess_sparsity, self._hess_order = csc_pattern(np.concatenate(hrows), np.concatenate(hcols),
                                                            (self.n, self.n))
+
+    def _constraint_blocks(self, c, t: int) -> list[tuple[int, int]]:
+        """The (first column, width) of the variables a constraint's rows at node t depend on: u_t where it
+        uses the control, dx_t for t >= 1."""
+        blocks = [(self.u_index(t), self.nu)] if c.uses_control and t < self.N else []
+        return blocks + ([(self.dx_index(t), self.ndx)] if t > 0 else [])
 
     def _hessian_blocks(self):
         yield self.u_index(0), self.nu
@@ -152,7 +178,8 @@ class ShootingEvaluator:
         xs = self.states(w)
         est = self.model.evaluate(xs[:-1], us, derivatives)
         defects = np.array([state.difference(self.xbar[t + 1], est.x_next[t]) for t in range(self.N)]) - dxs[1:]
-        self._key, self._values = key, defects.ravel()
+        rows = [c.value(xs[t], us[t] if t < self.N else None) for _, c, t, _ in self.constraint_rows]
+        self._key, self._values = key, np.concatenate([defects.ravel()] + rows)
         self._jac = None
         if derivatives:
             values = []
@@ -162,6 +189,12 @@ class ShootingEvaluator:
                 if t > 0:
                     values.append((dd @ est.fx[t] @ state.integrate_jacobian(self.xbar[t], dxs[t])).ravel())
                 values.append(-np.ones(self.ndx))
+            for _, c, t, _ in self.constraint_rows:   # in the order of _constraint_blocks: u_t, then dx_t
+                gx, gu = c.jacobians(xs[t], us[t] if t < self.N else None)
+                if c.uses_control and t < self.N:
+                    values.append(gu.ravel())
+                if t > 0:
+                    values.append((gx @ state.integrate_jacobian(self.xbar[t], dxs[t])).ravel())
             self._jac = np.concatenate(values)[self._jac_order]
 
     def constraints(self, w):
@@ -267,23 +300,63 @@ class IpoptSolver:
 
     resample = "sub-problem"
     finish_last = True   # the schedule's last sub-problem gets the rest of the iteration budget
+    final_sub_problem = True   # set by the continuation (unused: its NLP binds every constraint alike)
 
     def __init__(self, problem: Problem, options: IpoptOptions | None = None):
         self.problem = problem
         self.options = options or IpoptOptions()
         self.xbar: np.ndarray | None = None
         self.max_gap = float("nan")
+        self.sensitivities: dict = {}   # the latest sub-problem's multipliers (Result.sensitivities)
+        self._duals: tuple[np.ndarray, np.ndarray] | None = None   # (lam_g, lam_x) to start the next solve from
         self.last_evaluator: ShootingEvaluator | None = None   # the latest sub-problem's, for inspection
+
+    def warm_start(self, sensitivities: dict, xs: np.ndarray | None = None) -> None:
+        """Start the first sub-problem from states xs (N+1, nx) (the shooting states; None: the rollout of the
+        initial controls) and from an earlier Result's multipliers where it has them (those it lacks start at
+        zero): Ipopt's warm_start_init_point."""
+        if xs is not None:
+            self.xbar = np.array(xs, float)
+        p, ndx, nu = self.problem, self.problem.dynamics.ndx, self.problem.nu
+        lam_g, lam_x = [], np.zeros((p.horizon, nu + ndx))
+        parts = {"lam_dynamics": (p.horizon, ndx)}
+        parts.update({f"lam_constraint_{k}": (len(c.bound_nodes(p.horizon)), c.dim)
+                      for k, c in enumerate(p.constraints)})
+        found = False
+        for key, shape in parts.items():
+            value = sensitivities.get(key)
+            if value is not None and np.shape(value) != shape:
+                raise ValueError(f"init: the Result's {key} has shape {np.shape(value)}, this problem's is {shape}")
+            found = found or value is not None
+            lam_g.append(np.zeros(shape).ravel() if value is None else np.asarray(value, float).ravel())
+        if "lam_controls" in sensitivities:
+            if np.shape(sensitivities["lam_controls"]) != (p.horizon, nu):
+                raise ValueError(f"init: the Result's lam_controls has shape {np.shape(sensitivities['lam_controls'])}"
+                                 f", this problem's is {(p.horizon, nu)}")
+            lam_x[:, :nu] = sensitivities["lam_controls"]
+            found = True
+        self._duals = (np.concatenate(lam_g), lam_x.ravel()) if found else None
+
+    def _multipliers(self, ev: "ShootingEvaluator", lam_g: np.ndarray, lam_x: np.ndarray) -> dict:
+        """The NLP's multipliers as Result.sensitivities arrays (see rs_ocp.result.Result)."""
+        p = self.problem
+        out = {"lam_dynamics": lam_g[:ev.m_dynamics].reshape(p.horizon, ev.ndx),
+               "lam_controls": lam_x.reshape(p.horizon, ev.block)[:, :p.nu].copy()}
+        for k, c in enumerate(p.constraints):
+            rows = [lam_g[r:r + c.dim] for kk, _, _, r in ev.constraint_rows if kk == k]
+            out[f"lam_constraint_{k}"] = np.array(rows).reshape(len(rows), c.dim)
+        return out
 
     def _warm_start(self, model: SmoothedDynamics, us) -> np.ndarray:
         p = self.problem
         xs, _ = model.rollout(p.x0, us, derivatives=False)
         return xs if np.all(np.isfinite(xs)) else np.repeat(p.x0[None], p.horizon + 1, axis=0)
 
-    def build(self, evaluator: ShootingEvaluator, alpha: float, budget: int, on_iteration, forced: bool = False):
+    def build(self, evaluator: ShootingEvaluator, alpha: float, budget: int, on_iteration, forced: bool = False,
+              warm: bool = False):
         """The casadi nlpsol for one sub-problem and the callbacks it holds; on_iteration(w) is called after
         every iteration (True stops Ipopt). ``forced``: Ipopt's tolerances out of reach, so that it takes all
-        ``budget`` iterations (the warm-up)."""
+        ``budget`` iterations (the warm-up); ``warm``: Ipopt starts from the multipliers it is given."""
         ev = evaluator
         g = VectorCallback("defects", ev, ev.m, ev.constraints, ev.constraints_jacobian, ev.jac_sparsity)
         dense_grad = ca.Sparsity.dense(1, ev.n)
@@ -295,6 +368,8 @@ class IpoptSolver:
                 "ipopt.tol": tol, "ipopt.acceptable_tol": 10.0 * tol, "ipopt.acceptable_iter": 0 if forced else 5,
                 "ipopt.constr_viol_tol": self.options.feasibility_tol,
                 "ipopt.acceptable_constr_viol_tol": self.options.feasibility_tol, "iteration_callback": iteration}
+        if warm:
+            opts["ipopt.warm_start_init_point"] = "yes"
         if forced:
             opts.update({"ipopt.constr_viol_tol": tol, "ipopt.dual_inf_tol": tol, "ipopt.compl_inf_tol": tol})
         callbacks = [g, f, iteration]
@@ -325,6 +400,7 @@ class IpoptSolver:
             if p.u_upper is not None:
                 ubx[i:i + p.nu] = p.u_upper
         run = _Run(self, ev, level, eps, alpha, log)
+        run.init_duals, self._duals = self._duals, None   # an init's multipliers start the first solve only
         w = ev.pack(np.clip(us, lbx[:p.nu], ubx[:p.nu]), np.zeros((p.horizon + 1, ev.ndx)))
         w, status_text = run.solve(w, lbx, ubx, budget)
         if status_text in ("Solve_Succeeded", "Solved_To_Acceptable_Level") and run.iterations < min(min_iter, budget):
@@ -343,7 +419,9 @@ class IpoptSolver:
             w = ev.pack(us_new, np.zeros((p.horizon + 1, ev.ndx)))
             ev.xbar = p.rollout(us_new)
         self.xbar = ev.states(w)
-        self.max_gap = float(np.max(np.abs(ev.constraints(w)))) if ev.m else 0.0
+        self.max_gap = float(np.max(np.abs(ev.constraints(w)[:ev.m_dynamics]))) if ev.m_dynamics else 0.0
+        if run.duals is not None and status != "diverged":
+            self.sensitivities = self._multipliers(ev, *run.duals)
         return LevelOutcome(us_new, status, message, best=run.best)
 
 
@@ -357,15 +435,24 @@ class _Run:
         self.solver, self.ev, self.log = solver, ev, log
         self.fields = dict(level=level, eps=eps, alpha=alpha)
         self.iterations, self.stopped, self.last_finite = 0, False, None
-        self.best: tuple[float, np.ndarray] | None = None   # the iterate of lowest true cost, with it
+        self.best: tuple[float, float, np.ndarray] | None = None   # the best true iterate (Problem.rank):
+        #                                                             (cost, max violation, us)
+        self.duals: tuple[np.ndarray, np.ndarray] | None = None   # (lam_g, lam_x) of the latest solve
+        self.init_duals: tuple[np.ndarray, np.ndarray] | None = None   # to start the first solve from
         self._nlp = None
         self._calls = 0
 
     def solve(self, w0, lbx, ubx, budget: int, forced: bool = False):
         """Ipopt from w0 for at most ``budget`` iterations: (w, Ipopt's return status)."""
         self._calls = 0
-        self._nlp, _keep = self.solver.build(self.ev, self.fields["alpha"], budget, self.on_iteration, forced)
-        sol = self._nlp(x0=w0, lbg=0.0, ubg=0.0, lbx=lbx, ubx=ubx)
+        start, self.init_duals = self.init_duals, None
+        self._nlp, _keep = self.solver.build(self.ev, self.fields["alpha"], budget, self.on_iteration, forced,
+                                             warm=start is not None)
+        args = dict(x0=w0, lbg=self.ev.lbg, ubg=self.ev.ubg, lbx=lbx, ubx=ubx)
+        if start is not None:
+            args.update(lam_g0=start[0], lam_x0=start[1])
+        sol = self._nlp(**args)
+        self.duals = (np.asarray(sol["lam_g"]).ravel(), np.asarray(sol["lam_x"]).ravel())
         return np.asarray(sol["x"]).ravel(), self._nlp.stats().get("return_status", "?")
 
     def on_iteration(self, w) -> bool:
@@ -374,14 +461,15 @@ class _Run:
             return False
         it = self._nlp.stats()["iterations"]
         us = self.ev.unpack(w)[0]
-        true_cost = self.solver.problem.true_cost(us)
+        p = self.solver.problem
+        xs, true_cost, violation = p.true_evaluation(us)
         if np.isfinite(true_cost):
             self.last_finite = us
-            if self.best is None or true_cost < self.best[0]:
-                self.best = (float(true_cost), us)
+            if self.best is None or p.rank(true_cost, violation) < p.rank(*self.best[:2]):
+                self.best = (float(true_cost), float(violation), us)
         self.iterations += 1
         stop = self.log(dict(self.fields, smoothed_cost=float(it["obj"][-1]), true_cost=true_cost,
                              qu_inf=float(it["inf_du"][-1]), step=float(it["alpha_pr"][-1]),
-                             reg=float(it["regularization_size"][-1])), us)
+                             reg=float(it["regularization_size"][-1]), violation=violation), us, xs)
         self.stopped = self.stopped or stop
         return stop
