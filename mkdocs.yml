@@ -24,6 +24,7 @@ nav:
       - A new problem from a URDF: tutorials/new_problem.md
       - Direct vs DDP: tutorials/direct_vs_ddp.md
       - Problems as CasADi expressions: tutorials/symbolic.md
+      - Constraints: tutorials/constraints.md
   - Performance: performance.md
   - Many cores and Dask: parallel.md
   - API reference: api.md

@@ -1,0 +1,86 @@
+"""Constrained contact tasks on both backends under the adaptive noise schedule (issue 33's measurement).
+
+    python examples/constrained_tasks.py [--seeds 10-19] [--workers 2] [--out rs_ocp_out/constraints]
+                                         [--table docs/results/constraints/table.md]
+
+quadrotor-takeoff with constrained=True (terminal: base at the target, 1 m above the start, and at rest;
+path: base height >= its start) and cube-slide with constrained=True (the centre never more than 1 cm above
+its start), each solved by RDDP and R-Ipopt (adaptive) from every seed. Success is the problem's criterion,
+which for a constrained problem includes a violation <= 1e-4 on the true rollout. Writes the table (success,
+median true cost, median violation, iterations, time per problem and method) and one result folder per run
+under --out (a run already there is loaded, not solved again).
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+from pathlib import Path
+
+import numpy as np
+
+import problems
+import rs_ocp
+from rs_ocp.result import write_text_atomic
+from rs_ocp.cli import parse_seeds
+from rs_ocp.studies import seed_list
+
+TASKS = ("quadrotor-takeoff", "cube-slide")
+METHODS = ("ddp", "ipopt")
+
+
+def run(name: str, method: str, seed: int, out: Path) -> dict:
+    """One solve, saved under out/name/method/seed-S (loaded when it is already there)."""
+    folder = out / name / method / f"seed-{seed}"
+    try:
+        result = rs_ocp.Result.load(folder)
+    except rs_ocp.ResultFileError:
+        problem = problems.make(name, constrained=True)
+        result = rs_ocp.solve(problem, method, smoothing=rs_ocp.Smoothing(), seed=seed)
+        result.save(folder)
+    return dict(name=name, method=method, seed=seed, success=result.success, cost=result.cost,
+                violation=result.max_violation, iterations=result.iterations, time=result.wall_time)
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| problem | method | success | median true cost | median violation | median iterations | "
+             "median time [s] |", "|---|---|---|---|---|---|---|"]
+    for name in TASKS:
+        for method in METHODS:
+            mine = [r for r in rows if r["name"] == name and r["method"] == method]
+            if not mine:
+                continue
+            med = {k: float(np.median([r[k] for r in mine])) for k in ("cost", "violation", "iterations", "time")}
+            ok = sum(r["success"] for r in mine)
+            lines.append(f"| {name} | {'RDDP' if method == 'ddp' else 'R-Ipopt'} | {ok}/{len(mine)} | "
+                         f"{med['cost']:.6g} | {med['violation']:.2g} | {med['iterations']:.0f} | {med['time']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", default="10-19")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--problems", default=",".join(TASKS))
+    parser.add_argument("--out", default="rs_ocp_out/constraints")
+    parser.add_argument("--table", default="docs/results/constraints/table.md")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    jobs = [(n, m, s) for n in args.problems.split(",") for m in METHODS for s in seed_list(parse_seeds(args.seeds))]
+    with concurrent.futures.ProcessPoolExecutor(args.workers) as pool:
+        futures = [pool.submit(run, n, m, s, out) for n, m, s in jobs]
+        rows = []
+        for f in concurrent.futures.as_completed(futures):
+            rows.append(f.result())
+            r = rows[-1]
+            print(f"{r['name']} {r['method']} seed {r['seed']}: success={r['success']} cost={r['cost']:.6g} "
+                  f"violation={r['violation']:.2g} iterations={r['iterations']} time={r['time']:.1f} s", flush=True)
+    text = table(rows)
+    Path(args.table).parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(Path(args.table), text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
