@@ -337,3 +337,38 @@ execute_runs(small_runs(2, Path({str(killed_dir)!r})), log=print)
         np.testing.assert_array_equal(a.us, b.us)
         assert a.cost == b.cost
     assert Result.load(killed_dir / "ddp-adaptive" / "seed0").iterations == 2
+
+
+USER_FILE = '''
+import numpy as np
+import problems
+
+
+def broken(mass: float = 1.0):
+    return 1.0 / 0.0
+
+
+def fussy(mass: float = 1.0):
+    p = problems.make("pendulum", horizon=20, dt=0.02)
+    p.success_fn = lambda xs, us: xs[-1, 7]          # an index error on a 2-state pendulum
+    return p
+
+
+def vague(mass: float = 1.0):
+    p = problems.make("pendulum", horizon=20, dt=0.02)
+    p.success_fn = lambda xs, us: float(xs[-1, 0])   # a number, not a bool
+    return p
+'''
+
+
+@pytest.mark.parametrize("factory, named", [("broken", r"user\.py:broken raised ZeroDivisionError: float division"),
+                                            ("fussy", r"user\.py:fussy\.<locals>\.<lambda> \(the success criterion "
+                                                      r"of problem 'pendulum'\) raised IndexError"),
+                                            ("vague", r"user\.py:vague\.<locals>\.<lambda> .* returned float")])
+def test_user_code_that_raises_is_named_by_file_and_function(tmp_path, monkeypatch, capsys, factory, named):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "user.py").write_text(USER_FILE)
+    assert main(["solve", f"user.py:{factory}", "--smoothing", "none", "--quiet", "--out", "out"]) == 2
+    err = capsys.readouterr().err
+    assert re.search(named, err), err
+    assert "Traceback" not in err and err.count("\n") == 1

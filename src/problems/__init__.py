@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Callable
 
 from rs_ocp import Problem
-from rs_ocp.validation import positive_int, real_number
+from rs_ocp.validation import UserCodeError, positive_int, real_number
 
 from . import cartpole, cube, double_pendulum, pendulum, quadrotor, solo_leg
 
@@ -83,9 +83,13 @@ def _described(factory, name: str) -> tuple[Callable[..., Problem], str]:
 
 
 def _checked(factory, name: str) -> Callable[..., Problem]:
-    """The factory, checking that what it returns is a Problem."""
+    """The factory, checking that what it returns is a Problem; an exception it raises is re-raised as a
+    UserCodeError naming it."""
     def make(**params):
-        problem = factory(**params)
+        try:
+            problem = factory(**params)
+        except Exception as exc:   # the user's code: say which function raised what
+            raise UserCodeError(f"problem: {name} raised {type(exc).__name__}: {exc}") from exc
         if not isinstance(problem, Problem):
             raise TypeError(f"problem: {name} returned a {type(problem).__name__}, not a rs_ocp.Problem")
         return problem

@@ -11,7 +11,7 @@ from typing import Callable
 
 import numpy as np
 
-from .validation import as_finite_array, positive_int, real_number
+from .validation import UserCodeError, as_finite_array, code_name, positive_int, real_number
 from .costs import Cost
 from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
 from .dynamics.base import Dynamics
@@ -265,4 +265,12 @@ class Problem:
             return False
         if self.constraints and not self.max_violation(xs, us) <= self.constraint_tol:
             return False
-        return bool(self.success_fn(xs, us))
+        try:
+            ok = self.success_fn(xs, us)
+        except Exception as exc:   # the user's code: say which function raised what
+            raise UserCodeError(f"{code_name(self.success_fn)} (the success criterion of problem {self.name!r}) "
+                                f"raised {type(exc).__name__}: {exc}") from exc
+        if not isinstance(ok, (bool, np.bool_)):
+            raise UserCodeError(f"{code_name(self.success_fn)} (the success criterion of problem {self.name!r}) "
+                                f"returned {type(ok).__name__} {ok!r:.40}, not a bool")
+        return bool(ok)

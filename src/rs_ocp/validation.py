@@ -2,9 +2,26 @@
 
 from __future__ import annotations
 
+import inspect
 import numbers
+from pathlib import Path
 
 import numpy as np
+
+
+class UserCodeError(ValueError):
+    """An exception raised by a user's code (a problem factory, a success criterion), re-raised with the name
+    of the function and of its file, and what it raised: "plain.py:make raised ZeroDivisionError: ..."."""
+
+
+def code_name(function) -> str:
+    """``file.py:qualname`` of a function (its qualname alone where the file is unknown)."""
+    try:
+        where = Path(inspect.getsourcefile(function) or "").name
+    except TypeError:
+        where = ""
+    name = getattr(function, "__qualname__", None) or type(function).__name__
+    return f"{where}:{name}" if where else name
 
 
 def as_finite_array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
