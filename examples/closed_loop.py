@@ -1,11 +1,12 @@
-"""Feedback gains used: RDDP Results of cartpole-friction replayed from a perturbed start, open loop and
+"""Feedback gains used: RDDP (or R-Ipopt) Results of cartpole-friction replayed from a perturbed start, open loop and
 closed loop (Result.closed_loop: u_t + K_t (x_t - xs_t) on the true dynamics).
 
-    python examples/closed_loop.py [--seeds 10-14] [--perturbation 0.05]
+    python examples/closed_loop.py [--seeds 10-14] [--perturbation 0.05] [--method ddp|ipopt]
 
-One RDDP solve per seed (the problem's adaptive defaults); each Result is replayed from x0 with the pole
-angle moved by +-perturbation rad (the sign alternating over the seeds), once with its controls alone and once
-with its policy; the problem's criterion judges both. Prints one line per seed and the success counts.
+One RDDP (or R-Ipopt, whose policy uses the LQR gains along its Result) solve per seed, at the problem's
+adaptive defaults; each Result is replayed from x0 with the pole angle moved by +-perturbation rad (the sign
+alternating over the seeds), once with its controls alone and once with its policy; the problem's criterion
+judges both. Prints one line per seed and the success counts.
 """
 
 from __future__ import annotations
@@ -24,13 +25,14 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", default="10-14")
     parser.add_argument("--perturbation", type=float, default=0.05)
+    parser.add_argument("--method", default="ddp", choices=rs_ocp.METHODS)
     args = parser.parse_args(argv)
     problem = problems.make("cartpole-friction")
     pole = problem.state_names.index("hinge [rad]")
     counts = {"nominal": 0, "open loop": 0, "closed loop": 0}
     seeds = seed_list(parse_seeds(args.seeds))
     for k, seed in enumerate(seeds):
-        r = rs_ocp.solve(problem, "ddp", smoothing=rs_ocp.Smoothing(), seed=seed)
+        r = rs_ocp.solve(problem, args.method, smoothing=rs_ocp.Smoothing(), seed=seed)
         x0 = problem.x0.copy()
         x0[pole] += args.perturbation * (1 if k % 2 == 0 else -1)
         xs_open = np.empty_like(r.xs)

@@ -120,8 +120,9 @@ def test_augmented_lagrangian_updates_multipliers_and_raises_the_penalty_by_its_
 
 
 def _opti_swing_up(problem, max_velocity, x_init=None, u_init=None):
-    """The constrained swing-up as a plain CasADi Opti NLP (the pendulum's semi-implicit Euler step written
-    out), solved by Ipopt to 1e-12: (cost, us)."""
+    """The swing-up as a plain CasADi Opti NLP (the pendulum's semi-implicit Euler step written out), with
+    |theta_dot| <= max_velocity and the terminal equalities (None: the unconstrained problem), solved by Ipopt
+    to 1e-12: (cost, us)."""
     prm = problem.params
     m, length, dt, n, g = prm["mass"], prm["length"], problem.dt, problem.horizon, 9.81
     inertia = m * length ** 2 * (1 + 1e-6)
@@ -139,8 +140,9 @@ def _opti_swing_up(problem, max_velocity, x_init=None, u_init=None):
     opti.subject_to(xs[:, 0] == problem.x0)
     for t in range(n):
         opti.subject_to(xs[:, t + 1] == step(xs[:, t], us[0, t]))
-    opti.subject_to(opti.bounded(-max_velocity, xs[1, 1:], max_velocity))
-    opti.subject_to(xs[:, n] == ca.DM([np.pi, 0.0]))
+    if max_velocity is not None:
+        opti.subject_to(opti.bounded(-max_velocity, xs[1, 1:], max_velocity))
+        opti.subject_to(xs[:, n] == ca.DM([np.pi, 0.0]))
     tip = ca.vertcat(-length * ca.sin(xs[0, n]), 0, -length * ca.cos(xs[0, n]))
     cost = prm["w_u"] * ca.sumsqr(us) + prm["w_p"] * ca.sumsqr(tip - ca.DM([0, 0, length]))
     opti.minimize(cost)
@@ -168,6 +170,16 @@ def test_ipopt_backend_finds_the_optimum_of_a_plain_opti_transcription(swing_up)
     assert r.max_violation <= 1e-6
     lam = r.sensitivities["lam_constraint_1"]   # the terminal equalities' multipliers: nonzero, one node
     assert lam.shape == (1, 2) and np.all(np.abs(lam) > 1e-6)
+
+
+def test_ipopt_backend_matches_opti_on_the_smooth_unconstrained_swing_up():
+    """Started 0.5 rad from hanging (at rest hanging, zero torques are a stationary point of both NLPs)."""
+    problem = dataclasses.replace(problems.make("pendulum"), x0=np.array([0.5, 0.0]))
+    reference, us_ref = _opti_swing_up(problem, None)
+    r = rs_ocp.solve(problem, "ipopt")
+    assert r.status == "converged" and r.success
+    assert r.cost == pytest.approx(reference, rel=1e-6)
+    np.testing.assert_allclose(r.us, us_ref, atol=1e-3 * np.abs(us_ref).max())
 
 
 def test_ipopt_gauss_newton_point_is_a_kkt_point_of_the_opti_transcription(swing_up):
@@ -238,8 +250,14 @@ def test_closed_loop_replays_the_result_and_rejects_a_perturbation():
         x_open = problem.dynamics.step(x_open, u)
     xs_closed, _ = r.closed_loop(problem, x0)
     assert np.abs(xs_closed[-1] - r.xs[-1]).max() < 0.2 * np.abs(x_open - r.xs[-1]).max()
-    with pytest.raises(ValueError, match="no feedback gains"):
-        rs_ocp.solve(problem, "ipopt", max_iter=5).closed_loop(problem)
+    ipopt = rs_ocp.solve(problem, "ipopt")   # no gains of its own: the LQR gains along it
+    assert "K" not in ipopt.sensitivities
+    xs_ipopt, _ = ipopt.closed_loop(problem, x0)
+    np.testing.assert_allclose(ipopt.closed_loop(problem)[0], ipopt.xs, atol=1e-10)
+    x_open = x0
+    for u in ipopt.us:
+        x_open = problem.dynamics.step(x_open, u)
+    assert np.abs(xs_ipopt[-1] - ipopt.xs[-1]).max() < 0.2 * np.abs(x_open - ipopt.xs[-1]).max()
 
 
 def test_bad_constraints_are_refused_by_name():

@@ -135,15 +135,18 @@ class Result:
         """The policy u_t = us_t + K_t (x_t (-) xs_t) (clipped to the problem's control bounds) rolled out on
         the true dynamics of ``problem`` from x0 (nx,) (problem.x0 when None): (xs (N+1, nx), us (N, nu)).
         From the Result's own start it replays the Result exactly; from a perturbed one the gains K_t
-        ((N, nu, ndx), DDP's last backward pass) pull the motion back to the Result's. ValueError for a
-        Result without gains (Ipopt's)."""
-        if "K" not in self.sensitivities:
-            raise ValueError(f"closed_loop: this Result (method {self.method!r}) has no feedback gains; a DDP "
-                             f"solve returns them (Result.sensitivities['K'])")
+        ((N, nu, ndx)) pull the motion back to the Result's: DDP's last backward pass's, or for a Result
+        without them (Ipopt's) the time-varying LQR gains of the true dynamics linearized along it
+        (rs_ocp.solvers.ddp.feedback_gains)."""
         from .validation import as_finite_array
 
         x = problem.x0 if x0 is None else as_finite_array("x0", x0, (problem.nx,))
-        state, gains = problem.dynamics.state, self.sensitivities["K"]
+        gains = self.sensitivities.get("K")
+        if gains is None:
+            from .solvers.ddp import feedback_gains
+
+            gains = feedback_gains(problem, self.us)
+        state = problem.dynamics.state
         lower = problem.u_lower if problem.u_lower is not None else -np.inf
         upper = problem.u_upper if problem.u_upper is not None else np.inf
         xs, us = np.empty_like(self.xs), np.empty_like(self.us)

@@ -38,7 +38,7 @@ backward pass's gains K_t, k_t (Result.sensitivities) and the constraints' multi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -349,3 +349,18 @@ class DDPSolver:
         return end("max_iter", f"sub-problem {level} (eps={eps:.3g}) not solved to alpha={alpha:.3g} "
                                             f"within {budget} iterations",
                             detail=dict(end="budget", samples=0 if model.is_true else model.smoothing.samples))
+
+
+def feedback_gains(problem: Problem, us: np.ndarray) -> np.ndarray:
+    """The time-varying LQR gains K (N, nu, ndx) of the true dynamics linearized along the rollout of us
+    (N, nu), from one Gauss-Newton backward pass of the cost (constraints left out, control bounds kept):
+    the feedback of a Result that has none of its own (an Ipopt solve)."""
+    plain = replace(problem, constraints=())
+    solver = DDPSolver(plain)
+    lin = solver.linearize(SmoothedDynamics.true(plain.dynamics), us)
+    if isinstance(lin, str):
+        raise ValueError(f"feedback_gains: {lin} of the controls is not finite")
+    policy, _ = solver._regularised_backward(lin, solver.options.reg_init, us)
+    if policy is None:
+        raise ValueError("feedback_gains: Q_uu is not positive definite along the trajectory")
+    return policy.K
