@@ -28,6 +28,10 @@ BAD_CLI = [
     (["solve", "pendulum-friction", "--method", "ipopt", "--max-samples", "8"], "--max-samples"),
     (["solve", "pendulum-friction", "--max-samples", "many"], "--max-samples"),
     (["solve", "pendulum-friction", "--smoothing", "none", "--max-samples", "8"], "--max-samples"),
+    (["solve", "pendulum-friction", "--smoothing", "none", "--samples", "8"], "--samples"),
+    (["solve", "pendulum-friction", "--init", ""], "--init"),
+    (["compare", "pendulum-friction", "--scheduler", ""], "--scheduler"),
+    (["solve", "pendulum-friction", "--smoothing", "none", "--estimator", "zero-order"], "--estimator"),
     (["solve", "pendulum-friction", "--param", "mass=1e999"], "mass"),
     (["solve", "pendulum-friction", "--param", "length=1e999"], "length"),
     (["solve", "pendulum-friction", "--param", "friction=1e999"], "friction"),
@@ -115,6 +119,22 @@ def test_bad_cli_input_is_refused_by_name(argv, needle, tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and needle in err and "Traceback" not in err, err
     assert not out.exists()
+
+
+def test_out_is_checked_along_its_whole_path_before_the_solve(tmp_path, capsys):
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    for out, named in ((tmp_path / "dangling" / "run", "symbolic link"), (tmp_path / ("x" * 300) / "run", "limit")):
+        assert main(["solve", "pendulum", "--max-iter", "1", "--quiet", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "--out" in err and named in err and "Traceback" not in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dangling"]
+
+
+def test_an_empty_out_is_refused_not_taken_for_the_default(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["solve", "pendulum-friction", "--out", ""]) == 2
+    assert "--out: empty" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
 
 
 def test_out_that_cannot_hold_results_is_refused_before_the_solve(tmp_path, capsys):

@@ -114,6 +114,11 @@ def _cmd_list(args) -> int:
 
 
 def _smoothing_args(args, problem):
+    if args.smoothing == "none":   # flags that would do nothing: refused, not ignored
+        for flag, value in (("--samples", args.samples), ("--estimator", args.estimator)):
+            if value is not None:
+                raise ValueError(f"{flag}: --smoothing none solves the true problem without samples; drop "
+                                 f"{flag} or choose --smoothing fixed or adaptive")
     samples = args.samples if args.samples is not None else problem.defaults.for_method(args.method).samples
     if args.max_samples is not None and args.max_samples <= samples:
         raise ValueError(f"--max-samples must be above the sample count M={samples}, got {args.max_samples}")
@@ -121,7 +126,7 @@ def _smoothing_args(args, problem):
         raise ValueError("--max-samples (a variance-driven M) needs --method ddp")
     if args.max_samples is not None and args.smoothing == "none":
         raise ValueError("--max-samples (a variance-driven M) needs a smoothing schedule, not --smoothing none")
-    return Smoothing(samples=samples, estimator=args.estimator, max_samples=args.max_samples) \
+    return Smoothing(samples=samples, estimator=args.estimator or "first-order", max_samples=args.max_samples) \
         if args.smoothing != "none" else None
 
 
@@ -131,11 +136,18 @@ _PICTURES = ("convergence.png", "trajectories.png", "filmstrip.png", "motion.gif
 def writable_folder(path: Path, flag: str = "--out", overwrite: bool = True) -> Path:
     """Check, before any solve and without creating anything, that ``path`` can hold results: an existing
     folder in which a file can be written, or a new one under a writable folder; with ``overwrite`` False,
-    one without a saved result. ValueError naming ``flag``."""
+    one without a saved result; every folder still to be made has a name the file system takes and is not a
+    dangling symbolic link. ValueError naming ``flag``."""
+    for name in path.parts:   # before any lookup: the system refuses to look a too-long name up
+        if len(os.fsencode(name)) > 255:
+            raise ValueError(f"{flag}: the folder name {name[:40]}... is {len(os.fsencode(name))} bytes long, "
+                             f"above the file systems' limit of 255")
     if path.exists() and not path.is_dir():
         raise ValueError(f"{flag}: {path} is a file, not a folder")
     parent = path
     while not parent.exists():
+        if parent.is_symlink():
+            raise ValueError(f"{flag}: {parent} is a symbolic link to {os.readlink(parent)}, which does not exist")
         parent = parent.parent
     if not parent.is_dir():
         raise ValueError(f"{flag}: {path} is under {parent}, which is a file")
@@ -404,7 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     common(p)
     p.add_argument("--method", default="ddp", choices=METHODS)
     p.add_argument("--smoothing", default="adaptive", choices=SCHEDULES)
-    p.add_argument("--estimator", default="first-order", choices=ESTIMATORS)
+    p.add_argument("--estimator", default=None, choices=ESTIMATORS, help="gradient estimator (first-order)")
     p.add_argument("--max-samples", type=int, default=None,
                    help="a variance-driven M: from --samples up to this many while the noise is above alpha (ddp)")
     p.add_argument("--seed", type=int, default=0)
@@ -464,6 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        for name in ("out", "scheduler", "init"):   # an empty value would silently mean the default
+            if getattr(args, name, None) == "":
+                raise ValueError(f"--{name}: empty; give a folder or an address, or leave the flag out")
         return {"list": _cmd_list, "solve": _cmd_solve, "compare": _cmd_compare, "study": _cmd_study,
                 "benchmark": _cmd_benchmark}[args.command](args)
     except StudyInterrupted as exc:
