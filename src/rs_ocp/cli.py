@@ -89,18 +89,27 @@ def distinct(flag: str, items: list) -> list:
     return items
 
 
+MAX_SEEDS = 10_000   # more runs than any study here makes: a typo, refused before a list of them is built
+
+
 def parse_seeds(text: str) -> int | list[int]:
     """--seeds: a count K (seeds 0..K-1), a range A-B (A..B, both included) or a list a,b,c, checked by
-    studies.seed_list; ValueError naming the flag."""
+    studies.seed_list, at most MAX_SEEDS of them; ValueError naming the flag."""
     try:
         if "-" in text.strip()[1:]:
             first, last = (int(v) for v in text.split("-", 1))
+            if last - first + 1 > MAX_SEEDS:
+                raise OverflowError
             seeds = list(range(first, last + 1))
         elif "," in text:
             seeds = [int(v) for v in text.split(",") if v.strip()]
         else:
             seeds = int(text)
+            if seeds > MAX_SEEDS:
+                raise OverflowError
         seed_list(seeds)
+    except OverflowError:
+        raise ValueError(f"--seeds: {text!r} asks for more than {MAX_SEEDS} runs") from None
     except ValueError:
         raise ValueError(f"--seeds must be a count K >= 1, a range A-B or a list a,b,c of distinct seeds >= 0, "
                          f"got {text!r}") from None
@@ -267,8 +276,12 @@ def _cmd_benchmark(args) -> int:
     if args.iterations < 0:
         raise ValueError(f"--iterations must be >= 0, got {args.iterations}")
     params = parse_params(args.param)
-    fast = bench.make_on(args.problem, "compiled", **params)
     ref = bench.make_on(args.problem, "reference", **params)
+    if "compiled" not in ref.dynamics.backends:
+        raise ValueError(f"benchmark: {args.problem}'s dynamics ({type(ref.dynamics).__name__}) do not run on the "
+                         f"compiled core, and the benchmark times the compiled step against the Pinocchio kernels "
+                         f"it calls; time a solve with `rs-ocp solve` instead")
+    fast = bench.make_on(args.problem, "compiled", **params)
     m = max(_counts(args.samples))
     t = bench.sample_times(fast, ref, samples=m)
     print(f"{args.problem}: microseconds per sample at one node of M={m} samples (best of 5 rounds), the compiled "
