@@ -107,7 +107,8 @@ MUTANTS = [
     Mutant("save replaces the npz before the json is written", "rs_ocp/result.py",
            'npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us, **arrays))',
            'write_atomic(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us))\n'
-           '        npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us, **arrays))',
+           '        npz = _write_temporary(directory / "trajectory.npz",'
+           ' lambda f: np.savez(f, xs=xs, us=us, **arrays))',
            ("tests/test_nothing_lost.py", "tests/test_robustness.py")),
     Mutant("impulses applied 2.5 times over", "rs_ocp/dynamics/pinocchio_step.py",
            "v_next = v_free + cfg.minv @ (cfg.J.T @ lam)\n", "v_next = v_free + 2.5 * cfg.minv @ (cfg.J.T @ lam)\n",
@@ -120,7 +121,8 @@ MUTANTS = [
            "gx[r, :jac.shape[1]] = s * jac[self.axis]", "gx[r, :jac.shape[1]] = s * jac[(self.axis + 1) % 3]",
            ("tests/test_constraints.py",)),
     Mutant("frame velocity: rotation term of its Jacobian dropped", "rs_ocp/constraints.py",
-           "gq = rotation @ (np.asarray(dv_dq)[:3] - pin.skew(local) @ angular)", "gq = rotation @ np.asarray(dv_dq)[:3]",
+           "gq = rotation @ (np.asarray(dv_dq)[:3] - pin.skew(local) @ angular)",
+           "gq = rotation @ np.asarray(dv_dq)[:3]",
            ("tests/test_constraints.py",)),
     Mutant("Ipopt constraint rows: inequalities bound as equalities", "rs_ocp/solvers/multiple_shooting.py",
            "self.lbg[r:r + c.dim] = -np.inf", "self.lbg[r:r + c.dim] = 0.0", ("tests/test_constraints.py",)),
