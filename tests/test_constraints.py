@@ -360,3 +360,15 @@ def test_symbolic_constraints_have_exact_jacobians_and_bind_a_symbolic_problem()
     for method, tol in (("ipopt", 1e-6), ("ddp", 1e-4)):
         r = rs_ocp.solve(problem, method, max_iter=300)
         assert r.max_violation <= tol and abs(r.xs[-1, 0] - 1.0) <= tol, method
+
+
+def test_compare_of_a_constrained_problem_reports_the_violation(tmp_path):
+    from rs_ocp.studies import compare
+
+    rows = compare("pendulum", out=tmp_path, params=dict(constrained=True, horizon=100, dt=0.02),
+                   methods=["ddp", "ipopt"], variants=["none"], seeds=1, log=lambda line: None, workers=1)
+    saved = [rs_ocp.Result.load(p.parent) for p in sorted(tmp_path.rglob("result.json"))]
+    assert len(rows) == len(saved) == 2
+    assert sorted(r["median_violation"] for r in rows) == sorted(r.max_violation for r in saved)
+    assert all(r["median_violation"] <= 1e-4 for r in rows)
+    assert "median_violation" in (tmp_path / "summary.md").read_text()

@@ -133,6 +133,8 @@ def compare(problem_name: str, out: str | Path, seeds: Seeds, samples: int | Non
     for results in grouped.values():
         rows.append(dict(variant=plotting.label_of(results[0]), smoothing=results[0].smoothing, **summarize(results),
                          first_qu_inf=results[0].history[0].qu_inf if results[0].history else float("nan")))
+        if problem.constraints:   # on the true rollouts: what a constrained problem's success also asks
+            rows[-1]["median_violation"] = float(np.median([r.max_violation for r in results]))
     headers = list(rows[0])
     table = format_table(headers, [[row[h] for h in headers] for row in rows])
     out.mkdir(parents=True, exist_ok=True)
