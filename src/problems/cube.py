@@ -20,7 +20,7 @@ import pinocchio as pin
 
 from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, FramePositionCost, MethodDefaults, NCPDynamics,
                     Problem, SolverDefaults, StateCost)
-from rs_ocp.constraints import FramePositionBound
+from rs_ocp.constraints import CONSTRAINTS_MET, FramePositionBound
 from rs_ocp.dynamics import state_names
 
 from .vertical_lift import optimal_vertical_lift
@@ -129,5 +129,6 @@ def make_slide(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, slide
                     defaults, params)
     if constrained:
         problem = dataclasses.replace(problem, constraints=(
-            FramePositionBound(problem.dynamics.model, "cube_center", upper=half_side + 0.01, axis="z"),))
+            FramePositionBound(problem.dynamics.model, "cube_center", upper=half_side + 0.01, axis="z"),),
+            success_description=problem.success_description + CONSTRAINTS_MET)
     return problem

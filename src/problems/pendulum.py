@@ -15,7 +15,7 @@ import pinocchio as pin
 
 from rs_ocp import (AdaptiveSchedule, ControlCost, FramePositionCost, MethodDefaults, NCPDynamics, PinocchioDynamics,
                     Problem, SolverDefaults)
-from rs_ocp.constraints import JointVelocityBound, StateEquality
+from rs_ocp.constraints import CONSTRAINTS_MET, JointVelocityBound, StateEquality
 from rs_ocp.dynamics import state_names
 
 
@@ -63,9 +63,10 @@ def make(mass: float = 1.0, length: float = 1.0, horizon: int = 400, dt: float =
         name="pendulum-friction" if friction > 0 else "pendulum", dynamics=dynamics, running_cost=running,
         terminal_cost=terminal,
         x0=np.zeros(2), horizon=horizon, dt=dt, success_fn=swing_up_success,
-        success_description="|theta_N - pi| < 0.05 rad after wrapping",
+        success_description="|theta_N - pi| < 0.05 rad after wrapping" + (CONSTRAINTS_MET if constrained else ""),
         defaults=SolverDefaults(AdaptiveSchedule(eps0=1.0, alpha0=5e-4, eps_min=1e-3, alpha_min=5e-7),
-                                            ddp=MethodDefaults(samples=4, max_iter=60, max_iter_per_level=40)),
+                                            ddp=MethodDefaults(samples=4, max_iter=400 if constrained else 60,
+                                                               max_iter_per_level=40)),   # outer AL updates
         params=dict(mass=mass, length=length, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, friction=friction,
                     **(dict(constrained=True, max_velocity=max_velocity) if constrained else {})),
         constraints=constraints,

@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from rs_ocp.constraints import FramePositionBound, FramePositionEquality, StateEquality
+from rs_ocp.constraints import CONSTRAINTS_MET, FramePositionBound, FramePositionEquality, StateEquality
 from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, FramePositionCost, IpoptOptions, MethodDefaults,
                     NCPDynamics, Problem, SolverDefaults, StateCost)
 from rs_ocp.dynamics import state_names
@@ -110,7 +110,8 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
         name="quadrotor-takeoff", dynamics=dynamics, running_cost=ControlCost(12, 4, w_u) + spin,
         terminal_cost=terminal,
         x0=x0, horizon=horizon, dt=dt, success_fn=success,
-        success_description="base within 5 cm of the target one metre above the start at the final time",
+        success_description="base within 5 cm of the target one metre above the start at the final time" +
+                            (CONSTRAINTS_MET if constrained else ""),
         defaults=SolverDefaults(AdaptiveSchedule(eps0=2 * hover, alpha0=2e-4, eps_min=hover / 100, alpha_min=1e-6,
                                                  rho=1.5, gamma=1.5, warmup_iters=20),
                                 ddp=MethodDefaults(samples=4, max_iter=300, max_iter_per_level=15,

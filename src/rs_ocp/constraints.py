@@ -31,6 +31,7 @@ import pinocchio as pin
 from .validation import as_finite_array
 
 KINDS = ("inequality", "equality")
+CONSTRAINTS_MET = ", every constraint met to Problem.constraint_tol on the true rollout"   # for descriptions
 
 
 class Constraint:
