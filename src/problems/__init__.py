@@ -133,7 +133,8 @@ def _user_factory(spec: str):
 # the valid ranges of the parameters that have one (weights w_* are >= 0; the others: any finite number of the
 # default's type)
 _POSITIVE = {"mass", "cart_mass", "pole_mass", "length", "dt", "half_side", "leg", "max_thrust", "masses",
-             "lengths", "max_torque", "height", "lift", "hip_range", "max_velocity"}   # a target above the start, ranges
+             "lengths", "max_torque", "height", "lift", "hip_range",   # a target above the start, ranges
+             "max_velocity"}
 _NON_NEGATIVE = {"mu", "friction", "cart_friction", "pole_friction", "hold_torque"}
 
 
