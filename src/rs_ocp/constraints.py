@@ -311,12 +311,15 @@ class FrameVelocityEquality(Constraint):
         self.terminal = self.nodes is None
         self.name = f"{frame} velocity = {self.target}"
 
-    def _kinematics(self, x):
-        """(R (3, 3) the frame's rotation, v_l (3,) its origin's linear velocity in the frame), derivatives
-        computed."""
+    def _kinematics(self, x, derivatives: bool = False):
+        """(R (3, 3) the frame's rotation, v_l (3,) its origin's linear velocity in the frame); with
+        ``derivatives``, the kinematic derivatives computed too."""
         f = self.frame
         q, v = x[:self.nq], x[self.nq:]
-        pin.computeForwardKinematicsDerivatives(f.model, f.data, q, v, np.zeros(self.nv))
+        if derivatives:
+            pin.computeForwardKinematicsDerivatives(f.model, f.data, q, v, np.zeros(self.nv))
+        else:
+            pin.forwardKinematics(f.model, f.data, q, v)
         pin.updateFramePlacements(f.model, f.data)
         local = pin.getFrameVelocity(f.model, f.data, f.frame_id, pin.ReferenceFrame.LOCAL).linear.copy()
         return f.data.oMf[f.frame_id].rotation.copy(), local
@@ -327,7 +330,7 @@ class FrameVelocityEquality(Constraint):
 
     def jacobians(self, x, u):
         """v_w = R v_l: d v_w = R (d v_l - [v_l]x d theta), d theta = J_angular dq (LOCAL)."""
-        rotation, local = self._kinematics(x)
+        rotation, local = self._kinematics(x, derivatives=True)
         f = self.frame
         dv_dq, dv_dv = pin.getFrameVelocityDerivatives(f.model, f.data, f.frame_id, pin.ReferenceFrame.LOCAL)
         angular = pin.getFrameJacobian(f.model, f.data, f.frame_id, pin.ReferenceFrame.LOCAL)[3:]

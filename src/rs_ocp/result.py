@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .validation import as_finite_array
+
 SCHEMA = "rs_ocp.result/1"
 
 
@@ -138,8 +140,6 @@ class Result:
         ((N, nu, ndx)) pull the motion back to the Result's: DDP's last backward pass's, or for a Result
         without them (Ipopt's) the time-varying LQR gains of the true dynamics linearized along it
         (rs_ocp.solvers.ddp.feedback_gains)."""
-        from .validation import as_finite_array
-
         x = problem.x0 if x0 is None else as_finite_array("x0", x0, (problem.nx,))
         gains = self.sensitivities.get("K")
         if gains is None:

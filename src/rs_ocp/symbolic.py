@@ -285,20 +285,19 @@ def symbolic_constraint(expression, x, u=None, *, kind: str = "inequality", term
         rows = int(np.size(expression))
     expression = _expression("expression", expression, rows, symbols)
     inputs = [s for _, s in symbols]
-    outputs = [ca.densify(expression), ca.densify(ca.jacobian(expression, x))] + \
-        ([ca.densify(ca.jacobian(expression, u))] if u is not None else [])
-    function = _as_sx(ca.Function("constraint", inputs, outputs))
-    evaluate = _Evaluator(function)
+    wrt = [x] + ([u] if u is not None else [])
+    value_of = _Evaluator(_as_sx(ca.Function("constraint", inputs, [ca.densify(expression)])))
+    jacobians_of = _Evaluator(_as_sx(ca.Function("constraint_jacobians", inputs,
+                                                 [ca.densify(ca.jacobian(expression, v)) for v in wrt])))
     nx = x.numel()
-    shapes = [(rows, nx)] + ([(rows, u.numel())] if u is not None else [])
+    shapes = [(rows, v.numel()) for v in wrt]
 
     def values(state, control):
-        out = evaluate(state, *([] if u is None else [control]))
-        return out[0].copy()
+        return value_of(state, *([] if u is None else [control]))[0].copy()
 
     def jacobians(state, control):
-        out = evaluate(state, *([] if u is None else [control]))
-        mats = [out[1 + k].reshape(shape, order="F").copy() for k, shape in enumerate(shapes)]
+        out = jacobians_of(state, *([] if u is None else [control]))
+        mats = [m.reshape(shape, order="F").copy() for m, shape in zip(out, shapes)]
         return mats[0], (mats[1] if u is not None else None)
 
     return FunctionConstraint(values, jacobians, rows, nx, kind=kind, terminal=terminal, nodes=nodes,

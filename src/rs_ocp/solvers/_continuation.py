@@ -50,7 +50,8 @@ class LevelOutcome:
 class LevelSolver(Protocol):
     resample: str       # "iteration" or "sub-problem"
     finish_last: bool   # the schedule's last sub-problem gets the rest of the whole solve's budget
-    final_sub_problem: bool   # set before each solve_level: whether its sub-problem is the schedule's last
+    final_sub_problem: bool   # set by the continuation before each solve_level: whether its sub-problem is the
+    #                           schedule's last (DDP's augmented Lagrangian raises its penalty there)
 
     def solve_level(self, level: int, model: SmoothedDynamics, alpha: float, us: np.ndarray, budget: int,
                     min_iter: int, log: Callable[..., bool]) -> LevelOutcome: ...

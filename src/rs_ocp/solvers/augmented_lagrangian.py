@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..constraints import max_violation
 from ..problem import Problem, TrajectoryCostDerivatives
 
 
@@ -34,7 +35,6 @@ class AugmentedLagrangian:
         self.nodes = [c.bound_nodes(problem.horizon) for c in self.constraints]
         self.multipliers = [np.zeros((len(nodes), c.dim)) for c, nodes in zip(self.constraints, self.nodes)]
         self.penalty, self.factor, self.penalty_max = float(penalty), float(factor), float(penalty_max)
-        self.updates = 0
         self._last_violation, self._final = np.inf, True
 
     def _rows(self, xs, us):
@@ -74,11 +74,8 @@ class AugmentedLagrangian:
                 d.lux[t] += gu.T @ (curvature[:, None] * gx)
 
     def violation(self, xs: np.ndarray, us: np.ndarray) -> float:
-        """The largest violation of any row along the trajectory (0.0 without constraints)."""
-        worst = 0.0
-        for k, j, t, c, u in self._rows(xs, us):
-            worst = max(worst, float(np.max(c.violation(c.value(xs[t], u)), initial=0.0)))
-        return worst
+        """The largest violation of any row along the trajectory (rs_ocp.constraints.max_violation)."""
+        return max_violation(self.constraints, xs, us)
 
     def start_sub_problem(self, final: bool) -> None:
         """A new noise level (``final``: the schedule's last): its violations are not compared with those of
@@ -92,9 +89,10 @@ class AugmentedLagrangian:
         at a noise level that is not the last leaves the penalty: the smoothed rollout's violation need not
         fall at a large noise, and a penalty raised then only stiffens the next sub-problems. Returns the
         violation before the update."""
-        violation = self.violation(xs, us)
+        violation = 0.0
         for k, j, t, c, u in self._rows(xs, us):
             g = c.value(xs[t], u)
+            violation = max(violation, float(np.max(c.violation(g), initial=0.0)))
             lam = self.multipliers[k][j]
             self.multipliers[k][j] = lam + self.penalty * g if c.kind == "equality" else \
                 np.maximum(lam + self.penalty * g, 0.0)
@@ -102,19 +100,11 @@ class AugmentedLagrangian:
             if violation > 0.25 * self._last_violation:
                 self.penalty = min(self.penalty * self.factor, self.penalty_max)
             self._last_violation = violation
-        self.updates += 1
         return violation
 
-    def state(self) -> dict:
-        """Multipliers (lists per constraint) and penalty, for the Result."""
-        return {"penalty": self.penalty, "updates": self.updates,
-                "multipliers": [m.copy() for m in self.multipliers]}
-
-    def load(self, multipliers: list[np.ndarray], penalty: float | None = None) -> None:
+    def load(self, multipliers: list[np.ndarray]) -> None:
         """Start from given multipliers (a warm start from an earlier Result), shapes checked."""
         if len(multipliers) != len(self.multipliers) or any(
                 np.shape(a) != b.shape for a, b in zip(multipliers, self.multipliers)):
             raise ValueError("init: the Result's constraint multipliers do not match this problem's constraints")
         self.multipliers = [np.array(a, float) for a in multipliers]
-        if penalty is not None:
-            self.penalty = float(penalty)

@@ -242,7 +242,7 @@ class DDPSolver:
 
     def _multipliers(self) -> dict:
         """The augmented Lagrangian's multipliers, per constraint (nodes, dim), as Result.sensitivities keys."""
-        return {f"lam_constraint_{k}": m for k, m in enumerate(self.al.state()["multipliers"])}
+        return {f"lam_constraint_{k}": m.copy() for k, m in enumerate(self.al.multipliers)}
 
     def warm_start(self, sensitivities: dict) -> None:
         """Start the augmented Lagrangian from an earlier Result's constraint multipliers (init=result)."""
@@ -271,7 +271,7 @@ class DDPSolver:
         def end(status: str, message: str = "", detail: dict | None = None) -> LevelOutcome:
             if self.al is not None:   # the violation of the nominal rollout; one that ends on its budget
                 xs = lin.xs if isinstance(lin, _Linearization) else model.rollout(p.x0, us, derivatives=False)[0]
-                violation = self.al.violation(xs, us) if np.all(np.isfinite(xs)) else float("nan")
+                violation = self.al.violation(xs, us)   # NaN where the rollout is not finite
                 if status == "max_iter" and violation > p.constraint_tol:
                     self.al.update(xs, us, solved=False)   # the multipliers, for the next noise level
                 self.sensitivities.update(self._multipliers())

@@ -300,7 +300,6 @@ class IpoptSolver:
 
     resample = "sub-problem"
     finish_last = True   # the schedule's last sub-problem gets the rest of the iteration budget
-    final_sub_problem = True   # set by the continuation (unused: its NLP binds every constraint alike)
 
     def __init__(self, problem: Problem, options: IpoptOptions | None = None):
         self.problem = problem
@@ -318,24 +317,21 @@ class IpoptSolver:
         if xs is not None:
             self.xbar = np.array(xs, float)
         p, ndx, nu = self.problem, self.problem.dynamics.ndx, self.problem.nu
-        lam_g, lam_x = [], np.zeros((p.horizon, nu + ndx))
-        parts = {"lam_dynamics": (p.horizon, ndx)}
-        parts.update({f"lam_constraint_{k}": (len(c.bound_nodes(p.horizon)), c.dim)
-                      for k, c in enumerate(p.constraints)})
-        found = False
-        for key, shape in parts.items():
+        shapes = {"lam_dynamics": (p.horizon, ndx), "lam_controls": (p.horizon, nu)}   # lam_g in row order
+        shapes.update({f"lam_constraint_{k}": (len(c.bound_nodes(p.horizon)), c.dim)
+                       for k, c in enumerate(p.constraints)})
+        parts = {}
+        for key, shape in shapes.items():
             value = sensitivities.get(key)
             if value is not None and np.shape(value) != shape:
                 raise ValueError(f"init: the Result's {key} has shape {np.shape(value)}, this problem's is {shape}")
-            found = found or value is not None
-            lam_g.append(np.zeros(shape).ravel() if value is None else np.asarray(value, float).ravel())
-        if "lam_controls" in sensitivities:
-            if np.shape(sensitivities["lam_controls"]) != (p.horizon, nu):
-                raise ValueError(f"init: the Result's lam_controls has shape {np.shape(sensitivities['lam_controls'])}"
-                                 f", this problem's is {(p.horizon, nu)}")
-            lam_x[:, :nu] = sensitivities["lam_controls"]
-            found = True
-        self._duals = (np.concatenate(lam_g), lam_x.ravel()) if found else None
+            parts[key] = np.zeros(shape) if value is None else np.asarray(value, float)
+        if not any(key in sensitivities for key in shapes):
+            self._duals = None
+            return
+        lam_x = np.zeros((p.horizon, nu + ndx))
+        lam_x[:, :nu] = parts.pop("lam_controls")
+        self._duals = (np.concatenate([v.ravel() for v in parts.values()]), lam_x.ravel())
 
     def _multipliers(self, ev: "ShootingEvaluator", lam_g: np.ndarray, lam_x: np.ndarray) -> dict:
         """The NLP's multipliers as Result.sensitivities arrays (see rs_ocp.result.Result)."""
