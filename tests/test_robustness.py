@@ -65,6 +65,7 @@ BAD_CLI = [
     (["benchmark", "pendulum", "--rounds", "0"], "--rounds"),
     (["benchmark", "pendulum", "--rounds", "many"], "--rounds"),
     (["benchmark", "pendulum", "--param", "dt=0"], "dt"),
+    (["benchmark", "pendulum", "--contact"], "--contact"),
     (["solve", "pendulum", "--max-iter", "x"], "--max-iter"),
     (["solve", "pendulum", "--samples", "x"], "--samples"),
     (["solve", "pendulum", "--method", "ddp", "--estimator", "7"], "--estimator"),

@@ -26,11 +26,13 @@ double best_time(F&& f, int number, int rounds) {
 }  // namespace
 
 // Pinocchio's kernels of one node's step for the M samples us (M, nu) whose next velocities are v_next: a
-// configuration (CRBA, non-linear effects, the constraints' Jacobian and gaps), then per sample PGS and the
-// integration. Out of line, as the next, so that a profiler can count them (examples/instruction_counts.py)
+// configuration (CRBA, non-linear effects, the constraints' Jacobian and gaps), then per sample PGS (for as
+// many iterations as the step ran it, pgs_iterations: the verified early stop's) and the integration. Out of
+// line, as the next, so that a profiler can count them (examples/instruction_counts.py)
 [[gnu::noinline]] void Step::bare_step_kernels(const Configuration& cfg, const VectorXd& x,
                                                const Eigen::Ref<const RowMatrixXd>& us,
-                                               const std::vector<VectorXd>& v_next) {
+                                               const std::vector<VectorXd>& v_next,
+                                               const std::vector<int>& pgs_iterations) {
   const int nq = model_.nq, nv = model_.nv;
   const VectorXd q = x.head(nq), v = x.tail(nv);
   MatrixXd J;
@@ -47,7 +49,7 @@ double best_time(F&& f, int number, int rounds) {
       algorithms::aba(model_, data_, q, v, B_ * u);
     } else {
       const VectorXd g = cfg.J * (v + dt_ * cfg.minv * (B_ * u - cfg.nle)) + cfg.b;
-      pgs(cfg.G_solver, g, zero_impulses_, lam, iterations);
+      pgs(cfg.G_solver, g, zero_impulses_, pgs_iterations[i], lam, iterations);
     }
     algorithms::integrate(model_, q, dt_ * v_next[i]);
   }
@@ -94,13 +96,15 @@ StepTimings Step::time_step(const VectorXd& x, const Eigen::Ref<const RowMatrixX
   // the bare kernels: what any implementation of this step must call, with the same sharing per node
   configure(x, cfg);
   std::vector<VectorXd> v_next(M);
+  std::vector<int> iterations(M);
   for (Index i = 0; i < M; ++i) {
     solve(cfg, us.row(i).transpose(), sol);
     v_next[i] = sol.v_next;
+    iterations[i] = std::max(sol.iterations, 1);
   }
-  out.kernels_step = best_time([&] { bare_step_kernels(cfg, x, us, v_next); }, number, rounds) / M;
+  out.kernels_step = best_time([&] { bare_step_kernels(cfg, x, us, v_next, iterations); }, number, rounds) / M;
   out.kernels_step_and_jacobian = best_time([&] {
-    bare_step_kernels(cfg, x, us, v_next);
+    bare_step_kernels(cfg, x, us, v_next, iterations);
     bare_jacobian_kernels(x, us, v_next);
   }, number, rounds) / M;
   return out;

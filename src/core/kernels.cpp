@@ -21,8 +21,10 @@ void Step::constraints_at(const VectorXd& q, MatrixXd& J, VectorXd& gap) {
   for (std::size_t i = 0; i < pieces_.size(); ++i) pieces_[i]->gaps(data_, cdatas_[i], gap);
 }
 
-bool Step::pgs(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, VectorXd& lam, int& iterations) {
+bool Step::pgs(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, int max_iterations, VectorXd& lam,
+               int& iterations) {
   pin::DelassusOperatorDense delassus(G);
+  settings_.max_iterations = static_cast<std::size_t>(max_iterations);
   result_.setConstraintImpulseGuess(guess);
   const bool converged = solver_.solve(delassus, g, cmodels_, cdatas_, settings_, result_);
   lam.resize(nc_);

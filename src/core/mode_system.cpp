@@ -11,6 +11,8 @@
 namespace rs_ocp {
 
 namespace {
+constexpr double kResidualRounding = 1e-14;   // mode_system.RESIDUAL_ROUNDING
+
 std::pair<double, double> tolerances(double solver_tol, const VectorXd& lam) {
   double scale = 1.0;
   for (Index i = 0; i < lam.size(); ++i) scale = std::max(scale, std::abs(lam[i]));
@@ -160,6 +162,10 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
       return false;
     }
     step.noalias() = lu.solve(residual);
+    // converged: a step at rounding level, or equations already met to rounding (an ill-conditioned system,
+    // e.g. four coplanar feet, leaves steps of 1e-13 that never shrink further)
+    const double scale = 1.0 + (lam.size() ? lam.cwiseAbs().maxCoeff() + c.cwiseAbs().maxCoeff() : 0.0);
+    const bool at_rounding = (residual.size() ? residual.cwiseAbs().maxCoeff() : 0.0) <= kResidualRounding * scale;
     for (Index j = 0; j < n; ++j) lam[rw.free[j]] -= step[j];
     if (!lam.allFinite()) {
       why = "non-finite mode-system solution";
@@ -167,7 +173,7 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
     }
     const double step_max = step.size() ? step.cwiseAbs().maxCoeff() : 0.0;
     const double lam_max = lam.size() ? lam.cwiseAbs().maxCoeff() : 0.0;
-    if (linear || step_max <= 1e-15 + 1e-13 * lam_max) {
+    if (linear || at_rounding || step_max <= 1e-15 + 1e-13 * lam_max) {
       c.noalias() = cfg.G * lam;
       c += g;
       return true;
@@ -177,10 +183,10 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
   return false;
 }
 
-// The search over mode sets, in the order of mode_system.polish (breadth first, at most 24 mode systems). The
-// queue is a vector read from `head` whose entries stay (the solved ones are `seen`), its buffers kept between
-// calls: a step whose first mode set holds allocates nothing here.
-void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
+// The search over mode sets, in the order of mode_system.polish (breadth first, at most max_systems mode
+// systems). The queue is a vector read from `head` whose entries stay (the solved ones are `seen`), its buffers
+// kept between calls: a step whose first mode set holds allocates nothing here.
+bool Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol, std::size_t max_systems) {
   ModeWork& w = modes_work_;
   w.lam_pgs = sol.lam;
   w.c_pgs.noalias() = cfg.G * w.lam_pgs;
@@ -206,7 +212,7 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
   };
 
   push(sol.modes);
-  while (head < size && w.seen.size() < 24) {
+  while (head < size && w.seen.size() < max_systems) {
     w.current = queue[head++];
     const std::vector<int>& current = w.current;
     if (std::any_of(w.seen.begin(), w.seen.end(), [&](std::size_t j) { return queue[j] == current; })) continue;
@@ -247,7 +253,7 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
       sol.modes = current;
       std::swap(sol.selection, sel);
       sol.factorized = linear;
-      return;
+      return true;
     }
     std::vector<std::pair<Index, std::vector<int>>> violated;
     std::set<std::string> distinct;
@@ -279,6 +285,7 @@ void Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol) {
   sol.polished = false;
   sol.selection.clear();
   sol.fallback = first_reason.empty() ? "no consistent modes found" : first_reason;
+  return false;
 }
 
 }  // namespace rs_ocp

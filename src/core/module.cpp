@@ -23,8 +23,9 @@ struct Core {
   Solution sol;
   Derivatives der;
   Core(const std::string& text, const MatrixXd& B, double dt, double baumgarte, double max_recovery_speed,
-       double tol, int max_iter, bool warm_previous)
-      : step(text, B, dt, baumgarte, max_recovery_speed, tol, max_iter, warm_previous), smoother(step) {}
+       double tol, int max_iter, bool warm_previous, int verify_every)
+      : step(text, B, dt, baumgarte, max_recovery_speed, tol, max_iter, warm_previous, verify_every),
+        smoother(step) {}
 
   void solve(const VectorXd& x, const VectorXd& u) {
     step.configure(x, cfg);
@@ -52,17 +53,18 @@ NB_MODULE(_core, m) {
   // problems kept in module globals (tests, caches) still hold steps at interpreter exit: not a leak
   nb::set_leak_warnings(false);
   nb::class_<Core>(m, "Step")
-      .def(nb::init<const std::string&, const MatrixXd&, double, double, double, double, int, bool>(),
+      .def(nb::init<const std::string&, const MatrixXd&, double, double, double, double, int, bool, int>(),
            nb::arg("model"), nb::arg("actuation"), nb::arg("dt"), nb::arg("baumgarte"),
-           nb::arg("max_recovery_speed"), nb::arg("tol"), nb::arg("max_iter"), nb::arg("warm_previous"))
+           nb::arg("max_recovery_speed"), nb::arg("tol"), nb::arg("max_iter"), nb::arg("warm_previous"),
+           nb::arg("verify_every"))
       .def("add_contact", [](Core& c, int joint, int frame, const Eigen::Matrix4d& placement, double mu,
                              double ground) { c.step.add_contact(joint, frame, placement, mu, ground); })
       .def("add_friction", [](Core& c, const std::vector<int>& joints, const VectorXd& levels) {
         c.step.add_friction(joints, levels);
       })
       .def("add_limits", [](Core& c, const std::vector<int>& joints) { c.step.add_limits(joints); })
-      .def("configure_solver", [](Core& c, double tol, int max_iter, bool warm_previous) {
-        c.step.configure_solver(tol, max_iter, warm_previous);
+      .def("configure_solver", [](Core& c, double tol, int max_iter, bool warm_previous, int verify_every) {
+        c.step.configure_solver(tol, max_iter, warm_previous, verify_every);
       })
       .def_prop_ro("nc", [](const Core& c) { return c.step.nc(); })
       .def("step", [](Core& c, const VectorXd& x, const VectorXd& u) {

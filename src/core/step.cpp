@@ -14,20 +14,20 @@ namespace pin = pinocchio;
 
 
 Step::Step(const std::string& model_text, const MatrixXd& B, double dt, double baumgarte, double max_recovery_speed,
-           double tol, int max_iter, bool warm_previous)
+           double tol, int max_iter, bool warm_previous, int verify_every)
     : B_(B), dt_(dt), baumgarte_(baumgarte), max_recovery_speed_(max_recovery_speed) {
   model_ = model_from_text(model_text);
   data_ = pin::Data(model_);
   if (B_.rows() != model_.nv) throw std::invalid_argument("actuation must have nv rows");
   euclidean_ = model_.nq == model_.nv;
-  configure_solver(tol, max_iter, warm_previous);
+  configure_solver(tol, max_iter, warm_previous, verify_every);
 }
 
-void Step::configure_solver(double tol, int max_iter, bool warm_previous) {
+void Step::configure_solver(double tol, int max_iter, bool warm_previous, int verify_every) {
   tol_ = tol;
   max_iter_ = max_iter;
+  verify_every_ = verify_every;
   warm_previous_ = warm_previous;
-  settings_.max_iterations = static_cast<std::size_t>(max_iter);
   settings_.absolute_feasibility_tol = settings_.relative_feasibility_tol = tol;
   settings_.absolute_complementarity_tol = settings_.relative_complementarity_tol = tol;
   settings_.solve_ncp = true;
@@ -143,14 +143,8 @@ void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
     VectorXd& g = w.g;
     g.noalias() = cfg.J * v_free;
     g += cfg.b;
-    sol.converged = pgs(cfg.G_solver, g, warm_previous_ ? last_impulses_ : zero_impulses_, sol.lam, sol.iterations);
-    if (sol.lam.allFinite()) {
-      w.c.noalias() = cfg.G * sol.lam;
-      w.c += g;
-      identify(sol.lam, w.c, sol.modes);
-      polish(cfg, g, sol);
-      last_impulses_ = sol.lam;
-    }
+    contact_impulses(cfg, g, sol);
+    if (sol.lam.allFinite()) last_impulses_ = sol.lam;
     sol.v_next.noalias() = cfg.minv_jt * sol.lam;
     sol.v_next += v_free;
   }
@@ -160,6 +154,40 @@ void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
     sol.c.noalias() = cfg.J * sol.v_next;
     sol.c += cfg.b;
   }
+}
+
+// PGS in rounds of verify_every_ iterations (one round to the cap when 0): after a round that ends short of the
+// tolerance, the exact solution at the modes of PGS's current impulses is tried (one mode system, a mode set
+// once; after round kSearchRound, once, the whole search of the polish); if it satisfies every condition of the
+// NCP, it is the step's solution and PGS stops there, else PGS goes on from where it stopped (the iterates of one
+// uninterrupted run, to rounding). At the tolerance or the cap, the whole polish.
+void Step::contact_impulses(const Configuration& cfg, const VectorXd& g, Solution& sol) {
+  ModeWork& w = modes_work_;
+  sol.iterations = 0;
+  int checks = 0;
+  w.tried.clear();
+  const VectorXd* guess = warm_previous_ ? &last_impulses_ : &zero_impulses_;
+  while (true) {
+    const int left = max_iter_ - sol.iterations;
+    int iterations = 0;
+    sol.converged = pgs(cfg.G_solver, g, *guess, verify_every_ > 0 ? std::min(verify_every_, left) : left, sol.lam,
+                        iterations);
+    sol.iterations += iterations;
+    if (!sol.lam.allFinite()) return;
+    w.c.noalias() = cfg.G * sol.lam;
+    w.c += g;
+    identify(sol.lam, w.c, sol.modes);
+    if (sol.converged || sol.iterations >= max_iter_ || iterations == 0) break;
+    const bool search = ++checks == kSearchRound;
+    if (search || sol.modes != w.tried) {   // a mode set that failed fails again: tried once
+      w.tried = sol.modes;
+      if (polish(cfg, g, sol, search ? 24 : 1)) return;
+      sol.polished = true;
+      sol.fallback.clear();
+    }
+    guess = &sol.lam;
+  }
+  polish(cfg, g, sol);
 }
 
 }  // namespace rs_ocp

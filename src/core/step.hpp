@@ -88,11 +88,15 @@ struct Derivatives {
 class Step {
  public:
   Step(const std::string& model_text, const MatrixXd& B, double dt, double baumgarte, double max_recovery_speed,
-       double tol, int max_iter, bool warm_previous);
+       double tol, int max_iter, bool warm_previous, int verify_every);
   void add_contact(int joint_id, int frame_id, const Eigen::Matrix4d& placement, double mu, double ground_height);
   void add_friction(const std::vector<int>& joints, const VectorXd& levels);
   void add_limits(const std::vector<int>& joints);
-  void configure_solver(double tol, int max_iter, bool warm_previous);
+  // the round of the verified early stop after which the polish's whole search is tried, once (see step.cpp)
+  static constexpr int kSearchRound = 8;
+  // verify_every: PGS stops early, short of its tolerance, once the exact solution at the modes of its current
+  // impulses satisfies every condition of the NCP; tried every verify_every iterations (0: never)
+  void configure_solver(double tol, int max_iter, bool warm_previous, int verify_every);
 
   int nq() const { return model_.nq; }
   int nv() const { return model_.nv; }
@@ -137,7 +141,7 @@ class Step {
     VectorXd residual, cV, lamV, selection_lamV, step, tau, v_free, g, lam_pgs, c_pgs, lam, c;
     MatrixXd sys, GV;
     Selection sel;
-    std::vector<int> current;
+    std::vector<int> current, tried;   // tried: the last mode set of contact_impulses' early stop
     std::vector<std::vector<int>> queue;
     std::vector<std::size_t> seen;
     std::vector<Violation> reasons;
@@ -145,7 +149,7 @@ class Step {
   void bind(std::shared_ptr<Constraint> piece);
   // the bare kernels of time_step (see bench.cpp)
   void bare_step_kernels(const Configuration& cfg, const VectorXd& x, const Eigen::Ref<const RowMatrixXd>& us,
-                         const std::vector<VectorXd>& v_next);
+                         const std::vector<VectorXd>& v_next, const std::vector<int>& pgs_iterations);
   void bare_jacobian_kernels(const VectorXd& x, const Eigen::Ref<const RowMatrixXd>& us,
                              const std::vector<VectorXd>& v_next);
   // the pieces' loads of the impulses w / scale (nc), into loads (after the joint Jacobians at q)
@@ -169,11 +173,17 @@ class Step {
   bool solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
                    const std::vector<int>& modes, VectorXd& lam, VectorXd& c, Selection& sel,
                    Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, std::string& why) const;
-  void polish(const Configuration& cfg, const VectorXd& g, Solution& sol);
+  // the search over mode sets from sol.modes (at most max_systems mode systems): sol.lam, modes, selection
+  // of the first consistent one (true), else sol.polished = false and sol.fallback says why (sol.lam kept)
+  bool polish(const Configuration& cfg, const VectorXd& g, Solution& sol, std::size_t max_systems = 24);
+  // PGS from the guess with the verified early stop (verify_every_), then the polish: sol.lam, modes, ...
+  void contact_impulses(const Configuration& cfg, const VectorXd& g, Solution& sol);
   // Pinocchio's constraint kernels (kernels.cpp, where their templates are compiled once): the constraint
-  // Jacobian J (nc, nv) and gaps (nc) at q; PGS on the Coulomb NCP of (G, g) from `guess` (converged?)
+  // Jacobian J (nc, nv) and gaps (nc) at q; PGS on the Coulomb NCP of (G, g) from `guess`, at most
+  // max_iterations (converged?)
   void constraints_at(const VectorXd& q, MatrixXd& J, VectorXd& gap);
-  bool pgs(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, VectorXd& lam, int& iterations);
+  bool pgs(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, int max_iterations, VectorXd& lam,
+           int& iterations);
   void velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out,
                    const std::vector<Index>* position = nullptr);
   void force_dq(const Configuration& cfg, const VectorXd& w, MatrixXd& out);
@@ -200,7 +210,7 @@ class Step {
   pinocchio::Data data_;
   MatrixXd B_;
   double dt_, baumgarte_, max_recovery_speed_, tol_;
-  int max_iter_;
+  int max_iter_, verify_every_ = 0;
   bool warm_previous_;
   std::vector<std::shared_ptr<const Constraint>> pieces_;   // immutable once bound: copies of a Step share them
   std::vector<Index> unit_start_;

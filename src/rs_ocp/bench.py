@@ -213,3 +213,53 @@ def backend_iteration_times(problem: Problem, samples: int = 4, iterations: int 
                 best[method] = (per, res.iterations)
     return [dict(backend=m, seconds_per_iteration=best[m][0], iterations=best[m][1],
                  ratio_to_ddp=best[m][0] / best["ddp"][0]) for m in ("ddp", "ipopt")]
+
+
+def contact_probe(problem: Problem, steps: int = 300, restart: int = 10, seed: int = 0, rounds: int = 3) -> dict:
+    """The contact solve over a probe of ``steps`` states: rollouts from x0 under smoothing-sized random controls
+    (the first control plus eps0 noise, clipped to the bounds), restarted every ``restart`` steps, with the
+    dynamics' verified early stop and without it (``verify_every=0``), same states and controls. Returns
+    {"with", "without": {"seconds" (best of ``rounds`` timings of all steps), "median_iterations",
+    "mean_iterations", "at_cap", "stopped_early", "fallbacks"}, "steps", "mode_changes" (steps whose modes
+    differ), "velocity_change" (the largest difference of the constraint velocities c where both steps are
+    exact)}."""
+    dynamics = problem.dynamics
+    if not hasattr(dynamics, "verify_every"):
+        raise ValueError(f"contact_probe: {type(dynamics).__name__} has no contact solve (NCPDynamics only)")
+    rng = np.random.default_rng(seed)
+    eps, u0 = problem.defaults.schedule.eps0, problem.initial_controls()[0]
+    lower = -np.inf if problem.u_lower is None else problem.u_lower
+    upper = np.inf if problem.u_upper is None else problem.u_upper
+    states, controls, x = [], [], problem.x0
+    for k in range(steps):
+        if k % restart == 0:
+            x = problem.x0
+        u = np.clip(u0 + eps * rng.standard_normal(problem.nu), lower, upper)
+        states.append(x)
+        controls.append(u)
+        x = dynamics.step(x, u)
+    out, solutions, every = {"steps": steps}, {}, dynamics.verify_every
+    try:
+        for name, verify_every in (("with", every), ("without", 0)):
+            dynamics.configure_solver(verify_every=verify_every)
+            sols = [dynamics.backend.solution(x, u) for x, u in zip(states, controls)]
+            solutions[name] = sols
+            its = np.array([s.iterations for s in sols])
+            best = np.inf
+            for _ in range(rounds):
+                start = time.perf_counter()
+                for x, u in zip(states, controls):
+                    dynamics.step(x, u)
+                best = min(best, time.perf_counter() - start)
+            out[name] = dict(seconds=best, median_iterations=float(np.median(its)),
+                             mean_iterations=float(its.mean()), at_cap=int(np.sum(its >= dynamics.max_iter)),
+                             stopped_early=int(sum(not s.converged and s.iterations < dynamics.max_iter
+                                                   for s in sols)),
+                             fallbacks=int(sum(not s.polished for s in sols)))
+    finally:
+        dynamics.configure_solver(verify_every=every)
+    pairs = list(zip(solutions["with"], solutions["without"]))
+    out["mode_changes"] = sum(a.modes != b.modes for a, b in pairs)
+    out["velocity_change"] = max((float(np.abs(a.velocities - b.velocities).max()) for a, b in pairs
+                                  if a.polished and b.polished), default=0.0)
+    return out

@@ -9,7 +9,7 @@
     rs-ocp study schedule|estimator|baselines [--problems a,b] [--seeds 10] [--out rs_ocp_out/studies]
     rs-ocp study sample-count [--problems a,b] [--samples 1,4,8,16] [--max-samples 32] [--seeds 10-19]
     rs-ocp study starts [--problems a,b] [--starts 4] [--seeds 10-19]
-    rs-ocp benchmark PROBLEM [--samples 1,4,8,16] [--reference] [--backends] [--crocoddyl] [--solve]
+    rs-ocp benchmark PROBLEM [--samples 1,4,8,16] [--reference] [--backends] [--crocoddyl] [--solve] [--contact]
 
 PROBLEM is a registered name (``rs-ocp list``) or a user's factory, ``path/to/file.py:function`` or
 ``package.module:function`` (its keyword parameters set with ``--param``); see problems.make.
@@ -282,6 +282,9 @@ def _cmd_benchmark(args) -> int:
                          f"compiled core, and the benchmark times the compiled step against the Pinocchio kernels "
                          f"it calls; time a solve with `rs-ocp solve` instead")
     fast = bench.make_on(args.problem, "compiled", **params)
+    if args.contact and not hasattr(fast.dynamics, "verify_every"):
+        raise ValueError(f"--contact: {args.problem}'s dynamics ({type(fast.dynamics).__name__}) have no contact "
+                         f"solve to probe")
     m = max(_counts(args.samples))
     t = bench.sample_times(fast, ref, samples=m)
     print(f"{args.problem}: microseconds per sample at one node of M={m} samples (best of 5 rounds), the compiled "
@@ -291,6 +294,17 @@ def _cmd_benchmark(args) -> int:
         [name, 1e6 * t[key], 1e6 * t["kernels_" + key], t[key] / t["kernels_" + key], 1e6 * t["reference_" + key],
          t["reference_" + key] / t[key]] for name, key in [("step", "step"), ("step + Jacobian", "step_and_jacobian")]
     ]))
+    if args.contact:
+        c = bench.contact_probe(fast, rounds=args.rounds)
+        print(f"{args.problem}: the contact solve over {c['steps']} steps from x0 under eps0-sized random controls "
+              f"(restarted every 10), with the verified early stop (verify_every={fast.dynamics.verify_every}) and "
+              f"without, same states; {c['mode_changes']} steps relabelled, constraint velocities of the exact "
+              f"steps within {c['velocity_change']:.1e}")
+        print(format_table(["PGS", "seconds", "median iterations", "mean iterations", "at the cap", "stopped early",
+                            "fallbacks"],
+                           [[name] + [c[key][k] for k in ("seconds", "median_iterations", "mean_iterations", "at_cap",
+                                                          "stopped_early", "fallbacks")]
+                            for name, key in (("with the early stop", "with"), ("without", "without"))]))
     if args.iterations > 0:
         backends = {"compiled": fast, "reference": ref} if args.reference else {"compiled": fast}
         rows = bench.iteration_times(backends, samples=_counts(args.samples), iterations=args.iterations,
@@ -481,6 +495,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--crocoddyl", action="store_true", help="also time our DDP against Crocoddyl's SolverDDP "
                                                             "on the smooth pendulum (needs crocoddyl)")
     p.add_argument("--solve", action="store_true", help="also time one whole solve on each backend")
+    p.add_argument("--contact", action="store_true", help="also probe the contact solve: PGS iterations, steps at "
+                                                          "its cap, early stops, with and without the early stop")
     p.add_argument("--seed", type=int, default=0, help="the seed of --solve")
     p.add_argument("--param", action="append", metavar="KEY=VALUE")
     return parser

@@ -80,7 +80,7 @@ class CompiledBackend(Backend):
 
     def refresh(self):
         d = self.dynamics
-        self.core.configure_solver(d.tol, d.max_iter, d.warm_start == "previous")
+        self.core.configure_solver(d.tol, d.max_iter, d.warm_start == "previous", d.verify_every)
 
     def solution(self, x, u):
         x_next, v_next, lam, c, converged, iterations, modes, polished, fallback, sel = self.core.solution(x, u)
@@ -155,7 +155,8 @@ def _make_step(dynamics):
     """The compiled twin of an NCPDynamics (or, without constraints, of PinocchioDynamics)."""
     core = _core.Step(dynamics.model.saveToString(), dynamics.B, dynamics.dt, getattr(dynamics, "baumgarte", 1.0),
                       getattr(dynamics, "max_recovery_speed", 0.1), getattr(dynamics, "tol", 1e-10),
-                      int(getattr(dynamics, "max_iter", 2000)), getattr(dynamics, "warm_start", "zero") == "previous")
+                      int(getattr(dynamics, "max_iter", 2000)), getattr(dynamics, "warm_start", "zero") == "previous",
+                      getattr(dynamics, "verify_every", 0))
     for piece in getattr(dynamics, "pieces", []):
         piece.add_to_compiled(core, dynamics.model)
     if core.nc != getattr(dynamics, "nc", 0):

@@ -46,6 +46,9 @@ from .constraints import Constraint, ImpulseEquations
 from .modes import Mode
 from .step_data import Configuration, Selection
 
+# Newton on a mode system has converged where its residual is below this times (1 + max |lambda| + max |c|)
+RESIDUAL_ROUNDING = 1e-14
+
 
 def tolerances(solver_tol: float, lam: np.ndarray) -> tuple[float, float]:
     """(impulse tolerance, velocity tolerance) for telling modes apart, from the NCP solver tolerance."""
@@ -147,10 +150,14 @@ def _solve_modes(pieces, cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray,
             step = np.linalg.solve(system, residual)
         except np.linalg.LinAlgError:
             return "singular mode system"
+        # converged: a step at rounding level, or equations already met to rounding (an ill-conditioned system,
+        # e.g. four coplanar feet, leaves steps of 1e-13 that never shrink further)
+        at_rounding = np.abs(residual).max(initial=0.0) <= RESIDUAL_ROUNDING * (
+            1.0 + np.abs(lam).max(initial=0.0) + np.abs(c).max(initial=0.0))
         lam[rows.free] -= step
         if not np.all(np.isfinite(lam)):
             return "non-finite mode-system solution"
-        if linear or np.abs(step).max(initial=0.0) <= 1e-15 + 1e-13 * np.abs(lam).max(initial=0.0):
+        if linear or at_rounding or np.abs(step).max(initial=0.0) <= 1e-15 + 1e-13 * np.abs(lam).max(initial=0.0):
             return lam, cfg.G @ lam + g, sel
     return "Newton on the sliding contacts did not converge"
 

@@ -32,13 +32,15 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from ..validation import real_number
+from ..validation import positive_int, real_number
 from . import mode_system
 from .base import BackendDynamics
 from .constraints import ContactPoint, JointFriction, JointLimit, PointContact, check_contact, joint_friction_levels
 from .derivatives import StepDerivatives, step_jacobians
 from .pinocchio_smooth import MultibodyStateSpace, actuation_matrix
 from .step_data import Configuration, StepSolution
+
+SEARCH_ROUND = 8   # the round of the verified early stop after which the polish's whole search is tried, once
 
 __all__ = ["ContactPoint", "NCPDynamics", "StepSolution", "gap_law"]
 
@@ -78,6 +80,14 @@ class NCPDynamics(BackendDynamics):
         limits); gap laws with less than half of it are untouched.
     solver : "pgs" or "admm" (Pinocchio's solvers of the Coulomb NCP; the compiled backend has PGS only, so
         "admm" runs on the reference); tol, max_iter: its settings.
+    verify_every : the verified early stop, every ``verify_every`` PGS iterations short of its tolerance
+        (0: never; not for ADMM, whose state a restart would lose): the exact solution at the modes of PGS's
+        current impulses is tried (once per mode set; after SEARCH_ROUND rounds, once, the polish's whole
+        search), and where it meets every condition of the NCP (the polish's test) PGS stops there; else it
+        goes on from where it stopped, as one uninterrupted run would (to rounding). It changes only steps on
+        which PGS was still iterating after ``verify_every`` iterations, and those only within the polish's
+        tolerance where they were exact (a contact at the stick/slip boundary may change its label); see
+        docs/performance.md.
     warm_start : "zero" (every step from lambda = 0: the step is a function of (x, u) alone) or "previous"
         (from the last impulses computed, whatever state they were for: fewer solver iterations in a
         simulation loop, but the result then depends on the call history, within the solver tolerance, and
@@ -94,7 +104,7 @@ class NCPDynamics(BackendDynamics):
                  actuation: np.ndarray | None = None,
                  baumgarte: float = 1.0, solver: str = "pgs", tol: float = 1e-10, max_iter: int = 2000,
                  ground_height: float = 0.0, warm_start: str = "zero", max_recovery_speed: float = 0.1,
-                 backend: str = "auto"):
+                 verify_every: int = 25, backend: str = "auto"):
         from ..backends import bind
 
         self.model = pin.Model(model)
@@ -131,6 +141,7 @@ class NCPDynamics(BackendDynamics):
             self._cdatas.append(cm.createData())
         self._cmodel_list, self._cdata_list = list(self._cmodels), list(self._cdatas)
         self.solver_name = solver
+        self.verify_every = positive_int("verify_every", verify_every, minimum=0)
         self._set_solver(tol, max_iter)
         self._last_impulses = np.zeros(self.nc)
         self._lower = np.tril_indices(self.model.nv, -1)
@@ -179,9 +190,11 @@ class NCPDynamics(BackendDynamics):
         return names
 
     def configure_solver(self, tol: float | None = None, max_iter: int | None = None,
-                         warm_start: str | None = None) -> None:
-        """Change the NCP solver's tolerance, iteration cap or warm start (e.g. tight and frozen for finite
-        differences)."""
+                         warm_start: str | None = None, verify_every: int | None = None) -> None:
+        """Change the NCP solver's tolerance, iteration cap, warm start or verified early stop (e.g. tight and
+        frozen for finite differences)."""
+        if verify_every is not None:
+            self.verify_every = positive_int("verify_every", verify_every, minimum=0)
         if warm_start is not None:
             if warm_start not in ("previous", "zero"):
                 raise ValueError(f"warm_start must be 'previous' or 'zero', got {warm_start!r}")
@@ -266,21 +279,47 @@ class NCPDynamics(BackendDynamics):
             q_next = pin.integrate(model, cfg.q, dt * v_free)
             return StepSolution(np.concatenate([q_next, v_free]), v_free, np.zeros(0), np.zeros(0), True, 0)
         g = cfg.J @ v_free + cfg.b
-        self._result.setConstraintImpulseGuess(self._impulse_guess())
-        converged = bool(self._solver.solve(cfg.delassus, g, self._cmodels, self._cdatas, self._settings,
-                                            self._result))
-        lam = np.array(self._result.retrieveConstraintImpulses())
-        iterations = int(self._result.iterations)
-        modes, selection, fallback = [], None, ""
+        lam, converged, iterations, modes, selection, fallback = self._contact_impulses(cfg, g)
         if np.all(np.isfinite(lam)):
-            modes = mode_system.identify(self.pieces, lam, cfg.G @ lam + g, self.tol)
-            lam, _, modes, selection, fallback = mode_system.polish(self.pieces, cfg, g, lam, modes, self.tol)
             self._last_impulses = lam
         v_next = v_free + cfg.minv @ (cfg.J.T @ lam)
         q_next = pin.integrate(model, cfg.q, dt * v_next)
         velocities = cfg.J @ v_next + cfg.b
         return StepSolution(np.concatenate([q_next, v_next]), v_next, lam, velocities, converged, iterations,
                             modes, selection is not None, fallback, selection)
+
+    def _contact_impulses(self, cfg: Configuration, g: np.ndarray):
+        """The solver in rounds of ``verify_every`` iterations (one round to the cap when 0), the exact solution
+        at its current modes tried after each round that ends short of the tolerance (one mode system, a mode
+        set once; after round SEARCH_ROUND, once, the polish's whole search), taken where it meets every
+        condition of the NCP; at the tolerance or the cap the whole polish.
+        Returns (lam (nc,), converged, iterations, modes, selection, fallback)."""
+        settings, guess, total, checks, tried = self._settings, self._impulse_guess(), 0, 0, None
+        every = self.verify_every if self.solver_name == "pgs" else 0   # ADMM's state does not survive a restart
+        while True:
+            settings.max_iterations = min(every, self.max_iter - total) if every else self.max_iter - total
+            self._result.setConstraintImpulseGuess(guess)
+            converged = bool(self._solver.solve(cfg.delassus, g, self._cmodels, self._cdatas, settings,
+                                                self._result))
+            lam = np.array(self._result.retrieveConstraintImpulses())
+            iterations = int(self._result.iterations)
+            total += iterations
+            if not np.all(np.isfinite(lam)):
+                return lam, converged, total, [], None, ""
+            modes = mode_system.identify(self.pieces, lam, cfg.G @ lam + g, self.tol)
+            if converged or total >= self.max_iter or iterations == 0:
+                break
+            checks += 1
+            search = checks == SEARCH_ROUND
+            if search or modes != tried:   # a mode set that failed fails again: tried once
+                tried = modes
+                polished, _, exact_modes, selection, fallback = mode_system.polish(
+                    self.pieces, cfg, g, lam, modes, self.tol, max_solves=24 if search else 1)
+                if not fallback:
+                    return polished, converged, total, exact_modes, selection, ""
+            guess = lam
+        lam, _, modes, selection, fallback = mode_system.polish(self.pieces, cfg, g, lam, modes, self.tol)
+        return lam, converged, total, modes, selection, fallback
 
     def reference_step(self, x, u):
         return self.solve_step(self.configuration(x), u).x_next

@@ -1,0 +1,106 @@
+"""The verified early stop of the contact solve (NCPDynamics.verify_every): PGS stopped once the exact solution
+at its current modes meets every condition of the NCP changes no step that was exact without it, at arbitrary
+states of every contact problem, and a PGS run in rounds is the same run as one uninterrupted (to rounding:
+a restart recomputes the constraint velocities that PGS otherwise updates)."""
+
+import numpy as np
+import pytest
+
+import problems
+from rs_ocp.bench import contact_probe
+from rs_ocp.dynamics import mode_system
+from rs_ocp.dynamics.checks import random_rollout, random_state
+
+CONTACT_PROBLEMS = ["pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift",
+                    "quadrotor-takeoff", "solo-leg-jump"]
+
+
+def _pair(name, backend):
+    early = problems.make(name).on_backend(backend)
+    full = problems.make(name).on_backend(backend)
+    full.dynamics.configure_solver(verify_every=0)
+    assert early.dynamics.verify_every > 0 and full.dynamics.verify_every == 0
+    return early, full
+
+
+def _states(problem, count, seed=0):
+    """``count`` random (x, u) pairs off a random rollout (rs_ocp.dynamics.checks.random_state)."""
+    xs, us = random_rollout(problem, np.random.default_rng(seed))
+    rng = np.random.default_rng(seed + 1)
+    return [random_state(problem, rng, xs, us) for _ in range(count)]
+
+
+def _compare(early, full, pairs):
+    """The steps with and without the early stop at (x, u) pairs held to each other; returns (steps stopped
+    early, of them those whose modes differ)."""
+    stopped = relabelled = 0
+    for x, u in pairs:
+        a, b = early.dynamics.backend.solution(x, u), full.dynamics.backend.solution(x, u)
+        if a.iterations == b.iterations:     # not stopped early: the same PGS run (restarts round differently)
+            assert a.modes == b.modes and a.polished == b.polished
+            np.testing.assert_allclose(a.x_next, b.x_next, rtol=1e-12, atol=1e-13)
+            continue
+        stopped += 1
+        assert a.polished and a.iterations < b.iterations and not a.converged
+        if not b.polished:   # PGS's impulses at its cap without the early stop: nothing exact to agree with
+            continue
+        if a.modes == b.modes:   # the same mode system solved: the same step and Jacobians
+            scale = 1.0 + np.abs(b.v_next).max()
+            np.testing.assert_allclose(a.x_next, b.x_next, rtol=0, atol=1e-9 * scale)
+            fa, fb = early.dynamics.linearize(x, u), full.dynamics.linearize(x, u)
+            for ja, jb in zip(fa[1:], fb[1:]):
+                np.testing.assert_allclose(ja, jb, rtol=0, atol=1e-7 * (1.0 + np.abs(jb).max()))
+        else:   # another exact mode set: a contact at the stick/slip boundary, within the polish's tolerance
+            relabelled += 1
+            vel_tol = mode_system.tolerances(full.dynamics.tol, b.impulses)[1]
+            np.testing.assert_allclose(a.velocities, b.velocities, rtol=0, atol=4 * vel_tol)
+    return stopped, relabelled
+
+
+@pytest.mark.parametrize("name", CONTACT_PROBLEMS)
+def test_early_stop_changes_no_exact_step_at_random_states(name):
+    early, full = _pair(name, "compiled")
+    stopped, relabelled = _compare(early, full, _states(early, 60))
+    assert relabelled <= max(1, stopped // 10)
+
+
+@pytest.mark.parametrize("backend", ["compiled", "reference"])
+def test_early_stop_on_the_landed_quadrotor(backend):
+    """Landed, under random thrusts (docs/performance.md's probe): steps are stopped early, and the exact ones
+    do not change."""
+    early, full = _pair("quadrotor-takeoff", backend)
+    rng = np.random.default_rng(3)
+    pairs, x = [], early.x0
+    for k in range(150 if backend == "compiled" else 40):
+        if k % 10 == 0:
+            x = early.x0
+        u = np.clip(2.45 * rng.standard_normal(4), 0.0, 5.0)
+        pairs.append((x, u))
+        x = full.dynamics.step(x, u)
+    stopped, relabelled = _compare(early, full, pairs)
+    assert stopped >= 3 and relabelled <= max(1, stopped // 10)
+
+
+def test_contact_probe_reports_the_cap_and_the_early_stops():
+    problem = problems.make("quadrotor-takeoff")
+    out = contact_probe(problem, steps=60, rounds=1)
+    assert out["without"]["at_cap"] > 0 and out["with"]["at_cap"] < out["without"]["at_cap"]
+    assert out["with"]["stopped_early"] > 0 and out["without"]["stopped_early"] == 0
+    assert out["with"]["mean_iterations"] < out["without"]["mean_iterations"]
+    assert out["velocity_change"] < 4e-7   # 4x the polish's velocity tolerance (1e3 x PGS's 1e-10)
+
+
+def test_verify_every_must_be_a_nonnegative_integer():
+    dyn = problems.make("cube-lift").dynamics
+    with pytest.raises(ValueError, match="verify_every"):
+        dyn.configure_solver(verify_every=-1)
+    with pytest.raises(TypeError, match="verify_every"):
+        dyn.configure_solver(verify_every=2.5)
+
+
+def test_benchmark_contact_prints_the_probe(capsys):
+    from rs_ocp.cli import main
+
+    assert main(["benchmark", "quadrotor-takeoff", "--iterations", "0", "--rounds", "1", "--contact"]) == 0
+    out = capsys.readouterr().out
+    assert "the contact solve over 300 steps" in out and "with the early stop" in out and "at the cap" in out
