@@ -148,7 +148,7 @@ def test_ipopt_options_are_passed_through():
 
 def test_bad_options():
     with pytest.raises(ValueError, match="hessian"):
-        IpoptOptions(hessian="exact")
+        IpoptOptions(hessian="newton")
     with pytest.raises(TypeError, match="options"):
         solve(lq_problem(), method="ipopt", options=rs_ocp.DDPOptions())
     for bad in (0.0, -1e-8, "1e-8", True, float("nan")):
@@ -251,9 +251,9 @@ def test_the_problem_chooses_ipopts_hessian_unless_the_caller_does(monkeypatch):
     chosen = []
     original = IpoptSolver.__init__
 
-    def spy(self, problem, options=None):
+    def spy(self, problem, options=None, **kwargs):
         chosen.append(options.hessian)
-        original(self, problem, options)
+        original(self, problem, options, **kwargs)
 
     monkeypatch.setattr(IpoptSolver, "__init__", spy)
     cartpole = problems.make("cartpole-friction", horizon=10)

@@ -215,7 +215,8 @@ class SymbolicCost(Cost):
         label = name.replace(" ", "_")
         self.function = _as_sx(ca.Function(label, inputs, [dense(value), dense(grad), dense(hess)]))
         self._eval = _Evaluator(self.function)
-        self._value = _Evaluator(_as_sx(ca.Function(label + "_value", inputs, [dense(value)])))
+        self.value_function = _as_sx(ca.Function(label + "_value", inputs, [dense(value)]))   # (x, u, t) -> l
+        self._value = _Evaluator(self.value_function)
         self._mapped: dict[tuple[str, int], _Evaluator] = {}
         self.node = 0.0
 
@@ -286,7 +287,8 @@ def symbolic_constraint(expression, x, u=None, *, kind: str = "inequality", term
     expression = _expression("expression", expression, rows, symbols)
     inputs = [s for _, s in symbols]
     wrt = [x] + ([u] if u is not None else [])
-    value_of = _Evaluator(_as_sx(ca.Function("constraint", inputs, [ca.densify(expression)])))
+    function = _as_sx(ca.Function("constraint", inputs, [ca.densify(expression)]))
+    value_of = _Evaluator(function)
     jacobians_of = _Evaluator(_as_sx(ca.Function("constraint_jacobians", inputs,
                                                  [ca.densify(ca.jacobian(expression, v)) for v in wrt])))
     nx = x.numel()
@@ -300,8 +302,10 @@ def symbolic_constraint(expression, x, u=None, *, kind: str = "inequality", term
         mats = [m.reshape(shape, order="F").copy() for m, shape in zip(out, shapes)]
         return mats[0], (mats[1] if u is not None else None)
 
-    return FunctionConstraint(values, jacobians, rows, nx, kind=kind, terminal=terminal, nodes=nodes,
-                              uses_control=u is not None, name=name)
+    constraint = FunctionConstraint(values, jacobians, rows, nx, kind=kind, terminal=terminal, nodes=nodes,
+                                    uses_control=u is not None, name=name)
+    constraint.casadi_function = function   # (x[, u]) -> values, for the exact NLP (rs_ocp.solvers.exact_nlp)
+    return constraint
 
 
 def symbolic_problem(name: str, x, u, *, step=None, ode=None, integrator: str = "rk4", dt: float,

@@ -118,7 +118,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     max_iter_per_level = positive_int("max_iter_per_level", max_iter_per_level)
     if seed is not None:
         seed = positive_int("seed", seed, minimum=0)
-    kind, solver_class = (DDPOptions, DDPSolver) if method == "ddp" else (IpoptOptions, IpoptSolver)
+    kind = DDPOptions if method == "ddp" else IpoptOptions
     options = options if options is not None else d.options if d.options is not None else kind()
     if not isinstance(options, kind):
         raise TypeError(f"options for method {method!r} must be {kind.__name__} (the argument, or the problem's "
@@ -142,7 +142,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
                 kwargs[key] = value
         return solve_starts(problem, starts, seed, kwargs, workers=workers, executor=executor,
                             first_success=first_success)
-    solver = solver_class(problem, options)
+    solver = (IpoptSolver(problem, options, estimator=smoothing.estimator) if method == "ipopt"
+              else DDPSolver(problem, options))
     if method == "ipopt" and (xs_init is not None or init is not None):
         solver.warm_start(init.sensitivities if init is not None else {}, xs_init)
     elif init is not None:

@@ -37,8 +37,9 @@ from ..problem import Problem
 from ..smoothing import SmoothedDynamics
 from ._casadi_bridge import HessianCallback, IterationCallback, VectorCallback, csc_pattern
 from ._continuation import LevelOutcome
+from .exact_nlp import ExactGraph, exact_unsupported, parameters
 
-HESSIANS = ("gauss-newton", "limited-memory", "block-bfgs")
+HESSIANS = ("gauss-newton", "limited-memory", "block-bfgs", "exact")
 
 _STATUS = {
     "Solve_Succeeded": "converged",
@@ -59,10 +60,12 @@ _STATUS = {
 @dataclass(frozen=True)
 class IpoptOptions:
     """hessian: "gauss-newton" (of the cost, the dynamics' curvature dropped), "block-bfgs" (that plus one damped
-    BFGS block per node for the dynamics' curvature, see ShootingEvaluator.curvature_update) or
-    "limited-memory" (Ipopt's L-BFGS of the whole Lagrangian); feasibility_tol: the largest shooting gap (units
-    of the states' tangent space) at which Ipopt may stop, also at its "acceptable" level; ipopt: extra Ipopt
-    options by name (e.g. {"mu_strategy": "adaptive"}), applied last."""
+    BFGS block per node for the dynamics' curvature, see ShootingEvaluator.curvature_update),
+    "limited-memory" (Ipopt's L-BFGS of the whole Lagrangian) or "exact" (a problem from rs_ocp.symbolic only:
+    the whole NLP as one CasADi graph with the exact Hessian of the Lagrangian, rs_ocp.solvers.exact_nlp);
+    feasibility_tol: the largest shooting gap (units of the states' tangent space) at which Ipopt may stop, also
+    at its "acceptable" level; ipopt: extra Ipopt options by name (e.g. {"mu_strategy": "adaptive"}), applied
+    last."""
 
     hessian: str = "gauss-newton"
     feasibility_tol: float = 1e-8
@@ -197,6 +200,10 @@ class ShootingEvaluator:
                     values.append((gx @ state.integrate_jacobian(self.xbar[t], dxs[t])).ravel())
             self._jac = np.concatenate(values)[self._jac_order]
 
+    def solver_arguments(self) -> dict:
+        """Extra arguments of the nlpsol call (the exact NLP's parameters)."""
+        return {}
+
     def constraints(self, w):
         self.calls["constraints"] += 1
         self._evaluate(w, derivatives=False)
@@ -294,6 +301,26 @@ class ShootingEvaluator:
         self._curvature_point = None
 
 
+class ExactEvaluator(ShootingEvaluator):
+    """The layout of ShootingEvaluator over the exact graph of a symbolic problem (rs_ocp.solvers.exact_nlp):
+    the NLP itself is ``graph.nlp``, evaluated by CasADi; this evaluator gives its parameters and its
+    constraint values at an iterate."""
+
+    def __init__(self, problem: Problem, model: SmoothedDynamics, xbar: np.ndarray, graphs: dict[int, ExactGraph]):
+        super().__init__(problem, model, xbar)
+        samples = model.node_samples(slice(0, 1))[0].shape[1]
+        if samples not in graphs:   # graphs: the solver's cache, one graph per sample count
+            graphs[samples] = ExactGraph(problem, samples, self.constraint_rows)
+        self.graph, self.params = graphs[samples], parameters(model, xbar, problem.horizon)
+
+    def solver_arguments(self) -> dict:
+        return {"p": self.params}
+
+    def constraints(self, w):
+        self.calls["constraints"] += 1
+        return np.asarray(self.graph.constraints(w, self.params)).ravel()
+
+
 class IpoptSolver:
     """Solves the sub-problems of a schedule by multiple shooting and Ipopt; see the module docstring. Its
     NLP is deterministic: the smoothed dynamics of a sub-problem keep one frozen sample set."""
@@ -301,9 +328,14 @@ class IpoptSolver:
     resample = "sub-problem"
     finish_last = True   # the schedule's last sub-problem gets the rest of the iteration budget
 
-    def __init__(self, problem: Problem, options: IpoptOptions | None = None):
+    def __init__(self, problem: Problem, options: IpoptOptions | None = None, estimator: str = "first-order"):
         self.problem = problem
         self.options = options or IpoptOptions()
+        self._graphs: dict[int, ExactGraph] = {}   # hessian "exact": the NLP graph per sample count M
+        if self.options.hessian == "exact":
+            reason = exact_unsupported(problem, estimator)
+            if reason:
+                raise ValueError(f"hessian='exact': {reason}; use another hessian for this problem")
         self.xbar: np.ndarray | None = None
         self.max_gap = float("nan")
         self.sensitivities: dict = {}   # the latest sub-problem's multipliers (Result.sensitivities)
@@ -354,11 +386,7 @@ class IpoptSolver:
         every iteration (True stops Ipopt). ``forced``: Ipopt's tolerances out of reach, so that it takes all
         ``budget`` iterations (the warm-up); ``warm``: Ipopt starts from the multipliers it is given."""
         ev = evaluator
-        g = VectorCallback("defects", ev, ev.m, ev.constraints, ev.constraints_jacobian, ev.jac_sparsity)
-        dense_grad = ca.Sparsity.dense(1, ev.n)
-        f = VectorCallback("cost", ev, 1, ev.cost, ev.cost_gradient, dense_grad)
         iteration = IterationCallback("iteration", ev.n, ev.m, on_iteration)
-        w = ca.MX.sym("w", ev.n)
         tol = 1e-300 if forced else float(alpha)
         opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "ipopt.max_iter": int(budget),
                 "ipopt.tol": tol, "ipopt.acceptable_tol": 10.0 * tol, "ipopt.acceptable_iter": 0 if forced else 5,
@@ -368,6 +396,12 @@ class IpoptSolver:
             opts["ipopt.warm_start_init_point"] = "yes"
         if forced:
             opts.update({"ipopt.constr_viol_tol": tol, "ipopt.dual_inf_tol": tol, "ipopt.compl_inf_tol": tol})
+        if isinstance(ev, ExactEvaluator):   # one CasADi graph: exact derivatives, Ipopt's default Hessian
+            opts.update({f"ipopt.{k}": v for k, v in self.options.ipopt.items()})
+            return ca.nlpsol("rs_ocp_exact_shooting", "ipopt", ev.graph.nlp, opts), [iteration]
+        g = VectorCallback("defects", ev, ev.m, ev.constraints, ev.constraints_jacobian, ev.jac_sparsity)
+        f = VectorCallback("cost", ev, 1, ev.cost, ev.cost_gradient, ca.Sparsity.dense(1, ev.n))
+        w = ca.MX.sym("w", ev.n)
         callbacks = [g, f, iteration]
         if self.options.hessian in ("gauss-newton", "block-bfgs"):
             hess = HessianCallback("hess_gn", ev, ev.m)
@@ -385,7 +419,10 @@ class IpoptSolver:
         p = self.problem
         eps = model.eps
         xbar = self.xbar if self.xbar is not None else self._warm_start(model, us)
-        ev = self.last_evaluator = ShootingEvaluator(p, model, xbar)
+        if self.options.hessian == "exact":
+            ev = self.last_evaluator = ExactEvaluator(p, model, xbar, self._graphs)
+        else:
+            ev = self.last_evaluator = ShootingEvaluator(p, model, xbar)
         if self.options.hessian == "block-bfgs":
             ev.track_curvature()
         lbx, ubx = -np.inf * np.ones(ev.n), np.inf * np.ones(ev.n)
@@ -444,7 +481,7 @@ class _Run:
         start, self.init_duals = self.init_duals, None
         self._nlp, _keep = self.solver.build(self.ev, self.fields["alpha"], budget, self.on_iteration, forced,
                                              warm=start is not None)
-        args = dict(x0=w0, lbg=self.ev.lbg, ubg=self.ev.ubg, lbx=lbx, ubx=ubx)
+        args = dict(x0=w0, lbg=self.ev.lbg, ubg=self.ev.ubg, lbx=lbx, ubx=ubx, **self.ev.solver_arguments())
         if start is not None:
             args.update(lam_g0=start[0], lam_x0=start[1])
         sol = self._nlp(**args)
