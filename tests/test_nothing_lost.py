@@ -65,6 +65,16 @@ def test_a_folder_made_with_other_parameters_is_refused_unless_overwrite(tmp_pat
     assert json.loads((tmp_path / "job.json").read_text())["params"]["pendulum-friction"]["friction"] == 2.0
 
 
+def test_a_run_folder_that_cannot_be_written_is_refused_before_any_solve(tmp_path):
+    """A file where a run's folder would go (or a folder that refuses files) was found only when that run was
+    saved, after the solves before it; every run folder is now checked first, and the error names it."""
+    (tmp_path / "ddp-adaptive").mkdir()
+    (tmp_path / "ddp-adaptive" / "seed1").write_text("not a folder")
+    with pytest.raises(ValueError, match=r"--out: .*ddp-adaptive/seed1 is a file"):
+        quick_compare(tmp_path, dict(friction=1.0), seeds=2)
+    assert not (tmp_path / "ddp-adaptive" / "seed0").exists()     # no run was solved
+
+
 def test_the_fingerprint_covers_the_keywords_a_factory_does_not_record(tmp_path):
     """Loss path 3: a factory that does not copy a keyword into Problem.params; runs asked for other values
     had the same fingerprint, so a re-run loaded the old runs as the new ones."""

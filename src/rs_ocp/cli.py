@@ -35,7 +35,6 @@ import contextlib
 import os
 import sys
 import math
-import tempfile
 from pathlib import Path
 
 
@@ -46,7 +45,7 @@ from .smoothing import ESTIMATORS, Smoothing
 from .result import Result, ResultFileError
 from .solvers import METHODS, SCHEDULES, solve
 from . import __version__
-from .runs import StudyInterrupted
+from .runs import StudyInterrupted, writable_folder
 from .validation import positive_int
 from .studies import STUDIES, compare, format_table, seed_list
 
@@ -140,35 +139,6 @@ def _smoothing_args(args, problem):
 
 
 _PICTURES = ("convergence.png", "trajectories.png", "filmstrip.png", "motion.gif")
-
-
-def writable_folder(path: Path, flag: str = "--out", overwrite: bool = True) -> Path:
-    """Check, before any solve and without creating anything, that ``path`` can hold results: an existing
-    folder in which a file can be written, or a new one under a writable folder; with ``overwrite`` False,
-    one without a saved result; every folder still to be made has a name the file system takes and is not a
-    dangling symbolic link. ValueError naming ``flag``."""
-    for name in path.parts:   # before any lookup: the system refuses to look a too-long name up
-        if len(os.fsencode(name)) > 255:
-            raise ValueError(f"{flag}: the folder name {name[:40]}... is {len(os.fsencode(name))} bytes long, "
-                             f"above the file systems' limit of 255")
-    if path.exists() and not path.is_dir():
-        raise ValueError(f"{flag}: {path} is a file, not a folder")
-    parent = path
-    while not parent.exists():
-        if parent.is_symlink():
-            raise ValueError(f"{flag}: {parent} is a symbolic link to {os.readlink(parent)}, which does not exist")
-        parent = parent.parent
-    if not parent.is_dir():
-        raise ValueError(f"{flag}: {path} is under {parent}, which is a file")
-    try:
-        with tempfile.TemporaryFile(dir=parent):
-            pass
-    except OSError as exc:
-        raise ValueError(f"{flag}: cannot write into {parent} ({exc.strerror or exc})") from None
-    if not overwrite and (path / "result.json").exists():
-        raise ValueError(f"{flag}: {path} already holds a result; pass --overwrite to replace it, or choose "
-                         f"another folder")
-    return path
 
 
 def _cmd_solve(args) -> int:

@@ -35,6 +35,7 @@ import json
 import os
 import socket
 import sys
+import tempfile
 import time
 from concurrent.futures import Executor
 from pathlib import Path
@@ -188,6 +189,35 @@ def _take_lock(lock: Path) -> None:
     raise ValueError(f"--out: cannot take the lock {lock}")
 
 
+def writable_folder(path: Path, flag: str = "--out", overwrite: bool = True) -> Path:
+    """Check, before any solve and without creating anything, that ``path`` can hold results: an existing
+    folder in which a file can be written, or a new one under a writable folder; with ``overwrite`` False,
+    one without a saved result; every folder still to be made has a name the file system takes and is not a
+    dangling symbolic link. ValueError naming ``flag``."""
+    for name in path.parts:   # before any lookup: the system refuses to look a too-long name up
+        if len(os.fsencode(name)) > 255:
+            raise ValueError(f"{flag}: the folder name {name[:40]}... is {len(os.fsencode(name))} bytes long, "
+                             f"above the file systems' limit of 255")
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{flag}: {path} is a file, not a folder")
+    parent = path
+    while not parent.exists():
+        if parent.is_symlink():
+            raise ValueError(f"{flag}: {parent} is a symbolic link to {os.readlink(parent)}, which does not exist")
+        parent = parent.parent
+    if not parent.is_dir():
+        raise ValueError(f"{flag}: {path} is under {parent}, which is a file")
+    try:
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as exc:
+        raise ValueError(f"{flag}: cannot write into {parent} ({exc.strerror or exc})") from None
+    if not overwrite and (path / "result.json").exists():
+        raise ValueError(f"{flag}: {path} already holds a result; pass --overwrite to replace it, or choose "
+                         f"another folder")
+    return path
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -301,6 +331,8 @@ def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, worke
             progress.report(run.label, saved, loaded=True)
         else:
             fingerprints[index] = fingerprint
+    for index in fingerprints:   # every run folder to be written, checked before any solve
+        writable_folder(jobs[index][1])
 
     def keep(index: int, result: Result) -> None:
         run, directory = jobs[index]
