@@ -3,11 +3,13 @@ tests that should catch each run against it, and the outcome tabulated (caught, 
 
     python examples/mutation_check.py [--only NAME] [--out rs_ocp_out/mutation.json]
 
-The mutants are in the Python source (the step, the smoothing estimators, the DDP passes and line search,
-the schedule, the continuation, the costs, the result files); the copy runs with the installed compiled core
+The mutants of the Python source (the step, the smoothing estimators, the DDP passes and line search, the
+schedule, the continuation, the costs, the result files) run with the installed compiled core
 (rs_ocp/_core*.so copied in), so a mutant of the reference is caught by the tests that hold the compiled
-backend to it. Mutants of the C++ core need a rebuild each and are not in this list (see docs: the planted
-C++ Jacobian error of tests/test_backend_conformance.py).
+backend to it. The mutants of the C++ core (CPP_MUTANTS, ``--cpp``) are built each into their copy (``pip
+wheel``, a few minutes a mutant) and run with it in place of the installed core.
+
+    python examples/mutation_check.py --cpp [--only NAME]
 """
 
 from __future__ import annotations
@@ -134,6 +136,48 @@ MUTANTS = [
            "us[t] = np.clip(self.us[t], lower, upper)", ("tests/test_constraints.py",)),
 ]
 
+CPP_MUTANTS = [
+    Mutant("compiled estimator averages the control Jacobians over M + 1 samples", "core/smoothing.cpp",
+           "const MatrixXd fu_mean = fu_sum / static_cast<double>(M);",
+           "const MatrixXd fu_mean = fu_sum / static_cast<double>(M + 1);",
+           ("tests/test_backend_conformance.py", "tests/test_smoothing.py")),
+    Mutant("early stop keeps PGS's unfinished impulses when the polish rejects them", "core/step.cpp",
+           "if (polish(cfg, g, sol, search ? 24 : 1)) return;", "polish(cfg, g, sol, search ? 24 : 1); return;",
+           ("tests/test_contact_solve.py", "tests/test_backend_conformance.py")),
+    Mutant("Newton on the sliding contacts accepts a residual a million times too large", "core/mode_system.cpp",
+           "<= kResidualRounding * scale;", "<= 1e6 * kResidualRounding * scale;",
+           ("tests/test_backend_conformance.py", "tests/test_jacobian_properties.py")),
+]
+
+
+def build_core(src: Path, work: Path) -> str:
+    """Build the compiled core of the project copy whose sources are ``src`` and put it in src/rs_ocp ("" when
+    built, else why not)."""
+    project = work / "project"
+    if project.exists():
+        shutil.rmtree(project)
+    project.mkdir()
+    for name in ("pyproject.toml", "CMakeLists.txt", "README.md"):
+        shutil.copy2(ROOT / name, project / name)
+    shutil.copytree(src, project / "src")
+    wheels = work / "wheels"
+    shutil.rmtree(wheels, ignore_errors=True)
+    run = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(wheels), str(project)],
+                         capture_output=True, text=True, timeout=1800)
+    if run.returncode != 0:
+        return "the mutant does not build: " + (run.stderr.strip().splitlines() or ["?"])[-1]
+    import zipfile
+
+    for wheel in wheels.glob("*.whl"):
+        with zipfile.ZipFile(wheel) as z:
+            for name in z.namelist():
+                if name.startswith("rs_ocp/_core") and name.endswith(".so"):
+                    for old in (src / "rs_ocp").glob("_core*.so"):
+                        old.unlink()
+                    (src / "rs_ocp" / Path(name).name).write_bytes(z.read(name))
+                    return ""
+    return "no compiled core in the wheel"
+
 
 def run_mutant(mutant: Mutant, work: Path) -> dict:
     """Apply ``mutant`` to a fresh copy of src/ under ``work`` and run its tests: dict(name, caught, by)."""
@@ -149,6 +193,10 @@ def run_mutant(mutant: Mutant, work: Path) -> dict:
     if text.count(mutant.before) != 1:
         return dict(name=mutant.name, caught=None, by=f"the text to replace occurs {text.count(mutant.before)} times")
     target.write_text(text.replace(mutant.before, mutant.after))
+    if mutant.path.startswith("core/"):
+        why = build_core(src, work)
+        if why:
+            return dict(name=mutant.name, caught=None, by=why)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")]))
     run = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *mutant.tests],
                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
@@ -161,8 +209,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", default=None, help="run only the mutants whose name contains this")
     parser.add_argument("--out", default="rs_ocp_out/mutation.json")
+    parser.add_argument("--cpp", action="store_true", help="the mutants of the C++ core (each built: minutes)")
     args = parser.parse_args(argv)
-    mutants = [m for m in MUTANTS if args.only is None or args.only in m.name]
+    mutants = [m for m in (CPP_MUTANTS if args.cpp else MUTANTS) if args.only is None or args.only in m.name]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for mutant in mutants:
