@@ -181,7 +181,7 @@ void Step::contact_impulses(const Configuration& cfg, const VectorXd& g, Solutio
     const bool search = ++checks == kSearchRound;
     if (search || sol.modes != w.tried) {   // a mode set that failed fails again: tried once
       w.tried = sol.modes;
-      if (polish(cfg, g, sol, search ? 24 : 1)) return;
+      if (polish(cfg, g, sol, search ? kMaxModeSystems : 1)) return;
       sol.polished = true;
       sol.fallback.clear();
     }

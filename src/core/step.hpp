@@ -94,6 +94,8 @@ class Step {
   void add_limits(const std::vector<int>& joints);
   // the round of the verified early stop after which the polish's whole search is tried, once (see step.cpp)
   static constexpr int kSearchRound = 8;
+  // the most mode systems one polish solves (mode_system.MAX_MODE_SYSTEMS)
+  static constexpr std::size_t kMaxModeSystems = 24;
   // verify_every: PGS stops early, short of its tolerance, once the exact solution at the modes of its current
   // impulses satisfies every condition of the NCP; tried every verify_every iterations (0: never)
   void configure_solver(double tol, int max_iter, bool warm_previous, int verify_every);
@@ -175,7 +177,7 @@ class Step {
                    Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, std::string& why) const;
   // the search over mode sets from sol.modes (at most max_systems mode systems): sol.lam, modes, selection
   // of the first consistent one (true), else sol.polished = false and sol.fallback says why (sol.lam kept)
-  bool polish(const Configuration& cfg, const VectorXd& g, Solution& sol, std::size_t max_systems = 24);
+  bool polish(const Configuration& cfg, const VectorXd& g, Solution& sol, std::size_t max_systems = kMaxModeSystems);
   // PGS from the guess with the verified early stop (verify_every_), then the polish: sol.lam, modes, ...
   void contact_impulses(const Configuration& cfg, const VectorXd& g, Solution& sol);
   // Pinocchio's constraint kernels (kernels.cpp, where their templates are compiled once): the constraint

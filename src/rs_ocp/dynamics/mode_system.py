@@ -48,6 +48,7 @@ from .step_data import Configuration, Selection
 
 # Newton on a mode system has converged where its residual is below this times (1 + max |lambda| + max |c|)
 RESIDUAL_ROUNDING = 1e-14
+MAX_MODE_SYSTEMS = 24   # the most mode systems one polish solves
 
 
 def tolerances(solver_tol: float, lam: np.ndarray) -> tuple[float, float]:
@@ -163,7 +164,8 @@ def _solve_modes(pieces, cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray,
 
 
 def polish(pieces: Sequence[Constraint], cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray,
-           modes: list[list[Mode]], solver_tol: float, max_newton: int = 60, max_solves: int = 24):
+           modes: list[list[Mode]], solver_tol: float, max_newton: int = 60,
+           max_solves: int = MAX_MODE_SYSTEMS):
     """Solve the mode system from PGS's impulses lam_pgs (nc,). Returns (lam, c, modes, selection, reason):
     reason '' when lam solves the mode equations of the returned modes and agrees with them, else why PGS's
     impulses are kept (lam, c then PGS's, modes PGS's).

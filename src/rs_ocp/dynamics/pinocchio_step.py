@@ -314,7 +314,7 @@ class NCPDynamics(BackendDynamics):
             if search or modes != tried:   # a mode set that failed fails again: tried once
                 tried = modes
                 polished, _, exact_modes, selection, fallback = mode_system.polish(
-                    self.pieces, cfg, g, lam, modes, self.tol, max_solves=24 if search else 1)
+                    self.pieces, cfg, g, lam, modes, self.tol, max_solves=mode_system.MAX_MODE_SYSTEMS if search else 1)
                 if not fallback:
                     return polished, converged, total, exact_modes, selection, ""
             guess = lam

@@ -313,6 +313,9 @@ class ExactEvaluator(ShootingEvaluator):
             graphs[samples] = ExactGraph(problem, samples, self.constraint_rows)
         self.graph, self.params = graphs[samples], parameters(model, xbar, problem.horizon)
 
+    def _build_patterns(self):   # the graph has its own sparsity: the callbacks' patterns are not needed
+        pass
+
     def solver_arguments(self) -> dict:
         return {"p": self.params}
 
