@@ -5,6 +5,7 @@ end with their job."""
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -95,13 +96,13 @@ def test_summaries_and_figures_that_fail_part_way_leave_the_old_ones_whole(tmp_p
     before = {name: (tmp_path / name).read_bytes() for name in ("summary.md", "summary.json", "convergence.png")}
     real = result_module._write_temporary
 
-    def failing(path, write):
+    def failing(path, write, **kwargs):
         if path.name in before:
             def partial(f):
                 f.write(b"partial")
                 raise OSError(27, "File too large")
-            return real(path, partial)
-        return real(path, write)
+            return real(path, partial, **kwargs)
+        return real(path, write, **kwargs)
 
     monkeypatch.setattr(result_module, "_write_temporary", failing)
     for name in ("summary.md", "convergence.png"):
@@ -156,3 +157,59 @@ def alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+def cli_under_a_file_size_limit(args, limit: int, cwd):
+    """`rs-ocp ARGS` with every file it writes limited to ``limit`` bytes (EFBIG beyond: a full disk's
+    behaviour for the writer, without filling one)."""
+    import resource
+
+    def limited():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return subprocess.run([sys.executable, "-m", "rs_ocp.cli", *args], capture_output=True, text=True, cwd=cwd,
+                          preexec_fn=limited if limit else None, timeout=600)
+
+
+QUICK = ["--param", "horizon=20"]
+
+
+@pytest.mark.parametrize("limit, says", [(8_000, r"cannot write (trajectory\.npz|result\.json) in \S*out: File too "
+                                                 r"large; the folder's earlier result, if any, is unchanged; this "
+                                                 r"solve's result \(status \w+, true cost [\d.e+-]+\) is not saved"),
+                                         (30_000, r"cannot write convergence\.png in \S*out: File too large; .*; the "
+                                                  r"result is saved in \S*out")])
+def test_a_full_disk_ends_a_solve_in_one_line_naming_the_folder_and_what_is_kept(tmp_path, limit, says):
+    """A write refused by the system during `solve --overwrite`: exit 1, one line naming the file, the folder
+    and what is kept, no traceback; where the result itself could not be written, the old one is whole."""
+    solve = ["solve", "pendulum-friction", *QUICK, "--quiet", "--out", "out"]
+    assert cli_under_a_file_size_limit(solve, 0, tmp_path).returncode == 0
+    before = (tmp_path / "out" / "result.json").read_bytes()
+    run = cli_under_a_file_size_limit(solve + ["--overwrite", "--seed", "1"], limit, tmp_path)
+    assert run.returncode == 1, run.stderr
+    assert "Traceback" not in run.stderr and run.stderr.count("\n") == 1, run.stderr
+    assert re.search(says, run.stderr), run.stderr
+    kept = Result.load(tmp_path / "out")
+    assert kept.seed == (0 if "not saved" in says else 1)
+    if kept.seed == 0:
+        assert (tmp_path / "out" / "result.json").read_bytes() == before
+    assert not [p for p in (tmp_path / "out").iterdir() if p.name.endswith(".tmp")]
+
+
+def test_a_full_disk_ends_a_compare_in_one_line_and_the_same_command_again_completes_it(tmp_path):
+    """Runs that cannot be saved end the job in one line saying how many runs are kept; a summary that
+    cannot be written says every run is saved; the same command again, with room, loads them and writes it."""
+    compare_args = ["compare", "pendulum-friction", *QUICK, "--variants", "adaptive", "--seeds", "2", "--workers",
+                    "1", "--out", "out"]
+    run = cli_under_a_file_size_limit(compare_args, 8_000, tmp_path)
+    assert run.returncode == 1 and "Traceback" not in run.stderr and run.stderr.count("\n") == 1, run.stderr
+    assert re.search(r"cannot write \S+ in \S*seed0: File too large; .*; pendulum-friction ddp-adaptive seed=0 is "
+                     r"lost, the 0 runs of this job saved or loaded before it are kept", run.stderr), run.stderr
+    run = cli_under_a_file_size_limit(compare_args, 60_000, tmp_path)
+    assert run.returncode == 1 and "Traceback" not in run.stderr and run.stderr.count("\n") == 1, run.stderr
+    assert re.search(r"cannot write convergence\.png in \S*out: File too large; .*; every run is saved under "
+                     r"\S*out: the same command again, with room, loads them and writes the summary", run.stderr)
+    run = cli_under_a_file_size_limit(compare_args, 0, tmp_path)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.count(": loaded success=") == 2
+    assert (tmp_path / "out" / "convergence.png").stat().st_size > 60_000

@@ -367,6 +367,7 @@ execute_runs(small_runs(2, Path({str(killed_dir)!r})), log=print)
 USER_FILE = '''
 import numpy as np
 import problems
+from rs_ocp.costs import Cost
 
 
 def broken(mass: float = 1.0):
@@ -383,10 +384,43 @@ def vague(mass: float = 1.0):
     p = problems.make("pendulum", horizon=20, dt=0.02)
     p.success_fn = lambda xs, us: float(xs[-1, 0])   # a number, not a bool
     return p
+
+
+class Touchy(Cost):
+    """The pendulum's running cost, whose derivatives divide by zero."""
+
+    def __init__(self, inner):
+        self.inner, self.ndx, self.nu = inner, inner.ndx, inner.nu
+
+    def value(self, x, u):
+        return self.inner.value(x, u)
+
+    def derivatives(self, x, u):
+        return 1.0 / 0.0
+
+
+def touchy(mass: float = 1.0):
+    p = problems.make("pendulum", horizon=20, dt=0.02)
+    p.running_cost = Touchy(p.running_cost)
+    return p
+
+
+def picky(mass: float = 1.0):
+    """A success criterion that raises on every smoothed run's iterates (their first control is not 0)."""
+    p = problems.make("pendulum", horizon=20, dt=0.02)
+
+    def success(xs, us):
+        if us[0, 0] != 0.0:
+            raise KeyError("no such key")
+        return False
+    p.success_fn = success
+    return p
 '''
 
 
 @pytest.mark.parametrize("factory, named", [("broken", r"user\.py:broken raised ZeroDivisionError: float division"),
+                                            ("touchy", r"user\.py:Touchy\.derivatives \(in a solve of problem "
+                                                       r"'pendulum'\) raised ZeroDivisionError"),
                                             ("fussy", r"user\.py:fussy\.<locals>\.<lambda> \(the success criterion "
                                                       r"of problem 'pendulum'\) raised IndexError"),
                                             ("vague", r"user\.py:vague\.<locals>\.<lambda> .* returned float")])
@@ -397,3 +431,20 @@ def test_user_code_that_raises_is_named_by_file_and_function(tmp_path, monkeypat
     err = capsys.readouterr().err
     assert re.search(named, err), err
     assert "Traceback" not in err and err.count("\n") == 1
+
+
+def test_a_job_names_each_run_whose_user_code_raised_and_keeps_the_others(tmp_path, monkeypatch, capsys):
+    """A success criterion that raises in some runs of a `compare`: each such run is named as it ends, the job
+    goes on with the others and saves them, and ends on one line naming the runs not solved, exit 2."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "user.py").write_text(USER_FILE)
+    code = main(["compare", "user.py:picky", "--variants", "none,adaptive", "--seeds", "2", "--out", "out"])
+    captured = capsys.readouterr()
+    assert code == 2, captured
+    assert "Traceback" not in captured.err and captured.err.count("\n") == 1
+    assert re.search(r"2 of 3 runs not solved, user code raised \(the other runs are saved\): .*picky ddp-adaptive "
+                     r"seed=0, .*picky ddp-adaptive seed=1; the first: user\.py:picky\.<locals>\.success .* raised "
+                     r"KeyError", captured.err), captured.err
+    assert captured.out.count("not solved: user.py:picky.<locals>.success") == 2
+    assert Result.load(tmp_path / "out" / "ddp-none" / "seed0").method == "ddp"
+    assert not (tmp_path / "out" / "ddp-adaptive" / "seed0" / "result.json").exists()

@@ -42,10 +42,10 @@ import problems
 
 from . import plotting
 from .smoothing import ESTIMATORS, Smoothing
-from .result import Result, ResultFileError
+from .result import Result, ResultFileError, WriteError
 from .solvers import METHODS, SCHEDULES, solve
 from . import __version__
-from .runs import StudyInterrupted, writable_folder
+from .runs import RunNotSaved, StudyInterrupted, writable_folder
 from .validation import positive_int
 from .studies import STUDIES, compare, format_table, seed_list
 
@@ -172,26 +172,43 @@ def _cmd_solve(args) -> int:
                        workers=workers, executor=executor, first_success=args.first_success, init=init)
     if starts > 1:
         print(_starts_table(result))
+    try:
+        result.save(out)
+    except WriteError as exc:
+        raise WriteError(f"{exc}; this solve's result (status {result.status}, true cost {result.cost:.6g}) is not "
+                         f"saved") from None
     for name in _PICTURES:   # an earlier run's pictures must not stand beside this result
         (out / name).unlink(missing_ok=True)
-    result.save(out)
     if result.extra.get("interrupted"):
         print(f"interrupted (Ctrl-C): the last iterate saved in {out} (status stopped, "
               f"{result.iterations} iterations, true cost {result.cost:.6g})")
         return 130
-    plotting.close(plotting.convergence([result], path=out / "convergence.png"),
-                   plotting.trajectories([result], problem.dt, path=out / "trajectories.png",
-                                         state_names=problem.state_names, control_names=problem.control_names))
-    if args.animate:
-        model = problem.dynamics.model
-        plotting.close(plotting.filmstrip(result, model, path=out / "filmstrip.png", target=problem.target,
-                                          dt=problem.dt))
-        plotting.animation(result, model, out / "motion.gif", target=problem.target)
-        print(f"wrote {out}/filmstrip.png and motion.gif")
+    with _kept_when_a_write_fails(f"the result is saved in {out}"):   # the figures are drawn from it
+        plotting.close(plotting.convergence([result], path=out / "convergence.png"),
+                       plotting.trajectories([result], problem.dt, path=out / "trajectories.png",
+                                             state_names=problem.state_names, control_names=problem.control_names))
+        if args.animate:
+            model = problem.dynamics.model
+            plotting.close(plotting.filmstrip(result, model, path=out / "filmstrip.png", target=problem.target,
+                                              dt=problem.dt))
+            plotting.animation(result, model, out / "motion.gif", target=problem.target)
+            print(f"wrote {out}/filmstrip.png and motion.gif")
     print(f"success={result.success} ({problem.success_description}); status={result.status}; "
           f"true cost={result.cost:.6g}; iterations={result.iterations}; wall time={result.wall_time:.2f} s")
     print(f"wrote {out}/result.json, trajectory.npz, convergence.png, trajectories.png")
     return 0
+
+
+@contextlib.contextmanager
+def _kept_when_a_write_fails(kept: str):
+    """A summary or a figure that cannot be written (WriteError, not a run's own RunNotSaved) says, after its
+    own message, what of the job is kept: ``kept``."""
+    try:
+        yield
+    except RunNotSaved:
+        raise
+    except WriteError as exc:
+        raise WriteError(f"{exc}; {kept}") from None
 
 
 def _starts_table(result) -> str:
@@ -227,7 +244,8 @@ def _cmd_compare(args) -> int:
     problem = problems.make(args.problem, **params).with_defaults()   # bad parameters: refused before any write
     out = Path(args.out) if args.out else DEFAULT_OUT / problem.name
     writable_folder(out)
-    with _executor(args) as (workers, executor):
+    with _executor(args) as (workers, executor), _kept_when_a_write_fails(
+            f"every run is saved under {out}: the same command again, with room, loads them and writes the summary"):
         compare(args.problem, out, seeds, args.samples, methods, params, variants=variants, resume=True,
                 workers=workers, executor=executor, overwrite=args.overwrite,
                 starts=positive_int("--starts", args.starts))
@@ -328,7 +346,9 @@ def _cmd_study(args) -> int:
         kwargs.update(sample_counts=counts, max_samples=args.max_samples)
     if args.name == "starts":
         kwargs.update(starts=positive_int("--starts", args.starts, minimum=2))
-    with _executor(args) as (workers, executor):
+    with _executor(args) as (workers, executor), _kept_when_a_write_fails(
+            f"every run is saved under {out / 'runs'}: the same command again, with room, loads them and writes the "
+            f"summary"):
         STUDIES[args.name](out, seeds=seeds, workers=workers, executor=executor, **kwargs)
     print(f"wrote {out / args.name}/summary.md, summary.json, the figures; every Result under {out / 'runs'}")
     return 0
@@ -489,6 +509,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, TypeError) as exc:
         print(f"rs-ocp: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:   # a full disk, a file-size limit, a folder made read-only during the job
+        said = exc if isinstance(exc, WriteError) else f"{exc.filename or 'a file'}: {exc.strerror or exc}"
+        print(f"rs-ocp: error: {said}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .result import Result, write_atomic  # noqa: E402
+from .result import Result, write_atomic, write_error  # noqa: E402
 
 
 def label_of(result: Result) -> str:
@@ -225,6 +225,8 @@ def animation(result: Result, model, path: str | Path, target=None, fps: int = 2
     try:
         anim.save(partial, writer=PillowWriter(fps=fps))
         os.replace(partial, path)
+    except OSError as exc:
+        raise write_error(path, exc) from None
     finally:
         partial.unlink(missing_ok=True)
         plt.close(fig)

@@ -48,6 +48,14 @@ class ResultFileError(ValueError):
     names the file and what is wrong."""
 
 
+class WriteError(OSError):
+    """A file that could not be written (a full disk, a file-size limit, a read-only folder): the message names
+    the file, its folder, the system's reason, and that the file's earlier copy there is unchanged."""
+
+    def __str__(self) -> str:   # the message alone, also where errno and filename are set
+        return str(self.args[0])
+
+
 STATUSES = {
     "converged": "the last sub-problem was solved to its precision",
     "max_iter": "the iteration budget ran out before the last sub-problem was solved",
@@ -178,9 +186,11 @@ class Result:
         # both files complete before either replaces its old copy: a write that fails (a full disk) leaves
         # the folder's earlier result whole
         arrays = {f"{_SENSITIVITY}{k}": np.asarray(v, float) for k, v in self.sensitivities.items()}
-        npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us, **arrays))
+        npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us, **arrays),
+                               kept="the folder's earlier result, if any, is unchanged")
         try:
-            js = _write_temporary(directory / "result.json", lambda f: f.write(json.dumps(doc, indent=1).encode()))
+            js = _write_temporary(directory / "result.json", lambda f: f.write(json.dumps(doc, indent=1).encode()),
+                                  kept="the folder's earlier result, if any, is unchanged")
         except BaseException:
             _remove(npz)
             raise
@@ -280,19 +290,37 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     write_atomic(path, lambda f: f.write(text.encode()))
 
 
-def _write_temporary(path: Path, write) -> str:
-    """The name of a complete temporary file beside ``path`` holding what write(file) wrote."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+def _write_temporary(path: Path, write, kept: str = "") -> str:
+    """The name of a complete temporary file beside ``path`` holding what write(file) wrote; WriteError (its
+    message ends on ``kept``, default: ``path``'s earlier copy is unchanged) where the system refuses."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise write_error(path, exc, kept) from None
     try:
         os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+    except OSError as exc:
+        _remove(tmp)
+        raise write_error(path, exc, kept) from None
     except BaseException:
         _remove(tmp)
         raise
     return tmp
+
+
+def write_error(path: Path, exc: OSError, kept: str = "") -> WriteError:
+    """``exc``, raised writing ``path``, as a WriteError naming the file and its folder (``kept``: what is
+    unchanged, default: the file's earlier copy)."""
+    if isinstance(exc, WriteError):
+        return exc
+    error = WriteError(f"cannot write {path.name} in {path.parent}: {exc.strerror or exc}; "
+                       f"{kept or 'its earlier copy there, if any, is unchanged'}")
+    error.errno, error.filename = exc.errno, str(path)
+    return error
 
 
 def _remove(path: str) -> None:

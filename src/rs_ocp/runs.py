@@ -23,6 +23,10 @@ Where the runs execute (``execute_runs``, on the engine of rs_ocp.workers):
 - ``executor=``: any concurrent.futures.Executor, or a dask.distributed Client (its executor is used). Dask's
   scheduler re-runs the task of a worker that dies on another worker; a Ctrl-C cancels the runs on the
   cluster that have not come back (they are solved again by the next run of the job).
+
+A run whose user code raises (a success criterion, a cost of a user's problem) is reported by name and the
+job goes on with the other runs; at its end a UserCodeError names every such run (the others are saved). A
+run whose Result cannot be written (a full disk) ends the job with RunNotSaved, saying which runs are kept.
 """
 
 from __future__ import annotations
@@ -45,9 +49,9 @@ import numpy as np
 
 import problems
 
-from .validation import positive_int
+from .validation import UserCodeError, positive_int
 from .problem import Problem
-from .result import Result, ResultFileError, write_text_atomic
+from .result import Result, ResultFileError, WriteError, write_text_atomic
 from .smoothing import Smoothing
 from .solvers import METHODS, SCHEDULES, solve
 from .workers import StudyInterrupted, as_executor, execute, executor_workers
@@ -112,6 +116,28 @@ class Run:
         smoothing = None if self.schedule == "none" else Smoothing(self.samples, self.estimator, self.max_samples)
         return solve(problem, method=self.method, smoothing=smoothing, schedule=self.schedule, seed=self.seed,
                      max_iter=self.max_iter, starts=self.starts)
+
+
+class RunNotSaved(WriteError):
+    """A run's Result that could not be written into its folder (a full disk): the message names the folder,
+    the system's reason, and how many runs of the job are saved."""
+
+
+@dataclasses.dataclass(frozen=True)
+class _Guarded:
+    """A run whose user code's exception comes back as its outcome instead of ending the job."""
+
+    run: Run
+
+    @property
+    def label(self) -> str:
+        return self.run.label
+
+    def execute(self) -> Result | UserCodeError:
+        try:
+            return self.run.execute()
+        except UserCodeError as exc:
+            return exc
 
 
 @functools.lru_cache(maxsize=16)
@@ -298,6 +324,11 @@ class Progress:
                  f"about {_clock(left)} left")
         self.bar.update(1)
 
+    def report_failure(self, what: str, error: Exception) -> None:
+        self.done += 1
+        self.log(f"[{self.done}/{self.total}] {what}: not solved: {error}")
+        self.bar.update(1)
+
     def close(self) -> None:
         self.bar.close()
 
@@ -322,7 +353,11 @@ def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, worke
     results: list[Result | None] = [None] * len(jobs)
     fingerprints: dict[int, str] = {}
     for index, (run, directory) in enumerate(jobs):
-        fingerprint = run_fingerprint(run, run.make_problem())
+        try:
+            problem = run.make_problem()
+        except UserCodeError as exc:
+            raise UserCodeError(f"{run.label}: {exc} (before any run of this job was solved)") from None
+        fingerprint = run_fingerprint(run, problem)
         saved, why = _saved_run(directory, fingerprint) if resume else (None, "")
         if why:
             progress.log(why)
@@ -334,10 +369,22 @@ def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, worke
     for index in fingerprints:   # every run folder to be written, checked before any solve
         writable_folder(jobs[index][1])
 
-    def keep(index: int, result: Result) -> None:
+    failed: dict[int, UserCodeError] = {}   # by the run's index in the job
+
+    def keep(index: int, result: Result | UserCodeError) -> None:
         run, directory = jobs[index]
+        if isinstance(result, UserCodeError):
+            failed[index] = result
+            progress.report_failure(run.label, result)
+            return
         result.extra["fingerprint"] = fingerprints[index]
-        result.save(directory)
+        try:
+            result.save(directory)
+        except WriteError as exc:
+            saved = sum(r is not None for r in results)
+            raise RunNotSaved(f"{exc}; {run.label} is lost, the {saved} runs of this job saved or loaded before it "
+                              f"are kept in their folders: the same command again, with room, resumes from them"
+                              ) from None
         results[index] = result
         progress.report(run.label, result, loaded=False)
         if result.extra.get("interrupted"):
@@ -347,8 +394,12 @@ def execute_runs(jobs: Sequence[tuple[Run, Path]], *, resume: bool = True, worke
                                    143 if sigterm else 130)
 
     try:
-        execute([run for run, _ in jobs], keep, indices=list(fingerprints), workers=workers, executor=executor,
-                log=progress.log)
+        execute([_Guarded(run) for run, _ in jobs], keep, indices=list(fingerprints), workers=workers,
+                executor=executor, log=progress.log)
     finally:
         progress.close()
+    if failed:
+        raise UserCodeError(f"{len(failed)} of {len(jobs)} runs not solved, user code raised (the other runs are "
+                            f"saved): {', '.join(jobs[i][0].label for i in sorted(failed))}; the first: "
+                            f"{failed[min(failed)]}")
     return results   # type: ignore[return-value]

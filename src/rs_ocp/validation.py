@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import importlib.util
 import inspect
 import numbers
+import sysconfig
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +25,41 @@ def code_name(function) -> str:
         where = ""
     name = getattr(function, "__qualname__", None) or type(function).__name__
     return f"{where}:{name}" if where else name
+
+
+@contextlib.contextmanager
+def naming_user_code(what: str):
+    """Re-raise an exception raised in a user's code (the deepest frame of its traceback that is outside
+    rs_ocp, the shipped problems, the standard library and the installed packages) as UserCodeError
+    "FILE.py:function (``what``) raised Kind: message"; any other exception as it is."""
+    try:
+        yield
+    except UserCodeError:
+        raise
+    except Exception as exc:
+        where = _user_frame(exc.__traceback__)
+        if where is None:
+            raise
+        raise UserCodeError(f"{where} ({what}) raised {type(exc).__name__}: {exc}") from exc
+
+
+def _user_frame(tb) -> str | None:
+    ours = [Path(__file__).resolve().parent]
+    spec = importlib.util.find_spec("problems")
+    if spec is not None and spec.origin:
+        ours.append(Path(spec.origin).resolve().parent)
+    ours += [Path(sysconfig.get_paths()[key]).resolve() for key in ("stdlib", "platstdlib", "purelib", "platlib")]
+    codes = []
+    while tb is not None:
+        codes.append(tb.tb_frame.f_code)
+        tb = tb.tb_next
+    for code in reversed(codes):
+        path = Path(code.co_filename)
+        if code.co_filename.startswith("<") or not path.is_file():
+            continue
+        if not any(path.resolve().is_relative_to(root) for root in ours):
+            return f"{path.name}:{getattr(code, 'co_qualname', code.co_name)}"
+    return None
 
 
 def as_finite_array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:

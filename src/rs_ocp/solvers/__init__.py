@@ -7,7 +7,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..validation import as_finite_array, positive_int
+from ..validation import as_finite_array, naming_user_code, positive_int
 from ..problem import Problem
 from ..result import Result
 from ..schedule import Schedule
@@ -97,6 +97,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         smoothing = Smoothing(samples=d.samples) if schedule.smoothed else Smoothing(samples=1)
     elif smoothing.samples is None:
         smoothing = dataclasses.replace(smoothing, samples=d.samples)
+    if callback is not None and not callable(callback):
+        raise TypeError(f"callback must be a function of an IterationRecord (or None), got {type(callback).__name__}")
     if init is not None and not isinstance(init, Result):
         raise TypeError(f"init must be a rs_ocp.Result (Result.load(folder)), got {type(init).__name__}")
     if us_init is None and init is not None:
@@ -142,12 +144,13 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
                 kwargs[key] = value
         return solve_starts(problem, starts, seed, kwargs, workers=workers, executor=executor,
                             first_success=first_success)
-    solver = (IpoptSolver(problem, options, estimator=smoothing.estimator) if method == "ipopt"
-              else DDPSolver(problem, options))
-    if method == "ipopt" and (xs_init is not None or init is not None):
-        solver.warm_start(init.sensitivities if init is not None else {}, xs_init)
-    elif init is not None:
-        solver.warm_start(init.sensitivities)
-    return run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
-                            max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
-                            verbose=verbose)
+    with naming_user_code(f"in a solve of problem {problem.name!r}"):
+        solver = (IpoptSolver(problem, options, estimator=smoothing.estimator) if method == "ipopt"
+                  else DDPSolver(problem, options))
+        if method == "ipopt" and (xs_init is not None or init is not None):
+            solver.warm_start(init.sensitivities if init is not None else {}, xs_init)
+        elif init is not None:
+            solver.warm_start(init.sensitivities)
+        return run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
+                                max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
+                                verbose=verbose)
