@@ -124,16 +124,28 @@ class BackendDynamics(Dynamics):
     (and the batched forms, which default to loops), the reference backend's."""
 
     def step(self, x, u):
-        return self.backend.step(x, u)
+        return self.backend.step(*self._checked(x, u))
 
     def linearize(self, x, u):
-        return self.backend.linearize(x, u)
+        return self.backend.linearize(*self._checked(x, u))
 
     def step_batch(self, x, us):
-        return self.backend.step_batch(x, us)
+        return self.backend.step_batch(*self._checked(x, us, batch=True))
 
     def linearize_batch(self, x, us):
-        return self.backend.linearize_batch(x, us)
+        return self.backend.linearize_batch(*self._checked(x, us, batch=True))
+
+    def _checked(self, x, u, batch: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """x (nx,) and u (nu,) (``batch``: us (M, nu)) as float arrays, ValueError naming the one of a wrong
+        shape (a compiled backend would read past its end). NaN entries are let through: they give NaN states,
+        which the solvers' line searches reject."""
+        x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+        if x.shape != (self.nx,):
+            raise ValueError(f"x must have shape ({self.nx},), got {x.shape}")
+        if u.shape[-1:] != (self.nu,) or u.ndim != (2 if batch else 1):
+            raise ValueError(f"{'us' if batch else 'u'} must have shape ({'M, ' if batch else ''}{self.nu},), got "
+                             f"{u.shape}")
+        return x, u
 
     def reference_step_batch(self, x, us):
         return np.array([self.reference_step(x, u) for u in us])
