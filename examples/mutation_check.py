@@ -10,6 +10,16 @@ backend to it. The mutants of the C++ core (CPP_MUTANTS, ``--cpp``) are built ea
 wheel``, a few minutes a mutant) and run with it in place of the installed core.
 
     python examples/mutation_check.py --cpp [--only NAME]
+
+``--tree DIR`` runs the same mutants on another checkout of the project (its src/ and tests/; its compiled
+core built once from it), e.g. the commit before a change to the tests, so that the two tables say which
+mutants the change taught the suite to catch. A mutant whose text that tree's code does not have is "n/a"
+there; one whose test files it does not have runs against its whole suite. ``--table BEFORE.json AFTER.json``
+prints the two side by side.
+
+    git worktree add /tmp/before 2ae94db
+    python examples/mutation_check.py --tree /tmp/before --out rs_ocp_out/mutation-before.json [--cpp]
+    python examples/mutation_check.py --table rs_ocp_out/mutation-before.json rs_ocp_out/mutation.json
 """
 
 from __future__ import annotations
@@ -107,10 +117,9 @@ MUTANTS = [
            'or _digest(xs, us) != expected.get("sha256")):', "):",
            ("tests/test_robustness.py", "tests/test_nothing_lost.py")),
     Mutant("save replaces the npz before the json is written", "rs_ocp/result.py",
-           'npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us, **arrays))',
+           'npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us',
            'write_atomic(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us))\n'
-           '        npz = _write_temporary(directory / "trajectory.npz",'
-           ' lambda f: np.savez(f, xs=xs, us=us, **arrays))',
+           '        npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us',
            ("tests/test_nothing_lost.py", "tests/test_robustness.py")),
     Mutant("impulses applied 2.5 times over", "rs_ocp/dynamics/pinocchio_step.py",
            "v_next = v_free + cfg.minv @ (cfg.J.T @ lam)\n", "v_next = v_free + 2.5 * cfg.minv @ (cfg.J.T @ lam)\n",
@@ -141,6 +150,10 @@ CPP_MUTANTS = [
            "const MatrixXd fu_mean = fu_sum / static_cast<double>(M);",
            "const MatrixXd fu_mean = fu_sum / static_cast<double>(M + 1);",
            ("tests/test_backend_conformance.py", "tests/test_smoothing.py")),
+    Mutant("sliding contact friction opposes the slip: sign flipped (compiled)", "core/constraints.cpp",
+           "} else if (modes[0] == sliding && !(lam[x] * c[x] + lam[y] * c[y] < 0.0)) {",
+           "} else if (modes[0] == sliding && !(lam[x] * c[x] + lam[y] * c[y] > 0.0)) {",
+           ("tests/test_backend_conformance.py", "tests/test_jacobian_properties.py", "tests/test_ncp_step.py")),
     Mutant("early stop keeps PGS's unfinished impulses when the polish rejects them", "core/step.cpp",
            "if (polish(cfg, g, sol, search ? kMaxModeSystems : 1)) return;",
            "polish(cfg, g, sol, search ? kMaxModeSystems : 1); return;",
@@ -151,15 +164,15 @@ CPP_MUTANTS = [
 ]
 
 
-def build_core(src: Path, work: Path) -> str:
-    """Build the compiled core of the project copy whose sources are ``src`` and put it in src/rs_ocp ("" when
-    built, else why not)."""
+def build_core(src: Path, work: Path, tree: Path = ROOT) -> str:
+    """Build the compiled core of the project copy whose sources are ``src`` (build files from ``tree``) and put
+    it in src/rs_ocp ("" when built, else why not)."""
     project = work / "project"
     if project.exists():
         shutil.rmtree(project)
     project.mkdir()
     for name in ("pyproject.toml", "CMakeLists.txt", "README.md"):
-        shutil.copy2(ROOT / name, project / name)
+        shutil.copy2(tree / name, project / name)
     shutil.copytree(src, project / "src")
     wheels = work / "wheels"
     shutil.rmtree(wheels, ignore_errors=True)
@@ -180,27 +193,32 @@ def build_core(src: Path, work: Path) -> str:
     return "no compiled core in the wheel"
 
 
-def run_mutant(mutant: Mutant, work: Path) -> dict:
-    """Apply ``mutant`` to a fresh copy of src/ under ``work`` and run its tests: dict(name, caught, by)."""
+def run_mutant(mutant: Mutant, work: Path, tree: Path = ROOT, core: Path | None = None) -> dict:
+    """Apply ``mutant`` to a fresh copy of ``tree``/src under ``work`` and run its tests that ``tree`` has, with
+    the compiled core ``core`` (default: the installed package's): dict(name, caught, by); caught is None where
+    the mutant does not apply there."""
     src = work / "src"
     if src.exists():
         shutil.rmtree(src)
-    shutil.copytree(ROOT / "src", src, ignore=shutil.ignore_patterns("__pycache__"))
-    if not list((src / "rs_ocp").glob("_core*.so")):   # the compiled core of the installed package
-        for core in (Path(sysconfig.get_paths()["platlib"]) / "rs_ocp").glob("_core*.so"):
-            shutil.copy2(core, src / "rs_ocp" / core.name)
+    shutil.copytree(tree / "src", src, ignore=shutil.ignore_patterns("__pycache__"))
+    if not list((src / "rs_ocp").glob("_core*.so")):
+        cores = [core] if core else (Path(sysconfig.get_paths()["platlib"]) / "rs_ocp").glob("_core*.so")
+        for so in cores:
+            shutil.copy2(so, src / "rs_ocp" / so.name)
     target = src / mutant.path
-    text = target.read_text()
+    text = target.read_text() if target.exists() else ""
     if text.count(mutant.before) != 1:
-        return dict(name=mutant.name, caught=None, by=f"the text to replace occurs {text.count(mutant.before)} times")
+        return dict(name=mutant.name, caught=None, by=f"n/a: the text to replace occurs {text.count(mutant.before)} "
+                                                      f"times in {mutant.path}")
+    tests = [t for t in mutant.tests if (tree / t).exists()] or ["tests"]   # none of them there: its whole suite
     target.write_text(text.replace(mutant.before, mutant.after))
     if mutant.path.startswith("core/"):
-        why = build_core(src, work)
+        why = build_core(src, work, tree)
         if why:
             return dict(name=mutant.name, caught=None, by=why)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")]))
-    run = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *mutant.tests],
-                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
+    run = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests],
+                         cwd=tree, env=env, capture_output=True, text=True, timeout=1200)
     failed = [line.split(" ")[1] for line in run.stdout.splitlines() if line.startswith("FAILED ")]
     return dict(name=mutant.name, caught=run.returncode != 0, by=failed[0] if failed else
                 ("" if run.returncode == 0 else f"exit {run.returncode}"))
@@ -211,12 +229,27 @@ def main(argv=None) -> int:
     parser.add_argument("--only", default=None, help="run only the mutants whose name contains this")
     parser.add_argument("--out", default="rs_ocp_out/mutation.json")
     parser.add_argument("--cpp", action="store_true", help="the mutants of the C++ core (each built: minutes)")
+    parser.add_argument("--tree", type=Path, default=ROOT, help="the checkout whose src/ and tests/ are mutated "
+                                                                "and run (default: this one)")
+    parser.add_argument("--table", nargs=2, type=Path, metavar=("BEFORE", "AFTER"),
+                        help="print two saved outcomes side by side as a markdown table, and stop")
     args = parser.parse_args(argv)
+    if args.table:
+        print(side_by_side(*(json.loads(p.read_text()) for p in args.table)))
+        return 0
     mutants = [m for m in (CPP_MUTANTS if args.cpp else MUTANTS) if args.only is None or args.only in m.name]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
+        core = None
+        if args.tree != ROOT and not args.cpp:   # that tree's Python runs with its own compiled core
+            base = Path(tmp) / "base"
+            shutil.copytree(args.tree / "src", base, ignore=shutil.ignore_patterns("__pycache__", "_core*.so"))
+            why = build_core(base, Path(tmp), args.tree)
+            if why:
+                raise SystemExit(f"--tree: {why}")
+            core = next((base / "rs_ocp").glob("_core*.so"))
         for mutant in mutants:
-            row = run_mutant(mutant, Path(tmp))
+            row = run_mutant(mutant, Path(tmp), args.tree, core)
             rows.append(row)
             print(f"{'CAUGHT' if row['caught'] else 'MISSED' if row['caught'] is False else 'ERROR '}  "
                   f"{row['name']}  {row['by']}", flush=True)
@@ -225,6 +258,21 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(rows, indent=1))
     return 0 if all(r["caught"] for r in rows) else 1
+
+
+def side_by_side(before: list[dict], after: list[dict]) -> str:
+    """A markdown table of two outcomes of the mutation check (rows matched by mutant name)."""
+    def cell(row):
+        if row is None or row["caught"] is None:
+            return "n/a" + (f" ({row['by'][5:]})" if row and row["by"].startswith("n/a: ") else "")
+        return f"caught: `{row['by']}`" if row["caught"] else "**missed**"
+
+    old = {r["name"]: r for r in before}
+    lines = ["| mutant | before | after |", "|---|---|---|"]
+    lines += [f"| {r['name']} | {cell(old.get(r['name']))} | {cell(r)} |" for r in after]
+    counts = [sum(bool(r and r["caught"]) for r in rows) for rows in (before, after)]
+    lines.append(f"| **caught** | {counts[0]} of {len(before)} | {counts[1]} of {len(after)} |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":
