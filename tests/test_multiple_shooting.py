@@ -1,5 +1,7 @@
 """The CasADi/Ipopt multiple-shooting backend: against DDP, its callbacks, statuses and options."""
 
+from types import SimpleNamespace
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -284,7 +286,7 @@ def test_ipopt_gets_its_own_budgets_redraws_warmup_and_polish_from_the_problem(m
     budgets = {}
     monkeypatch.setattr(rs_ocp.solvers, "run_continuation",
                         lambda *a, method, max_iter, max_iter_per_level, smoothing, **k: budgets.update(
-                            {method: (max_iter, max_iter_per_level, smoothing.samples)}))
+                            {method: (max_iter, max_iter_per_level, smoothing.samples)}) or SimpleNamespace(extra={}))
     for method in ("ddp", "ipopt"):
         solve(cube, method=method, smoothing=Smoothing())
     assert budgets == {"ddp": (d.ddp.max_iter, d.ddp.max_iter_per_level, d.ddp.samples),

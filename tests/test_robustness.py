@@ -66,6 +66,8 @@ BAD_CLI = [
     (["benchmark", "pendulum", "--rounds", "many"], "--rounds"),
     (["benchmark", "pendulum", "--param", "dt=0"], "dt"),
     (["benchmark", "pendulum", "--contact"], "--contact"),
+    (["benchmark", "pendulum", "--threads", "1"], "--threads"),
+    (["solve", "pendulum", "--threads", "0"], "--threads"),
     (["solve", "pendulum", "--max-iter", "x"], "--max-iter"),
     (["solve", "pendulum", "--samples", "x"], "--samples"),
     (["solve", "pendulum", "--method", "ddp", "--estimator", "7"], "--estimator"),

@@ -31,6 +31,10 @@ struct Core {
     step.configure(x, cfg);
     step.solve(cfg, u, sol);
   }
+  // after the Step changed: the sample loop's threads copy it again
+  void changed() {
+    if (smoother.threads() > 1) smoother.set_threads(smoother.threads());
+  }
 };
 
 SmoothingOptions options(double eps, bool zero_order, bool derivatives, bool stderr_) {
@@ -58,14 +62,25 @@ NB_MODULE(_core, m) {
            nb::arg("max_recovery_speed"), nb::arg("tol"), nb::arg("max_iter"), nb::arg("warm_previous"),
            nb::arg("verify_every"))
       .def("add_contact", [](Core& c, int joint, int frame, const Eigen::Matrix4d& placement, double mu,
-                             double ground) { c.step.add_contact(joint, frame, placement, mu, ground); })
+                             double ground) {
+        c.step.add_contact(joint, frame, placement, mu, ground);
+        c.changed();
+      })
       .def("add_friction", [](Core& c, const std::vector<int>& joints, const VectorXd& levels) {
         c.step.add_friction(joints, levels);
+        c.changed();
       })
-      .def("add_limits", [](Core& c, const std::vector<int>& joints) { c.step.add_limits(joints); })
+      .def("add_limits", [](Core& c, const std::vector<int>& joints) {
+        c.step.add_limits(joints);
+        c.changed();
+      })
       .def("configure_solver", [](Core& c, double tol, int max_iter, bool warm_previous, int verify_every) {
         c.step.configure_solver(tol, max_iter, warm_previous, verify_every);
+        c.changed();
       })
+      .def("set_threads", [](Core& c, int threads) { c.smoother.set_threads(threads); }, nb::arg("threads"),
+           "the threads of the smoothed sample loop (smoothed_*, ddp_forward); 1: this thread alone")
+      .def_prop_ro("threads", [](const Core& c) { return c.smoother.threads(); })
       .def_prop_ro("nc", [](const Core& c) { return c.step.nc(); })
       .def("step", [](Core& c, const VectorXd& x, const VectorXd& u) {
         c.solve(x, u);

@@ -1,7 +1,9 @@
 #include "smoothing.hpp"
 
+#include <atomic>
 #include <cmath>
 #include <limits>
+#include <stdexcept>
 
 namespace rs_ocp {
 
@@ -15,6 +17,63 @@ void Estimates::resize(Index nodes, Index nx, Index ndx, Index nu, const Smoothi
     x_stderr.resize(nodes, ndx);
     if (opt.derivatives) fu_stderr.resize(nodes * ndx, nu);
   }
+}
+
+void Smoother::set_threads(int threads) {
+  if (threads < 1) throw std::invalid_argument("threads must be >= 1");
+  pool_.reset();
+  lanes_.clear();
+  copies_.assign(threads - 1, step_);
+  lanes_.resize(threads);
+  lanes_[0].step = &step_;
+  for (int w = 1; w < threads; ++w) lanes_[w].step = &copies_[w - 1];
+  if (threads > 1) pool_ = std::make_unique<ThreadPool>(threads);
+}
+
+void Smoother::solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
+                             double eps, bool derivatives) {
+  const Index M = Z.rows();
+  xs_.resize(M);
+  if (derivatives) {
+    fxs_.resize(M);
+    fus_.resize(M);
+  }
+  if (!pool_ || M < 2) {
+    step_.configure(x, cfg_);
+    for (Index i = 0; i < M; ++i) {
+      const VectorXd ui = u + eps * Z.row(i).transpose();
+      step_.solve(cfg_, ui, sol_);
+      xs_[i] = sol_.x_next;
+      if (derivatives) {
+        step_.derivatives(cfg_, ui, sol_, der_);
+        fxs_[i] = der_.fx;
+        fus_[i] = der_.fu;
+      }
+    }
+    return;
+  }
+  // each lane takes the next sample not taken (a contact solve can take 100x another's time), configured at x
+  // before its first; what a sample gives does not depend on the lane that computes it
+  std::atomic<Index> next{0};
+  const std::function<void(int)> task = [&](int w) {
+    Lane& lane = lanes_[w];
+    bool configured = false;
+    for (Index i = next.fetch_add(1); i < M; i = next.fetch_add(1)) {
+      if (!configured) {
+        lane.step->configure(x, lane.cfg);
+        configured = true;
+      }
+      const VectorXd ui = u + eps * Z.row(i).transpose();
+      lane.step->solve(lane.cfg, ui, lane.sol);
+      xs_[i] = lane.sol.x_next;
+      if (derivatives) {
+        lane.step->derivatives(lane.cfg, ui, lane.sol, lane.der);
+        fxs_[i] = lane.der.fx;
+        fus_[i] = lane.der.fu;
+      }
+    }
+  };
+  pool_->run(task);
 }
 
 VectorXd Smoother::mean(const std::vector<VectorXd>& xs) const {
@@ -32,21 +91,12 @@ void Smoother::node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const
                     const SmoothingOptions& opt, Estimates& out, Index node) {
   const Index M = Z.rows(), ndx = 2 * step_.nv(), nu = step_.nu();
   const double nan = std::numeric_limits<double>::quiet_NaN();
-  step_.configure(x, cfg_);
-  std::vector<VectorXd> xs(M);
-  std::vector<MatrixXd> fus;
+  solve_samples(x, u, Z, opt.eps, opt.derivatives);
+  const std::vector<VectorXd>& xs = xs_;
+  std::vector<MatrixXd>& fus = fus_;
   MatrixXd fx_sum = MatrixXd::Zero(ndx, ndx);
-  if (opt.derivatives) fus.resize(M);
-  for (Index i = 0; i < M; ++i) {
-    const VectorXd ui = u + opt.eps * Z.row(i).transpose();
-    step_.solve(cfg_, ui, sol_);
-    xs[i] = sol_.x_next;
-    if (opt.derivatives) {
-      step_.derivatives(cfg_, ui, sol_, der_);
-      fx_sum += der_.fx;
-      fus[i] = der_.fu;
-    }
-  }
+  if (opt.derivatives)
+    for (Index i = 0; i < M; ++i) fx_sum += fxs_[i];
   const VectorXd x_next = mean(xs);
   out.x_next.row(node) = x_next.transpose();
   if (opt.stderr_) {
@@ -63,6 +113,7 @@ void Smoother::node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const
   }
   if (!opt.derivatives) return;
   if (opt.zero_order) {   // (f(x, u + eps z_i) - f(x, u)) z_i^T / eps
+    if (pool_ && M >= 2) step_.configure(x, cfg_);   // the lanes configured their own copies
     step_.solve(cfg_, u, sol_);
     const VectorXd nominal = sol_.x_next;
     for (Index i = 0; i < M; ++i) fus[i] = step_.difference(nominal, xs[i]) * Z.row(i) / opt.eps;
@@ -86,13 +137,8 @@ void Smoother::node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const
 
 VectorXd Smoother::next_state(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
                               double eps) {
-  step_.configure(x, cfg_);
-  std::vector<VectorXd> xs(Z.rows());
-  for (Index i = 0; i < Z.rows(); ++i) {
-    step_.solve(cfg_, u + eps * Z.row(i).transpose(), sol_);
-    xs[i] = sol_.x_next;
-  }
-  return mean(xs);
+  solve_samples(x, u, Z, eps, false);
+  return mean(xs_);
 }
 
 void Smoother::evaluate(const Eigen::Ref<const RowMatrixXd>& xs, const Eigen::Ref<const RowMatrixXd>& us,

@@ -2,8 +2,15 @@
 // at each node, M perturbed controls u + eps z_i share one configuration; the estimate is the (tangent-space)
 // mean of the next states, the mean of the sample Jacobians (first order) or the variance-reduced
 // (f(x, u + eps z_i) - f(x, u)) z_i^T / eps (zero order), and their standard errors.
+// With threads > 1 the samples of a node (M >= 2) are shared out over a thread pool, each thread taking the next
+// sample not taken, with its own copy of the Step configured at the node's state (so no scratch is shared); a
+// sample's outcome does not depend on the thread, and the sums run over the samples in their order afterwards,
+// so the estimates are bit-identical for any thread count.
 #pragma once
 
+#include <memory>
+
+#include "pool.hpp"
 #include "step.hpp"
 
 namespace rs_ocp {
@@ -25,6 +32,10 @@ struct Estimates {
 class Smoother {
  public:
   explicit Smoother(Step& step) : step_(step) {}
+  // the threads of the sample loop (1: this thread alone); copies the Step as it is now, so call it again after
+  // the Step changes (pieces added, solver settings)
+  void set_threads(int threads);
+  int threads() const { return pool_ ? pool_->size() : 1; }
   // one node, samples Z (M, nu): writes row `node` of the estimates
   void node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
             const SmoothingOptions& opt, Estimates& out, Index node);
@@ -41,10 +52,24 @@ class Smoother {
 
  private:
   VectorXd mean(const std::vector<VectorXd>& xs) const;
+  // solve (and differentiate) the M samples u + eps Z_i at x: next states into xs_, Jacobians into fxs_, fus_
+  void solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps,
+                     bool derivatives);
+  struct Lane {   // what one thread of the sample loop works with
+    Step* step;
+    Configuration cfg;
+    Solution sol;
+    Derivatives der;
+  };
   Step& step_;
   Configuration cfg_;
   Solution sol_;
   Derivatives der_;
+  std::vector<Step> copies_;        // the Steps of threads 1 .. threads-1
+  std::vector<Lane> lanes_;         // lane 0 runs on step_
+  std::unique_ptr<ThreadPool> pool_;
+  std::vector<VectorXd> xs_;        // per sample
+  std::vector<MatrixXd> fxs_, fus_;
 };
 
 }  // namespace rs_ocp

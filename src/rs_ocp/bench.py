@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import time
 from typing import Sequence
 
@@ -189,6 +191,28 @@ def solve_times(name: str, seed: int = 0, method: str = "ddp", params: dict | No
         res = _timed_solve(problem, method=method, smoothing=Smoothing(problem.defaults.for_method(method).samples),
                            seed=seed)
         out[backend] = (res.wall_time, res.iterations, res.cost, res.success)
+    return out
+
+
+def thread_times(name: str, method: str = "ddp", seed: int = 0, max_iter: int | None = None, threads: int = 2,
+                 rounds: int = 2, params: dict | None = None) -> dict:
+    """One solve at the problem's defaults (adaptive noise, its M) on 1 and on ``threads`` threads, alternating
+    for ``rounds`` rounds: {threads: (best wall seconds, iterations, true cost, success)} and "identical" (the
+    two Results' controls, states, costs and iteration records equal, times aside)."""
+    problem = make_on(name, "compiled", **(params or {}))
+    smoothing = Smoothing(problem.defaults.for_method(method).samples)
+    best, results = {}, {}
+    for _ in range(rounds):
+        for n in (1, threads):
+            res = _timed_solve(problem, method=method, smoothing=smoothing, seed=seed, max_iter=max_iter, threads=n)
+            best[n] = min(best.get(n, np.inf), res.wall_time)
+            results[n] = res
+    one, many = results[1], results[threads]
+    identical = (np.array_equal(one.us, many.us) and np.array_equal(one.xs, many.xs) and one.cost == many.cost
+                 and [dataclasses.replace(r, time=0.0) for r in one.history]
+                 == [dataclasses.replace(r, time=0.0) for r in many.history])
+    out = {n: (best[n], results[n].iterations, results[n].cost, results[n].success) for n in (1, threads)}
+    out["identical"] = identical
     return out
 
 

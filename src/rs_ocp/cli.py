@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import ast
 import contextlib
-import os
 import sys
 import math
 from pathlib import Path
@@ -46,6 +45,7 @@ from .result import Result, ResultFileError, WriteError
 from .solvers import METHODS, SCHEDULES, solve
 from . import __version__
 from .runs import RunNotSaved, StudyInterrupted, writable_folder
+from .workers import machine_cores
 from .validation import positive_int
 from .studies import STUDIES, compare, format_table, seed_list
 
@@ -169,7 +169,8 @@ def _cmd_solve(args) -> int:
         workers, executor = stack.enter_context(_executor(args)) if starts > 1 else (1, None)
         result = solve(problem, method=args.method, smoothing=smoothing, schedule=args.smoothing, seed=args.seed,
                        max_iter=args.max_iter, verbose=not args.quiet and starts == 1, starts=starts,
-                       workers=workers, executor=executor, first_success=args.first_success, init=init)
+                       workers=workers, executor=executor, first_success=args.first_success, init=init,
+                       threads=None if args.threads is None else positive_int("--threads", args.threads))
     if starts > 1:
         print(_starts_table(result))
     try:
@@ -319,6 +320,16 @@ def _cmd_benchmark(args) -> int:
         print(format_table(["solver", "ms per iteration", "iterations", "ratio to Crocoddyl"], [
             ["rs_ocp DDP", 1e3 * c["ours"], c["ours_iterations"], c["ours"] / c["crocoddyl"]],
             ["Crocoddyl SolverDDP", 1e3 * c["crocoddyl"], c["crocoddyl_iterations"], 1.0]]))
+    if args.threads is not None:
+        n = positive_int("--threads", args.threads, minimum=2)
+        for method in ("ddp", "ipopt"):
+            r = bench.thread_times(args.problem, method, seed=args.seed, max_iter=args.max_iter, threads=n,
+                                   rounds=args.rounds, params=params)
+            print(f"{args.problem}: one {'RDDP' if method == 'ddp' else 'R-Ipopt'} solve at the problem's defaults "
+                  f"(seed {args.seed}{f', {args.max_iter} iterations at most' if args.max_iter else ''}) on 1 and "
+                  f"{n} threads, best of {args.rounds} alternating rounds; the same Result: {r['identical']}")
+            print(format_table(["threads", "wall [s]", "iterations", "true cost", "success", "speed-up"],
+                               [[k, *r[k], r[1][0] / r[k][0]] for k in (1, n)]))
     if args.solve:
         r = bench.solve_times(args.problem, seed=args.seed, params=params)
         print(f"{args.problem}: one whole RDDP solve at the problem's defaults (seed {args.seed}) on each backend")
@@ -352,11 +363,6 @@ def _cmd_study(args) -> int:
         STUDIES[args.name](out, seeds=seeds, workers=workers, executor=executor, **kwargs)
     print(f"wrote {out / args.name}/summary.md, summary.json, the figures; every Result under {out / 'runs'}")
     return 0
-
-
-def machine_cores() -> int:
-    """The cores this process may run on."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def _check_workers(args) -> int:
@@ -446,6 +452,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--starts", type=int, default=1, help="a multi-start: K solves with independent noise streams "
                                                          "from --seed, the best returned")
     p.add_argument("--first-success", action="store_true", help="end a multi-start once a start succeeds")
+    p.add_argument("--threads", type=int, default=None, help="threads of the compiled sample loop (default: the "
+                                                             "machine's cores; the Result is the same for any count)")
     parallel(p)
 
     p = sub.add_parser("compare", help="classical vs fixed-noise vs adaptive-noise smoothing")
@@ -487,7 +495,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--solve", action="store_true", help="also time one whole solve on each backend")
     p.add_argument("--contact", action="store_true", help="also probe the contact solve: PGS iterations, steps at "
                                                           "its cap, early stops, with and without the early stop")
-    p.add_argument("--seed", type=int, default=0, help="the seed of --solve")
+    p.add_argument("--threads", type=int, default=None, metavar="N", help="also time one RDDP and one R-Ipopt "
+                                                                         "solve on 1 and on N threads")
+    p.add_argument("--max-iter", type=int, default=None, help="the iteration budget of --threads' solves")
+    p.add_argument("--seed", type=int, default=0, help="the seed of --solve and --threads")
     p.add_argument("--param", action="append", metavar="KEY=VALUE")
     return parser
 

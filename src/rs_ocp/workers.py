@@ -206,6 +206,18 @@ def _sigint_ignored() -> bool:
 
 
 _WORKER: dict = {"sigint": False, "cancel": None}   # in a pool worker: see _init_worker
+_IN_TASK = threading.local()   # .active while a thread executes a task of a job (_execute)
+
+
+def machine_cores() -> int:
+    """The cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def default_threads() -> int:
+    """The threads of one solve's sample loop when the solve does not say: the cores this process may run on,
+    but 1 within a task of a job (a pool or Dask worker: the job already runs a solve per core)."""
+    return 1 if getattr(_IN_TASK, "active", False) else machine_cores()
 
 
 def worker_cancel_event():
@@ -239,10 +251,14 @@ def _execute(run) -> Result:
     if _WORKER["cancel"] is not None and _WORKER["cancel"].is_set():
         raise RunCancelled(run.label)
     in_main_thread = threading.current_thread() is threading.main_thread()
-    if not (_WORKER["sigint"] and in_main_thread):
-        return run.execute()
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    _IN_TASK.active = True
     try:
-        return run.execute()
+        if not (_WORKER["sigint"] and in_main_thread):
+            return run.execute()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        try:
+            return run.execute()
+        finally:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
     finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        _IN_TASK.active = False

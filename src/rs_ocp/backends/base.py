@@ -118,6 +118,18 @@ class Backend:
     def refresh(self) -> None:
         """The dynamics' solver settings changed (NCPDynamics.configure_solver): take them up."""
 
+    # -- threads of the smoothed sample loop ----------------------------------------------------------------
+    threads = 1
+    can_thread = False   # whether set_threads takes more than one
+
+    def set_threads(self, threads: int) -> None:
+        """Run the smoothed sample loop (estimates, rollouts, line-search rollouts) on ``threads`` threads,
+        the samples of a node split over them; the estimates are the same for any count. The reference runs
+        one."""
+        if threads != 1:
+            raise ValueError(f"threads={threads}: the {self.name} backend runs the sample loop on one thread (the "
+                             f"compiled backend runs more); give threads=1")
+
     # -- the contact step's inspection (NCPDynamics) ----------------------------------------------------------
     def solution(self, x: np.ndarray, u: np.ndarray):
         """The full StepSolution at (x, u) (impulses, velocities, modes, solver report)."""

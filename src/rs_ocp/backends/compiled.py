@@ -80,7 +80,25 @@ class CompiledBackend(Backend):
 
     def refresh(self):
         d = self.dynamics
+        if self.core.threads > 1 and d.warm_start == "previous":
+            self.core.set_threads(1)
         self.core.configure_solver(d.tol, d.max_iter, d.warm_start == "previous", d.verify_every)
+
+    @property
+    def threads(self) -> int:
+        return self.core.threads
+
+    @property
+    def can_thread(self) -> bool:
+        return getattr(self.dynamics, "warm_start", "zero") != "previous"
+
+    def set_threads(self, threads: int) -> None:
+        if threads > 1 and not self.can_thread:
+            raise ValueError(f"threads={threads}: warm_start='previous' starts each sample's contact solve from the "
+                             f"one before, so a node's samples cannot be split over threads; give threads=1 or "
+                             f"warm_start='zero'")
+        if threads != self.core.threads:
+            self.core.set_threads(threads)
 
     def solution(self, x, u):
         x_next, v_next, lam, c, converged, iterations, modes, polished, fallback, sel = self.core.solution(x, u)

@@ -31,7 +31,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
           max_iter: int | None = None, max_iter_per_level: int | None = None,
           callback: Callable | None = None, verbose: bool = False, options=None, backend: str = "auto",
           starts: int = 1, workers: int = 1, executor=None, first_success: bool = False, xs_init=None,
-          init: Result | None = None) -> Result:
+          init: Result | None = None, threads: int | None = None) -> Result:
     """Solve ``problem`` with a backend under a noise schedule.
 
     Parameters
@@ -67,6 +67,10 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         concurrent.futures.Executor / dask.distributed Client (the problem must come from problems.make).
     first_success : end the multi-start once a start meets the criterion (faster; on workers, which start
         that is depends on timing).
+    threads : the threads of the compiled backend's smoothed sample loop (a node's samples split over them;
+        the Result is bit-identical for any count); None: the cores this process may run on, but 1 within a
+        task of a multi-run job or a multi-start on workers (rs_ocp.workers.default_threads), and 1 on the
+        reference and casadi backends, which refuse more.
 
     Returns
     -------
@@ -128,6 +132,12 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     if method == "ipopt" and smoothing.variance_driven:
         raise ValueError("smoothing.max_samples (a variance-driven sample count) is implemented by the DDP "
                          "backend only; give method='ddp' or a fixed M (max_samples=None)")
+    from ..workers import default_threads   # (rs_ocp.workers imports the solvers)
+
+    if threads is not None:
+        problem.dynamics.backend.set_threads(positive_int("threads", threads))
+    elif problem.dynamics.backend.can_thread:
+        problem.dynamics.backend.set_threads(default_threads())
     starts, workers = positive_int("starts", starts), positive_int("workers", workers)
     if starts > 1 or workers > 1 or executor is not None or first_success:
         if starts == 1:
@@ -139,7 +149,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
 
         kwargs = dict(method=method, smoothing=smoothing, schedule=schedule, us_init=us, max_iter=max_iter,
                       max_iter_per_level=max_iter_per_level, verbose=verbose, options=options)
-        for key, value in (("callback", callback), ("xs_init", xs_init), ("init", init)):
+        for key, value in (("callback", callback), ("xs_init", xs_init), ("init", init), ("threads", threads)):
             if value is not None:
                 kwargs[key] = value
         return solve_starts(problem, starts, seed, kwargs, workers=workers, executor=executor,
@@ -151,6 +161,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
             solver.warm_start(init.sensitivities if init is not None else {}, xs_init)
         elif init is not None:
             solver.warm_start(init.sensitivities)
-        return run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
-                                max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
-                                verbose=verbose)
+        result = run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
+                                  max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
+                                  verbose=verbose)
+    result.extra["threads"] = problem.dynamics.backend.threads
+    return result
