@@ -75,3 +75,27 @@ def test_problems_the_exact_nlp_cannot_build_are_refused(build, needle):
     problem, smoothing = build()
     with pytest.raises(ValueError, match=f"hessian='exact'.*{needle}"):
         rs_ocp.solve(problem, method="ipopt", smoothing=smoothing, options=IpoptOptions(hessian="exact"))
+
+
+def test_the_compiled_nlp_solves_as_the_graph_does_and_is_compiled_once(tmp_path, monkeypatch):
+    """codegen=True: the same iterations and optimum as CasADi's own evaluation of the graph (the C code may
+    contract multiply-adds, so to 1e-9), and a second solve takes the library from the cache."""
+    monkeypatch.setenv("RS_OCP_CACHE", str(tmp_path))
+    problem = friction_systems.pendulum(friction=0.0, horizon=30)
+    runs = {codegen: rs_ocp.solve(problem, method="ipopt", smoothing=Smoothing(2), seed=0,
+                                  options=IpoptOptions(hessian="exact", codegen=codegen)) for codegen in (False, True)}
+    assert runs[True].status == runs[False].status == "converged"
+    assert runs[True].iterations == runs[False].iterations
+    assert runs[True].cost == pytest.approx(runs[False].cost, rel=1e-9)
+    libraries = list((tmp_path / "codegen").glob("*.so"))
+    assert len(libraries) == 1
+    built = libraries[0].stat().st_mtime_ns
+    again = rs_ocp.solve(problem, method="ipopt", smoothing=Smoothing(2), seed=0,
+                         options=IpoptOptions(hessian="exact", codegen=True))
+    assert again.cost == runs[True].cost and libraries[0].stat().st_mtime_ns == built
+    assert list((tmp_path / "codegen").glob("*.so")) == libraries
+
+
+def test_codegen_is_refused_without_the_exact_graph():
+    with pytest.raises(ValueError, match="codegen=True compiles the exact NLP graph: give hessian='exact'"):
+        IpoptOptions(codegen=True)

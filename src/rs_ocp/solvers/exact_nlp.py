@@ -11,9 +11,21 @@ or a new warm start does not rebuild it; Ipopt gets the exact Hessian of the Lag
 sparsity from CasADi. The gradient of the frozen-sample mean is the first-order estimator, so both paths
 solve the same NLP; the callback path (rs_ocp.solvers.multiple_shooting) gives Ipopt a Gauss-Newton or
 quasi-Newton Hessian instead.
+
+With ``IpoptOptions(codegen=True)`` the NLP's functions (f, g, the gradient, the constraint Jacobian and the
+Hessian of the Lagrangian) are written as C by CasADi's code generation, compiled once with the system's C
+compiler (``cc -O1``) into a shared library cached under ``$RS_OCP_CACHE`` (default ``~/.cache/rs_ocp``),
+``codegen/<hash of the source>.so``, and Ipopt runs on that library instead of CasADi's virtual machine.
 """
 
 from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -66,10 +78,53 @@ class ExactGraph:
         g = ca.vertcat(ca.vec(defects), *rows)
         # one SX function, expanded from the mapped MX graph: evaluated without CasADi's MX virtual machine,
         # and nlpsol built on the same Function object reuses its derivative functions (built once)
-        self.nlp = ca.Function("rs_ocp_exact_nlp", [w, p], [ca.sum2(running) + terminal, g],
-                               ["x", "p"], ["f", "g"]).expand()
+        # (named "nlp": a compiled library's functions are found by the prefix nlp_)
+        self.nlp = ca.Function("nlp", [w, p], [ca.sum2(running) + terminal, g], ["x", "p"], ["f", "g"]).expand()
         self.constraints = ca.Function("constraints", [w, p], [g]).expand()
         self.samples = M
+        self._library: str | None = None
+
+    def library(self) -> str:
+        """The path of the compiled library of this NLP (built on first use, then taken from the cache)."""
+        if self._library is None:
+            self._library = compile_nlp(self.nlp)
+        return self._library
+
+
+def cache_folder() -> Path:
+    return Path(os.environ.get("RS_OCP_CACHE") or Path.home() / ".cache" / "rs_ocp") / "codegen"
+
+
+def compile_nlp(nlp: ca.Function) -> str:
+    """nlpsol's functions of ``nlp`` (CasADi's generate_dependencies) compiled into a shared library, kept in
+    cache_folder() under the hash of their C source; its path. RuntimeError naming the compiler's complaint."""
+    compiler = shutil.which(os.environ.get("CC", "cc"))
+    if compiler is None:
+        raise RuntimeError("codegen=True needs a C compiler (cc, or $CC) on the PATH; install one (e.g. gcc) or "
+                           "give codegen=False")
+    with tempfile.TemporaryDirectory() as tmp:
+        cwd = os.getcwd()
+        os.chdir(tmp)   # generate_dependencies writes into the working folder
+        try:
+            ca.nlpsol("codegen", "ipopt", nlp, {"print_time": False}).generate_dependencies("nlp.c",
+                                                                                           {"with_header": False})
+        finally:
+            os.chdir(cwd)
+        source = Path(tmp) / "nlp.c"
+        folder = cache_folder()
+        library = folder / f"{hashlib.sha256(source.read_bytes()).hexdigest()[:20]}.so"
+        if library.exists():
+            return str(library)
+        folder.mkdir(parents=True, exist_ok=True)
+        partial = Path(tmp) / "nlp.so"
+        run = subprocess.run([compiler, "-shared", "-fPIC", "-O1", str(source), "-o", str(partial), "-lm"],
+                             capture_output=True, text=True)
+        if run.returncode != 0:
+            raise RuntimeError(f"codegen: {compiler} failed on CasADi's C source: "
+                               f"{(run.stderr.strip().splitlines() or ['?'])[-1]}")
+        shutil.copy2(partial, folder / f".{library.name}.tmp")
+        os.replace(folder / f".{library.name}.tmp", library)   # complete, or not there
+    return str(library)
 
 
 def parameters(model: SmoothedDynamics, xbar: np.ndarray, horizon: int) -> np.ndarray:

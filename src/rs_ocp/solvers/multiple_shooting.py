@@ -65,11 +65,12 @@ class IpoptOptions:
     the whole NLP as one CasADi graph with the exact Hessian of the Lagrangian, rs_ocp.solvers.exact_nlp);
     feasibility_tol: the largest shooting gap (units of the states' tangent space) at which Ipopt may stop, also
     at its "acceptable" level; ipopt: extra Ipopt options by name (e.g. {"mu_strategy": "adaptive"}), applied
-    last."""
+    last; codegen (with hessian "exact"): the NLP compiled to C once and cached (rs_ocp.solvers.exact_nlp)."""
 
     hessian: str = "gauss-newton"
     feasibility_tol: float = 1e-8
     ipopt: dict = field(default_factory=dict)
+    codegen: bool = False
 
     def __post_init__(self):
         if self.hessian not in HESSIANS:
@@ -79,6 +80,11 @@ class IpoptOptions:
             raise ValueError(f"feasibility_tol must be a positive number, got {self.feasibility_tol!r}")
         if not isinstance(self.ipopt, dict):
             raise TypeError(f"ipopt must be a dict of Ipopt options, got {type(self.ipopt).__name__}")
+        if not isinstance(self.codegen, bool):
+            raise TypeError(f"codegen must be True or False, got {type(self.codegen).__name__}")
+        if self.codegen and self.hessian != "exact":
+            raise ValueError(f"codegen=True compiles the exact NLP graph: give hessian='exact' (got "
+                             f"{self.hessian!r}, whose NLP is evaluated by callbacks)")
 
 
 class ShootingEvaluator:
@@ -401,7 +407,8 @@ class IpoptSolver:
             opts.update({"ipopt.constr_viol_tol": tol, "ipopt.dual_inf_tol": tol, "ipopt.compl_inf_tol": tol})
         if isinstance(ev, ExactEvaluator):   # one CasADi graph: exact derivatives, Ipopt's default Hessian
             opts.update({f"ipopt.{k}": v for k, v in self.options.ipopt.items()})
-            return ca.nlpsol("rs_ocp_exact_shooting", "ipopt", ev.graph.nlp, opts), [iteration]
+            nlp = ev.graph.library() if self.options.codegen else ev.graph.nlp
+            return ca.nlpsol("rs_ocp_exact_shooting", "ipopt", nlp, opts), [iteration]
         g = VectorCallback("defects", ev, ev.m, ev.constraints, ev.constraints_jacobian, ev.jac_sparsity)
         f = VectorCallback("cost", ev, 1, ev.cost, ev.cost_gradient, ca.Sparsity.dense(1, ev.n))
         w = ca.MX.sym("w", ev.n)
