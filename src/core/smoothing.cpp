@@ -30,6 +30,18 @@ void Smoother::set_threads(int threads) {
   if (threads > 1) pool_ = std::make_unique<ThreadPool>(threads);
 }
 
+void Smoother::sample(Step& step, Configuration& cfg, Solution& sol, Derivatives& der, const VectorXd& u,
+                      const Eigen::Ref<const RowMatrixXd>& Z, double eps, bool derivatives, Index i) {
+  const VectorXd ui = u + eps * Z.row(i).transpose();
+  step.solve(cfg, ui, sol);
+  xs_[i] = sol.x_next;
+  if (derivatives) {
+    step.derivatives(cfg, ui, sol, der);
+    fxs_[i] = der.fx;
+    fus_[i] = der.fu;
+  }
+}
+
 void Smoother::solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
                              double eps, bool derivatives) {
   const Index M = Z.rows();
@@ -40,16 +52,7 @@ void Smoother::solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::
   }
   if (!pool_ || M < 2) {
     step_.configure(x, cfg_);
-    for (Index i = 0; i < M; ++i) {
-      const VectorXd ui = u + eps * Z.row(i).transpose();
-      step_.solve(cfg_, ui, sol_);
-      xs_[i] = sol_.x_next;
-      if (derivatives) {
-        step_.derivatives(cfg_, ui, sol_, der_);
-        fxs_[i] = der_.fx;
-        fus_[i] = der_.fu;
-      }
-    }
+    for (Index i = 0; i < M; ++i) sample(step_, cfg_, sol_, der_, u, Z, eps, derivatives, i);
     return;
   }
   // each lane takes the next sample not taken (a contact solve can take 100x another's time), configured at x
@@ -63,14 +66,7 @@ void Smoother::solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::
         lane.step->configure(x, lane.cfg);
         configured = true;
       }
-      const VectorXd ui = u + eps * Z.row(i).transpose();
-      lane.step->solve(lane.cfg, ui, lane.sol);
-      xs_[i] = lane.sol.x_next;
-      if (derivatives) {
-        lane.step->derivatives(lane.cfg, ui, lane.sol, lane.der);
-        fxs_[i] = lane.der.fx;
-        fus_[i] = lane.der.fu;
-      }
+      sample(*lane.step, lane.cfg, lane.sol, lane.der, u, Z, eps, derivatives, i);
     }
   };
   pool_->run(task);

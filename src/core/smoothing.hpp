@@ -55,6 +55,9 @@ class Smoother {
   // solve (and differentiate) the M samples u + eps Z_i at x: next states into xs_, Jacobians into fxs_, fus_
   void solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps,
                      bool derivatives);
+  // sample i (u + eps Z_i) on `step` at its configuration `cfg`: into xs_[i] (and fxs_[i], fus_[i])
+  void sample(Step& step, Configuration& cfg, Solution& sol, Derivatives& der, const VectorXd& u,
+              const Eigen::Ref<const RowMatrixXd>& Z, double eps, bool derivatives, Index i);
   struct Lane {   // what one thread of the sample loop works with
     Step* step;
     Configuration cfg;
