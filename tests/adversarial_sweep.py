@@ -23,8 +23,6 @@ import io
 import json
 import os
 import re
-import subprocess
-import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +34,7 @@ import problems
 import rs_ocp
 from rs_ocp import (AdaptiveSchedule, DDPOptions, FixedSchedule, IpoptOptions, Result, Smoothing, solve)
 from rs_ocp.constraints import StateBound
+from tests.test_nothing_lost import cli_under_a_file_size_limit
 from tests.test_robustness import BAD_CLI, USER_FILE
 
 OUTCOMES = ("clean", "traceback", "silent", "unnamed", "refused", "loss")
@@ -90,16 +89,9 @@ def cli(*argv: str, setup: Callable[[Path], None] | None = None):
 def subprocess_cli(*argv: str, limit: int = 0, setup: Callable[[Path], None] | None = None):
     """`python -m rs_ocp.cli ARGV` in ``folder``, every file it writes limited to ``limit`` bytes (0: none)."""
     def run(folder: Path):
-        import resource
-
         if setup is not None:
             setup(folder)
-
-        def limited():
-            resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-
-        proc = subprocess.run([sys.executable, "-m", "rs_ocp.cli", *argv], capture_output=True, text=True,
-                              cwd=folder, preexec_fn=limited if limit else None, timeout=600)
+        proc = cli_under_a_file_size_limit(argv, limit, folder)
         return proc.returncode, proc.stdout, proc.stderr
     return run
 

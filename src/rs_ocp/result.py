@@ -186,11 +186,11 @@ class Result:
         # both files complete before either replaces its old copy: a write that fails (a full disk) leaves
         # the folder's earlier result whole
         arrays = {f"{_SENSITIVITY}{k}": np.asarray(v, float) for k, v in self.sensitivities.items()}
-        npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us, **arrays),
-                               kept="the folder's earlier result, if any, is unchanged")
+        kept = "the folder's earlier result, if any, is unchanged"
+        npz = _write_temporary(directory / "trajectory.npz", lambda f: np.savez(f, xs=xs, us=us, **arrays), kept)
         try:
             js = _write_temporary(directory / "result.json", lambda f: f.write(json.dumps(doc, indent=1).encode()),
-                                  kept="the folder's earlier result, if any, is unchanged")
+                                  kept)
         except BaseException:
             _remove(npz)
             raise
@@ -315,8 +315,6 @@ def _write_temporary(path: Path, write, kept: str = "") -> str:
 def write_error(path: Path, exc: OSError, kept: str = "") -> WriteError:
     """``exc``, raised writing ``path``, as a WriteError naming the file and its folder (``kept``: what is
     unchanged, default: the file's earlier copy)."""
-    if isinstance(exc, WriteError):
-        return exc
     error = WriteError(f"cannot write {path.name} in {path.parent}: {exc.strerror or exc}; "
                        f"{kept or 'its earlier copy there, if any, is unchanged'}")
     error.errno, error.filename = exc.errno, str(path)

@@ -116,14 +116,18 @@ def compile_nlp(nlp: ca.Function) -> str:
         if library.exists():
             return str(library)
         folder.mkdir(parents=True, exist_ok=True)
-        partial = Path(tmp) / "nlp.so"
-        run = subprocess.run([compiler, "-shared", "-fPIC", "-O1", str(source), "-o", str(partial), "-lm"],
-                             capture_output=True, text=True)
-        if run.returncode != 0:
-            raise RuntimeError(f"codegen: {compiler} failed on CasADi's C source: "
-                               f"{(run.stderr.strip().splitlines() or ['?'])[-1]}")
-        shutil.copy2(partial, folder / f".{library.name}.tmp")
-        os.replace(folder / f".{library.name}.tmp", library)   # complete, or not there
+        fd, partial = tempfile.mkstemp(dir=folder, prefix=f".{library.stem}.", suffix=".so")   # this process's own
+        os.close(fd)
+        try:
+            run = subprocess.run([compiler, "-shared", "-fPIC", "-O1", str(source), "-o", partial, "-lm"],
+                                 capture_output=True, text=True)
+            if run.returncode != 0:
+                raise RuntimeError(f"codegen: {compiler} failed on CasADi's C source: "
+                                   f"{(run.stderr.strip().splitlines() or ['?'])[-1]}")
+            os.replace(partial, library)   # complete, or not there (two processes compiling it: the last wins)
+        finally:
+            if os.path.exists(partial):
+                os.unlink(partial)
     return str(library)
 
 
