@@ -89,6 +89,27 @@ def test_steps_jacobians_and_modes_agree_at_random_states(name):
     assert disagreements <= 2
 
 
+@pytest.mark.parametrize("name", PROBLEMS)
+def test_a_true_rollout_is_one_call_of_the_core_with_the_steps_of_step(name):
+    """Problem.rollout runs on the compiled core in one call; its states are those of calling step node after
+    node, bit for bit, also where the controls drive the state out of the finite (then NaN from there on); a
+    control array of the wrong shape is refused by name (the core would read past it)."""
+    fast, _ = pair(name)
+    rng = np.random.default_rng(3)
+    us = rng.normal(size=(fast.horizon, fast.nu)) * np.maximum(1.0, np.abs(fast.u_upper if fast.u_upper is not
+                                                                           None else 1.0))
+    xs = fast.rollout(us)
+    loop = [fast.x0]
+    for u in us:
+        loop.append(fast.dynamics.step(loop[-1], u))
+    assert np.array_equal(xs, np.array(loop))
+    us[5] = np.nan
+    xs = fast.rollout(us)
+    assert np.all(np.isfinite(xs[:6])) and np.all(np.isnan(xs[6:]))
+    with pytest.raises(ValueError, match=r"us must have shape \(N, "):
+        fast.dynamics.backend.rollout(fast.x0, us[:, :-1] if fast.nu > 1 else us.ravel())
+
+
 @pytest.mark.parametrize("name,method,iterations", [
     ("pendulum", "ddp", 10), ("pendulum-friction", "ddp", 15), ("cartpole-friction", "ipopt", 10),
     ("double-pendulum-friction", "ddp", 10), ("cube-slide", "ddp", 4), ("cube-lift", "ipopt", 4),

@@ -211,11 +211,7 @@ class Problem:
 
     def rollout(self, us: np.ndarray) -> np.ndarray:
         """States (N+1, nx) of the true dynamics from x0 under controls us (N, nu)."""
-        xs = np.empty((self.horizon + 1, self.nx))
-        xs[0] = self.x0
-        for t in range(self.horizon):
-            xs[t + 1] = self.dynamics.step(xs[t], us[t])
-        return xs
+        return self.dynamics.backend.rollout(self.x0, us)
 
     def cost(self, xs: np.ndarray, us: np.ndarray) -> float:
         """J(xs, us) = l_N(x_N) + sum_t l_t(x_t, u_t)."""

@@ -115,6 +115,14 @@ class Backend:
         """(X+ (M, nx), Fx (M, ndx, ndx), Fu (M, ndx, nu)) of one state and M controls us (M, nu)."""
         return self.dynamics.reference_linearize_batch(x, us)
 
+    def rollout(self, x0: np.ndarray, us: np.ndarray) -> np.ndarray:
+        """States (N+1, nx) of the dynamics from x0 (nx,) under controls us (N, nu), one step after another."""
+        xs = np.empty((len(us) + 1, len(x0)))
+        xs[0] = x0
+        for t, u in enumerate(us):
+            xs[t + 1] = self.step(xs[t], u)
+        return xs
+
     def refresh(self) -> None:
         """The dynamics' solver settings changed (NCPDynamics.configure_solver): take them up."""
 

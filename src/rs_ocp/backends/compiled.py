@@ -78,6 +78,15 @@ class CompiledBackend(Backend):
         ndx = self.state.ndx
         return xs, fxs.reshape(len(us), ndx, ndx), fus.reshape(len(us), ndx, self.nu)
 
+    def rollout(self, x0, us):
+        """One call of the core: its smoothed rollout with one noise-free sample (eps = 0), the same steps as
+        ``step`` (a state that is not finite makes the rest of xs NaN)."""
+        us = np.asarray(us, dtype=float)
+        if us.ndim != 2 or us.shape[1] != self.nu:
+            raise ValueError(f"us must have shape (N, {self.nu}), got {us.shape}")
+        xs, _ = self.core.smoothed_rollout(x0, us, np.zeros_like(us), 1, 0.0, False, False, False)
+        return xs
+
     def refresh(self):
         d = self.dynamics
         if self.core.threads > 1 and d.warm_start == "previous":
