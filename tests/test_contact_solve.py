@@ -81,6 +81,68 @@ def test_early_stop_on_the_landed_quadrotor(backend):
     assert stopped >= 3 and relabelled <= max(1, stopped // 10)
 
 
+def _hopping_quadrotor(problem, nodes=30, seed=2):
+    """(x, u) pairs of a quadrotor hopping on its feet: the smoothed rollout of zero thrust under the first noise
+    level (eps0 = two hover thrusts), each node's M = 4 samples (their controls unclipped, as the smoothing
+    draws them): the steps whose sliding feet the polish finds hardest."""
+    eps = problem.defaults.schedule.eps0
+    z = np.random.default_rng(seed).standard_normal((nodes, 4, problem.nu))
+    us = np.zeros((nodes, problem.nu))
+    xs, _ = problem.dynamics.backend.smoothed_rollout(problem.x0, us, z, eps, False, False, False)
+    return [(xs[t], us[t] + eps * z[t, i]) for t in range(nodes) for i in range(4)]
+
+
+def test_a_stalled_newton_hands_its_contradicting_iterate_to_the_search(monkeypatch):
+    """Newton on a mode system whose sliding contact would have to pull (no root of |lambda_T| = mu lambda_N
+    near) stops once its residual has not fallen for STALL_WINDOW iterations, and the search goes on with the
+    mode sets that mend its iterate; the steps where that happened end exact, with impulses in their cones
+    and complementarity (checked on the solution, not by the polish's own test)."""
+    from tests.test_ncp_step import check_cone_and_complementarity
+
+    problem = problems.make("quadrotor-takeoff").on_backend("reference")
+    unsolved = []
+    solve_modes = mode_system._solve_modes
+
+    def recording(*args):
+        out = solve_modes(*args)
+        if isinstance(out, mode_system._Unsolved) and "stalls" in out.reason:
+            pieces, lam_tol, vel_tol, modes = args[0], args[6], args[7], args[4]
+            unsolved.append(any(r for piece in mode_system._violations(pieces, out.lam, out.c, modes, lam_tol,
+                                                                     vel_tol) for r in piece))
+        return out
+
+    monkeypatch.setattr(mode_system, "_solve_modes", recording)
+    stalled = exact = 0
+    for x, u in _hopping_quadrotor(problem):
+        before = len(unsolved)
+        sol = problem.dynamics.solution(x, u)
+        if len(unsolved) > before:
+            stalled += 1
+            exact += sol.polished
+            if sol.polished:
+                check_cone_and_complementarity(problem.dynamics, sol, tol=1e-6)
+    assert stalled >= 3 and all(unsolved)   # only iterates that contradict their modes end a mode system
+    assert exact >= 0.9 * stalled
+
+
+def test_the_hopping_quadrotor_steps_agree_between_the_backends():
+    """On the hardest steps (the quadrotor hopping under the first noise level), the compiled core's search
+    (the stall exit, the repairs of a stalled iterate) is the reference's: the same exactness and modes, and
+    next states to 1e-9, at all but a few steps between several solutions (both exact, other labels)."""
+    fast = problems.make("quadrotor-takeoff")
+    ref = fast.on_backend("reference")
+    pairs = _hopping_quadrotor(fast, nodes=20)
+    differ = 0
+    for x, u in pairs:
+        a, b = fast.dynamics.backend.solution(x, u), ref.dynamics.backend.solution(x, u)
+        if a.polished != b.polished or a.modes != b.modes:
+            differ += 1
+            assert a.polished and b.polished   # a step exact on one backend and not on the other is a defect
+            continue
+        np.testing.assert_allclose(a.x_next, b.x_next, rtol=0, atol=1e-9 * (1.0 + np.abs(b.v_next).max()))
+    assert differ <= len(pairs) // 20
+
+
 def test_contact_probe_reports_the_cap_and_the_early_stops():
     problem = problems.make("quadrotor-takeoff")
     out = contact_probe(problem, steps=60, rounds=1)

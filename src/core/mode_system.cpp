@@ -120,10 +120,21 @@ void Step::system(const Selection& sel, const Rows& rows, const MatrixXd& G, con
     for (Index j = 0; j < n; ++j) out(k + m, j) = own.H(m, rows.free[j]);
 }
 
+bool Step::contradicts(const VectorXd& lam, const VectorXd& c, const std::vector<int>& modes, double lam_tol,
+                       double vel_tol, std::vector<Violation>& reasons) const {
+  reasons.assign(n_units_, Violation::none);
+  for (std::size_t i = 0; i < pieces_.size(); ++i)
+    pieces_[i]->violations(lam, c, unit_modes(modes, i), lam_tol, vel_tol, reasons.data() + unit_start_[i]);
+  return std::any_of(reasons.begin(), reasons.end(), [](Violation r) { return r != Violation::none; });
+}
+
 bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
-                       const std::vector<int>& modes, VectorXd& lam, VectorXd& c, Selection& sel,
-                       Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, std::string& why) const {
+                       const std::vector<int>& modes, double lam_tol, double vel_tol, VectorXd& lam, VectorXd& c,
+                       Selection& sel, Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, bool& at_iterate,
+                       std::string& why) const {
   ModeWork& w = modes_work_;
+  at_iterate = false;
+  w.newton_norms.clear();
   Rows& rw = w.rows;
   rows(lam_pgs, modes, rw);
   selection(cfg, rw.V, lam_pgs, modes, sel);
@@ -156,6 +167,14 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
       why = "a sliding contact's tangential velocity went through zero";
       return false;
     }
+    const double norm = residual.size() ? residual.cwiseAbs().maxCoeff() : 0.0;
+    if (!linear && it >= kStallWindow && !(norm < w.newton_norms[it - kStallWindow]) &&
+        contradicts(lam, c, modes, lam_tol, vel_tol, w.iterate_reasons)) {
+      why = "Newton on the sliding contacts stalls at impulses that contradict their modes";
+      at_iterate = true;
+      return false;
+    }
+    w.newton_norms.push_back(norm);
     lu.compute(sys);
     if (!(std::abs(lu.determinant()) > 0.0)) {
       why = "singular mode system";
@@ -165,7 +184,7 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
     // converged: a step at rounding level, or equations already met to rounding (an ill-conditioned system,
     // e.g. four coplanar feet, leaves steps of 1e-13 that never shrink further)
     const double scale = 1.0 + (lam.size() ? lam.cwiseAbs().maxCoeff() + c.cwiseAbs().maxCoeff() : 0.0);
-    const bool at_rounding = (residual.size() ? residual.cwiseAbs().maxCoeff() : 0.0) <= kResidualRounding * scale;
+    const bool at_rounding = norm <= kResidualRounding * scale;
     for (Index j = 0; j < n; ++j) lam[rw.free[j]] -= step[j];
     if (!lam.allFinite()) {
       why = "non-finite mode-system solution";
@@ -180,6 +199,9 @@ bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const Vector
     }
   }
   why = "Newton on the sliding contacts did not converge";
+  c.noalias() = cfg.G * lam;
+  c += g;
+  at_iterate = true;
   return false;
 }
 
@@ -210,6 +232,24 @@ bool Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol, st
     std::sort(found.begin(), found.end());
     for (auto& [slowest, i] : found) pieces_[i]->stick(unit_modes(push(modes), i));
   };
+  // the mode sets that mend w.reasons: all violated units at once on their first alternative (when more than
+  // one), then each violated unit on each of its alternatives (mode_system._repaired)
+  auto repaired_children = [&](const std::vector<int>& modes) {
+    std::vector<std::pair<Index, std::vector<int>>> violated;
+    for (std::size_t i = 0; i < pieces_.size(); ++i) {
+      for (Index unit = unit_start_[i]; unit < unit_start_[i] + pieces_[i]->units(); ++unit) {
+        if (w.reasons[unit] == Violation::none) continue;
+        std::vector<int> alts = pieces_[i]->repairs(w.reasons[unit]);
+        if (!alts.empty()) violated.push_back({unit, alts});
+      }
+    }
+    if (violated.size() > 1) {
+      std::vector<int>& child = push(modes);
+      for (auto& [unit, alts] : violated) child[unit] = alts[0];
+    }
+    for (auto& [unit, alts] : violated)
+      for (int alt : alts) push(modes)[unit] = alt;
+  };
 
   push(sol.modes);
   while (head < size && w.seen.size() < max_systems) {
@@ -220,9 +260,10 @@ bool Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol, st
     VectorXd &lam = w.lam, &c = w.c;
     Selection& sel = w.sel;
     std::string why;
-    bool linear = false;
-    if (!solve_modes(cfg, g, lam_pgs, current, lam, c, sel, sol.lu, linear, why)) {
+    bool linear = false, at_iterate = false;
+    if (!solve_modes(cfg, g, lam_pgs, current, lam_tol, vel_tol, lam, c, sel, sol.lu, linear, at_iterate, why)) {
       if (first_reason.empty()) first_reason = why;
+      if (at_iterate && contradicts(lam, c, current, lam_tol, vel_tol, w.reasons)) repaired_children(current);
       stuck_children(current);
       continue;
     }
@@ -244,28 +285,17 @@ bool Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol, st
       stuck_children(current);
       continue;
     }
-    std::vector<Violation>& reasons = w.reasons;
-    reasons.assign(n_units_, Violation::none);
-    for (std::size_t i = 0; i < pieces_.size(); ++i)
-      pieces_[i]->violations(lam, c, unit_modes(current, i), lam_tol, vel_tol, reasons.data() + unit_start_[i]);
-    if (std::none_of(reasons.begin(), reasons.end(), [](Violation r) { return r != Violation::none; })) {
+    if (!contradicts(lam, c, current, lam_tol, vel_tol, w.reasons)) {
       sol.lam = lam;
       sol.modes = current;
       std::swap(sol.selection, sel);
       sol.factorized = linear;
       return true;
     }
-    std::vector<std::pair<Index, std::vector<int>>> violated;
-    std::set<std::string> distinct;
-    for (std::size_t i = 0; i < pieces_.size(); ++i) {
-      for (Index unit = unit_start_[i]; unit < unit_start_[i] + pieces_[i]->units(); ++unit) {
-        if (reasons[unit] == Violation::none) continue;
-        distinct.insert(message(reasons[unit]));
-        std::vector<int> alts = pieces_[i]->repairs(reasons[unit]);
-        if (!alts.empty()) violated.push_back({unit, alts});
-      }
-    }
     if (first_reason.empty()) {
+      std::set<std::string> distinct;
+      for (Violation r : w.reasons)
+        if (r != Violation::none) distinct.insert(message(r));
       first_reason = "the polished impulse contradicts its modes (";
       bool first = true;
       for (const auto& r : distinct) {
@@ -274,12 +304,7 @@ bool Step::polish(const Configuration& cfg, const VectorXd& g, Solution& sol, st
       }
       first_reason += ")";
     }
-    if (violated.size() > 1) {
-      std::vector<int>& child = push(current);
-      for (auto& [unit, alts] : violated) child[unit] = alts[0];
-    }
-    for (auto& [unit, alts] : violated)
-      for (int alt : alts) push(current)[unit] = alt;
+    repaired_children(current);
     stuck_children(current);
   }
   sol.polished = false;

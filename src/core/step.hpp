@@ -96,6 +96,9 @@ class Step {
   static constexpr int kSearchRound = 8;
   // the most mode systems one polish solves (mode_system.MAX_MODE_SYSTEMS)
   static constexpr std::size_t kMaxModeSystems = 24;
+  // Newton iterations without a fall of the residual after which a contradicting iterate ends a mode system
+  // (mode_system.STALL_WINDOW)
+  static constexpr int kStallWindow = 10;
   // verify_every: PGS stops early, short of its tolerance, once the exact solution at the modes of its current
   // impulses satisfies every condition of the NCP; tried every verify_every iterations (0: never)
   void configure_solver(double tol, int max_iter, bool warm_previous, int verify_every);
@@ -146,7 +149,8 @@ class Step {
     std::vector<int> current, tried;   // tried: the last mode set of contact_impulses' early stop
     std::vector<std::vector<int>> queue;
     std::vector<std::size_t> seen;
-    std::vector<Violation> reasons;
+    std::vector<Violation> reasons, iterate_reasons;
+    std::vector<double> newton_norms;   // max |residual| of each Newton iteration of one mode system
   };
   void bind(std::shared_ptr<Constraint> piece);
   // the bare kernels of time_step (see bench.cpp)
@@ -171,10 +175,17 @@ class Step {
   // space of J_V^T) and the own equations, columns the free impulses (a fixed impulse is known: it drops out)
   void system(const Selection& sel, const Rows& rows, const MatrixXd& G, const OwnEquations& own,
               MatrixXd& out) const;
-  // Newton on the mode system of `modes` from lam_pgs; lu: its last factorization, linear: no sliding equations
+  // Newton on the mode system of `modes` from lam_pgs; lu: its last factorization, linear: no sliding equations.
+  // Newton ends without a solution once max |residual| has not fallen over kStallWindow iterations at impulses
+  // that contradict their modes (a sliding contact pulling: no root of its cone equation is near); where it
+  // ends so, or at its iteration cap, lam and c hold its last iterate and at_iterate is set
   bool solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
-                   const std::vector<int>& modes, VectorXd& lam, VectorXd& c, Selection& sel,
-                   Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, std::string& why) const;
+                   const std::vector<int>& modes, double lam_tol, double vel_tol, VectorXd& lam, VectorXd& c,
+                   Selection& sel, Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, bool& at_iterate,
+                   std::string& why) const;
+  // whether (lam, c) contradicts `modes` anywhere, the reasons per unit into reasons
+  bool contradicts(const VectorXd& lam, const VectorXd& c, const std::vector<int>& modes, double lam_tol,
+                   double vel_tol, std::vector<Violation>& reasons) const;
   // the search over mode sets from sol.modes (at most max_systems mode systems): sol.lam, modes, selection
   // of the first consistent one (true), else sol.polished = false and sol.fallback says why (sol.lam kept)
   bool polish(const Configuration& cfg, const VectorXd& g, Solution& sol, std::size_t max_systems = kMaxModeSystems);

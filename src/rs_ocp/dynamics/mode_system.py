@@ -49,6 +49,9 @@ from .step_data import Configuration, Selection
 # Newton on a mode system has converged where its residual is below this times (1 + max |lambda| + max |c|)
 RESIDUAL_ROUNDING = 1e-14
 MAX_MODE_SYSTEMS = 24   # the most mode systems one polish solves
+# Newton iterations without a fall of max |residual| after which an iterate that contradicts its modes ends the
+# mode system (a sliding contact pulling: its cone equation |lambda_T| = mu lambda_N has no root nearby)
+STALL_WINDOW = 10
 
 
 def tolerances(solver_tol: float, lam: np.ndarray) -> tuple[float, float]:
@@ -131,14 +134,32 @@ def _residual(sel: Selection, lam, c, own: ImpulseEquations) -> np.ndarray:
     return np.concatenate([sel.B.T @ c[sel.V], sel.N.T @ lam[sel.V] - sel.target, own.F])
 
 
-def _solve_modes(pieces, cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray, modes, max_newton: int):
-    """Solve the mode system of ``modes`` from lam_pgs: (lam, c, selection) or a string saying why not
-    (one solve without sliding contacts, Newton's method with them)."""
+@dataclass
+class _Unsolved:
+    """A mode system without a solution: why, and Newton's last iterate (lam, c (nc,)) where it ended on one."""
+
+    reason: str
+    lam: np.ndarray | None = None
+    c: np.ndarray | None = None
+
+
+def _violations(pieces, lam, c, modes, lam_tol, vel_tol) -> list[list]:
+    """Each piece's violations (one entry per unit, None where it holds) of its modes at (lam, c)."""
+    return [p.violations(lam[p.rows], c[p.rows], m, lam_tol, vel_tol) for p, m in zip(pieces, modes)]
+
+
+def _solve_modes(pieces, cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray, modes, max_newton: int,
+                 lam_tol: float, vel_tol: float):
+    """Solve the mode system of ``modes`` from lam_pgs: (lam, c, selection), or _Unsolved (one solve without
+    sliding contacts, Newton's method with them). Newton gives up once max |residual| has not fallen over
+    STALL_WINDOW iterations at impulses that contradict their modes; then, and at its iteration cap, the
+    _Unsolved holds its last iterate."""
     rows = _rows(pieces, lam_pgs, modes)
     sel = _selection(cfg.J, rows.V, lam_pgs, _sliding_normal_rows(pieces, modes))
     linear = not rows.own
     lam = lam_pgs.copy()
     lam[rows.fixed] = rows.target   # known: the unknowns are the free impulses
+    norms = []
     for _ in range(1 if linear else max_newton):
         c = cfg.G @ lam + g
         with np.errstate(divide="ignore", invalid="ignore"):   # an iterate through c_T = 0: caught below
@@ -146,21 +167,25 @@ def _solve_modes(pieces, cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray,
             residual = _residual(sel, lam, c, own)
             system = _system(sel, rows, cfg.G, own)
         if not (np.all(np.isfinite(residual)) and np.all(np.isfinite(system))):
-            return "a sliding contact's tangential velocity went through zero"
+            return _Unsolved("a sliding contact's tangential velocity went through zero")
+        norm = np.abs(residual).max(initial=0.0)
+        if not linear and len(norms) >= STALL_WINDOW and not norm < norms[-STALL_WINDOW] and any(
+                r for piece in _violations(pieces, lam, c, modes, lam_tol, vel_tol) for r in piece):
+            return _Unsolved("Newton on the sliding contacts stalls at impulses that contradict their modes", lam, c)
+        norms.append(norm)
         try:
             step = np.linalg.solve(system, residual)
         except np.linalg.LinAlgError:
-            return "singular mode system"
+            return _Unsolved("singular mode system")
         # converged: a step at rounding level, or equations already met to rounding (an ill-conditioned system,
         # e.g. four coplanar feet, leaves steps of 1e-13 that never shrink further)
-        at_rounding = np.abs(residual).max(initial=0.0) <= RESIDUAL_ROUNDING * (
-            1.0 + np.abs(lam).max(initial=0.0) + np.abs(c).max(initial=0.0))
+        at_rounding = norm <= RESIDUAL_ROUNDING * (1.0 + np.abs(lam).max(initial=0.0) + np.abs(c).max(initial=0.0))
         lam[rows.free] -= step
         if not np.all(np.isfinite(lam)):
-            return "non-finite mode-system solution"
+            return _Unsolved("non-finite mode-system solution")
         if linear or at_rounding or np.abs(step).max(initial=0.0) <= 1e-15 + 1e-13 * np.abs(lam).max(initial=0.0):
             return lam, cfg.G @ lam + g, sel
-    return "Newton on the sliding contacts did not converge"
+    return _Unsolved("Newton on the sliding contacts did not converge", lam, cfg.G @ lam + g)
 
 
 def polish(pieces: Sequence[Constraint], cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray,
@@ -183,9 +208,11 @@ def polish(pieces: Sequence[Constraint], cfg: Configuration, g: np.ndarray, lam_
         if key in seen:
             continue
         seen.add(key)
-        out = _solve_modes(pieces, cfg, g, lam_pgs, current, max_newton)
-        if isinstance(out, str):
-            first_reason = first_reason or out
+        out = _solve_modes(pieces, cfg, g, lam_pgs, current, max_newton, lam_tol, vel_tol)
+        if isinstance(out, _Unsolved):
+            first_reason = first_reason or out.reason
+            if out.lam is not None:   # where Newton's iterate contradicts the modes, the mode sets that mend it
+                queue += _repaired(pieces, current, _violations(pieces, out.lam, out.c, current, lam_tol, vel_tol))
             queue += _stuck(pieces, current, c_pgs)
             continue
         lam, c, sel = out
@@ -195,7 +222,7 @@ def polish(pieces: Sequence[Constraint], cfg: Configuration, g: np.ndarray, lam_
             queue += [_released(pieces, current, i, c, vel_tol) for i in _releasable(pieces, current, c, vel_tol)]
             queue += _slipping(pieces, current) + _stuck(pieces, current, c_pgs)
             continue
-        reasons = [p.violations(lam[p.rows], c[p.rows], m, lam_tol, vel_tol) for p, m in zip(pieces, current)]
+        reasons = _violations(pieces, lam, c, current, lam_tol, vel_tol)
         if not any(r for piece in reasons for r in piece):
             return lam, c, current, sel, ""
         first_reason = first_reason or "the polished impulse contradicts its modes (" + "; ".join(
