@@ -51,8 +51,9 @@ void Smoother::solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::
     fus_.resize(M);
   }
   if (!pool_ || M < 2) {
-    step_.configure(x, cfg_);
-    for (Index i = 0; i < M; ++i) sample(step_, cfg_, sol_, der_, u, Z, eps, derivatives, i);
+    Lane& lane = lanes_[0];
+    step_.configure(x, lane.cfg);
+    for (Index i = 0; i < M; ++i) sample(step_, lane.cfg, lane.sol, lane.der, u, Z, eps, derivatives, i);
     return;
   }
   // each lane takes the next sample not taken (a contact solve can take 100x another's time), configured at x
@@ -109,9 +110,10 @@ void Smoother::node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const
   }
   if (!opt.derivatives) return;
   if (opt.zero_order) {   // (f(x, u + eps z_i) - f(x, u)) z_i^T / eps
-    if (pool_ && M >= 2) step_.configure(x, cfg_);   // the lanes configured their own copies
-    step_.solve(cfg_, u, sol_);
-    const VectorXd nominal = sol_.x_next;
+    Lane& lane = lanes_[0];
+    if (pool_ && M >= 2) step_.configure(x, lane.cfg);   // lane 0 may have taken no sample of this node
+    step_.solve(lane.cfg, u, lane.sol);
+    const VectorXd nominal = lane.sol.x_next;
     for (Index i = 0; i < M; ++i) fus[i] = step_.difference(nominal, xs[i]) * Z.row(i) / opt.eps;
   }
   MatrixXd fu_sum = MatrixXd::Zero(ndx, nu);

@@ -31,7 +31,7 @@ struct Estimates {
 
 class Smoother {
  public:
-  explicit Smoother(Step& step) : step_(step) {}
+  explicit Smoother(Step& step) : step_(step), lanes_(1) { lanes_[0].step = &step_; }
   // the threads of the sample loop (1: this thread alone); copies the Step as it is now, so call it again after
   // the Step changes (pieces added, solver settings)
   void set_threads(int threads);
@@ -65,11 +65,8 @@ class Smoother {
     Derivatives der;
   };
   Step& step_;
-  Configuration cfg_;
-  Solution sol_;
-  Derivatives der_;
   std::vector<Step> copies_;        // the Steps of threads 1 .. threads-1
-  std::vector<Lane> lanes_;         // lane 0 runs on step_
+  std::vector<Lane> lanes_;         // one per thread; lane 0, the calling thread's, runs on step_
   std::unique_ptr<ThreadPool> pool_;
   std::vector<VectorXd> xs_;        // per sample
   std::vector<MatrixXd> fxs_, fus_;
