@@ -10,6 +10,7 @@ from .smoothing import Estimate, SmoothedDynamics, Smoothing
 from .solvers import METHODS, make_schedule, solve
 from .solvers.ddp import DDPOptions
 from .solvers.multiple_shooting import IpoptOptions
+from .solvers.time_shift import shift_controls, time_shift_polish
 
 __version__ = "0.1.0"
 
@@ -28,5 +29,6 @@ __all__ = [
     "MethodDefaults",
     "MultibodyStateSpace", "NCPDynamics", "NoSmoothing", "PinocchioDynamics", "Problem", "Result", "ResultFileError",
     "Schedule", "SmoothedDynamics", "Smoothing", "SolverDefaults", "StateCost", "StateSpace", "SumCost",
-    "actuation_matrix", "finite_difference_jacobians", "make_schedule", "solve",
+    "actuation_matrix", "finite_difference_jacobians", "make_schedule", "shift_controls", "solve",
+    "time_shift_polish",
 ]

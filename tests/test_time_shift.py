@@ -1,0 +1,62 @@
+"""The time-shift polish (rs_ocp.solvers.time_shift): the shifted controls, and the quadrotor's lift-off moved
+earlier to the closed-form optimum, which classical DDP alone cannot do."""
+
+import numpy as np
+import pytest
+
+import problems
+import rs_ocp
+from problems.quadrotor import vertical_optimum
+
+
+def test_shift_controls_advances_and_delays_with_the_end_controls_repeated():
+    us = np.arange(12.0).reshape(6, 2)
+    assert np.array_equal(rs_ocp.shift_controls(us, 0), us)
+    ahead = rs_ocp.shift_controls(us, 2)
+    assert np.array_equal(ahead[:4], us[2:]) and np.array_equal(ahead[4:], [us[-1], us[-1]])
+    behind = rs_ocp.shift_controls(us, -3)
+    assert np.array_equal(behind[:3], [us[0]] * 3) and np.array_equal(behind[3:], us[:3])
+
+
+@pytest.mark.parametrize("shift", [6, -6, 2.0, True])
+def test_shift_controls_refuses_a_shift_out_of_range_or_not_an_integer(shift):
+    with pytest.raises(ValueError, match="shift must be an integer"):
+        rs_ocp.shift_controls(np.zeros((6, 2)), shift)
+
+
+def _lift_off(problem, xs) -> float:
+    return float(np.argmax(xs[:, 2] - xs[0, 2] > 1e-3) * problem.dt)
+
+
+def test_the_shift_search_moves_a_late_lift_off_to_the_closed_form_optimum():
+    problem = problems.make("quadrotor-takeoff")
+    best = vertical_optimum(problem)   # lift-off at 1.24 s, true cost 0.312023
+    lift_off = _lift_off(problem, problem.rollout(best["us"]))
+    late = rs_ocp.shift_controls(best["us"], -12)
+    local = rs_ocp.solve(problem, us_init=late, max_iter=50, threads=1)
+    assert local.cost > 1.05 * best["cost"]   # classical DDP cannot move the lift-off earlier
+    assert _lift_off(problem, local.xs) >= lift_off + 12 * problem.dt - 1e-9
+    result = rs_ocp.time_shift_polish(problem, late, threads=1)
+    assert result.success
+    assert result.cost == pytest.approx(best["cost"], rel=1e-4)
+    assert _lift_off(problem, result.xs) == pytest.approx(lift_off)
+    shift = result.extra["time_shift"]
+    assert shift["shift"] == 12
+    assert shift["iterations"] == sum(c["iterations"] for c in shift["candidates"])
+    assert {c["shift"] for c in shift["candidates"]} >= {0, 11, 12, 13}
+
+
+@pytest.mark.parametrize("kwargs, match", [(dict(shifts=(5, 2)), "low <= high"),
+                                           (dict(shifts=(0, 10_000)), r"shifts\[1\]"),
+                                           (dict(step=0), "step"),
+                                           (dict(max_iter=0), "max_iter")])
+def test_time_shift_polish_names_bad_arguments(kwargs, match):
+    problem = problems.make("pendulum-friction")
+    with pytest.raises(ValueError, match=match):
+        rs_ocp.time_shift_polish(problem, np.zeros((problem.horizon, problem.nu)), **kwargs)
+
+
+def test_time_shift_polish_refuses_controls_of_the_wrong_shape():
+    problem = problems.make("pendulum-friction")
+    with pytest.raises(ValueError, match="start"):
+        rs_ocp.time_shift_polish(problem, np.zeros((problem.horizon + 1, problem.nu)))
