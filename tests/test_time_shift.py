@@ -1,6 +1,8 @@
 """The time-shift polish (rs_ocp.solvers.time_shift): the shifted controls, and the quadrotor's lift-off moved
 earlier to the closed-form optimum, which classical DDP alone cannot do."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -60,3 +62,26 @@ def test_time_shift_polish_refuses_controls_of_the_wrong_shape():
     problem = problems.make("pendulum-friction")
     with pytest.raises(ValueError, match="start"):
         rs_ocp.time_shift_polish(problem, np.zeros((problem.horizon + 1, problem.nu)))
+
+
+def test_a_smoothed_solve_with_the_time_shift_ends_at_the_quadrotor_optimum_and_counts_the_search():
+    problem = problems.make("quadrotor-takeoff")
+    options = rs_ocp.DDPOptions(time_shift=True)
+    plain = rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(4), seed=3, max_iter=20, threads=1)
+    result = rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(4), seed=3, max_iter=20, threads=1, options=options)
+    search = result.extra["time_shift"]
+    assert search["improved"] and search["cost_before"] == plain.cost
+    assert result.success and result.cost < 1.02 * vertical_optimum(problem)["cost"] < plain.cost
+    assert result.iterations == plain.iterations + search["iterations"]
+    untimed = [dataclasses.replace(r, time=0.0) for r in result.history]
+    assert untimed[:len(plain.history)] == [dataclasses.replace(r, time=0.0) for r in plain.history]
+    assert len(result.history) > len(plain.history)
+    assert {r.eps for r in result.history[len(plain.history):]} == {0.0}
+    assert result.dynamics_evals > plain.dynamics_evals and result.wall_time > plain.wall_time
+    np.testing.assert_array_equal(result.xs, problem.rollout(result.us))
+    assert result.extra["first_success"] is not None and result.extra["first_success"] <= result.iterations
+
+
+def test_time_shift_must_be_a_bool():
+    with pytest.raises(TypeError, match="time_shift"):
+        rs_ocp.DDPOptions(time_shift=1)

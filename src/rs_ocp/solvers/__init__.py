@@ -15,6 +15,7 @@ from ..smoothing import Smoothing
 from ._continuation import run_continuation
 from .ddp import DDPOptions, DDPSolver
 from .multiple_shooting import IpoptOptions, IpoptSolver
+from .time_shift import with_time_shift
 
 METHODS = ("ddp", "ipopt")
 SCHEDULES = ("none", "fixed", "adaptive")
@@ -164,5 +165,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         result = run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
                                   max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
                                   verbose=verbose)
+        if method == "ddp" and options.time_shift and schedule.smoothed and result.status != "stopped":
+            result = with_time_shift(problem, result, threads=problem.dynamics.backend.threads)
     result.extra["threads"] = problem.dynamics.backend.threads
     return result

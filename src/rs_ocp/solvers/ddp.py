@@ -65,7 +65,10 @@ class DDPOptions:
     penalty_max: the augmented Lagrangian's penalty for a constrained problem (its start, its growth when the
     violation does not fall fourfold between two multiplier updates, its cap); multiplier_every: iterations
     after which the multipliers are updated even though ||Q_u||_inf is still above alpha (under smoothing a
-    sub-problem often ends on its budget before that)."""
+    sub-problem often ends on its budget before that); time_shift: end a smoothed solve with the time-shift
+    search (rs_ocp.solvers.time_shift.with_time_shift: the controls shifted in time, each shift polished on
+    the true problem, the best kept where it ranks first), for problems whose contact events local methods
+    cannot move earlier."""
 
     reg_init: float = 1e-9
     reg_min: float = 1e-9
@@ -82,6 +85,7 @@ class DDPOptions:
     penalty_factor: float = 10.0
     penalty_max: float = 1e8
     multiplier_every: int = 10
+    time_shift: bool = False
 
     def __post_init__(self):
         if self.resample not in RESAMPLING:
@@ -95,6 +99,8 @@ class DDPOptions:
         real_number("penalty_factor", self.penalty_factor, minimum=1.0)
         real_number("penalty_max", self.penalty_max, minimum=self.penalty_init)
         positive_int("multiplier_every", self.multiplier_every)
+        if not isinstance(self.time_shift, bool):
+            raise TypeError(f"time_shift must be a bool, got {type(self.time_shift).__name__}")
 
 
 @dataclass

@@ -13,11 +13,14 @@ then the true cost; a candidate meeting the task's criterion before one that doe
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..problem import Problem
 from ..result import Result
 from ..validation import positive_int
+from .ddp import DDPOptions
 
 
 def shift_controls(us: np.ndarray, shift: int) -> np.ndarray:
@@ -39,10 +42,12 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
                       step: int | None = None, max_iter: int = 50, threads: int | None = None) -> Result:
     """Classical DDP on the true problem from the controls of ``start`` (a Result or controls (N, nu)) shifted
     by each of a grid of shifts (``shift_controls``): every ``step`` nodes over [shifts[0], shifts[1]] (default
-    [-N // 10, N // 2], step max(1, N // 25)), then the nodes within ``step`` of the best; each polish has
-    ``max_iter`` iterations. Returns the best polished Result (see the module docstring); its
-    ``extra["time_shift"]`` holds the shift chosen, the total iterations of all the polishes and every
-    candidate's (shift, true cost, violation, success, iterations)."""
+    [-N // 10, N // 2], step max(1, N // 25)), the shift 0, then the shifts within ``step`` of the best; each
+    polish has ``max_iter`` iterations. Returns the best polished Result (see the module docstring); its
+    ``extra["time_shift"]`` holds the shift chosen, the iterations of all the polishes, those done until the
+    end of the first polish that met the task's criterion (None if none did), the dynamics and Jacobian
+    evaluations and wall seconds of all the polishes, and every candidate's (shift, true cost, violation,
+    success, iterations), in the order they ran."""
     from . import solve
 
     us = problem.check_controls(start.us if isinstance(start, Result) else start, "start")
@@ -55,17 +60,27 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
         raise ValueError(f"shifts must be (low, high) with low <= high, got {(low, high)}")
     step = positive_int("step", max(1, n // 25) if step is None else step)
     max_iter = positive_int("max_iter", max_iter)
+    options = problem.defaults.ddp.options or DDPOptions()
+    options = replace(options, time_shift=False)
     polished: dict[int, Result] = {}
+    done, first_success, totals = 0, None, dict(dynamics_evals=0, jacobian_evals=0, wall_time=0.0)
 
     def key(s: int):
         r = polished[s]
         return (not r.success, problem.rank(r.cost, r.max_violation), abs(s))
 
     def polish(candidates) -> None:
+        nonlocal done, first_success
         for s in candidates:
             if s not in polished and low <= s <= high:
-                polished[s] = solve(problem, "ddp", us_init=shift_controls(us, int(s)), max_iter=max_iter,
-                                    threads=threads)
+                r = solve(problem, "ddp", us_init=shift_controls(us, int(s)), max_iter=max_iter, options=options,
+                          threads=threads)
+                polished[s] = r
+                done += r.iterations
+                for k in totals:
+                    totals[k] += getattr(r, k)
+                if first_success is None and r.success:
+                    first_success = done
 
     polish(range(low, high + 1, step))
     polish([0])
@@ -74,8 +89,44 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
     best = min(polished, key=key)
     result = polished[best]
     result.extra["time_shift"] = dict(
-        shift=int(best), iterations=int(sum(r.iterations for r in polished.values())),
+        shift=int(best), iterations=done, first_success=first_success, **totals,
         candidates=[dict(shift=int(s), cost=float(r.cost), violation=float(r.max_violation),
-                         success=bool(r.success), iterations=int(r.iterations))
-                    for s, r in sorted(polished.items())])
+                         success=bool(r.success), iterations=int(r.iterations)) for s, r in polished.items()])
     return result
+
+
+def with_time_shift(problem: Problem, result: Result, threads: int | None = None) -> Result:
+    """A smoothed solve's Result followed by ``time_shift_polish`` from its controls (DDPOptions.time_shift):
+    the polished shift's trajectory, status and gains where it ranks before the solve's own (the task's
+    criterion, then Problem.rank), else the solve's. Either way ``iterations``, ``dynamics_evals``,
+    ``jacobian_evals`` and ``wall_time`` count the whole search, ``history`` is the solve's followed by the
+    chosen polish's iterations (one level past the last: eps = 0), ``extra["first_success"]`` counts the
+    search's iterations where the solve itself never met the criterion, and ``extra["time_shift"]`` is the
+    search's record (time_shift_polish) with "improved" (whether its trajectory was taken)."""
+    if not np.all(np.isfinite(result.us)):
+        return result
+    polished = time_shift_polish(problem, result, threads=threads)
+    search = polished.extra["time_shift"]
+    own = (not result.success, problem.rank(result.cost, result.max_violation))
+    improved = (not polished.success, problem.rank(polished.cost, polished.max_violation)) < own
+    out = replace(result, extra=dict(result.extra), history=list(result.history))
+    out.extra["time_shift"] = dict(search, improved=improved, cost_before=float(result.cost))
+    if out.extra.get("first_success") is None and search["first_success"] is not None:
+        out.extra["first_success"] = result.iterations + search["first_success"]
+    if improved:
+        level = 1 + max((r.level for r in result.history), default=-1)
+        out.history += [replace(r, iteration=result.iterations + k, level=level, time=result.wall_time + r.time,
+                                dynamics_evals=result.dynamics_evals + r.dynamics_evals)
+                        for k, r in enumerate(polished.history)]
+        out.us, out.xs, out.cost, out.success = polished.us, polished.xs, polished.cost, polished.success
+        out.max_violation, out.status = polished.max_violation, polished.status
+        out.sensitivities = dict(polished.sensitivities)
+        out.message = (f"{result.message}; time-shift polish: controls shifted {search['shift']} nodes, true cost "
+                       f"{result.cost:.6g} -> {polished.cost:.6g}")
+    else:
+        out.message = f"{result.message}; time-shift polish: no shift ranks before the solve's own trajectory"
+    out.iterations = result.iterations + search["iterations"]
+    out.dynamics_evals += search["dynamics_evals"]
+    out.jacobian_evals += search["jacobian_evals"]
+    out.wall_time += search["wall_time"]
+    return out
