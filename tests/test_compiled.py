@@ -2,6 +2,8 @@
 (test_backend_conformance.py): steps, Jacobians and modes at random states off the rollouts, whole solves, and
 the choice of backend."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -121,7 +123,11 @@ def test_whole_solves_agree(name, method, iterations):
     most agree to 1e-14)."""
     fast, ref = pair(name)
     smoothing = Smoothing(fast.defaults.ddp.samples)
-    a, b = (rs_ocp.solve(p, method=method, smoothing=smoothing, seed=0, max_iter=iterations) for p in (fast, ref))
+    options = None
+    if method == "ddp":   # the time-shift search (its own test: tests/test_time_shift.py) left out
+        options = dataclasses.replace(fast.defaults.ddp.options or rs_ocp.DDPOptions(), time_shift=False)
+    a, b = (rs_ocp.solve(p, method=method, smoothing=smoothing, seed=0, max_iter=iterations, options=options)
+            for p in (fast, ref))
     assert a.iterations == b.iterations
     assert a.cost == pytest.approx(b.cost, rel=1e-6)
     assert a.dynamics_evals == b.dynamics_evals

@@ -51,7 +51,7 @@ def test_the_shift_search_moves_a_late_lift_off_to_the_closed_form_optimum():
 @pytest.mark.parametrize("kwargs, match", [(dict(shifts=(5, 2)), "low <= high"),
                                            (dict(shifts=(0, 10_000)), r"shifts\[1\]"),
                                            (dict(step=0), "step"),
-                                           (dict(max_iter=0), "max_iter")])
+                                           (dict(max_iter=0), "max_iter"), (dict(scan_iter=0), "scan_iter")])
 def test_time_shift_polish_names_bad_arguments(kwargs, match):
     problem = problems.make("pendulum-friction")
     with pytest.raises(ValueError, match=match):
@@ -66,8 +66,10 @@ def test_time_shift_polish_refuses_controls_of_the_wrong_shape():
 
 def test_a_smoothed_solve_with_the_time_shift_ends_at_the_quadrotor_optimum_and_counts_the_search():
     problem = problems.make("quadrotor-takeoff")
+    assert problem.defaults.ddp.options.time_shift and problem.defaults.ddp.max_iter == 20
     options = rs_ocp.DDPOptions(time_shift=True)
-    plain = rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(4), seed=3, max_iter=20, threads=1)
+    plain = rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(4), seed=3, max_iter=20, threads=1,
+                         options=rs_ocp.DDPOptions())
     result = rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(4), seed=3, max_iter=20, threads=1, options=options)
     search = result.extra["time_shift"]
     assert search["improved"] and search["cost_before"] == plain.cost

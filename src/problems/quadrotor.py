@@ -20,10 +20,15 @@ Success: ||p(q_N) - p*|| < 0.05 m.
 
 The ground carries the drone's weight for free, so the optimum waits on the ground and lifts off with a burst
 that decreases to zero (for N = 100, dt = 20 ms: lift-off at t = 1.24 s, true cost 0.312023, 2.0 cm short;
-``vertical_optimum`` computes it). The defaults shrink the noise gently (rho = gamma = 1.5, 15 iterations
-per level, from eps0 = one hover thrust, 2.45 N); the Ipopt backend ends with the true problem
-(``defaults.ipopt.polish``) within 600 iterations. Results and their history: docs/problems/quadrotor-takeoff.md,
-docs/problems/history.md.
+``vertical_optimum`` computes it). Below the weight, thrust on the ground has no gradient, so no local method
+moves a lift-off earlier, and the smoothed solutions lift off late (1.5-1.6 s). RDDP's defaults therefore run
+the first sub-problem (20 iterations at eps0 = two hover thrusts, 2.45 N per rotor), which takes the drone off
+the ground, and end with the time-shift search (``DDPOptions(time_shift=True)``, rs_ocp.solvers.time_shift:
+the controls shifted in time, each shift polished by classical DDP on the true problem). The Ipopt backend
+ends with the true problem (``defaults.ipopt.polish``) within 600 iterations. The constrained variant keeps
+the noise schedule to its end (300 iterations, 15 per level, rho = gamma = 1.5) and its polish before the
+time-shift search: the augmented Lagrangian's polishes need a start near the constraints. Results and their
+history: docs/problems/quadrotor-takeoff.md, docs/problems/history.md.
 """
 
 from __future__ import annotations
@@ -32,8 +37,8 @@ import numpy as np
 import pinocchio as pin
 
 from rs_ocp.constraints import CONSTRAINTS_MET, FramePositionBound, FramePositionEquality, StateEquality
-from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, FramePositionCost, IpoptOptions, MethodDefaults,
-                    NCPDynamics, Problem, SolverDefaults, StateCost)
+from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, DDPOptions, FramePositionCost, IpoptOptions,
+                    MethodDefaults, NCPDynamics, Problem, SolverDefaults, StateCost)
 from rs_ocp.dynamics import state_names
 
 from .vertical_lift import optimal_vertical_lift
@@ -114,8 +119,9 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
                             (CONSTRAINTS_MET if constrained else ""),
         defaults=SolverDefaults(AdaptiveSchedule(eps0=2 * hover, alpha0=2e-4, eps_min=hover / 100, alpha_min=1e-6,
                                                  rho=1.5, gamma=1.5, warmup_iters=20),
-                                ddp=MethodDefaults(samples=4, max_iter=300, max_iter_per_level=15,
-                                                   polish=True if constrained else None),
+                                ddp=MethodDefaults(samples=4, max_iter=300 if constrained else 20,
+                                                   max_iter_per_level=15, polish=True if constrained else None,
+                                                   options=DDPOptions(time_shift=True)),
                                 ipopt=MethodDefaults(samples=4, max_iter=600, max_iter_per_level=30, polish=True,
                                                      options=IpoptOptions(hessian="block-bfgs"))),
         u_lower=np.zeros(4), u_upper=max_thrust * np.ones(4),

@@ -39,11 +39,14 @@ def shift_controls(us: np.ndarray, shift: int) -> np.ndarray:
 
 
 def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tuple[int, int] | None = None,
-                      step: int | None = None, max_iter: int = 50, threads: int | None = None) -> Result:
+                      step: int | None = None, scan_iter: int | None = None, max_iter: int = 50,
+                      threads: int | None = None) -> Result:
     """Classical DDP on the true problem from the controls of ``start`` (a Result or controls (N, nu)) shifted
     by each of a grid of shifts (``shift_controls``): every ``step`` nodes over [shifts[0], shifts[1]] (default
-    [-N // 10, N // 2], step max(1, N // 25)), the shift 0, then the shifts within ``step`` of the best; each
-    polish has ``max_iter`` iterations. Returns the best polished Result (see the module docstring); its
+    [-N // 10, N // 2], step max(1, N // 25)), the shift 0, then the shifts within ``step`` of the best, each
+    polished for ``scan_iter`` iterations (None: ``max_iter``); the best one's polish then goes on to
+    ``max_iter`` iterations in all (a short scan ranks the shifts less well: on the double pendulum 10
+    iterations picked shifts 0.34 and 0.11 above the full scan's on 2 of 3 seeds). Returns the best polished Result (see the module docstring); its
     ``extra["time_shift"]`` holds the shift chosen, the iterations of all the polishes, those done until the
     end of the first polish that met the task's criterion (None if none did), the dynamics and Jacobian
     evaluations and wall seconds of all the polishes, and every candidate's (shift, true cost, violation,
@@ -60,6 +63,7 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
         raise ValueError(f"shifts must be (low, high) with low <= high, got {(low, high)}")
     step = positive_int("step", max(1, n // 25) if step is None else step)
     max_iter = positive_int("max_iter", max_iter)
+    scan_iter = max_iter if scan_iter is None else min(positive_int("scan_iter", scan_iter), max_iter)
     options = problem.defaults.ddp.options or DDPOptions()
     options = replace(options, time_shift=False)
     polished: dict[int, Result] = {}
@@ -69,18 +73,20 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
         r = polished[s]
         return (not r.success, problem.rank(r.cost, r.max_violation), abs(s))
 
-    def polish(candidates) -> None:
+    def run(us_init, budget: int) -> Result:
         nonlocal done, first_success
+        r = solve(problem, "ddp", us_init=us_init, max_iter=budget, options=options, threads=threads)
+        done += r.iterations
+        for k in totals:
+            totals[k] += getattr(r, k)
+        if first_success is None and r.success:
+            first_success = done
+        return r
+
+    def polish(candidates) -> None:
         for s in candidates:
             if s not in polished and low <= s <= high:
-                r = solve(problem, "ddp", us_init=shift_controls(us, int(s)), max_iter=max_iter, options=options,
-                          threads=threads)
-                polished[s] = r
-                done += r.iterations
-                for k in totals:
-                    totals[k] += getattr(r, k)
-                if first_success is None and r.success:
-                    first_success = done
+                polished[s] = run(shift_controls(us, int(s)), scan_iter)
 
     polish(range(low, high + 1, step))
     polish([0])
@@ -88,6 +94,10 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
     polish(range(best - step + 1, best + step))
     best = min(polished, key=key)
     result = polished[best]
+    if result.status == "max_iter" and max_iter > result.iterations:
+        on = run(result.us, max_iter - result.iterations)
+        if (not on.success, problem.rank(on.cost, on.max_violation)) <= key(best)[:2]:
+            result = on
     result.extra["time_shift"] = dict(
         shift=int(best), iterations=done, first_success=first_success, **totals,
         candidates=[dict(shift=int(s), cost=float(r.cost), violation=float(r.max_violation),
