@@ -45,12 +45,13 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
     by each of a grid of shifts (``shift_controls``): every ``step`` nodes over [shifts[0], shifts[1]] (default
     [-N // 10, N // 2], step max(1, N // 25)), the shift 0, then the shifts within ``step`` of the best, each
     polished for ``scan_iter`` iterations (None: ``max_iter``); the best one's polish then goes on to
-    ``max_iter`` iterations in all (a short scan ranks the shifts less well: on the double pendulum 10
-    iterations picked shifts 0.34 and 0.11 above the full scan's on 2 of 3 seeds). Returns the best polished Result (see the module docstring); its
-    ``extra["time_shift"]`` holds the shift chosen, the iterations of all the polishes, those done until the
-    end of the first polish that met the task's criterion (None if none did), the dynamics and Jacobian
-    evaluations and wall seconds of all the polishes, and every candidate's (shift, true cost, violation,
-    success, iterations), in the order they ran."""
+    ``max_iter`` iterations in all (a short scan ranks the shifts less well: on the double pendulum, 10
+    iterations ended 0.10 and 0.11 above the full scan's true costs on 2 of 3 seeds). Returns the best
+    polished Result (see the module docstring); its ``extra["time_shift"]`` holds the shift chosen, the
+    iterations of all the polishes, those done until the end of the first polish that met the task's
+    criterion (None if none did), the dynamics and Jacobian evaluations and wall seconds of all the
+    polishes, and every candidate's (shift, true cost, violation, success, iterations), in the order they
+    ran."""
     from . import solve
 
     us = problem.check_controls(start.us if isinstance(start, Result) else start, "start")
