@@ -73,6 +73,7 @@ def test_a_smoothed_solve_with_the_time_shift_ends_at_the_quadrotor_optimum_and_
     result = rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(4), seed=3, max_iter=20, threads=1, options=options)
     search = result.extra["time_shift"]
     assert search["improved"] and search["cost_before"] == plain.cost
+    assert result.extra["returned"] == f"the time-shift polish (controls shifted {search['shift']} nodes)"
     assert result.success and result.cost < 1.02 * vertical_optimum(problem)["cost"] < plain.cost
     assert result.iterations == plain.iterations + search["iterations"]
     untimed = [dataclasses.replace(r, time=0.0) for r in result.history]

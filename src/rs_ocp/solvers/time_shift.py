@@ -132,6 +132,7 @@ def with_time_shift(problem: Problem, result: Result, threads: int | None = None
         out.us, out.xs, out.cost, out.success = polished.us, polished.xs, polished.cost, polished.success
         out.max_violation, out.status = polished.max_violation, polished.status
         out.sensitivities = dict(polished.sensitivities)
+        out.extra["returned"] = f"the time-shift polish (controls shifted {search['shift']} nodes)"
         out.message = (f"{result.message}; time-shift polish: controls shifted {search['shift']} nodes, true cost "
                        f"{result.cost:.6g} -> {polished.cost:.6g}")
     else:
