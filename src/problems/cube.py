@@ -18,8 +18,8 @@ import dataclasses
 import numpy as np
 import pinocchio as pin
 
-from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, FramePositionCost, MethodDefaults, NCPDynamics,
-                    Problem, SolverDefaults, StateCost)
+from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, DDPOptions, FramePositionCost, MethodDefaults,
+                    NCPDynamics, Problem, SolverDefaults, StateCost)
 from rs_ocp.constraints import CONSTRAINTS_MET, FramePositionBound
 from rs_ocp.dynamics import state_names
 
@@ -47,13 +47,15 @@ def corner_contacts(half_side: float, mu: float, bottom_only: bool = True) -> li
 
 
 def _defaults(eps0: float, alpha0: float, samples: int, max_iter: int, warmup_iters: int,
-              ipopt_warmup_iters: int | None = None) -> SolverDefaults:
+              ipopt_warmup_iters: int | None = None, time_shift: bool = False) -> SolverDefaults:
     """The cubes' solver defaults: noise eps0 [N] and precision alpha0 both shrunk to 1/200 and 1/500, 10
     iterations per sub-problem for RDDP (M = ``samples``, ``max_iter`` in all, a first sub-problem of
-    ``warmup_iters``), Ipopt with 3 redraws, M = 8 and its own warm-up where given."""
+    ``warmup_iters``, then the time-shift search where ``time_shift``), Ipopt with 3 redraws, M = 8 and its
+    own warm-up where given."""
     return SolverDefaults(AdaptiveSchedule(eps0=eps0, alpha0=alpha0, eps_min=eps0 / 200, alpha_min=alpha0 / 500,
                                            warmup_iters=warmup_iters),
-                          ddp=MethodDefaults(samples=samples, max_iter=max_iter, max_iter_per_level=10),
+                          ddp=MethodDefaults(samples=samples, max_iter=max_iter, max_iter_per_level=10,
+                                             options=DDPOptions(time_shift=True) if time_shift else None),
                           ipopt=MethodDefaults(samples=8, max_iter=400, max_iter_per_level=30, redraws=3,
                                                warmup_iters=ipopt_warmup_iters))
 
@@ -93,11 +95,13 @@ def make_lift(mass: float = 1.0, half_side: float = 0.1, mu: float = 0.5, lift: 
 
     Its optimum is a straight lift (``vertical_optimum``): on the ground until 0.57 s, then a burst. The
     lift-off moves only while the noise is above the weight, so the defaults hold the first noise (1.5 m g)
-    for a 100-iteration warm-up with M = 8; the Ipopt backend keeps a warm-up of 20 iterations and M = 8."""
+    for a 100-iteration warm-up with M = 8, and RDDP ends with the time-shift search (rs_ocp.solvers.time_shift),
+    which sets the lift-off at the optimum's; the Ipopt backend keeps a warm-up of 20 iterations and M = 8."""
     params = dict(mass=mass, half_side=half_side, mu=mu, lift=lift, horizon=horizon, dt=dt, w_u=w_u, w_p=w_p,
                   w_v=w_v)
     eps0, alpha0 = 1.5 * mass * 9.81, 2e-4
-    defaults = _defaults(eps0, alpha0, samples=8, max_iter=180, warmup_iters=100, ipopt_warmup_iters=20)
+    defaults = _defaults(eps0, alpha0, samples=8, max_iter=180, warmup_iters=100, ipopt_warmup_iters=20,
+                         time_shift=True)
     return _make("cube-lift", np.array([0.0, 0.0, lift]), mass, half_side, mu, horizon, dt, w_u, w_p, w_v,
                  defaults, params)
 
