@@ -58,10 +58,12 @@ def test_time_shift_polish_names_bad_arguments(kwargs, match):
         rs_ocp.time_shift_polish(problem, np.zeros((problem.horizon, problem.nu)), **kwargs)
 
 
-def test_time_shift_polish_refuses_controls_of_the_wrong_shape():
+def test_time_shift_polish_refuses_controls_of_the_wrong_shape_and_options_of_another_method():
     problem = problems.make("pendulum-friction")
     with pytest.raises(ValueError, match="start"):
         rs_ocp.time_shift_polish(problem, np.zeros((problem.horizon + 1, problem.nu)))
+    with pytest.raises(TypeError, match="options"):
+        rs_ocp.time_shift_polish(problem, np.zeros((problem.horizon, problem.nu)), options=rs_ocp.IpoptOptions())
 
 
 def test_a_smoothed_solve_with_the_time_shift_ends_at_the_quadrotor_optimum_and_counts_the_search():
@@ -81,6 +83,11 @@ def test_a_smoothed_solve_with_the_time_shift_ends_at_the_quadrotor_optimum_and_
     assert len(result.history) > len(plain.history)
     assert {r.eps for r in result.history[len(plain.history):]} == {0.0}
     assert result.dynamics_evals > plain.dynamics_evals and result.wall_time > plain.wall_time
+    # the chosen polish's records come after the other shifts' polishes (of 20 and more): cumulative counts
+    first_polish = result.history[len(plain.history)]
+    assert first_polish.dynamics_evals > plain.dynamics_evals + search["dynamics_evals"] // 2
+    assert result.history[-1].dynamics_evals <= result.dynamics_evals
+    assert plain.wall_time < first_polish.time <= result.history[-1].time <= result.wall_time
     np.testing.assert_array_equal(result.xs, problem.rollout(result.us))
     assert result.extra["first_success"] is not None and result.extra["first_success"] <= result.iterations
 

@@ -166,6 +166,6 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
                                   max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
                                   verbose=verbose)
         if method == "ddp" and options.time_shift and schedule.smoothed and result.status != "stopped":
-            result = with_time_shift(problem, result, threads=problem.dynamics.backend.threads)
+            result = with_time_shift(problem, result, options, threads=problem.dynamics.backend.threads)
     result.extra["threads"] = problem.dynamics.backend.threads
     return result
