@@ -260,6 +260,46 @@ def test_closed_loop_replays_the_result_and_rejects_a_perturbation():
     assert np.abs(xs_ipopt[-1] - ipopt.xs[-1]).max() < 0.2 * np.abs(x_open - ipopt.xs[-1]).max()
 
 
+def test_the_problems_state_guess_starts_multiple_shooting_unless_the_caller_gives_a_guess(swing_up):
+    plain = swing_up[0]
+    goal = np.array([np.pi, 0.0])
+    line = rs_ocp.interpolated_states(plain.dynamics.state, plain.x0, goal, plain.horizon)
+    guessed = dataclasses.replace(plain, xs_init=line)
+    options = dict(options=rs_ocp.IpoptOptions(hessian="limited-memory"), max_iter=3)
+    with_guess = rs_ocp.solve(guessed, "ipopt", **options)
+    np.testing.assert_array_equal(with_guess.us, rs_ocp.solve(plain, "ipopt", xs_init=line, **options).us)
+    cold = rs_ocp.solve(plain, "ipopt", **options)
+    assert np.abs(with_guess.us - cold.us).max() > 1e-3   # the guess changes the iterates
+    zeros = np.zeros((plain.horizon, plain.nu))   # the caller's controls: their rollout, not the problem's guess
+    np.testing.assert_array_equal(rs_ocp.solve(guessed, "ipopt", us_init=zeros, **options).us, cold.us)
+    np.testing.assert_array_equal(rs_ocp.solve(guessed, "ddp", max_iter=3).us,
+                                  rs_ocp.solve(plain, "ddp", max_iter=3).us)   # single shooting: unused
+    with pytest.raises(ValueError, match=rf"xs_init must have shape \({plain.horizon + 1}, 2\)"):
+        dataclasses.replace(plain, xs_init=line[:-1])
+    with pytest.raises(ValueError, match="xs_init.*NaN"):
+        dataclasses.replace(plain, xs_init=np.where(np.arange(plain.horizon + 1)[:, None] == 5, np.nan, line))
+    with pytest.raises(ValueError, match=r"xs_init\[0\] must be the problem's x0"):
+        dataclasses.replace(plain, xs_init=line + 0.1)
+
+
+def test_interpolated_states_are_evenly_spaced_on_the_state_manifold():
+    state = problems.make("quadrotor-takeoff", horizon=10).dynamics.state
+    x0 = problems.make("quadrotor-takeoff", horizon=10).x0
+    goal = x0.copy()
+    goal[:3] += [0.3, -0.2, 1.0]
+    goal[3:7] = [0.0, 0.0, np.sin(0.6), np.cos(0.6)]   # 1.2 rad of yaw (x, y, z, w)
+    goal[7:] = 0.5
+    xs = rs_ocp.interpolated_states(state, x0, goal, 10)
+    assert xs.shape == (11, len(x0))
+    np.testing.assert_allclose(xs[0], x0, atol=1e-12)
+    np.testing.assert_allclose(state.difference(xs[-1], goal), 0.0, atol=1e-12)
+    steps = np.array([state.difference(xs[t], xs[t + 1]) for t in range(10)])
+    np.testing.assert_allclose(steps, np.tile(state.difference(x0, goal) / 10, (10, 1)), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(xs[:, 3:7], axis=1), 1.0, atol=1e-12)
+    with pytest.raises(ValueError, match="horizon"):
+        rs_ocp.interpolated_states(state, x0, goal, 0)
+
+
 def test_bad_constraints_are_refused_by_name():
     p = problems.make("pendulum", horizon=10)
     state = p.dynamics.state

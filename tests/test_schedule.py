@@ -42,6 +42,20 @@ def test_the_default_adaptive_schedule_carries_the_problems_redraws_and_polish()
     assert make_schedule(base, "adaptive").redraws == 0 and list(make_schedule(base, "adaptive"))[-1][0] > 0
 
 
+def test_a_methods_own_noise_start_replaces_the_shared_one_for_that_method_only():
+    base = lq_problem()
+    shared = base.defaults.schedule
+    own = dataclasses.replace(base.defaults, ipopt=rs_ocp.MethodDefaults(eps0=shared.eps0 / 8))
+    tuned = dataclasses.replace(base, defaults=own)
+    assert make_schedule(tuned, "adaptive", "ipopt").eps0 == shared.eps0 / 8
+    assert list(make_schedule(tuned, "fixed", "ipopt")) == [(shared.eps0 / 8, shared.alpha_min)]
+    assert make_schedule(tuned, "adaptive", "ddp") == make_schedule(base, "adaptive", "ddp")
+    assert list(make_schedule(tuned, "fixed", "ddp")) == [(shared.eps0, shared.alpha_min)]
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="eps0"):
+            rs_ocp.MethodDefaults(eps0=bad)
+
+
 def test_fixed_and_none():
     assert list(FixedSchedule(0.3, 1e-4)) == [(0.3, 1e-4)]
     assert list(NoSmoothing(1e-6)) == [(0.0, 1e-6)]

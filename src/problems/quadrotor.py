@@ -27,8 +27,11 @@ the ground, and end with the time-shift search (``DDPOptions(time_shift=True)``,
 the controls shifted in time, each shift polished by classical DDP on the true problem). The Ipopt backend
 ends with the true problem (``defaults.ipopt.polish``) within 600 iterations. The constrained variant keeps
 the noise schedule to its end (300 iterations, 15 per level, rho = gamma = 1.5) and its polish before the
-time-shift search: the augmented Lagrangian's polishes need a start near the constraints. Results and their
-history: docs/problems/quadrotor-takeoff.md, docs/problems/history.md.
+time-shift search: the augmented Lagrangian's polishes need a start near the constraints. Its multiple
+shooting starts from the states on a straight line from x0 to the target at rest (``Problem.xs_init``), whose
+shooting gaps ask for thrust where the zero-thrust rollout on the ground has no gradient, and R-Ipopt's noise
+starts at a tenth of a hover thrust (from two, 3 of the tuning seeds 0-9 ended away from the constraints).
+Results and their history: docs/problems/quadrotor-takeoff.md, docs/problems/history.md.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ import pinocchio as pin
 
 from rs_ocp.constraints import CONSTRAINTS_MET, FramePositionBound, FramePositionEquality, StateEquality
 from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, DDPOptions, FramePositionCost, IpoptOptions,
-                    MethodDefaults, NCPDynamics, Problem, SolverDefaults, StateCost)
+                    MethodDefaults, NCPDynamics, Problem, SolverDefaults, StateCost, interpolated_states)
 from rs_ocp.dynamics import state_names
 
 from .vertical_lift import optimal_vertical_lift
@@ -109,6 +112,8 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
         FramePositionEquality(dynamics.model, "base_link", target),
         StateEquality(dynamics.state, range(dynamics.model.nq, dynamics.nx), 0.0, name="base at rest"),
         FramePositionBound(dynamics.model, "base_link", lower=q0[2], axis="z"))
+    x_goal = x0.copy()
+    x_goal[:3] = target
     hover = mass * 9.81 / 4
     spin = StateCost(dynamics.state, 4, np.concatenate([np.zeros(9), w_w * np.ones(3)]), x0)
     return Problem(
@@ -123,11 +128,13 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
                                                    max_iter_per_level=15, polish=True if constrained else None,
                                                    options=DDPOptions(time_shift=True)),
                                 ipopt=MethodDefaults(samples=4, max_iter=600, max_iter_per_level=30, polish=True,
+                                                     eps0=hover / 10 if constrained else None,
                                                      options=IpoptOptions(hessian="block-bfgs"))),
         u_lower=np.zeros(4), u_upper=max_thrust * np.ones(4),
         params=dict(mass=mass, leg=leg, mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_w=w_w,
                     max_thrust=max_thrust, **(dict(constrained=True) if constrained else {})),
         constraints=constraints,
+        xs_init=interpolated_states(dynamics.state, x0, x_goal, horizon) if constrained else None,
         state_names=state_names(dynamics.model), control_names=tuple(f"thrust {k} [N]" for k in range(1, 5)),
         target=target,
     )

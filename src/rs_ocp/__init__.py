@@ -3,7 +3,7 @@
 from .costs import ControlCost, Cost, CostDerivatives, FramePositionCost, StateCost, SumCost
 from .dynamics import (ContactPoint, Dynamics, LinearDynamics, MultibodyStateSpace, NCPDynamics, PinocchioDynamics,
                        StateSpace, actuation_matrix, finite_difference_jacobians)
-from .problem import MethodDefaults, Problem, SolverDefaults
+from .problem import MethodDefaults, Problem, SolverDefaults, interpolated_states
 from .result import IterationRecord, Result, ResultFileError
 from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
 from .smoothing import Estimate, SmoothedDynamics, Smoothing
@@ -29,6 +29,6 @@ __all__ = [
     "MethodDefaults",
     "MultibodyStateSpace", "NCPDynamics", "NoSmoothing", "PinocchioDynamics", "Problem", "Result", "ResultFileError",
     "Schedule", "SmoothedDynamics", "Smoothing", "SolverDefaults", "StateCost", "StateSpace", "SumCost",
-    "actuation_matrix", "finite_difference_jacobians", "make_schedule", "shift_controls", "solve",
-    "time_shift_polish",
+    "actuation_matrix", "finite_difference_jacobians", "interpolated_states", "make_schedule", "shift_controls",
+    "solve", "time_shift_polish",
 ]

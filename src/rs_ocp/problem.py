@@ -22,7 +22,7 @@ from .constraints import check_constraints, max_violation
 class MethodDefaults:
     """One method's part of SolverDefaults: its sample count M, its iteration budgets (of the whole solve and
     of one sub-problem), the schedule settings in which it differs from the shared schedule (None: the
-    schedule's own warmup_iters, redraws, polish), and its options (a DDPOptions for "ddp", an IpoptOptions
+    schedule's own eps0, warmup_iters, redraws, polish), and its options (a DDPOptions for "ddp", an IpoptOptions
     for "ipopt"; None: the method's defaults). A direct method's iterates are infeasible until they converge
     and it keeps one draw of the samples per sub-problem, so Ipopt often needs budgets, samples or redraws of
     its own (docs/tutorials/direct_vs_ddp.md)."""
@@ -30,6 +30,7 @@ class MethodDefaults:
     samples: int = 4
     max_iter: int = 200
     max_iter_per_level: int = 50
+    eps0: float | None = None
     warmup_iters: int | None = None
     redraws: int | None = None
     polish: bool | None = None
@@ -39,6 +40,8 @@ class MethodDefaults:
         positive_int("samples", self.samples)
         positive_int("max_iter", self.max_iter)
         positive_int("max_iter_per_level", self.max_iter_per_level)
+        if self.eps0 is not None:
+            real_number("eps0", self.eps0, minimum=0.0, strict=True)
 
 
 IPOPT_DEFAULTS = MethodDefaults(max_iter=400, max_iter_per_level=30)
@@ -72,17 +75,27 @@ class SolverDefaults:
 
     def schedule_for(self, kind: str, method: str) -> Schedule:
         """The schedule of a kind for a method: "none" (the true problem to alpha_min), "fixed" (eps0 to
-        alpha_min) or "adaptive" (``schedule`` with the method's own warm-up, redraws and polish)."""
+        alpha_min) or "adaptive" (``schedule`` with the method's own eps0, warm-up, redraws and polish)."""
         s = self.schedule
+        m = self.for_method(method)
         if kind == "none":
             return NoSmoothing(s.alpha_min)
         if kind == "fixed":
-            return FixedSchedule(s.eps0, s.alpha_min)
+            return FixedSchedule(s.eps0 if m.eps0 is None else m.eps0, s.alpha_min)
         if kind == "adaptive":
-            m = self.for_method(method)
-            changes = {k: getattr(m, k) for k in ("warmup_iters", "redraws", "polish") if getattr(m, k) is not None}
+            changes = {k: getattr(m, k) for k in ("eps0", "warmup_iters", "redraws", "polish")
+                       if getattr(m, k) is not None}
             return replace(s, **changes)
         raise ValueError(f"schedule must be one of ('none', 'fixed', 'adaptive') or a Schedule, got {kind!r}")
+
+
+def interpolated_states(state, x0: np.ndarray, x_goal: np.ndarray, horizon: int) -> np.ndarray:
+    """The N+1 = horizon+1 states (N+1, nx) evenly spaced on the line from x0 to x_goal in the tangent space of
+    ``state`` (a StateSpace: x_t = integrate(x0, t/N difference(x0, x_goal))), a state guess for multiple
+    shooting (Problem.xs_init)."""
+    horizon = positive_int("horizon", horizon)
+    step = state.difference(np.asarray(x0, float), np.asarray(x_goal, float)) / horizon
+    return np.array([state.integrate(x0, t * step) for t in range(horizon + 1)])
 
 
 @dataclass
@@ -106,6 +119,10 @@ class Problem:
     ``u_lower`` / ``u_upper`` (nu,) are optional control bounds (used by the backends that support them).
     ``u_init`` (nu,) is the control the default initial guess holds at every node (zeros when None), as
     Crocoddyl's quasi-static guess holds the torques that keep a robot standing; every solver starts from it.
+    ``xs_init`` (N+1, nx; x0 first) is the default state guess of multiple shooting (method "ipopt": its first
+    sub-problem's shooting states where the solve is given none of us_init, xs_init and init), as CasADi Opti
+    and acados users set the states' initial guess (e.g. ``interpolated_states`` from x0 to a goal); None: the
+    rollout of the initial controls. DDP, single shooting, does not use it.
     ``horizon`` N counts the controls (N + 1 states); the running cost of node t is ``running_cost.at(t)``.
     ``defaults``: the recommended solver settings; None (the default): derived where they are needed
     (``with_defaults``, rs_ocp.defaults.derive_defaults). ``origin``: (factory, parameters) that built it, the factory
@@ -135,6 +152,7 @@ class Problem:
     origin: tuple | None = None
     constraints: tuple = ()
     constraint_tol: float = 1e-4
+    xs_init: np.ndarray | None = None
 
     def __post_init__(self):
         self.horizon = positive_int("horizon", self.horizon)
@@ -143,9 +161,10 @@ class Problem:
         self.validate()
 
     def validate(self) -> None:
-        """Check x0 (finite, on the state manifold), the bounds (u_lower <= u_upper) and u_init, the costs'
-        dimensions and the constraints (rs_ocp.constraints.check_constraints: shapes, nodes, a start that
-        violates one); every solve calls it again, so a state assigned after construction is checked too."""
+        """Check x0 (finite, on the state manifold), the bounds (u_lower <= u_upper), u_init and xs_init
+        ((N+1, nx), finite, x0 first), the costs' dimensions and the constraints
+        (rs_ocp.constraints.check_constraints: shapes, nodes, a start that violates one); every solve calls it
+        again, so a state assigned after construction is checked too."""
         self.x0 = as_finite_array("x0", self.x0, (self.nx,))
         self.dynamics.state.check("x0", self.x0)
         for name in ("u_lower", "u_upper", "u_init"):
@@ -162,6 +181,10 @@ class Problem:
             if dims != (self.dynamics.ndx, self.nu):
                 raise ValueError(f"{name} is for (ndx, nu) = {dims}, the dynamics have "
                                  f"{(self.dynamics.ndx, self.nu)}")
+        if self.xs_init is not None:
+            self.xs_init = as_finite_array("xs_init", self.xs_init, (self.horizon + 1, self.nx))
+            if not np.allclose(self.xs_init[0], self.x0):
+                raise ValueError(f"xs_init[0] must be the problem's x0 {self.x0}, got {self.xs_init[0]}")
         u0 = self.u_init if self.u_init is not None else np.zeros(self.nu)
         self.constraints = check_constraints(self.constraints, self.x0, u0, self.horizon, self.dynamics.ndx,
                                              self.nu)

@@ -47,7 +47,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     seed : seeds the numpy Generator that draws every sample; same seed, same result.
     us_init : initial controls (N, nu); zeros when None.
     xs_init : initial states (N+1, nx) of the multiple-shooting NLP (method "ipopt"; its first sub-problem's
-        shooting states, x0 first); None: the rollout of the initial controls. DDP, a single-shooting method
+        shooting states, x0 first); None: the problem's ``xs_init`` where neither us_init nor init is given,
+        else the rollout of the initial controls. DDP, a single-shooting method
         whose iterates are rollouts of their controls, refuses it.
     init : a Result to start from (an earlier solve, of either method, of a problem of the same dimensions):
         its controls, for Ipopt its states, and the multipliers it has (Ipopt's of the dynamics, bounds and
@@ -119,6 +120,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     elif init is not None and method == "ipopt" and np.shape(init.xs) == (problem.horizon + 1, problem.nx) and \
             np.all(np.isfinite(init.xs)) and np.allclose(init.xs[0], problem.x0):
         xs_init = np.array(init.xs, float)   # a Result from another start state: its controls only
+    elif method == "ipopt" and init is None and us_init is None and problem.xs_init is not None:
+        xs_init = problem.xs_init
     max_iter = positive_int("max_iter", d.max_iter if max_iter is None else max_iter)
     if max_iter_per_level is None:  # a single sub-problem (fixed noise, none) gets the whole budget
         max_iter_per_level = d.max_iter_per_level if len(list(schedule)) > 1 else max_iter
