@@ -143,6 +143,27 @@ def test_the_hopping_quadrotor_steps_agree_between_the_backends():
     assert differ <= len(pairs) // 20
 
 
+@pytest.mark.parametrize("backend", ["compiled", "reference"])
+def test_a_contact_at_rest_on_the_cone_boundary_sticks_with_finite_jacobians(backend):
+    """cube-lift, the fingers holding the cube at rest with their impulses on the friction cone's boundary (a
+    sample of an R-Ipopt iterate, seed 0): the compiled search once accepted three of them as sliding at slip
+    speeds of 1e-17 (friction "against" a slip of rounding's sign), a singular mode system whose Jacobians
+    were NaN in every entry, and Ipopt stopped on them. A sliding contact must slip faster than the velocity
+    tolerance, as its label from PGS's impulses (identify) already said."""
+    x = np.array([0.0006547896685204762, -0.0011939299171644159, 0.10054292820874396, -6.851073510343077e-18,
+                  5.0784122370245135e-18, 5.885426365020859e-18, 1.0, 0.007769309548244029, 0.006445290587839204,
+                  0.00016535381848205874, -5.367942007205855e-16, 3.2488723666399484e-16, 5.3707167871944866e-17])
+    u = np.array([2.2642355233705302, -10.722591227514616, -17.24023303364064])
+    problem = problems.make("cube-lift").on_backend(backend)
+    sol = problem.dynamics.backend.solution(x, u)
+    assert sol.polished and [m.value for modes in sol.modes for m in modes] == ["sticking"] * 4
+    x_next, fx, fu = problem.dynamics.backend.linearize(x, u)
+    assert np.all(np.isfinite(fx)) and np.all(np.isfinite(fu))
+    other = problems.make("cube-lift").on_backend("reference" if backend == "compiled" else "compiled")
+    for mine, theirs in zip((x_next, fx, fu), other.dynamics.backend.linearize(x, u)):
+        np.testing.assert_allclose(mine, theirs, rtol=0, atol=1e-9)
+
+
 def test_contact_probe_reports_the_cap_and_the_early_stops():
     problem = problems.make("quadrotor-takeoff")
     out = contact_probe(problem, steps=60, rounds=1)

@@ -17,9 +17,9 @@ const char* message(Violation v) {
     case Violation::approaching: return "separated contact approaching the ground";
     case Violation::negative_normal: return "negative normal impulse";
     case Violation::outside_cone: return "sticking impulse outside the friction cone";
-    case Violation::contact_not_opposed: return "sliding contact not opposed by its friction";
+    case Violation::contact_not_opposed: return "sliding contact not slipping against its friction";
     case Violation::beyond_friction: return "stuck impulse beyond the friction level";
-    case Violation::joint_not_opposed: return "slipping joint not opposed by its friction";
+    case Violation::joint_not_opposed: return "slipping joint not slipping against its friction";
     case Violation::negative_limit: return "negative limit impulse";
     case Violation::crossed: return "inactive limit being crossed";
     case Violation::none: break;
@@ -101,8 +101,8 @@ void PointContact::violations(const VectorXd& lam, const VectorXd& c, const int*
     reasons[0] = Violation::negative_normal;
   } else if (modes[0] == sticking && std::hypot(lam[x], lam[y]) > mu_ * lam[n] + lam_tol) {
     reasons[0] = Violation::outside_cone;
-  } else if (modes[0] == sliding && !(lam[x] * c[x] + lam[y] * c[y] < 0.0)) {
-    reasons[0] = Violation::contact_not_opposed;
+  } else if (modes[0] == sliding && !(std::hypot(c[x], c[y]) > vel_tol && lam[x] * c[x] + lam[y] * c[y] < 0.0)) {
+    reasons[0] = Violation::contact_not_opposed;   // no slip (identify's sticking), or friction not against it
   }
 }
 
@@ -230,12 +230,12 @@ bool JointFriction::row_types(const VectorXd& lam_ref, const int* modes, RowType
 
 void JointFriction::violations(const VectorXd& lam, const VectorXd& c, const int* modes, double lam_tol,
                                double vel_tol, Violation* reasons) const {
-  (void)vel_tol;
   for (Index r = 0; r < size; ++r) {
     const double l = lam[start + r], cr = c[start + r];
     reasons[r] = Violation::none;
     if (modes[r] == stuck && std::abs(l) > bound_[r] + lam_tol) reasons[r] = Violation::beyond_friction;
-    else if (modes[r] == slipping && !(cr * l < 0.0)) reasons[r] = Violation::joint_not_opposed;
+    else if (modes[r] == slipping && !(std::abs(cr) > vel_tol && cr * l < 0.0))
+      reasons[r] = Violation::joint_not_opposed;
   }
 }
 

@@ -256,8 +256,8 @@ class PointContact(Constraint):
             return [Violation.NEGATIVE_NORMAL]
         if mode == Mode.STICKING and np.linalg.norm(lam[:2]) > self.mu * lam[2] + lam_tol:
             return [Violation.OUTSIDE_CONE]
-        if mode == Mode.SLIDING and not lam[:2] @ c[:2] < 0.0:
-            return [Violation.CONTACT_NOT_OPPOSED]
+        if mode == Mode.SLIDING and not (np.hypot(c[0], c[1]) > vel_tol and lam[:2] @ c[:2] < 0.0):
+            return [Violation.CONTACT_NOT_OPPOSED]   # no slip (identify's sticking), or friction not against it
         return [None]
 
     def sliding_normal_row(self, modes):
@@ -384,7 +384,7 @@ class JointFriction(_RowPiece):
         for lam_r, c_r, bound, mode in zip(lam, c, self.bound, modes):
             if mode == Mode.STUCK and abs(lam_r) > bound + lam_tol:
                 out.append(Violation.BEYOND_FRICTION)
-            elif mode == Mode.SLIPPING and not c_r * lam_r < 0.0:
+            elif mode == Mode.SLIPPING and not (abs(c_r) > vel_tol and c_r * lam_r < 0.0):
                 out.append(Violation.JOINT_NOT_OPPOSED)
             else:
                 out.append(None)
