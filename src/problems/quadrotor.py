@@ -25,12 +25,13 @@ moves a lift-off earlier, and the smoothed solutions lift off late (1.5-1.6 s). 
 the first sub-problem (20 iterations at eps0 = two hover thrusts, 2.45 N per rotor), which takes the drone off
 the ground, and end with the time-shift search (``DDPOptions(time_shift=True)``, rs_ocp.solvers.time_shift:
 the controls shifted in time, each shift polished by classical DDP on the true problem). The Ipopt backend
-ends with the true problem (``defaults.ipopt.polish``) within 600 iterations. The constrained variant keeps
-the noise schedule to its end (300 iterations, 15 per level, rho = gamma = 1.5) and its polish before the
-time-shift search: the augmented Lagrangian's polishes need a start near the constraints. Its multiple
-shooting starts from the states on a straight line from x0 to the target at rest (``Problem.xs_init``), whose
-shooting gaps ask for thrust where the zero-thrust rollout on the ground has no gradient, and R-Ipopt's noise
-starts at a tenth of a hover thrust (from two, 3 of the tuning seeds 0-9 ended away from the constraints).
+starts its multiple shooting from the states on a straight line from x0 to the target at rest
+(``Problem.xs_init``), whose shooting gaps ask for thrust where the zero-thrust rollout on the ground has no
+gradient, with noise from a tenth of a hover thrust, and ends with the true problem
+(``defaults.ipopt.polish``) within 600 iterations (on the constrained variant from two hover thrusts, 3 of
+the tuning seeds 0-9 ended away from the constraints). The constrained variant keeps RDDP's noise schedule to
+its end (300 iterations, 15 per level, rho = gamma = 1.5) and its polish before the time-shift search: the
+augmented Lagrangian's polishes need a start near the constraints.
 Results and their history: docs/problems/quadrotor-takeoff.md, docs/problems/history.md.
 """
 
@@ -128,13 +129,13 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
                                                    max_iter_per_level=15, polish=True if constrained else None,
                                                    options=DDPOptions(time_shift=True)),
                                 ipopt=MethodDefaults(samples=4, max_iter=600, max_iter_per_level=30, polish=True,
-                                                     eps0=hover / 10 if constrained else None,
+                                                     eps0=hover / 10,
                                                      options=IpoptOptions(hessian="block-bfgs"))),
         u_lower=np.zeros(4), u_upper=max_thrust * np.ones(4),
         params=dict(mass=mass, leg=leg, mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_w=w_w,
                     max_thrust=max_thrust, **(dict(constrained=True) if constrained else {})),
         constraints=constraints,
-        xs_init=interpolated_states(dynamics.state, x0, x_goal, horizon) if constrained else None,
+        xs_init=interpolated_states(dynamics.state, x0, x_goal, horizon),
         state_names=state_names(dynamics.model), control_names=tuple(f"thrust {k} [N]" for k in range(1, 5)),
         target=target,
     )
