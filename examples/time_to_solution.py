@@ -97,9 +97,10 @@ def main(argv=None) -> int:
         for method in ("ddp", "ipopt"):
             rows.append(row(name, method, seeds, args.budget))
     out = Path(args.out)
-    if args.merge and (out / "rows.json").exists():   # the rows measured now first, then the others kept
-        measured = {(r["problem"], r["method"]) for r in rows}
-        rows += [r for r in json.loads((out / "rows.json").read_text()) if (r["problem"], r["method"]) not in measured]
+    if args.merge and (out / "rows.json").exists():   # the rows measured now in their earlier places, new ones last
+        fresh = {(r["problem"], r["method"]): r for r in rows}
+        kept = json.loads((out / "rows.json").read_text())
+        rows = [fresh.pop((r["problem"], r["method"]), r) for r in kept] + list(fresh.values())
     out.mkdir(parents=True, exist_ok=True)
     (out / "rows.json").write_text(json.dumps(rows, indent=1))
     text = table(rows)
