@@ -182,9 +182,7 @@ class Problem:
                 raise ValueError(f"{name} is for (ndx, nu) = {dims}, the dynamics have "
                                  f"{(self.dynamics.ndx, self.nu)}")
         if self.xs_init is not None:
-            self.xs_init = as_finite_array("xs_init", self.xs_init, (self.horizon + 1, self.nx))
-            if not np.allclose(self.xs_init[0], self.x0):
-                raise ValueError(f"xs_init[0] must be the problem's x0 {self.x0}, got {self.xs_init[0]}")
+            self.xs_init = self.check_states(self.xs_init, "xs_init")
         u0 = self.u_init if self.u_init is not None else np.zeros(self.nu)
         self.constraints = check_constraints(self.constraints, self.x0, u0, self.horizon, self.dynamics.ndx,
                                              self.nu)
@@ -231,6 +229,13 @@ class Problem:
     def check_controls(self, us, name: str = "us") -> np.ndarray:
         """Return us as a finite (N, nu) array, or raise naming ``name``."""
         return as_finite_array(name, us, (self.horizon, self.nu))
+
+    def check_states(self, xs, name: str = "xs") -> np.ndarray:
+        """Return xs as a finite (N+1, nx) array starting at x0, or raise naming ``name``."""
+        xs = as_finite_array(name, xs, (self.horizon + 1, self.nx))
+        if not np.allclose(xs[0], self.x0):
+            raise ValueError(f"{name}[0] must be the problem's x0 {self.x0}, got {xs[0]}")
+        return xs
 
     def rollout(self, us: np.ndarray) -> np.ndarray:
         """States (N+1, nx) of the true dynamics from x0 under controls us (N, nu)."""

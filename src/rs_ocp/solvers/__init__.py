@@ -7,7 +7,7 @@ from typing import Callable
 
 import numpy as np
 
-from ..validation import as_finite_array, naming_user_code, positive_int
+from ..validation import naming_user_code, positive_int
 from ..problem import Problem
 from ..result import Result
 from ..schedule import Schedule
@@ -114,9 +114,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         if method != "ipopt":
             raise ValueError("xs_init: method 'ddp' is single shooting, its iterates are the rollouts of their "
                              "controls; give us_init (or init=result), or method='ipopt'")
-        xs_init = as_finite_array("xs_init", xs_init, (problem.horizon + 1, problem.nx))
-        if not np.allclose(xs_init[0], problem.x0):
-            raise ValueError(f"xs_init[0] must be the problem's x0 {problem.x0}, got {xs_init[0]}")
+        xs_init = problem.check_states(xs_init, "xs_init")
     elif init is not None and method == "ipopt" and np.shape(init.xs) == (problem.horizon + 1, problem.nx) and \
             np.all(np.isfinite(init.xs)) and np.allclose(init.xs[0], problem.x0):
         xs_init = np.array(init.xs, float)   # a Result from another start state: its controls only
