@@ -164,6 +164,68 @@ def test_a_contact_at_rest_on_the_cone_boundary_sticks_with_finite_jacobians(bac
         np.testing.assert_allclose(mine, theirs, rtol=0, atol=1e-9)
 
 
+# docs/performance.md's probe, step 223: the landed quadrotor, zero thrust, two feet sticking and two sliding
+# at 4e-6 m/s
+_SLOW_SLIDE_X = np.array([
+    -2.5531415355800396e-05, -2.553141535580056e-05, 0.050077797255641945, 0.00025511566395588505,
+    -0.0002551156639558857, -2.082642259061511e-19, 0.9999999349159958, 0.0015786956827635273,
+    0.0015786956827635143, -0.00481502183242874, -0.03157391365527035, 0.0315739136552704, -3.469446951953614e-17])
+
+
+@pytest.mark.parametrize("backend", ["compiled", "reference"])
+def test_a_root_with_friction_along_the_slip_is_solved_again_against_it(backend, monkeypatch):
+    """The sliding equations |lambda_T| = mu lambda_N, c_T x lambda_T = 0 have a root with friction along the
+    slip beside the one against it. Newton from PGS's impulses of the early rounds lands on the wrong one here
+    (friction along the slip, all four feet's tangential impulses mirrored), so the step ran PGS to its cap;
+    started once more from that root with the frictions turned against their slip, it finds the step's
+    solution at the round of the search: the same step as the polish at the cap, impulses in their cones,
+    complementarity, friction against the slip (checked on the solution)."""
+    from tests.test_ncp_step import check_cone_and_complementarity
+
+    problem = problems.make("quadrotor-takeoff").on_backend(backend)
+    u = np.zeros(problem.nu)
+    sol = problem.dynamics.backend.solution(_SLOW_SLIDE_X, u)
+    assert sol.polished and sol.iterations < problem.dynamics.max_iter
+    assert [m.value for modes in sol.modes for m in modes] == ["sticking"] * 2 + ["sliding"] * 2
+    check_cone_and_complementarity(problem.dynamics, sol, tol=1e-9)
+    at_cap = problems.make("quadrotor-takeoff").on_backend(backend)
+    at_cap.dynamics.configure_solver(verify_every=0)
+    full = at_cap.dynamics.backend.solution(_SLOW_SLIDE_X, u)
+    assert full.iterations >= at_cap.dynamics.max_iter and full.modes == sol.modes
+    np.testing.assert_allclose(sol.x_next, full.x_next, rtol=0, atol=1e-12)
+    if backend == "reference":   # without the second start, the step runs PGS to its cap
+        from rs_ocp.dynamics.constraints import PointContact
+
+        monkeypatch.setattr(PointContact, "against_slip", lambda self, lam, c, modes, vel_tol: None)
+        again = problems.make("quadrotor-takeoff").on_backend(backend).dynamics.backend.solution(_SLOW_SLIDE_X, u)
+        assert again.iterations >= problem.dynamics.max_iter
+
+
+@pytest.mark.parametrize("backend", ["compiled", "reference"])
+def test_a_pgs_stop_judged_on_a_stale_sweep_is_not_taken(backend, monkeypatch):
+    """solo-leg-jump, foot on the ground, knee beyond its limit (docs/performance.md's probe, step 23): the
+    limit's row, last in the sweep, takes an impulse that drives the foot, first in it, into the ground.
+    Pinocchio's PGS tests each block's conditions as it updates it, so it stops after that one sweep, the foot's
+    impulse zero and the foot approaching at 2 cm/s, and no mode set is exact from there: the step must not
+    take that stop (PGS goes on). Checked on the solution: exact, cone, complementarity, the foot loaded."""
+    from tests.test_ncp_step import check_cone_and_complementarity
+
+    x = np.array([0.31990356460959235, -0.0245550284793164, 0.0491100569586328, 0.0014237605469823514,
+                  0.17798860827344137, -0.35597721654688264])
+    u = np.array([1.4580206835369587, 2.2602583164499648])
+    problem = problems.make("solo-leg-jump").on_backend(backend)
+    sol = problem.dynamics.backend.solution(x, u)
+    assert sol.polished
+    check_cone_and_complementarity(problem.dynamics, sol, tol=1e-9)
+    assert sol.impulses[2] > 1e-3 and sol.velocities[2] > -1e-7
+    other = problems.make("solo-leg-jump").on_backend("reference" if backend == "compiled" else "compiled")
+    np.testing.assert_allclose(sol.x_next, other.dynamics.backend.solution(x, u).x_next, rtol=0, atol=1e-12)
+    if backend == "reference":   # taking PGS's stop, the step is PGS's impulses (a fallback), the foot unloaded
+        monkeypatch.setattr(mode_system, "contradicted", lambda *args: False)
+        taken = problems.make("solo-leg-jump").on_backend(backend).dynamics.backend.solution(x, u)
+        assert not taken.polished and taken.impulses[2] == 0.0
+
+
 def test_contact_probe_reports_the_cap_and_the_early_stops():
     problem = problems.make("quadrotor-takeoff")
     out = contact_probe(problem, steps=60, rounds=1)

@@ -106,6 +106,18 @@ void PointContact::violations(const VectorXd& lam, const VectorXd& c, const int*
   }
 }
 
+bool PointContact::against_slip(const VectorXd& lam, const VectorXd& c, const int* modes, double vel_tol,
+                                VectorXd& turned) const {
+  const Index x = start, y = start + 1, n = start + 2;
+  const double speed = std::hypot(c[x], c[y]);
+  if (modes[0] != sliding || mu_ == 0.0 || !(lam[n] > 0.0) || !(speed > vel_tol) || lam[x] * c[x] + lam[y] * c[y] < 0.0)
+    return false;
+  turned[x] = -mu_ * lam[n] * c[x] / speed;
+  turned[y] = -mu_ * lam[n] * c[y] / speed;
+  turned[n] = lam[n];
+  return true;
+}
+
 std::vector<int> PointContact::repairs(Violation reason) const {
   if (reason == Violation::approaching) return {sticking, sliding};
   if (reason == Violation::negative_normal) return {separated};

@@ -117,6 +117,13 @@ class Constraint {
   // the row whose null-space coefficient couples the mode system to the slip direction (a sliding contact's
   // normal row), or -1
   virtual Index sliding_normal_row(const int* modes) const { (void)modes; return -1; }
+  // where (lam, c) has a sliding unit's friction along its slip (faster than vel_tol): its impulses turned
+  // against the slip into start's rows (nc), true; else false and start untouched
+  virtual bool against_slip(const VectorXd& lam, const VectorXd& c, const int* modes, double vel_tol,
+                            VectorXd& start) const {
+    (void)lam, (void)c, (void)modes, (void)vel_tol, (void)start;
+    return false;
+  }
   // per unit, why the solution (lam, c) contradicts its mode, or nullptr
   virtual void violations(const VectorXd& lam, const VectorXd& c, const int* modes, double lam_tol, double vel_tol,
                           Violation* reasons) const = 0;
@@ -169,6 +176,8 @@ class PointContact final : public Constraint {
   void own_equations(const VectorXd& lam, const VectorXd& c, const MatrixXd& G, const MatrixXd* C, Index k,
                      OwnEquations& out) const override;
   Index sliding_normal_row(const int* modes) const override { return modes[0] == sliding ? start + 2 : -1; }
+  bool against_slip(const VectorXd& lam, const VectorXd& c, const int* modes, double vel_tol,
+                    VectorXd& start) const override;
   void violations(const VectorXd& lam, const VectorXd& c, const int* modes, double lam_tol, double vel_tol,
                   Violation* reasons) const override;
   std::vector<int> repairs(Violation reason) const override;

@@ -128,22 +128,50 @@ bool Step::contradicts(const VectorXd& lam, const VectorXd& c, const std::vector
   return std::any_of(reasons.begin(), reasons.end(), [](Violation r) { return r != Violation::none; });
 }
 
+bool Step::contradicted(const VectorXd& lam, const VectorXd& c, const std::vector<int>& modes) const {
+  auto [lam_tol, vel_tol] = tolerances(tol_, lam);
+  return contradicts(lam, c, modes, lam_tol, vel_tol, modes_work_.iterate_reasons);
+}
+
 bool Step::solve_modes(const Configuration& cfg, const VectorXd& g, const VectorXd& lam_pgs,
                        const std::vector<int>& modes, double lam_tol, double vel_tol, VectorXd& lam, VectorXd& c,
                        Selection& sel, Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, bool& at_iterate,
                        std::string& why) const {
   ModeWork& w = modes_work_;
-  at_iterate = false;
-  w.newton_norms.clear();
   Rows& rw = w.rows;
   rows(lam_pgs, modes, rw);
   selection(cfg, rw.V, lam_pgs, modes, sel);
   linear = rw.own.empty();
-  const Index r = sel.B().cols(), k = static_cast<Index>(rw.V.size()), nf = static_cast<Index>(rw.fixed.size());
-  const Index n = static_cast<Index>(rw.free.size());
   lam = lam_pgs;
-  for (Index i = 0; i < nf; ++i) lam[rw.fixed[i]] = rw.target[i];   // the fixed impulses are known
-  const int iterations = linear ? 1 : 60;
+  for (std::size_t i = 0; i < rw.fixed.size(); ++i) lam[rw.fixed[i]] = rw.target[i];   // the fixed impulses are known
+  if (!newton(cfg, g, rw, sel, modes, linear ? 1 : 60, lam_tol, vel_tol, lam, c, lu, at_iterate, why)) return false;
+  // a root with a friction along its slip: once more from it with those frictions against their slip
+  VectorXd& start = w.turned;
+  start = lam;
+  bool turned = false;
+  for (std::size_t i = 0; i < pieces_.size(); ++i)
+    turned = pieces_[i]->against_slip(lam, c, unit_modes(modes, i), vel_tol, start) || turned;
+  if (!turned) return true;
+  VectorXd& root_c = w.root_c;
+  std::swap(w.root, lam);
+  root_c = c;
+  lam = start;
+  bool again_at_iterate = false;
+  std::string again_why;
+  if (newton(cfg, g, rw, sel, modes, 60, lam_tol, vel_tol, lam, c, lu, again_at_iterate, again_why)) return true;
+  std::swap(w.root, lam);   // the first root, as without the second start (lu is used only where linear)
+  c = root_c;
+  return true;
+}
+
+bool Step::newton(const Configuration& cfg, const VectorXd& g, const Rows& rw, const Selection& sel,
+                  const std::vector<int>& modes, int iterations, double lam_tol, double vel_tol, VectorXd& lam,
+                  VectorXd& c, Eigen::PartialPivLU<MatrixXd>& lu, bool& at_iterate, std::string& why) const {
+  ModeWork& w = modes_work_;
+  at_iterate = false;
+  w.newton_norms.clear();
+  const bool linear = rw.own.empty();
+  const Index r = sel.B().cols(), k = static_cast<Index>(rw.V.size()), n = static_cast<Index>(rw.free.size());
   VectorXd &residual = w.residual, &cV = w.cV, &lamV = w.lamV, &step = w.step;
   MatrixXd& sys = w.sys;
   OwnEquations& own = w.own;

@@ -177,6 +177,18 @@ void Step::contact_impulses(const Configuration& cfg, const VectorXd& g, Solutio
     w.c.noalias() = cfg.G * sol.lam;
     w.c += g;
     identify(sol.lam, w.c, sol.modes);
+    if (sol.converged && contradicted(sol.lam, w.c, sol.modes)) {
+      // Pinocchio's PGS tests each block's conditions as it updates it, so a later block of the sweep that stops
+      // can leave an earlier one violated. The polish's search from there, as at convergence; where it finds no
+      // exact modes, PGS goes on (that sweep counted: each such restart is progress towards the cap)
+      if (polish(cfg, g, sol)) return;
+      sol.polished = true;
+      sol.fallback.clear();
+      sol.converged = false;
+      guess = &sol.lam;
+      if (++sol.iterations >= max_iter_) break;
+      continue;
+    }
     if (sol.converged || sol.iterations >= max_iter_ || iterations == 0) break;
     const bool search = ++checks == kSearchRound;
     if (search || sol.modes != w.tried) {   // a mode set that failed fails again: tried once

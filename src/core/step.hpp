@@ -144,6 +144,7 @@ class Step {
     Rows rows;
     OwnEquations own;
     VectorXd residual, cV, lamV, selection_lamV, step, tau, v_free, g, lam_pgs, c_pgs, lam, c;
+    VectorXd turned, root, root_c;   // solve_modes' second start: its start, the first root and its c
     MatrixXd sys, GV;
     Selection sel;
     std::vector<int> current, tried;   // tried: the last mode set of contact_impulses' early stop
@@ -183,6 +184,14 @@ class Step {
                    const std::vector<int>& modes, double lam_tol, double vel_tol, VectorXd& lam, VectorXd& c,
                    Selection& sel, Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, bool& at_iterate,
                    std::string& why) const;
+  // Newton's iterations (at most `iterations`) on the mode system of rows rw, sel from lam (in/out); c, lu,
+  // at_iterate, why as solve_modes'. A root with a sliding contact's friction along its slip sends solve_modes
+  // once more from it, those frictions turned against their slip (Constraint::against_slip)
+  bool newton(const Configuration& cfg, const VectorXd& g, const Rows& rw, const Selection& sel,
+              const std::vector<int>& modes, int iterations, double lam_tol, double vel_tol, VectorXd& lam,
+              VectorXd& c, Eigen::PartialPivLU<MatrixXd>& lu, bool& at_iterate, std::string& why) const;
+  // whether (lam, c) contradicts `modes` anywhere, at identify's tolerances (mode_system.contradicted)
+  bool contradicted(const VectorXd& lam, const VectorXd& c, const std::vector<int>& modes) const;
   // whether (lam, c) contradicts `modes` anywhere, the reasons per unit into reasons
   bool contradicts(const VectorXd& lam, const VectorXd& c, const std::vector<int>& modes, double lam_tol,
                    double vel_tol, std::vector<Violation>& reasons) const;

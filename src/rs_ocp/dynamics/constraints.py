@@ -135,6 +135,11 @@ class Constraint(ABC):
         """The number of mode units (a contact, or a row)."""
         return self.size
 
+    def against_slip(self, lam: np.ndarray, c: np.ndarray, modes: list[Mode], vel_tol: float) -> np.ndarray | None:
+        """This piece's impulses (size,) with a sliding unit's friction turned against its slip (faster than
+        vel_tol), where lam, c (this piece's) has it along the slip; None where there is no such unit."""
+        return None
+
     def sliding_normal_row(self, modes: list[Mode]) -> int | None:
         """The global row whose null-space coefficient couples the mode system to a slip direction (a sliding
         contact's normal row), or None."""
@@ -259,6 +264,13 @@ class PointContact(Constraint):
         if mode == Mode.SLIDING and not (np.hypot(c[0], c[1]) > vel_tol and lam[:2] @ c[:2] < 0.0):
             return [Violation.CONTACT_NOT_OPPOSED]   # no slip (identify's sticking), or friction not against it
         return [None]
+
+    def against_slip(self, lam, c, modes, vel_tol):
+        speed = np.hypot(c[0], c[1])
+        if modes[0] != Mode.SLIDING or self.mu == 0.0 or not lam[2] > 0.0 or not speed > vel_tol or \
+                lam[:2] @ c[:2] < 0.0:
+            return None
+        return np.array([-self.mu * lam[2] * c[0] / speed, -self.mu * lam[2] * c[1] / speed, lam[2]])
 
     def sliding_normal_row(self, modes):
         return self.start + 2 if modes[0] == Mode.SLIDING else None

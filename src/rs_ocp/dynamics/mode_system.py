@@ -66,6 +66,13 @@ def identify(pieces: Sequence[Constraint], lam: np.ndarray, c: np.ndarray, solve
     return [p.identify(lam[p.rows], c[p.rows], lam_tol, vel_tol) for p in pieces]
 
 
+def contradicted(pieces: Sequence[Constraint], lam: np.ndarray, c: np.ndarray, modes: list[list[Mode]],
+                 solver_tol: float) -> bool:
+    """Whether (lam, c) (nc,) contradicts ``modes`` anywhere, at the tolerances of identify."""
+    lam_tol, vel_tol = tolerances(solver_tol, lam)
+    return any(r for piece in _violations(pieces, lam, c, modes, lam_tol, vel_tol) for r in piece)
+
+
 @dataclass
 class _Rows:
     """The row types of one mode set: velocity rows V, fixed impulse rows with their targets, the pieces with
@@ -153,14 +160,35 @@ def _solve_modes(pieces, cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray,
     """Solve the mode system of ``modes`` from lam_pgs: (lam, c, selection), or _Unsolved (one solve without
     sliding contacts, Newton's method with them). Newton gives up once max |residual| has not fallen over
     STALL_WINDOW iterations at impulses that contradict their modes; then, and at its iteration cap, the
-    _Unsolved holds its last iterate."""
+    _Unsolved holds its last iterate. A sliding contact's equations have two roots on each slip direction
+    (friction against the slip, and along it); where Newton ends on one with friction along the slip, it starts
+    once more from that root with those frictions turned against their slip (``Constraint.against_slip``) and
+    that solution is taken if it converges."""
     rows = _rows(pieces, lam_pgs, modes)
     sel = _selection(cfg.J, rows.V, lam_pgs, _sliding_normal_rows(pieces, modes))
-    linear = not rows.own
     lam = lam_pgs.copy()
     lam[rows.fixed] = rows.target   # known: the unknowns are the free impulses
+    out = _newton(pieces, cfg, g, rows, sel, lam, modes, 1 if not rows.own else max_newton, lam_tol, vel_tol)
+    if isinstance(out, _Unsolved):
+        return out
+    turned = [p.against_slip(out[0][p.rows], out[1][p.rows], m, vel_tol) for p, m in zip(pieces, modes)]
+    if all(t is None for t in turned):
+        return out
+    start = out[0].copy()
+    for p, t in zip(pieces, turned):
+        if t is not None:
+            start[p.rows] = t
+    again = _newton(pieces, cfg, g, rows, sel, start, modes, max_newton, lam_tol, vel_tol)
+    return out if isinstance(again, _Unsolved) else again
+
+
+def _newton(pieces, cfg: Configuration, g: np.ndarray, rows: _Rows, sel: Selection, lam: np.ndarray, modes,
+            iterations: int, lam_tol: float, vel_tol: float):
+    """Newton's method on the mode system from lam (nc,, changed in place): (lam, c, sel) or _Unsolved (see
+    _solve_modes); one iteration is the solve of a linear system."""
+    linear = not rows.own
     norms = []
-    for _ in range(1 if linear else max_newton):
+    for _ in range(iterations):
         c = cfg.G @ lam + g
         with np.errstate(divide="ignore", invalid="ignore"):   # an iterate through c_T = 0: caught below
             own = _own_equations(rows, lam, c, cfg.G)

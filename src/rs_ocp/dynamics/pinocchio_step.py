@@ -306,7 +306,21 @@ class NCPDynamics(BackendDynamics):
             total += iterations
             if not np.all(np.isfinite(lam)):
                 return lam, converged, total, [], None, ""
-            modes = mode_system.identify(self.pieces, lam, cfg.G @ lam + g, self.tol)
+            c = cfg.G @ lam + g
+            modes = mode_system.identify(self.pieces, lam, c, self.tol)
+            if converged and mode_system.contradicted(self.pieces, lam, c, modes, self.tol):
+                # Pinocchio's PGS tests each block's conditions as it updates it, so a later block of the
+                # sweep that stops can leave an earlier one violated. The polish's search from there, as at
+                # convergence; where it finds no exact modes, PGS goes on (that sweep counted: each such
+                # restart is progress towards the cap)
+                polished, _, exact_modes, selection, fallback = mode_system.polish(self.pieces, cfg, g, lam, modes,
+                                                                                   self.tol)
+                if not fallback:
+                    return polished, converged, total, exact_modes, selection, ""
+                converged, total, guess = False, total + 1, lam
+                if total >= self.max_iter:
+                    break
+                continue
             if converged or total >= self.max_iter or iterations == 0:
                 break
             checks += 1
