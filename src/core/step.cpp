@@ -160,7 +160,8 @@ void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
 // tolerance, the exact solution at the modes of PGS's current impulses is tried (one mode system, a mode set
 // once; after round kSearchRound, once, the whole search of the polish); if it satisfies every condition of the
 // NCP, it is the step's solution and PGS stops there, else PGS goes on from where it stopped (the iterates of one
-// uninterrupted run, to rounding). At the tolerance or the cap, the whole polish.
+// uninterrupted run, to rounding). At the tolerance or the cap, the whole polish; a stop at the tolerance whose
+// impulses contradict their own modes is not taken (see below).
 void Step::contact_impulses(const Configuration& cfg, const VectorXd& g, Solution& sol) {
   ModeWork& w = modes_work_;
   sol.iterations = 0;

@@ -185,8 +185,9 @@ class Step {
                    Selection& sel, Eigen::PartialPivLU<MatrixXd>& lu, bool& linear, bool& at_iterate,
                    std::string& why) const;
   // Newton's iterations (at most `iterations`) on the mode system of rows rw, sel from lam (in/out); c, lu,
-  // at_iterate, why as solve_modes'. A root with a sliding contact's friction along its slip sends solve_modes
-  // once more from it, those frictions turned against their slip (Constraint::against_slip)
+  // at_iterate, why as solve_modes'. solve_modes runs it once more from a root with a sliding contact's friction
+  // along its slip, those frictions turned against their slip (Constraint::against_slip), and takes that
+  // solution where it converges
   bool newton(const Configuration& cfg, const VectorXd& g, const Rows& rw, const Selection& sel,
               const std::vector<int>& modes, int iterations, double lam_tol, double vel_tol, VectorXd& lam,
               VectorXd& c, Eigen::PartialPivLU<MatrixXd>& lu, bool& at_iterate, std::string& why) const;

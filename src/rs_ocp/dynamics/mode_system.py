@@ -69,8 +69,7 @@ def identify(pieces: Sequence[Constraint], lam: np.ndarray, c: np.ndarray, solve
 def contradicted(pieces: Sequence[Constraint], lam: np.ndarray, c: np.ndarray, modes: list[list[Mode]],
                  solver_tol: float) -> bool:
     """Whether (lam, c) (nc,) contradicts ``modes`` anywhere, at the tolerances of identify."""
-    lam_tol, vel_tol = tolerances(solver_tol, lam)
-    return any(r for piece in _violations(pieces, lam, c, modes, lam_tol, vel_tol) for r in piece)
+    return _contradicts(pieces, lam, c, modes, *tolerances(solver_tol, lam))
 
 
 @dataclass
@@ -155,6 +154,11 @@ def _violations(pieces, lam, c, modes, lam_tol, vel_tol) -> list[list]:
     return [p.violations(lam[p.rows], c[p.rows], m, lam_tol, vel_tol) for p, m in zip(pieces, modes)]
 
 
+def _contradicts(pieces, lam, c, modes, lam_tol, vel_tol) -> bool:
+    """Whether some unit's mode is violated at (lam, c) (see _violations)."""
+    return any(r for piece in _violations(pieces, lam, c, modes, lam_tol, vel_tol) for r in piece)
+
+
 def _solve_modes(pieces, cfg: Configuration, g: np.ndarray, lam_pgs: np.ndarray, modes, max_newton: int,
                  lam_tol: float, vel_tol: float):
     """Solve the mode system of ``modes`` from lam_pgs: (lam, c, selection), or _Unsolved (one solve without
@@ -197,8 +201,8 @@ def _newton(pieces, cfg: Configuration, g: np.ndarray, rows: _Rows, sel: Selecti
         if not (np.all(np.isfinite(residual)) and np.all(np.isfinite(system))):
             return _Unsolved("a sliding contact's tangential velocity went through zero")
         norm = np.abs(residual).max(initial=0.0)
-        if not linear and len(norms) >= STALL_WINDOW and not norm < norms[-STALL_WINDOW] and any(
-                r for piece in _violations(pieces, lam, c, modes, lam_tol, vel_tol) for r in piece):
+        if not linear and len(norms) >= STALL_WINDOW and not norm < norms[-STALL_WINDOW] and _contradicts(
+                pieces, lam, c, modes, lam_tol, vel_tol):
             return _Unsolved("Newton on the sliding contacts stalls at impulses that contradict their modes", lam, c)
         norms.append(norm)
         try:

@@ -292,7 +292,8 @@ class NCPDynamics(BackendDynamics):
         """The solver in rounds of ``verify_every`` iterations (one round to the cap when 0), the exact solution
         at its current modes tried after each round that ends short of the tolerance (one mode system, a mode
         set once; after round SEARCH_ROUND, once, the polish's whole search), taken where it meets every
-        condition of the NCP; at the tolerance or the cap the whole polish.
+        condition of the NCP; at the tolerance or the cap the whole polish (a stop at the tolerance whose
+        impulses contradict their own modes is not taken: PGS goes on where the polish finds nothing exact).
         Returns (lam (nc,), converged, iterations, modes, selection, fallback)."""
         settings, guess, total, checks, tried = self._settings, self._impulse_guess(), 0, 0, None
         every = self.verify_every if self.solver_name == "pgs" else 0   # ADMM's state does not survive a restart
