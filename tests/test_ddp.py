@@ -313,10 +313,26 @@ def test_the_line_search_takes_the_first_step_with_sufficient_decrease():
         return -(a * policy.dv1 + a * a * policy.dv2)     # 2a - a^2: 1 at a = 1, 0.75 at 1/2, 0.4375 at 1/4
 
     scripted = {1.0: 10.0 + 1e-9, 0.5: 10.0 - 0.5 * options.armijo * predicted(0.5), 0.25: 10.0 - 0.3}
-    solver.forward = lambda model, lin, us, policy, a: (problem.rollout(us + a), us + a, scripted.get(a, 11.0),
-                                                        scripted.get(a, 11.0))
+    solver._rollouts = lambda model, lin, us, policy, steps: [
+        (problem.rollout(us + a), us + a, scripted.get(a, 11.0), scripted.get(a, 11.0), None, problem.horizon)
+        for a in steps]
     model = rs_ocp.SmoothedDynamics.true(problem.dynamics)
-    step, us_new, cost, (true_cost, violation, _) = solver._line_search(model, lin, us, policy, 10.0)
+    step, us_new, cost, (true_cost, violation, _), _ = solver._line_search(model, lin, us, policy, 10.0)
     assert violation == 0.0   # no constraints
     assert step == 0.25 and cost == true_cost == 10.0 - 0.3
     assert lin.cost - cost >= options.armijo * predicted(step)
+
+
+@pytest.mark.parametrize("name", ["pendulum", "cartpole-friction"])
+def test_a_solve_rolls_each_controls_out_on_the_true_dynamics_once(name):
+    """The line search's accepted step, the end of its sub-problem and the Result judge the same controls: the
+    solve remembers their true rollout (TrueEvaluations) instead of making it again."""
+    problem = problems.make(name)
+    calls = []
+    rollout = problem.rollout
+    problem.rollout = lambda us: (calls.append(np.asarray(us).tobytes()), rollout(us))[1]
+    result = solve(problem, smoothing=Smoothing(), seed=0, threads=1)
+    assert result.iterations > 10
+    assert len(calls) == len(set(calls))
+    assert len(calls) <= result.iterations + 1
+    assert np.array_equal(result.xs, rollout(result.us))

@@ -1,6 +1,6 @@
-"""Threads in one solve: the compiled sample loop splits a node's samples over a thread pool, and everything it
-computes is bit-identical for any thread count (each thread has its own copy of the step, the sums run over the
-samples in their order)."""
+"""Threads in one solve: the compiled sample loop splits a node's samples over a thread pool (whole nodes at given
+states, and the true rollout beside the line search's), and everything it computes is bit-identical for any
+thread count (each thread has its own copy of the step, the sums run over the samples in their order)."""
 
 import dataclasses
 
@@ -11,6 +11,7 @@ import problems
 from rs_ocp import IpoptOptions, Smoothing, solve
 from rs_ocp import workers
 from rs_ocp.backends import compiled
+from rs_ocp.backends.base import Bounds, Policy
 
 pytestmark = pytest.mark.skipif(not compiled.available(), reason="the compiled core is not built")
 
@@ -40,6 +41,61 @@ def test_the_smoothed_estimates_are_bit_identical_for_any_thread_count(name, sam
         for a, b in zip(one, many):
             assert np.array_equal(a, b, equal_nan=True), threads
     backend.set_threads(1)
+
+
+@pytest.mark.parametrize("name", ["cube-lift", "quadrotor-takeoff"])
+def test_the_true_rollout_beside_the_line_search_is_the_true_rollout_of_its_controls(name):
+    problem = problems.make(name, horizon=12)
+    backend = problem.dynamics.backend
+    rng = np.random.default_rng(5)
+    eps = problem.with_defaults().defaults.schedule.eps0
+    us = problem.initial_controls() + eps * rng.standard_normal((12, problem.nu))
+    z = rng.standard_normal((12, 4, problem.nu))
+    ndx = backend.state.ndx
+    policy = Policy(0.1 * rng.standard_normal((12, problem.nu)), 0.01 * rng.standard_normal((12, problem.nu, ndx)),
+                    0.0, 0.0, 0.0, None)
+    lower = problem.u_lower if problem.u_lower is not None else np.full(problem.nu, -np.inf)
+    upper = problem.u_upper if problem.u_upper is not None else np.full(problem.nu, np.inf)
+    passes = backend.ddp_passes(problem, Bounds(problem.u_lower is not None, lower, upper))
+    xs_ref = problem.rollout(us)
+    backend.set_threads(1)
+    one = passes.forward_beside_true(xs_ref, us, policy, 0.5, z, eps)
+    assert one[4] is None   # one thread: the line search rolls the true dynamics out itself, when it must
+    backend.set_threads(2)
+    two = passes.forward_beside_true(xs_ref, us, policy, 0.5, z, eps)
+    backend.set_threads(1)
+    for a, b in zip(one[:4], two[:4]):
+        assert np.array_equal(a, b)
+    assert np.all(np.isfinite(two[4]))
+    assert np.array_equal(two[4], problem.rollout(two[1]))
+
+
+@pytest.mark.parametrize("name", ["cube-lift", "quadrotor-takeoff", "solo-leg-jump"])
+def test_the_true_line_search_rolls_its_step_lengths_out_at_once_as_one_after_the_other(name):
+    problem = problems.make(name, horizon=15)
+    backend = problem.dynamics.backend
+    rng = np.random.default_rng(7)
+    eps = problem.with_defaults().defaults.schedule.eps0
+    us = problem.initial_controls() + eps * rng.standard_normal((15, problem.nu))
+    ndx = backend.state.ndx
+    policy = Policy(eps * rng.standard_normal((15, problem.nu)), 0.01 * rng.standard_normal((15, problem.nu, ndx)),
+                    0.0, 0.0, 0.0, None)
+    lower = problem.u_lower if problem.u_lower is not None else np.full(problem.nu, -np.inf)
+    upper = problem.u_upper if problem.u_upper is not None else np.full(problem.nu, np.inf)
+    passes = backend.ddp_passes(problem, Bounds(problem.u_lower is not None, lower, upper))
+    xs_ref, z, steps = problem.rollout(us), np.zeros((15, 1, problem.nu)), (1.0, 0.5, 0.25)
+    backend.set_threads(1)
+    assert passes.line_search_width(0.0) == 1
+    one = [passes.forward_beside_true(xs_ref, us, policy, a, z, 0.0) for a in steps]
+    backend.set_threads(2)
+    assert passes.line_search_width(0.0) == 2 and passes.line_search_width(eps) == 1
+    two = passes.forward_steps(xs_ref, us, policy, steps, z, 0.0)
+    backend.set_threads(1)
+    assert len(two) == 3
+    for a, b in zip(one, two):
+        for x, y in zip(a, b):
+            assert (x is None and y is None) or np.array_equal(x, y, equal_nan=True)
+    assert all(np.isfinite(r[2]) for r in one)
 
 
 def strip(result):

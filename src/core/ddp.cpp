@@ -163,12 +163,18 @@ double forward(Step& step, Smoother& smoother, CostModel& running, CostModel& te
                const Eigen::Ref<const RowMatrixXd>& xs_ref, const Eigen::Ref<const RowMatrixXd>& us_ref,
                const Policy& policy, double alpha, const Eigen::Ref<const RowMatrixXd>& Z, Index samples,
                const SmoothingOptions& opt, const Bounds& bounds, RowMatrixXd& xs, RowMatrixXd& us_new,
-               Index& stepped) {
+               Index& stepped, RowMatrixXd* xs_true) {
   const Index N = us_ref.rows(), nu = us_ref.cols();
   const double inf = std::numeric_limits<double>::infinity();
   xs.setConstant(N + 1, x0.size(), std::numeric_limits<double>::quiet_NaN());
   us_new.setZero(N, nu);
   xs.row(0) = x0.transpose();
+  Smoother::Beside beside;
+  bool beside_finite = xs_true != nullptr;
+  if (xs_true) {
+    xs_true->setConstant(N + 1, x0.size(), std::numeric_limits<double>::quiet_NaN());
+    xs_true->row(0) = x0.transpose();
+  }
   double cost = 0.0;
   stepped = 0;
   for (Index t = 0; t < N; ++t) {
@@ -178,13 +184,67 @@ double forward(Step& step, Smoother& smoother, CostModel& running, CostModel& te
     if (bounds.active) u = u.cwiseMax(bounds.lower).cwiseMin(bounds.upper);
     us_new.row(t) = u.transpose();
     cost += running.value(x, &u);
-    const VectorXd x_next = smoother.next_state(x, u, Z.middleRows(t * samples, samples), opt.eps);
+    if (beside_finite) beside.x = xs_true->row(t).transpose();
+    const VectorXd x_next = smoother.next_state(x, u, Z.middleRows(t * samples, samples), opt.eps,
+                                                 beside_finite ? &beside : nullptr);
+    if (beside_finite) {
+      beside_finite = beside.x_next.allFinite();
+      if (beside_finite) xs_true->row(t + 1) = beside.x_next.transpose();
+    }
     xs.row(t + 1) = x_next.transpose();
     stepped = t + 1;
     if (!std::isfinite(cost) || !x_next.allFinite()) return inf;
   }
   cost += terminal.value(xs.row(N).transpose(), nullptr);
   return std::isfinite(cost) ? cost : inf;
+}
+
+std::vector<ForwardRollout> forward_steps(Smoother& smoother, CostModel& running, CostModel& terminal,
+                                          const Step& step, const VectorXd& x0,
+                                          const Eigen::Ref<const RowMatrixXd>& xs_ref,
+                                          const Eigen::Ref<const RowMatrixXd>& us_ref, const Policy& policy,
+                                          const std::vector<double>& alphas, const Eigen::Ref<const RowMatrixXd>& Z,
+                                          Index samples, const SmoothingOptions& opt, const Bounds& bounds) {
+  const Index K = static_cast<Index>(alphas.size()), N = us_ref.rows(), nu = us_ref.cols(), nx = x0.size();
+  const double nan = std::numeric_limits<double>::quiet_NaN(), inf = std::numeric_limits<double>::infinity();
+  std::vector<ForwardRollout> out(K);
+  const int threads = smoother.threads();
+  smoother.on_threads([&](int w) {
+    for (Index k = w; k < K; k += threads) {
+      ForwardRollout& f = out[k];
+      f.xs.setConstant(N + 1, nx, nan);
+      f.us.setZero(N, nu);
+      f.xs.row(0) = x0.transpose();
+      for (Index t = 0; t < N; ++t) {
+        const VectorXd x = f.xs.row(t).transpose();
+        VectorXd u = us_ref.row(t).transpose() + alphas[k] * policy.k.row(t).transpose() +
+                     policy.K.middleRows(t * nu, nu) * step.difference(xs_ref.row(t).transpose(), x);
+        if (bounds.active) u = u.cwiseMax(bounds.lower).cwiseMin(bounds.upper);
+        f.us.row(t) = u.transpose();
+        const VectorXd x_next = smoother.next_state_on(w, x, u, Z.middleRows(t * samples, samples), opt.eps);
+        f.xs.row(t + 1) = x_next.transpose();
+        f.stepped = t + 1;
+        if (!x_next.allFinite()) break;
+      }
+    }
+  });
+  for (ForwardRollout& f : out) {   // forward's costs, and its stop at the first non-finite cost or state
+    double cost = 0.0;
+    bool finite = true;
+    for (Index t = 0; t < f.stepped && finite; ++t) {
+      const VectorXd u = f.us.row(t).transpose();
+      cost += running.value(f.xs.row(t).transpose(), &u);
+      if (!std::isfinite(cost) || !f.xs.row(t + 1).allFinite()) {
+        finite = false;
+        f.stepped = t + 1;
+        f.xs.bottomRows(N - t - 1).setConstant(nan);
+        f.us.bottomRows(N - t - 1).setZero();
+      }
+    }
+    if (finite) cost += terminal.value(f.xs.row(N).transpose(), nullptr);
+    f.cost = finite && std::isfinite(cost) ? cost : inf;
+  }
+  return out;
 }
 
 }  // namespace rs_ocp

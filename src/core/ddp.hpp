@@ -38,11 +38,28 @@ Policy backward(const Eigen::Ref<const RowMatrixXd>& fx, const Eigen::Ref<const 
                 const TrajectoryCosts& c, double reg, const Eigen::Ref<const RowMatrixXd>& us, const Bounds& bounds);
 
 // returns the cost (+inf when the rollout or the cost is not finite); xs (N+1, nx), us_new (N, nu), and the
-// number of nodes stepped (N, or fewer when it stopped at a non-finite one)
+// number of nodes stepped (N, or fewer when it stopped at a non-finite one). With xs_true, also the noise-free
+// rollout of us_new (N+1, nx; NaN from its first non-finite state and after the nodes stepped), node by node
+// beside the samples (Smoother::Beside): the true rollout the line search judges a step by, on the threads
 double forward(Step& step, Smoother& smoother, CostModel& running, CostModel& terminal, const VectorXd& x0,
                const Eigen::Ref<const RowMatrixXd>& xs_ref, const Eigen::Ref<const RowMatrixXd>& us_ref,
                const Policy& policy, double alpha, const Eigen::Ref<const RowMatrixXd>& Z, Index samples,
                const SmoothingOptions& opt, const Bounds& bounds, RowMatrixXd& xs, RowMatrixXd& us_new,
-               Index& stepped);
+               Index& stepped, RowMatrixXd* xs_true = nullptr);
+
+// forward for each step length of `alphas` at once, one rollout per thread (the true dynamics' line search,
+// whose nodes have one sample and nothing else to share out): the same xs, us_new, cost and stepped as forward
+// for each, the rollouts on the threads and their costs after them, in forward's order, on this thread
+struct ForwardRollout {
+  RowMatrixXd xs, us;
+  double cost = 0.0;
+  Index stepped = 0;
+};
+std::vector<ForwardRollout> forward_steps(Smoother& smoother, CostModel& running, CostModel& terminal,
+                                          const Step& step, const VectorXd& x0,
+                                          const Eigen::Ref<const RowMatrixXd>& xs_ref,
+                                          const Eigen::Ref<const RowMatrixXd>& us_ref, const Policy& policy,
+                                          const std::vector<double>& alphas, const Eigen::Ref<const RowMatrixXd>& Z,
+                                          Index samples, const SmoothingOptions& opt, const Bounds& bounds);
 
 }  // namespace rs_ocp

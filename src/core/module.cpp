@@ -144,17 +144,34 @@ NB_MODULE(_core, m) {
       .def("ddp_forward", [](Core& c, CostModel& running, CostModel& terminal, const VectorXd& x0,
                              const RowRef& xs_ref, const RowRef& us_ref, const RowRef& k, const RowRef& K,
                              double alpha, const RowRef& Z, Index samples, double eps, bool bounded,
-                             const VectorXd& lower, const VectorXd& upper) {
+                             const VectorXd& lower, const VectorXd& upper, bool with_true) {
         Policy policy;
         policy.k = k;
         policy.K = K;
         Bounds bounds{bounded, lower, upper};
-        RowMatrixXd xs, us;
+        RowMatrixXd xs, us, xs_true;
         Index stepped = 0;
         const double cost = forward(c.step, c.smoother, running, terminal, x0, xs_ref, us_ref, policy, alpha, Z,
-                                    samples, options(eps, false, false, false), bounds, xs, us, stepped);
-        return nb::make_tuple(xs, us, cost, stepped);
-      })
+                                    samples, options(eps, false, false, false), bounds, xs, us, stepped,
+                                    with_true ? &xs_true : nullptr);
+        nb::object true_states = nb::none();
+        if (with_true) true_states = nb::cast(xs_true);
+        return nb::make_tuple(xs, us, cost, stepped, true_states);
+      }, "the line search's closed-loop rollout: (xs, us, cost, nodes stepped, the true rollout of us or None)")
+      .def("ddp_forward_steps", [](Core& c, CostModel& running, CostModel& terminal, const VectorXd& x0,
+                                   const RowRef& xs_ref, const RowRef& us_ref, const RowRef& k, const RowRef& K,
+                                   const std::vector<double>& alphas, const RowRef& Z, Index samples, double eps,
+                                   bool bounded, const VectorXd& lower, const VectorXd& upper) {
+        Policy policy;
+        policy.k = k;
+        policy.K = K;
+        const std::vector<ForwardRollout> rollouts =
+            forward_steps(c.smoother, running, terminal, c.step, x0, xs_ref, us_ref, policy, alphas, Z, samples,
+                          options(eps, false, false, false), Bounds{bounded, lower, upper});
+        nb::list out;
+        for (const ForwardRollout& f : rollouts) out.append(nb::make_tuple(f.xs, f.us, f.cost, f.stepped));
+        return out;
+      }, "ddp_forward for several step lengths at once, one rollout per thread: [(xs, us, cost, stepped)]")
       .def("time_step", [](Core& c, const VectorXd& x, const RowRef& us, int number, int rounds) {
         StepTimings t = c.step.time_step(x, us, number, rounds);
         return nb::make_tuple(t.step, t.step_and_jacobian, t.kernels_step, t.kernels_step_and_jacobian);

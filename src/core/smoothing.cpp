@@ -30,44 +30,61 @@ void Smoother::set_threads(int threads) {
   if (threads > 1) pool_ = std::make_unique<ThreadPool>(threads);
 }
 
-void Smoother::sample(Step& step, Configuration& cfg, Solution& sol, Derivatives& der, const VectorXd& u,
-                      const Eigen::Ref<const RowMatrixXd>& Z, double eps, bool derivatives, Index i) {
-  const VectorXd ui = u + eps * Z.row(i).transpose();
-  step.solve(cfg, ui, sol);
-  xs_[i] = sol.x_next;
+void Smoother::Samples::resize(Index M, bool derivatives) {
+  xs.resize(M);
   if (derivatives) {
-    step.derivatives(cfg, ui, sol, der);
-    fxs_[i] = der.fx;
-    fus_[i] = der.fu;
+    fxs.resize(M);
+    fus.resize(M);
+  }
+}
+
+void Smoother::sample(Lane& lane, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps,
+                      bool derivatives, Index i, Samples& out) {
+  const VectorXd ui = u + eps * Z.row(i).transpose();
+  lane.step->solve(lane.cfg, ui, lane.sol);
+  out.xs[i] = lane.sol.x_next;
+  if (derivatives) {
+    lane.step->derivatives(lane.cfg, ui, lane.sol, lane.der);
+    out.fxs[i] = lane.der.fx;
+    out.fus[i] = lane.der.fu;
   }
 }
 
 void Smoother::solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
-                             double eps, bool derivatives) {
+                             double eps, bool derivatives, Beside* beside) {
   const Index M = Z.rows();
-  xs_.resize(M);
-  if (derivatives) {
-    fxs_.resize(M);
-    fus_.resize(M);
-  }
-  if (!pool_ || M < 2) {
+  samples_.resize(M, derivatives);
+  // the step beside, as the rollout's noise-free sample makes it (u + 0 eps)
+  const auto step_beside = [&](Lane& lane) {
+    lane.step->configure(beside->x, lane.cfg);
+    lane.step->solve(lane.cfg, (u.array() + 0.0).matrix(), lane.sol);
+    beside->x_next = lane.sol.x_next;
+  };
+  if (!pool_ || M + (beside != nullptr) < 2) {
     Lane& lane = lanes_[0];
     step_.configure(x, lane.cfg);
-    for (Index i = 0; i < M; ++i) sample(step_, lane.cfg, lane.sol, lane.der, u, Z, eps, derivatives, i);
+    for (Index i = 0; i < M; ++i) sample(lane, u, Z, eps, derivatives, i, samples_);
+    if (beside) step_beside(lane);
     return;
   }
-  // each lane takes the next sample not taken (a contact solve can take 100x another's time), configured at x
-  // before its first; what a sample gives does not depend on the lane that computes it
-  std::atomic<Index> next{0};
+  // each lane takes the next task not taken (a contact solve can take 100x another's time): task 0 is the step
+  // beside, if any, then the samples, each lane configured at x before its first sample; what a task gives does
+  // not depend on the lane that computes it
+  const Index first = beside ? 0 : 1;
+  std::atomic<Index> next{first};
   const std::function<void(int)> task = [&](int w) {
     Lane& lane = lanes_[w];
     bool configured = false;
-    for (Index i = next.fetch_add(1); i < M; i = next.fetch_add(1)) {
+    for (Index i = next.fetch_add(1); i <= M; i = next.fetch_add(1)) {
+      if (i == 0) {
+        step_beside(lane);
+        continue;
+      }
       if (!configured) {
         lane.step->configure(x, lane.cfg);
         configured = true;
       }
-      sample(*lane.step, lane.cfg, lane.sol, lane.der, u, Z, eps, derivatives, i);
+      sample(lane, u, Z, eps, derivatives, i - 1, samples_);
     }
   };
   pool_->run(task);
@@ -86,14 +103,27 @@ VectorXd Smoother::mean(const std::vector<VectorXd>& xs) const {
 
 void Smoother::node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
                     const SmoothingOptions& opt, Estimates& out, Index node) {
+  node_on(nullptr, x, u, Z, opt, out, node);
+}
+
+void Smoother::node_on(Lane* lane, const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
+                       const SmoothingOptions& opt, Estimates& out, Index node) {
   const Index M = Z.rows(), ndx = 2 * step_.nv(), nu = step_.nu();
   const double nan = std::numeric_limits<double>::quiet_NaN();
-  solve_samples(x, u, Z, opt.eps, opt.derivatives);
-  const std::vector<VectorXd>& xs = xs_;
-  std::vector<MatrixXd>& fus = fus_;
+  Samples* got = &samples_;
+  if (lane) {
+    got = &lane->own;
+    got->resize(M, opt.derivatives);
+    lane->step->configure(x, lane->cfg);
+    for (Index i = 0; i < M; ++i) sample(*lane, u, Z, opt.eps, opt.derivatives, i, *got);
+  } else {
+    solve_samples(x, u, Z, opt.eps, opt.derivatives);
+  }
+  const std::vector<VectorXd>& xs = got->xs;
+  std::vector<MatrixXd>& fus = got->fus;
   MatrixXd fx_sum = MatrixXd::Zero(ndx, ndx);
   if (opt.derivatives)
-    for (Index i = 0; i < M; ++i) fx_sum += fxs_[i];
+    for (Index i = 0; i < M; ++i) fx_sum += got->fxs[i];
   const VectorXd x_next = mean(xs);
   out.x_next.row(node) = x_next.transpose();
   if (opt.stderr_) {
@@ -110,10 +140,10 @@ void Smoother::node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const
   }
   if (!opt.derivatives) return;
   if (opt.zero_order) {   // (f(x, u + eps z_i) - f(x, u)) z_i^T / eps
-    Lane& lane = lanes_[0];
-    if (pool_ && M >= 2) step_.configure(x, lane.cfg);   // lane 0 may have taken no sample of this node
-    step_.solve(lane.cfg, u, lane.sol);
-    const VectorXd nominal = lane.sol.x_next;
+    Lane& nominal_lane = lane ? *lane : lanes_[0];
+    if (!lane && pool_ && M >= 2) step_.configure(x, nominal_lane.cfg);   // lane 0 may have taken no sample
+    nominal_lane.step->solve(nominal_lane.cfg, u, nominal_lane.sol);
+    const VectorXd nominal = nominal_lane.sol.x_next;
     for (Index i = 0; i < M; ++i) fus[i] = step_.difference(nominal, xs[i]) * Z.row(i) / opt.eps;
   }
   MatrixXd fu_sum = MatrixXd::Zero(ndx, nu);
@@ -134,9 +164,25 @@ void Smoother::node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const
 }
 
 VectorXd Smoother::next_state(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
-                              double eps) {
-  solve_samples(x, u, Z, eps, false);
-  return mean(xs_);
+                              double eps, Beside* beside) {
+  solve_samples(x, u, Z, eps, false, beside);
+  return mean(samples_.xs);
+}
+
+VectorXd Smoother::next_state_on(int w, const VectorXd& x, const VectorXd& u,
+                                 const Eigen::Ref<const RowMatrixXd>& Z, double eps) {
+  Lane& lane = lanes_[w];
+  lane.own.resize(Z.rows(), false);
+  lane.step->configure(x, lane.cfg);
+  for (Index i = 0; i < Z.rows(); ++i) sample(lane, u, Z, eps, false, i, lane.own);
+  return mean(lane.own.xs);
+}
+
+void Smoother::on_threads(const std::function<void(int)>& task) {
+  if (pool_)
+    pool_->run(task);
+  else
+    task(0);
 }
 
 void Smoother::evaluate(const Eigen::Ref<const RowMatrixXd>& xs, const Eigen::Ref<const RowMatrixXd>& us,
@@ -144,8 +190,19 @@ void Smoother::evaluate(const Eigen::Ref<const RowMatrixXd>& xs, const Eigen::Re
                         Estimates& out) {
   const Index N = us.rows();
   out.resize(N, xs.cols(), 2 * step_.nv(), step_.nu(), opt);
-  for (Index t = 0; t < N; ++t)
-    node(xs.row(t).transpose(), us.row(t).transpose(), Z.middleRows(t * samples, samples), opt, out, t);
+  if (!pool_ || N < 2) {
+    for (Index t = 0; t < N; ++t)
+      node(xs.row(t).transpose(), us.row(t).transpose(), Z.middleRows(t * samples, samples), opt, out, t);
+    return;
+  }
+  // the nodes do not depend on one another here: each lane takes the next node not taken and writes its rows
+  std::atomic<Index> next{0};
+  const std::function<void(int)> task = [&](int w) {
+    for (Index t = next.fetch_add(1); t < N; t = next.fetch_add(1))
+      node_on(&lanes_[w], xs.row(t).transpose(), us.row(t).transpose(), Z.middleRows(t * samples, samples), opt,
+              out, t);
+  };
+  pool_->run(task);
 }
 
 RowMatrixXd Smoother::rollout(const VectorXd& x0, const Eigen::Ref<const RowMatrixXd>& us,

@@ -2,10 +2,11 @@
 // at each node, M perturbed controls u + eps z_i share one configuration; the estimate is the (tangent-space)
 // mean of the next states, the mean of the sample Jacobians (first order) or the variance-reduced
 // (f(x, u + eps z_i) - f(x, u)) z_i^T / eps (zero order), and their standard errors.
-// With threads > 1 the samples of a node (M >= 2) are shared out over a thread pool, each thread taking the next
-// sample not taken, with its own copy of the Step configured at the node's state (so no scratch is shared); a
-// sample's outcome does not depend on the thread, and the sums run over the samples in their order afterwards,
-// so the estimates are bit-identical for any thread count.
+// With threads > 1, a rollout (whose nodes follow one another) shares the samples of each node (M >= 2) out over a
+// thread pool, each thread taking the next sample not taken, with its own copy of the Step configured at the
+// node's state (so no scratch is shared); `evaluate` at given states shares out whole nodes instead (no barrier
+// per node, one configuration per node). A sample's outcome does not depend on the thread, and the sums run over
+// a node's samples in their order afterwards, so the estimates are bit-identical for any thread count.
 #pragma once
 
 #include <memory>
@@ -39,9 +40,21 @@ class Smoother {
   // one node, samples Z (M, nu): writes row `node` of the estimates
   void node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
             const SmoothingOptions& opt, Estimates& out, Index node);
-  // the smoothed next state alone (the line search's rollouts)
-  VectorXd next_state(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps);
-  // all N nodes from given states xs (N, nx), controls us (N, nu), samples Z (N * M, nu)
+  // the smoothed next state alone (the line search's rollouts); with `beside`, also the noise-free step from
+  // the state beside->x under u, one more task for the threads (the true rollout beside the smoothed one)
+  struct Beside {
+    VectorXd x, x_next;
+  };
+  VectorXd next_state(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps,
+                      Beside* beside = nullptr);
+  // the smoothed next state computed on thread w's Step alone, its samples one after the other (the same
+  // state as next_state); for work that shares out whole rollouts over the threads (on_threads)
+  VectorXd next_state_on(int w, const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
+                         double eps);
+  // task(w) for w = 0 .. threads() - 1, each on its own thread (w = 0 on this one)
+  void on_threads(const std::function<void(int)>& task);
+  // all N nodes from given states xs (N, nx), controls us (N, nu), samples Z (N * M, nu); with threads, each
+  // thread takes the next node not taken
   void evaluate(const Eigen::Ref<const RowMatrixXd>& xs, const Eigen::Ref<const RowMatrixXd>& us,
                 const Eigen::Ref<const RowMatrixXd>& Z, Index samples, const SmoothingOptions& opt,
                 Estimates& out);
@@ -51,25 +64,34 @@ class Smoother {
                       Estimates& out);
 
  private:
-  VectorXd mean(const std::vector<VectorXd>& xs) const;
-  // solve (and differentiate) the M samples u + eps Z_i at x: next states into xs_, Jacobians into fxs_, fus_
-  void solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps,
-                     bool derivatives);
-  // sample i (u + eps Z_i) on `step` at its configuration `cfg`: into xs_[i] (and fxs_[i], fus_[i])
-  void sample(Step& step, Configuration& cfg, Solution& sol, Derivatives& der, const VectorXd& u,
-              const Eigen::Ref<const RowMatrixXd>& Z, double eps, bool derivatives, Index i);
+  struct Samples {   // a node's per-sample outcomes
+    std::vector<VectorXd> xs;       // next states
+    std::vector<MatrixXd> fxs, fus;  // Jacobians
+    void resize(Index M, bool derivatives);
+  };
   struct Lane {   // what one thread of the sample loop works with
     Step* step;
     Configuration cfg;
     Solution sol;
     Derivatives der;
+    Samples own;   // a whole node's samples, when `evaluate` gives this lane whole nodes
   };
+  VectorXd mean(const std::vector<VectorXd>& xs) const;
+  // solve (and differentiate) the M samples u + eps Z_i at x into samples_, shared out over the threads (and
+  // the step `beside`, without derivatives)
+  void solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps,
+                     bool derivatives, Beside* beside = nullptr);
+  // sample i (u + eps Z_i) on the lane's Step at its configuration: into out.xs[i] (and out.fxs[i], out.fus[i])
+  static void sample(Lane& lane, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps,
+                     bool derivatives, Index i, Samples& out);
+  // one node on one lane, its samples one after the other (lane == nullptr: shared out, into samples_)
+  void node_on(Lane* lane, const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
+               const SmoothingOptions& opt, Estimates& out, Index node);
   Step& step_;
   std::vector<Step> copies_;        // the Steps of threads 1 .. threads-1
   std::vector<Lane> lanes_;         // one per thread; lane 0, the calling thread's, runs on step_
   std::unique_ptr<ThreadPool> pool_;
-  std::vector<VectorXd> xs_;        // per sample
-  std::vector<MatrixXd> fxs_, fus_;
+  Samples samples_;                 // a node's samples when they are shared out over the threads
 };
 
 }  // namespace rs_ocp

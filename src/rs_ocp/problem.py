@@ -270,10 +270,11 @@ class Problem:
         """The largest violation of the constraints along xs (N+1, nx), us (N, nu) (0.0 without any)."""
         return max_violation(self.constraints, xs, us)
 
-    def true_evaluation(self, us: np.ndarray) -> tuple[np.ndarray, float, float]:
-        """The true rollout of us (N, nu) and what is judged on it: (xs (N+1, nx), cost, max_violation)."""
+    def true_evaluation(self, us: np.ndarray, xs: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+        """The true rollout of us (N, nu) and what is judged on it: (xs (N+1, nx), cost, max_violation); ``xs``:
+        that rollout, where a solver has made it already."""
         with np.errstate(over="ignore", invalid="ignore"):
-            xs = self.rollout(us)
+            xs = self.rollout(us) if xs is None else xs
             return xs, self.true_cost(us, xs), self.max_violation(xs, us)
 
     def rank(self, cost: float, violation: float) -> tuple[float, float]:
@@ -298,3 +299,27 @@ class Problem:
             raise UserCodeError(f"{code_name(self.success_fn)} (the success criterion of problem {self.name!r}) "
                                 f"returned {type(ok).__name__} {ok!r:.40}, not a bool")
         return bool(ok)
+
+
+class TrueEvaluations:
+    """``Problem.true_evaluation`` for one solve, remembering the last ``size`` controls: a solve asks for the
+    same controls' true rollout several times (its line search's accepted step, the end of the sub-problem,
+    the Result), and one rollout is a chain of N steps that no thread can share. The problem's dynamics must
+    not change while it is in use (one solve)."""
+
+    def __init__(self, problem: Problem, size: int = 4):
+        self.problem, self.size = problem, size
+        self._kept: dict[bytes, tuple[np.ndarray, float, float]] = {}
+
+    def __call__(self, us: np.ndarray, xs: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+        """(xs (N+1, nx), cost, max_violation) of the controls us (N, nu), as Problem.true_evaluation."""
+        us = np.ascontiguousarray(us, dtype=float)
+        key = us.tobytes()
+        kept = self._kept.get(key)
+        if kept is None:
+            kept = self.problem.true_evaluation(us, xs)
+            if len(self._kept) >= self.size:
+                del self._kept[next(iter(self._kept))]   # the oldest
+            self._kept[key] = kept
+        xs, cost, violation = kept
+        return xs.copy(), cost, violation

@@ -293,3 +293,19 @@ class DDPPasses:
                 return xs, us_new, float("inf"), t + 1
         cost += p.terminal_cost.value(xs[-1], None)
         return xs, us_new, float(cost) if np.isfinite(cost) else float("inf"), len(us_ref)
+
+    def forward_beside_true(self, xs_ref: np.ndarray, us_ref: np.ndarray, policy: Policy, step: float,
+                            z: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray, float, int, np.ndarray | None]:
+        """``forward``, and the true rollout of its controls (N+1, nx) where the backend makes it beside the
+        smoothed one, node by node on its threads (the compiled core with threads > 1), else None."""
+        return (*self.forward(xs_ref, us_ref, policy, step, z, eps), None)
+
+    def line_search_width(self, eps: float) -> int:
+        """How many step lengths ``forward_steps`` rolls out at once at noise eps (1: one after the other)."""
+        return 1
+
+    def forward_steps(self, xs_ref: np.ndarray, us_ref: np.ndarray, policy: Policy, steps: tuple[float, ...],
+                      z: np.ndarray, eps: float) -> list[tuple[np.ndarray, np.ndarray, float, int, np.ndarray | None]]:
+        """``forward_beside_true`` for each step length of ``steps``, in their order (one after the other here;
+        at once, one per thread, where ``line_search_width`` says so)."""
+        return [self.forward_beside_true(xs_ref, us_ref, policy, a, z, eps) for a in steps]

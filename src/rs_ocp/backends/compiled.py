@@ -170,12 +170,32 @@ class CompiledPasses(DDPPasses):
                                          lux.reshape(n, nu, ndx))
 
     def forward(self, xs_ref, us_ref, policy, step, z, eps):
+        return self._forward(xs_ref, us_ref, policy, step, z, eps, False)[:4]
+
+    def forward_beside_true(self, xs_ref, us_ref, policy, step, z, eps):
+        # on one thread the true rollout beside would only be made for steps the line search then refuses
+        return self._forward(xs_ref, us_ref, policy, step, z, eps, eps > 0 and self.backend.threads > 1)
+
+    def line_search_width(self, eps):
+        # the true dynamics' rollout has one sample a node, nothing to share: a step length per thread instead
+        return self.backend.threads if eps == 0 else 1
+
+    def forward_steps(self, xs_ref, us_ref, policy, steps, z, eps):
+        if len(steps) < 2 or self.line_search_width(eps) < 2:
+            return super().forward_steps(xs_ref, us_ref, policy, steps, z, eps)
         n, m = z.shape[:2]
         ndx, nu = self.backend.state.ndx, self.backend.nu
-        xs, us_new, cost, stepped = self.backend.core.ddp_forward(
+        rollouts = self.backend.core.ddp_forward_steps(
             self.running, self.terminal, self.problem.x0, xs_ref, us_ref, policy.k, policy.K.reshape(n * nu, ndx),
-            step, z.reshape(n * m, nu), m, eps, *self.bounds)
-        return xs, us_new, cost, stepped
+            list(steps), z.reshape(n * m, nu), m, eps, *self.bounds)
+        return [(*r, None) for r in rollouts]
+
+    def _forward(self, xs_ref, us_ref, policy, step, z, eps, with_true: bool):
+        n, m = z.shape[:2]
+        ndx, nu = self.backend.state.ndx, self.backend.nu
+        return self.backend.core.ddp_forward(
+            self.running, self.terminal, self.problem.x0, xs_ref, us_ref, policy.k, policy.K.reshape(n * nu, ndx),
+            step, z.reshape(n * m, nu), m, eps, *self.bounds, with_true)
 
 
 def _make_step(dynamics):

@@ -28,7 +28,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from ..problem import Problem
+from ..problem import Problem, TrueEvaluations
 from ..result import STATUSES, IterationRecord, Result
 from ..schedule import Schedule
 from ..smoothing import Smoothing, SmoothedDynamics
@@ -52,6 +52,7 @@ class LevelSolver(Protocol):
     finish_last: bool   # the schedule's last sub-problem gets the rest of the whole solve's budget
     final_sub_problem: bool   # set by the continuation before each solve_level: whether its sub-problem is the
     #                           schedule's last (DDP's augmented Lagrangian raises its penalty there)
+    true_evaluation: TrueEvaluations   # set by the continuation: the solve's true rollouts, remembered
 
     def solve_level(self, level: int, model: SmoothedDynamics, alpha: float, us: np.ndarray, budget: int,
                     min_iter: int, log: Callable[..., bool]) -> LevelOutcome: ...
@@ -169,6 +170,7 @@ class _Continuation:
         self.best: tuple[float, float, np.ndarray, str] | None = None   # the best true iterate seen (Problem.rank):
         #                                                                 (cost, max violation, us, where)
         self.first_success: int | None = None   # iterations done when the true rollout first met the criterion
+        self.true_evaluation = solver.true_evaluation = TrueEvaluations(problem)
 
     def check_success(self, us: np.ndarray, xs: np.ndarray | None = None) -> None:
         """Until the task's criterion is first met: whether the true rollout of us (xs, rolled out here when
@@ -209,7 +211,7 @@ class _Continuation:
         problem, schedule, solver = self.problem, self.schedule, self.solver
         rng = np.random.default_rng(self.seed) if solver.resample == "iteration" else None
         outcome = LevelOutcome(us, "converged", "no sub-problem was solved")
-        xs0, start_cost, self.start_violation = problem.true_evaluation(us)
+        xs0, start_cost, self.start_violation = self.true_evaluation(us)
         self.start_cost = start_cost
         self.consider(start_cost, self.start_violation, us, "the initial guess")
         self.check_success(us, xs0)
@@ -231,7 +233,7 @@ class _Continuation:
             level_start = outcome.us
             started_from = None
             if model.is_true and self.best is not None and \
-                    problem.rank(*self.best[:2]) < problem.rank(*problem.true_evaluation(level_start)[1:]):
+                    problem.rank(*self.best[:2]) < problem.rank(*self.true_evaluation(level_start)[1:]):
                 level_start, started_from = self.best[2], self.best[3]   # the polish from the best true point
             self.models.append(model)
             solver.final_sub_problem = following is None
@@ -244,7 +246,7 @@ class _Continuation:
                 self.consider(*outcome.best, f"an iterate of sub-problem {level}")
             if outcome.status == "diverged":
                 outcome = _last_finite(problem, outcome, level_start, level)
-            _, end_cost, end_violation = problem.true_evaluation(outcome.us)
+            _, end_cost, end_violation = self.true_evaluation(outcome.us)
             self.consider(end_cost, end_violation, outcome.us, f"the end of sub-problem {level}")
             if outcome.status in ("diverged", "stopped", "solver_error"):
                 return outcome
@@ -267,7 +269,7 @@ class _Continuation:
         problem, schedule, smoothing, history = self.problem, self.schedule, self.smoothing, self.history
         wall = time.perf_counter() - self.start
         us = outcome.us
-        xs, cost, violation = problem.true_evaluation(us)
+        xs, cost, violation = self.true_evaluation(us)
         status, message = outcome.status, outcome.message
         returned = "the last iterate"
         rank, start_rank = problem.rank, problem.rank(self.start_cost, self.start_violation)
@@ -280,7 +282,7 @@ class _Continuation:
                        f"{_pair(problem, self.start_cost, self.start_violation)}: the best true iterate seen is "
                        f"returned, {self.best[3]} ({what} {_pair(problem, *self.best[:2])})")
             status, us, returned = "diverged", self.best[2], self.best[3]
-            xs, cost, violation = problem.true_evaluation(us)
+            xs, cost, violation = self.true_evaluation(us)
         elif worse and (status != "stopped" or not np.isfinite(cost)):
             status = "diverged"   # a non-finite cost is never a success, whatever the task's test says
             above = f", above the initial guess's {self.start_cost:.6g}" if np.isfinite(cost) else ""

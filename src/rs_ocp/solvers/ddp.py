@@ -137,6 +137,7 @@ class DDPSolver:
             if problem.constraints else None
         self.finish_last = self.al is not None   # a constrained problem's last sub-problem: the rest of the budget
         self.final_sub_problem = True   # whether the sub-problem solve_level is given is the schedule's last
+        self.true_evaluation = problem.true_evaluation   # the continuation's remembering one, during a solve
         self.sensitivities: dict = {}   # the last backward pass's gains, the multipliers (Result.sensitivities)
 
     @property
@@ -145,10 +146,16 @@ class DDPSolver:
         return self.passes.kernels
 
     # -- passes ---------------------------------------------------------------------------------------------
-    def linearize(self, model: SmoothedDynamics, us) -> _Linearization | str:
+    def linearize(self, model: SmoothedDynamics, us, xs: np.ndarray | None = None) -> _Linearization | str:
         """Roll us out on the smoothed dynamics with Jacobians and cost derivatives; what is not finite ("the
-        rollout", "the cost") when something is not."""
-        xs, est = model.rollout(self.problem.x0, us, derivatives=True)
+        rollout", "the cost") when something is not. ``xs`` (N+1, nx): the rollout of us on these dynamics with
+        their current samples, where the line search has just made it; then the Jacobians are evaluated at
+        those states (the nodes independent of one another, so the compiled backend shares whole nodes out
+        over its threads) instead of rolling out again."""
+        if xs is None:
+            xs, est = model.rollout(self.problem.x0, us, derivatives=True)
+        else:
+            est = model.evaluate(xs[:-1], us, derivatives=True)
         if not np.all(np.isfinite(xs)):
             return "the rollout"
         costs = self.passes.cost_derivatives(xs, us)
@@ -186,14 +193,27 @@ class DDPSolver:
 
     def forward(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy, step: float):
         """Roll out u = u_bar + step k + K (x - x_bar) on the smoothed dynamics with its current samples:
-        (xs, us, cost with the augmented Lagrangian's terms, the problem's own cost)."""
-        z, eps = model.node_samples(slice(0, self.problem.horizon))
-        xs, us_new, cost, stepped = self.passes.forward(lin.xs, us, policy, step, z, eps)
+        (xs, us, cost with the augmented Lagrangian's terms, the problem's own cost, the true rollout of us
+        where the backend made it beside, else None)."""
+        (xs, us_new, cost, plain, true_xs, stepped), = self._rollouts(model, lin, us, policy, (step,))
         model.count(stepped, False)
-        plain = cost
-        if self.al is not None and np.isfinite(cost):
-            cost = cost + self.al.value(xs, us_new)
-        return xs, us_new, cost, plain
+        return xs, us_new, cost, plain, true_xs
+
+    def _rollouts(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy, steps) -> list:
+        """``forward`` for each step length of ``steps`` (at once where the backend can), uncounted: [(xs, us,
+        cost, plain cost, true rollout or None, nodes stepped)]."""
+        z, eps = model.node_samples(slice(0, self.problem.horizon))
+        if len(steps) == 1:
+            rolled = [self.passes.forward_beside_true(lin.xs, us, policy, steps[0], z, eps)]
+        else:
+            rolled = self.passes.forward_steps(lin.xs, us, policy, steps, z, eps)
+        out = []
+        for xs, us_new, cost, stepped, true_xs in rolled:
+            plain = cost
+            if self.al is not None and np.isfinite(cost):
+                cost = cost + self.al.value(xs, us_new)
+            out.append((xs, us_new, cost, plain, true_xs, stepped))
+        return out
 
     def _increase(self, reg: float) -> float:
         return min(max(reg * self.options.reg_factor, 1e-9), self.options.reg_max)
@@ -219,31 +239,39 @@ class DDPSolver:
             return max(m // 2, m_least)    # far below alpha: fewer
         return None
 
-    def _true(self, model: SmoothedDynamics, us: np.ndarray, xs: np.ndarray | None = None, plain=None):
+    def _true(self, model: SmoothedDynamics, us: np.ndarray, xs: np.ndarray | None = None, plain=None,
+              true_xs: np.ndarray | None = None):
         """(true cost, max violation, true rollout xs) of us (N, nu); on the true model the rollout xs and its
-        plain cost already computed are those."""
+        plain cost already computed are those; ``true_xs``: the true rollout, where already made."""
         if model.is_true and xs is not None:
             return plain, self.problem.max_violation(xs, us), xs
-        xs, cost, violation = self.problem.true_evaluation(us)
+        xs, cost, violation = self.true_evaluation(us, true_xs)
         return cost, violation, xs
 
     def _line_search(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy, true_cost: float):
         """The first step length of DDPOptions.steps whose smoothed cost decreases by the Armijo fraction of the
         predicted decrease and whose noise-free rollout is finite and costs at most true_growth times
         ``true_cost``, the true cost of the controls the sub-problem started from: (step, us, smoothed cost,
-        (true cost, max violation, true rollout)), or None. The samples' mean can stay finite, or fall, where
-        the noise-free rollout of the same controls (the motion the user runs) overflows or flies off: such a
-        step is refused like one that does not descend."""
+        (true cost, max violation, true rollout), the smoothed rollout xs), or None. The samples' mean can stay
+        finite, or fall, where the noise-free rollout of the same controls (the motion the user runs) overflows
+        or flies off: such a step is refused like one that does not descend. Where the backend can (the true
+        dynamics on the compiled core's threads) the step lengths are rolled out a thread's worth at a time; the
+        evaluations counted are those of the rollouts the search takes in order, so a Result does not depend on
+        the threads."""
         opt = self.options
         limit = opt.true_growth * true_cost if np.isfinite(true_cost) and true_cost > 0 else np.inf
-        for a in opt.steps:
+        width = self.passes.line_search_width(model.eps)   # step lengths rolled out at once (on the threads)
+        for first in range(0, len(opt.steps), width):
+            steps = opt.steps[first:first + width]
             with np.errstate(over="ignore", invalid="ignore"):
-                xs_new, us_new, cost_new, plain = self.forward(model, lin, us, policy, a)
-            predicted = -(a * policy.dv1 + a * a * policy.dv2)
-            if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:
-                true_new = self._true(model, us_new, xs_new, plain)
-                if np.isfinite(true_new[0]) and true_new[0] <= limit:
-                    return a, us_new, cost_new, true_new
+                rolled = self._rollouts(model, lin, us, policy, steps)
+            for a, (xs_new, us_new, cost_new, plain, true_xs, stepped) in zip(steps, rolled):
+                model.count(stepped, False)   # the rollouts the search takes in order, whatever ran beside
+                predicted = -(a * policy.dv1 + a * a * policy.dv2)
+                if np.isfinite(cost_new) and lin.cost - cost_new >= opt.armijo * predicted:
+                    true_new = self._true(model, us_new, xs_new, plain, true_xs)
+                    if np.isfinite(true_new[0]) and true_new[0] <= limit:
+                        return a, us_new, cost_new, true_new, xs_new
         return None
 
     def _multipliers(self) -> dict:
@@ -270,6 +298,7 @@ class DDPSolver:
         if m_most is not None and self._samples_carried is not None:   # the M the last sub-problem ended with
             model.resize(self._samples_carried)
         true = None   # (true cost, max violation, true rollout) of the current controls us, once computed
+        rolled = None   # the smoothed rollout of us with the current samples, where the line search made it
         best = None         # (true cost, max violation, us) of the best accepted iterate
         level_true_cost = None   # of the controls the sub-problem started from: what steps may not outgrow
         p = self.problem
@@ -300,7 +329,7 @@ class DDPSolver:
         for done in range(budget):   # a multiplier update takes one pass of the budget
             if lin is None or model.resamples:
                 model.next_iteration()
-                lin = self.linearize(model, us)
+                lin = self.linearize(model, us, None if model.resamples else rolled)
                 if isinstance(lin, str):
                     return end("diverged", f"sub-problem {level}: {lin} of the current controls "
                                                         f"is not finite (eps={eps:.3g})")
@@ -335,7 +364,7 @@ class DDPSolver:
                 record_cost, step = lin.cost, 0.0
                 reg = self._increase(reg)
             else:
-                step, us, record_cost, true = accepted
+                step, us, record_cost, true, rolled = accepted
                 if best is None or p.rank(true[0], true[1]) < p.rank(best[0], best[1]):
                     best = (true[0], true[1], us)
                 lin = None
@@ -349,7 +378,7 @@ class DDPSolver:
             if resize_to is not None:
                 model.resize(resize_to)
                 self._samples_carried = resize_to
-                lin = None
+                lin = rolled = None   # other samples: the line search's rollout is not theirs
             if accepted is None and reg >= opt.reg_max:
                 return end("stalled", f"sub-problem {level}: no descent step at reg={opt.reg_max:.0e}")
         return end("max_iter", f"sub-problem {level} (eps={eps:.3g}) not solved to alpha={alpha:.3g} "

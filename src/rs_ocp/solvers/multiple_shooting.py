@@ -340,6 +340,7 @@ class IpoptSolver:
     def __init__(self, problem: Problem, options: IpoptOptions | None = None, estimator: str = "first-order"):
         self.problem = problem
         self.options = options or IpoptOptions()
+        self.true_evaluation = problem.true_evaluation   # the continuation's remembering one, during a solve
         self._graphs: dict[int, ExactGraph] = {}   # hessian "exact": the NLP graph per sample count M
         if self.options.hessian == "exact":
             reason = exact_unsupported(problem, estimator)
@@ -505,7 +506,7 @@ class _Run:
         it = self._nlp.stats()["iterations"]
         us = self.ev.unpack(w)[0]
         p = self.solver.problem
-        xs, true_cost, violation = p.true_evaluation(us)
+        xs, true_cost, violation = self.solver.true_evaluation(us)
         if np.isfinite(true_cost):
             self.last_finite = us
             if self.best is None or p.rank(true_cost, violation) < p.rank(*self.best[:2]):
