@@ -43,21 +43,27 @@ def test_the_smoothed_estimates_are_bit_identical_for_any_thread_count(name, sam
     backend.set_threads(1)
 
 
-@pytest.mark.parametrize("name", ["cube-lift", "quadrotor-takeoff"])
-def test_the_true_rollout_beside_the_line_search_is_the_true_rollout_of_its_controls(name):
-    problem = problems.make(name, horizon=12)
+def line_search_case(name, horizon, seed, k_scale):
+    """A problem's compiled DDP passes and a random policy around noisy controls: (problem, passes, eps, us,
+    the true rollout of us, policy)."""
+    problem = problems.make(name, horizon=horizon)
     backend = problem.dynamics.backend
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(seed)
     eps = problem.with_defaults().defaults.schedule.eps0
-    us = problem.initial_controls() + eps * rng.standard_normal((12, problem.nu))
-    z = rng.standard_normal((12, 4, problem.nu))
-    ndx = backend.state.ndx
-    policy = Policy(0.1 * rng.standard_normal((12, problem.nu)), 0.01 * rng.standard_normal((12, problem.nu, ndx)),
-                    0.0, 0.0, 0.0, None)
+    us = problem.initial_controls() + eps * rng.standard_normal((horizon, problem.nu))
+    policy = Policy(k_scale * eps * rng.standard_normal((horizon, problem.nu)),
+                    0.01 * rng.standard_normal((horizon, problem.nu, backend.state.ndx)), 0.0, 0.0, 0.0, None)
     lower = problem.u_lower if problem.u_lower is not None else np.full(problem.nu, -np.inf)
     upper = problem.u_upper if problem.u_upper is not None else np.full(problem.nu, np.inf)
     passes = backend.ddp_passes(problem, Bounds(problem.u_lower is not None, lower, upper))
-    xs_ref = problem.rollout(us)
+    return problem, passes, eps, us, problem.rollout(us), policy
+
+
+@pytest.mark.parametrize("name", ["cube-lift", "quadrotor-takeoff"])
+def test_the_true_rollout_beside_the_line_search_is_the_true_rollout_of_its_controls(name):
+    problem, passes, eps, us, xs_ref, policy = line_search_case(name, 12, 5, 0.1)
+    backend = problem.dynamics.backend
+    z = np.random.default_rng(6).standard_normal((12, 4, problem.nu))
     backend.set_threads(1)
     one = passes.forward_beside_true(xs_ref, us, policy, 0.5, z, eps)
     assert one[4] is None   # one thread: the line search rolls the true dynamics out itself, when it must
@@ -72,18 +78,9 @@ def test_the_true_rollout_beside_the_line_search_is_the_true_rollout_of_its_cont
 
 @pytest.mark.parametrize("name", ["cube-lift", "quadrotor-takeoff", "solo-leg-jump"])
 def test_the_true_line_search_rolls_its_step_lengths_out_at_once_as_one_after_the_other(name):
-    problem = problems.make(name, horizon=15)
+    problem, passes, eps, us, xs_ref, policy = line_search_case(name, 15, 7, 1.0)
     backend = problem.dynamics.backend
-    rng = np.random.default_rng(7)
-    eps = problem.with_defaults().defaults.schedule.eps0
-    us = problem.initial_controls() + eps * rng.standard_normal((15, problem.nu))
-    ndx = backend.state.ndx
-    policy = Policy(eps * rng.standard_normal((15, problem.nu)), 0.01 * rng.standard_normal((15, problem.nu, ndx)),
-                    0.0, 0.0, 0.0, None)
-    lower = problem.u_lower if problem.u_lower is not None else np.full(problem.nu, -np.inf)
-    upper = problem.u_upper if problem.u_upper is not None else np.full(problem.nu, np.inf)
-    passes = backend.ddp_passes(problem, Bounds(problem.u_lower is not None, lower, upper))
-    xs_ref, z, steps = problem.rollout(us), np.zeros((15, 1, problem.nu)), (1.0, 0.5, 0.25)
+    z, steps = np.zeros((15, 1, problem.nu)), (1.0, 0.5, 0.25)
     backend.set_threads(1)
     assert passes.line_search_width(0.0) == 1
     one = [passes.forward_beside_true(xs_ref, us, policy, a, z, 0.0) for a in steps]
