@@ -91,7 +91,8 @@ class ShootingEvaluator:
     """The NLP's functions at w, computed by numpy / Pinocchio and cached per iterate (see module docstring)."""
 
     def __init__(self, problem: Problem, model: SmoothedDynamics, xbar: np.ndarray):
-        self.problem, self.model, self.xbar = problem, model, xbar
+        self.problem, self.model = problem, model
+        self.xbar = xbar
         dyn = problem.dynamics
         self.N, self.ndx, self.nu = problem.horizon, dyn.ndx, dyn.nu
         self.block = self.nu + self.ndx
@@ -109,10 +110,40 @@ class ShootingEvaluator:
             if c.kind == "inequality":
                 self.lbg[r:r + c.dim] = -np.inf
         self.calls = {"constraints": 0, "jacobian": 0, "cost": 0, "gradient": 0, "hessian": 0}
-        self._key = self._values = self._jac = None
         self.curvature: list[np.ndarray] | None = None   # per Hessian block (hessian "block-bfgs"), else None
         self._curvature_point = None   # (w, J(w)) of the latest update
         self._build_patterns()
+
+    @property
+    def xbar(self) -> np.ndarray:
+        """The chart's trajectory (N+1, nx): x_t = integrate(xbar_t, dx_t)."""
+        return self._xbar
+
+    @xbar.setter
+    def xbar(self, xbar: np.ndarray) -> None:
+        self._xbar = xbar
+        self._key = self._values = self._jac = None   # what was evaluated in the old chart
+        self._chart_key, self._chart, self._jint = None, None, None
+
+    def _at(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(us (N, nu), dxs (N+1, ndx), xs (N+1, nx)) at the iterate w, kept for the next call at the same w:
+        Ipopt asks for the cost, its gradient, its Hessian, the constraints and their Jacobian at an iterate,
+        and each needs its states."""
+        key = np.asarray(w).tobytes()
+        if key != self._chart_key:
+            us, dxs = self.unpack(w)
+            state = self.problem.dynamics.state
+            xs = np.array([self.problem.x0] + [state.integrate(self.xbar[t], dxs[t]) for t in range(1, self.N + 1)])
+            self._chart_key, self._chart, self._jint = key, (us, dxs, xs), None
+        return self._chart
+
+    def _chart_jacobians(self, w: np.ndarray) -> list:
+        """[None] + the N Jacobians d x_t / d dx_t (nx tangent, ndx) at the iterate w, kept as ``_at`` keeps."""
+        _, dxs, _ = self._at(w)
+        if self._jint is None:
+            state = self.problem.dynamics.state
+            self._jint = [None] + [state.integrate_jacobian(self.xbar[t], dxs[t]) for t in range(1, self.N + 1)]
+        return self._jint
 
     # -- layout ---------------------------------------------------------------------------------------------
     def u_index(self, t: int) -> int:
@@ -133,9 +164,7 @@ class ShootingEvaluator:
 
     def states(self, w: np.ndarray) -> np.ndarray:
         """x_t = integrate(xbar_t, dx_t): (N+1, nx)."""
-        _, dxs = self.unpack(w)
-        state = self.problem.dynamics.state
-        return np.array([self.problem.x0] + [state.integrate(self.xbar[t], dxs[t]) for t in range(1, self.N + 1)])
+        return self._at(w)[2].copy()
 
     def _build_patterns(self):
         rows, cols = [], []
@@ -183,27 +212,27 @@ class ShootingEvaluator:
         if key == self._key and (self._jac is not None or not derivatives):
             return
         state = self.problem.dynamics.state
-        us, dxs = self.unpack(w)
-        xs = self.states(w)
+        us, dxs, xs = self._at(w)
         est = self.model.evaluate(xs[:-1], us, derivatives)
         defects = np.array([state.difference(self.xbar[t + 1], est.x_next[t]) for t in range(self.N)]) - dxs[1:]
         rows = [c.value(xs[t], us[t] if t < self.N else None) for _, c, t, _ in self.constraint_rows]
         self._key, self._values = key, np.concatenate([defects.ravel()] + rows)
         self._jac = None
         if derivatives:
+            jint = self._chart_jacobians(w)
             values = []
             for t in range(self.N):
                 dd = state.difference_jacobian(self.xbar[t + 1], est.x_next[t])
                 values.append((dd @ est.fu[t]).ravel())
                 if t > 0:
-                    values.append((dd @ est.fx[t] @ state.integrate_jacobian(self.xbar[t], dxs[t])).ravel())
+                    values.append((dd @ est.fx[t] @ jint[t]).ravel())
                 values.append(-np.ones(self.ndx))
             for _, c, t, _ in self.constraint_rows:   # in the order of _constraint_blocks: u_t, then dx_t
                 gx, gu = c.jacobians(xs[t], us[t] if t < self.N else None)
                 if c.uses_control and t < self.N:
                     values.append(gu.ravel())
                 if t > 0:
-                    values.append((gx @ state.integrate_jacobian(self.xbar[t], dxs[t])).ravel())
+                    values.append((gx @ jint[t]).ravel())
             self._jac = np.concatenate(values)[self._jac_order]
 
     def solver_arguments(self) -> dict:
@@ -222,16 +251,13 @@ class ShootingEvaluator:
 
     # -- cost -----------------------------------------------------------------------------------------------
     def _cost_terms(self, w):
-        us, dxs = self.unpack(w)
-        xs = self.states(w)
-        state = self.problem.dynamics.state
-        jint = [None] + [state.integrate_jacobian(self.xbar[t], dxs[t]) for t in range(1, self.N + 1)]
-        return us, xs, jint
+        us, _, xs = self._at(w)
+        return us, xs, self._chart_jacobians(w)
 
     def cost(self, w):
         self.calls["cost"] += 1
-        us, _, _ = self._cost_terms(w)
-        return np.array([self.problem.cost(self.states(w), us)])
+        us, _, xs = self._at(w)
+        return np.array([self.problem.cost(xs, us)])
 
     def cost_gradient(self, w):
         self.calls["gradient"] += 1
@@ -250,14 +276,21 @@ class ShootingEvaluator:
         us, xs, jint = self._cost_terms(w)
         d = self.problem.cost_derivatives(xs, us)
         blocks = [d.luu[0]]
+        ndx = self.ndx
         for t in range(1, self.N):
             j = jint[t]
-            blocks.append(np.block([[j.T @ d.lxx[t] @ j, j.T @ d.lux[t].T], [d.lux[t] @ j, d.luu[t]]]))
+            block = np.empty((ndx + self.nu, ndx + self.nu))
+            block[:ndx, :ndx] = j.T @ d.lxx[t] @ j
+            block[:ndx, ndx:] = j.T @ d.lux[t].T
+            block[ndx:, :ndx] = d.lux[t] @ j
+            block[ndx:, ndx:] = d.luu[t]
+            blocks.append(block)
         blocks.append(jint[self.N].T @ d.lxx[self.N] @ jint[self.N])
         return blocks
 
     def _hessian_values(self, blocks) -> np.ndarray:
-        return np.concatenate([b[np.triu_indices(len(b))] for b in blocks])[self._hess_order]
+        upper = {n: np.triu_indices(n) for n in {len(b) for b in blocks}}   # three block sizes in all
+        return np.concatenate([b[upper[len(b)]] for b in blocks])[self._hess_order]
 
     def cost_hessian(self, w):
         """Nonzeros of the upper-triangular Gauss-Newton Hessian of the cost, CasADi order."""
