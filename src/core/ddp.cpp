@@ -107,19 +107,26 @@ Policy backward(const Eigen::Ref<const RowMatrixXd>& fx_all, const Eigen::Ref<co
   VectorXd vx = c.lx.row(N).transpose();
   MatrixXd vxx = c.lxx.middleRows(N * ndx, ndx);
   const MatrixXd eye = reg * MatrixXd::Identity(nu, nu);
+  // one node's terms, sized once and reassigned at every node (the same expressions, no allocation of them)
+  MatrixXd fx(ndx, ndx), fu(ndx, nu), vxx_fx(ndx, ndx), vxx_fu(ndx, nu), qxx(ndx, ndx), qux(nu, ndx),
+      quu(nu, nu), quu_reg(nu, nu), K(nu, ndx), rhs(nu, 1 + ndx), sol(nu, 1 + ndx);
+  VectorXd qx(ndx), qu(nu), k(nu), quu_k(nu);
+  Eigen::LLT<MatrixXd> llt(nu);
+  Eigen::PartialPivLU<MatrixXd> lu(nu);
   for (Index t = N - 1; t >= 0; --t) {
-    const MatrixXd fx = fx_all.middleRows(t * ndx, ndx), fu = fu_all.middleRows(t * ndx, ndx);
-    const VectorXd qx = c.lx.row(t).transpose() + fx.transpose() * vx;
-    const VectorXd qu = c.lu.row(t).transpose() + fu.transpose() * vx;
-    const MatrixXd vxx_fx = vxx * fx, vxx_fu = vxx * fu;
-    const MatrixXd qxx = MatrixXd(c.lxx.middleRows(t * ndx, ndx)) + fx.transpose() * vxx_fx;
-    const MatrixXd qux = MatrixXd(c.lux.middleRows(t * nu, nu)) + fu.transpose() * vxx_fx;
-    const MatrixXd quu = MatrixXd(c.luu.middleRows(t * nu, nu)) + fu.transpose() * vxx_fu;
-    const MatrixXd quu_reg = quu + eye;
-    Eigen::LLT<MatrixXd> llt(quu_reg);
+    fx = fx_all.middleRows(t * ndx, ndx);
+    fu = fu_all.middleRows(t * ndx, ndx);
+    qx = c.lx.row(t).transpose() + fx.transpose() * vx;
+    qu = c.lu.row(t).transpose() + fu.transpose() * vx;
+    vxx_fx = vxx * fx;
+    vxx_fu = vxx * fu;
+    qxx = c.lxx.middleRows(t * ndx, ndx) + fx.transpose() * vxx_fx;
+    qux = c.lux.middleRows(t * nu, nu) + fu.transpose() * vxx_fx;
+    quu = c.luu.middleRows(t * nu, nu) + fu.transpose() * vxx_fu;
+    quu_reg = quu + eye;
+    llt.compute(quu_reg);
     if (llt.info() != Eigen::Success) return p;   // not positive definite
-    VectorXd k(nu);
-    MatrixXd K = MatrixXd::Zero(nu, ndx);
+    K.setZero();
     double qu_free = 0.0;
     if (bounds.active) {
       const VectorXd lower = bounds.lower - us.row(t).transpose(), upper = bounds.upper - us.row(t).transpose();
@@ -137,15 +144,15 @@ Policy backward(const Eigen::Ref<const RowMatrixXd>& fx_all, const Eigen::Ref<co
       for (Index i = 0; i < nu; ++i)   // ||Q_u|| on the controls not held at a bound by it
         if (!clamped(0.0, qu[i], lower[i], upper[i])) qu_free = std::max(qu_free, std::abs(qu[i]));
     } else {
-      MatrixXd rhs(nu, 1 + ndx);
       rhs.col(0) = qu;
       rhs.rightCols(ndx) = qux;
-      const MatrixXd sol = quu_reg.partialPivLu().solve(rhs);
+      lu.compute(quu_reg);
+      sol = lu.solve(rhs);
       k = -sol.col(0);
       K = -sol.rightCols(ndx);
       qu_free = nu ? qu.cwiseAbs().maxCoeff() : 0.0;
     }
-    const VectorXd quu_k = quu * k;
+    quu_k = quu * k;
     vx = qx + K.transpose() * (quu_k + qu) + qux.transpose() * k;
     vxx = qxx + K.transpose() * (quu * K + qux) + qux.transpose() * K;
     vxx = 0.5 * (vxx + vxx.transpose()).eval();
