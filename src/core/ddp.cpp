@@ -21,53 +21,63 @@ MatrixXd restrict(const MatrixXd& H, const std::vector<bool>& free) {
 }
 }  // namespace
 
-BoxQP box_qp(const MatrixXd& H, const VectorXd& g, const VectorXd& lower, const VectorXd& upper) {
+const BoxQP& BoxQPSolver::solve(const MatrixXd& H, const VectorXd& g, const VectorXd& lower, const VectorXd& upper) {
   const Index n = g.size();
   const double tol = 1e-12, armijo = 0.1;
-  VectorXd x = VectorXd::Zero(n).cwiseMax(lower).cwiseMin(upper);
-  auto value = [&](const VectorXd& y) { return 0.5 * y.dot(H * y) + g.dot(y); };
-  std::vector<bool> free(n);
+  VectorXd& x = out_.x;
+  std::vector<bool>& free = out_.free;
+  x = VectorXd::Zero(n).cwiseMax(lower).cwiseMin(upper);
+  free.assign(n, false);
+  auto value = [&](const VectorXd& y) {
+    hy_.noalias() = H * y;
+    return 0.5 * y.dot(hy_) + g.dot(y);
+  };
   const double gscale = std::max(1.0, n ? g.cwiseAbs().maxCoeff() : 0.0);
   for (int it = 0; it < 100; ++it) {
-    VectorXd grad = g + H * x;
+    grad_.noalias() = g + H * x;
     double worst = 0.0;
     bool any = false;
     for (Index i = 0; i < n; ++i) {
-      free[i] = !clamped(x[i], grad[i], lower[i], upper[i]);
+      free[i] = !clamped(x[i], grad_[i], lower[i], upper[i]);
       if (free[i]) {
         any = true;
-        worst = std::max(worst, std::abs(grad[i]));
+        worst = std::max(worst, std::abs(grad_[i]));
       }
     }
     if (!any || worst <= tol * gscale) break;
-    std::vector<Index> idx;
+    idx_.clear();
     for (Index i = 0; i < n; ++i)
-      if (free[i]) idx.push_back(i);
-    VectorXd gf(idx.size());
-    for (std::size_t i = 0; i < idx.size(); ++i) gf[i] = grad[idx[i]];
-    VectorXd df = -restrict(H, free).partialPivLu().solve(gf);
-    VectorXd direction = VectorXd::Zero(n);
-    for (std::size_t i = 0; i < idx.size(); ++i) direction[idx[i]] = df[i];
+      if (free[i]) idx_.push_back(i);
+    const Index nf = static_cast<Index>(idx_.size());
+    gf_.resize(nf);
+    hf_.resize(nf, nf);
+    for (Index i = 0; i < nf; ++i) {
+      gf_[i] = grad_[idx_[i]];
+      for (Index j = 0; j < nf; ++j) hf_(i, j) = H(idx_[i], idx_[j]);
+    }
+    lu_.compute(hf_);
+    df_ = -lu_.solve(gf_);
+    direction_.setZero(n);
+    for (Index i = 0; i < nf; ++i) direction_[idx_[i]] = df_[i];
     double step = 1.0;
     const double current = value(x);
-    VectorXd trial;
     bool found = false;
     while (step > 1e-10) {
-      trial = (x + step * direction).cwiseMax(lower).cwiseMin(upper);
-      if (value(trial) <= current + armijo * grad.dot(trial - x)) {
+      trial_ = (x + step * direction_).cwiseMax(lower).cwiseMin(upper);
+      if (value(trial_) <= current + armijo * grad_.dot(trial_ - x)) {
         found = true;
         break;
       }
       step *= 0.5;
     }
     if (!found) break;
-    const bool stalled = (trial - x).cwiseAbs().maxCoeff() <= tol * std::max(1.0, x.cwiseAbs().maxCoeff());
-    x = trial;
+    const bool stalled = (trial_ - x).cwiseAbs().maxCoeff() <= tol * std::max(1.0, x.cwiseAbs().maxCoeff());
+    x = trial_;
     if (stalled) break;
   }
-  VectorXd grad = g + H * x;
-  for (Index i = 0; i < n; ++i) free[i] = !clamped(x[i], grad[i], lower[i], upper[i]);
-  return {x, free};
+  grad_.noalias() = g + H * x;
+  for (Index i = 0; i < n; ++i) free[i] = !clamped(x[i], grad_[i], lower[i], upper[i]);
+  return out_;
 }
 
 TrajectoryCosts trajectory_costs(CostModel& running, CostModel& terminal, const Eigen::Ref<const RowMatrixXd>& xs,
@@ -113,16 +123,17 @@ Policy backward(const Eigen::Ref<const RowMatrixXd>& fx_all, const Eigen::Ref<co
   VectorXd qx(ndx), qu(nu), k(nu), quu_k(nu);
   Eigen::LLT<MatrixXd> llt(nu);
   Eigen::PartialPivLU<MatrixXd> lu(nu);
+  BoxQPSolver box_qp;
   for (Index t = N - 1; t >= 0; --t) {
     fx = fx_all.middleRows(t * ndx, ndx);
     fu = fu_all.middleRows(t * ndx, ndx);
-    qx = c.lx.row(t).transpose() + fx.transpose() * vx;
-    qu = c.lu.row(t).transpose() + fu.transpose() * vx;
-    vxx_fx = vxx * fx;
-    vxx_fu = vxx * fu;
-    qxx = c.lxx.middleRows(t * ndx, ndx) + fx.transpose() * vxx_fx;
-    qux = c.lux.middleRows(t * nu, nu) + fu.transpose() * vxx_fx;
-    quu = c.luu.middleRows(t * nu, nu) + fu.transpose() * vxx_fu;
+    qx.noalias() = c.lx.row(t).transpose() + fx.transpose() * vx;   // (noalias: no temporary, the same sums)
+    qu.noalias() = c.lu.row(t).transpose() + fu.transpose() * vx;
+    vxx_fx.noalias() = vxx * fx;
+    vxx_fu.noalias() = vxx * fu;
+    qxx.noalias() = c.lxx.middleRows(t * ndx, ndx) + fx.transpose() * vxx_fx;
+    qux.noalias() = c.lux.middleRows(t * nu, nu) + fu.transpose() * vxx_fx;
+    quu.noalias() = c.luu.middleRows(t * nu, nu) + fu.transpose() * vxx_fu;
     quu_reg = quu + eye;
     llt.compute(quu_reg);
     if (llt.info() != Eigen::Success) return p;   // not positive definite
@@ -130,7 +141,7 @@ Policy backward(const Eigen::Ref<const RowMatrixXd>& fx_all, const Eigen::Ref<co
     double qu_free = 0.0;
     if (bounds.active) {
       const VectorXd lower = bounds.lower - us.row(t).transpose(), upper = bounds.upper - us.row(t).transpose();
-      BoxQP box = box_qp(quu_reg, qu, lower, upper);
+      const BoxQP& box = box_qp.solve(quu_reg, qu, lower, upper);
       k = box.x;
       std::vector<Index> idx;
       for (Index i = 0; i < nu; ++i)
@@ -152,7 +163,7 @@ Policy backward(const Eigen::Ref<const RowMatrixXd>& fx_all, const Eigen::Ref<co
       K = -sol.rightCols(ndx);
       qu_free = nu ? qu.cwiseAbs().maxCoeff() : 0.0;
     }
-    quu_k = quu * k;
+    quu_k.noalias() = quu * k;
     vx = qx + K.transpose() * (quu_k + qu) + qux.transpose() * k;
     vxx = qxx + K.transpose() * (quu * K + qux) + qux.transpose() * K;
     vxx = 0.5 * (vxx + vxx.transpose()).eval();

@@ -24,12 +24,24 @@ struct Bounds {
   VectorXd lower, upper;
 };
 
-// minimise 0.5 x^T H x + g^T x over lower <= x <= upper by projected Newton (Tassa et al. 2014)
+// minimise 0.5 x^T H x + g^T x over lower <= x <= upper by projected Newton (Tassa et al. 2014): the minimiser x
+// and which of its entries no bound holds
 struct BoxQP {
   VectorXd x;
   std::vector<bool> free;
 };
-BoxQP box_qp(const MatrixXd& H, const VectorXd& g, const VectorXd& lower, const VectorXd& upper);
+// the solver with its workspace, kept between the nodes of a backward pass (no allocation once sized)
+class BoxQPSolver {
+ public:
+  const BoxQP& solve(const MatrixXd& H, const VectorXd& g, const VectorXd& lower, const VectorXd& upper);
+
+ private:
+  BoxQP out_;
+  VectorXd grad_, gf_, df_, direction_, trial_, hy_;
+  MatrixXd hf_;
+  Eigen::PartialPivLU<MatrixXd> lu_;
+  std::vector<Index> idx_;
+};
 
 TrajectoryCosts trajectory_costs(CostModel& running, CostModel& terminal, const Eigen::Ref<const RowMatrixXd>& xs,
                                  const Eigen::Ref<const RowMatrixXd>& us);
