@@ -10,14 +10,24 @@ bool clamped(double x, double grad, double lower, double upper, double tol = 1e-
   return (x <= lower + tol && grad > 0) || (x >= upper - tol && grad < 0);
 }
 
-MatrixXd restrict(const MatrixXd& H, const std::vector<bool>& free) {
-  std::vector<Index> idx;
-  for (std::size_t i = 0; i < free.size(); ++i)
-    if (free[i]) idx.push_back(static_cast<Index>(i));
-  MatrixXd out(idx.size(), idx.size());
-  for (std::size_t i = 0; i < idx.size(); ++i)
-    for (std::size_t j = 0; j < idx.size(); ++j) out(i, j) = H(idx[i], idx[j]);
-  return out;
+// H's rows and columns idx, into out (resized to idx.size() square)
+void restrict(const MatrixXd& H, const std::vector<Index>& idx, MatrixXd& out) {
+  const Index n = static_cast<Index>(idx.size());
+  out.resize(n, n);
+  for (Index i = 0; i < n; ++i)
+    for (Index j = 0; j < n; ++j) out(i, j) = H(idx[i], idx[j]);
+}
+
+// the line search's closed-loop control at node t from the state x: u_ref_t + alpha k_t + K_t (x - x_ref_t),
+// clipped to the bounds
+VectorXd policy_control(const Step& step, const Eigen::Ref<const RowMatrixXd>& xs_ref,
+                        const Eigen::Ref<const RowMatrixXd>& us_ref, const Policy& policy, double alpha,
+                        const Bounds& bounds, Index t, const VectorXd& x) {
+  const Index nu = us_ref.cols();
+  VectorXd u = us_ref.row(t).transpose() + alpha * policy.k.row(t).transpose() +
+               policy.K.middleRows(t * nu, nu) * step.difference(xs_ref.row(t).transpose(), x);
+  if (bounds.active) u = u.cwiseMax(bounds.lower).cwiseMin(bounds.upper);
+  return u;
 }
 }  // namespace
 
@@ -50,11 +60,8 @@ const BoxQP& BoxQPSolver::solve(const MatrixXd& H, const VectorXd& g, const Vect
       if (free[i]) idx_.push_back(i);
     const Index nf = static_cast<Index>(idx_.size());
     gf_.resize(nf);
-    hf_.resize(nf, nf);
-    for (Index i = 0; i < nf; ++i) {
-      gf_[i] = grad_[idx_[i]];
-      for (Index j = 0; j < nf; ++j) hf_(i, j) = H(idx_[i], idx_[j]);
-    }
+    for (Index i = 0; i < nf; ++i) gf_[i] = grad_[idx_[i]];
+    restrict(H, idx_, hf_);
     lu_.compute(hf_);
     df_ = -lu_.solve(gf_);
     direction_.setZero(n);
@@ -149,7 +156,9 @@ Policy backward(const Eigen::Ref<const RowMatrixXd>& fx_all, const Eigen::Ref<co
       if (!idx.empty()) {
         MatrixXd qux_free(idx.size(), ndx);
         for (std::size_t i = 0; i < idx.size(); ++i) qux_free.row(i) = qux.row(idx[i]);
-        const MatrixXd Kf = -restrict(quu_reg, box.free).partialPivLu().solve(qux_free);
+        MatrixXd quu_free;
+        restrict(quu_reg, idx, quu_free);
+        const MatrixXd Kf = -quu_free.partialPivLu().solve(qux_free);
         for (std::size_t i = 0; i < idx.size(); ++i) K.row(idx[i]) = Kf.row(i);
       }
       for (Index i = 0; i < nu; ++i)   // ||Q_u|| on the controls not held at a bound by it
@@ -197,9 +206,7 @@ double forward(Step& step, Smoother& smoother, CostModel& running, CostModel& te
   stepped = 0;
   for (Index t = 0; t < N; ++t) {
     const VectorXd x = xs.row(t).transpose();
-    VectorXd u = us_ref.row(t).transpose() + alpha * policy.k.row(t).transpose() +
-                 policy.K.middleRows(t * nu, nu) * step.difference(xs_ref.row(t).transpose(), x);
-    if (bounds.active) u = u.cwiseMax(bounds.lower).cwiseMin(bounds.upper);
+    const VectorXd u = policy_control(step, xs_ref, us_ref, policy, alpha, bounds, t, x);
     us_new.row(t) = u.transpose();
     cost += running.value(x, &u);
     if (beside_finite) beside.x = xs_true->row(t).transpose();
@@ -235,9 +242,7 @@ std::vector<ForwardRollout> forward_steps(Smoother& smoother, CostModel& running
       f.xs.row(0) = x0.transpose();
       for (Index t = 0; t < N; ++t) {
         const VectorXd x = f.xs.row(t).transpose();
-        VectorXd u = us_ref.row(t).transpose() + alphas[k] * policy.k.row(t).transpose() +
-                     policy.K.middleRows(t * nu, nu) * step.difference(xs_ref.row(t).transpose(), x);
-        if (bounds.active) u = u.cwiseMax(bounds.lower).cwiseMin(bounds.upper);
+        const VectorXd u = policy_control(step, xs_ref, us_ref, policy, alphas[k], bounds, t, x);
         f.us.row(t) = u.transpose();
         const VectorXd x_next = smoother.next_state_on(w, x, u, Z.middleRows(t * samples, samples), opt.eps);
         f.xs.row(t + 1) = x_next.transpose();

@@ -50,6 +50,13 @@ void Smoother::sample(Lane& lane, const VectorXd& u, const Eigen::Ref<const RowM
   }
 }
 
+void Smoother::samples_on(Lane& lane, const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
+                          double eps, bool derivatives, Samples& out) {
+  out.resize(Z.rows(), derivatives);
+  lane.step->configure(x, lane.cfg);
+  for (Index i = 0; i < Z.rows(); ++i) sample(lane, u, Z, eps, derivatives, i, out);
+}
+
 void Smoother::solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
                              double eps, bool derivatives, Beside* beside) {
   const Index M = Z.rows();
@@ -61,10 +68,8 @@ void Smoother::solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::
     beside->x_next = lane.sol.x_next;
   };
   if (!pool_ || M + (beside != nullptr) < 2) {
-    Lane& lane = lanes_[0];
-    step_.configure(x, lane.cfg);
-    for (Index i = 0; i < M; ++i) sample(lane, u, Z, eps, derivatives, i, samples_);
-    if (beside) step_beside(lane);
+    samples_on(lanes_[0], x, u, Z, eps, derivatives, samples_);
+    if (beside) step_beside(lanes_[0]);
     return;
   }
   // each lane takes the next task not taken (a contact solve can take 100x another's time): task 0 is the step
@@ -113,9 +118,7 @@ void Smoother::node_on(Lane* lane, const VectorXd& x, const VectorXd& u, const E
   Samples* got = &samples_;
   if (lane) {
     got = &lane->own;
-    got->resize(M, opt.derivatives);
-    lane->step->configure(x, lane->cfg);
-    for (Index i = 0; i < M; ++i) sample(*lane, u, Z, opt.eps, opt.derivatives, i, *got);
+    samples_on(*lane, x, u, Z, opt.eps, opt.derivatives, *got);
   } else {
     solve_samples(x, u, Z, opt.eps, opt.derivatives);
   }
@@ -172,9 +175,7 @@ VectorXd Smoother::next_state(const VectorXd& x, const VectorXd& u, const Eigen:
 VectorXd Smoother::next_state_on(int w, const VectorXd& x, const VectorXd& u,
                                  const Eigen::Ref<const RowMatrixXd>& Z, double eps) {
   Lane& lane = lanes_[w];
-  lane.own.resize(Z.rows(), false);
-  lane.step->configure(x, lane.cfg);
-  for (Index i = 0; i < Z.rows(); ++i) sample(lane, u, Z, eps, false, i, lane.own);
+  samples_on(lane, x, u, Z, eps, false, lane.own);
   return mean(lane.own.xs);
 }
 

@@ -84,6 +84,9 @@ class Smoother {
   // sample i (u + eps Z_i) on the lane's Step at its configuration: into out.xs[i] (and out.fxs[i], out.fus[i])
   static void sample(Lane& lane, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps,
                      bool derivatives, Index i, Samples& out);
+  // the M samples at x on one lane, one after the other, its Step configured at x first: into out
+  static void samples_on(Lane& lane, const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
+                         double eps, bool derivatives, Samples& out);
   // one node on one lane, its samples one after the other (lane == nullptr: shared out, into samples_)
   void node_on(Lane* lane, const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
                const SmoothingOptions& opt, Estimates& out, Index node);

@@ -203,10 +203,7 @@ class DDPSolver:
         """``forward`` for each step length of ``steps`` (at once where the backend can), uncounted: [(xs, us,
         cost, plain cost, true rollout or None, nodes stepped)]."""
         z, eps = model.node_samples(slice(0, self.problem.horizon))
-        if len(steps) == 1:
-            rolled = [self.passes.forward_beside_true(lin.xs, us, policy, steps[0], z, eps)]
-        else:
-            rolled = self.passes.forward_steps(lin.xs, us, policy, steps, z, eps)
+        rolled = self.passes.forward_steps(lin.xs, us, policy, tuple(steps), z, eps)
         out = []
         for xs, us_new, cost, stepped, true_xs in rolled:
             plain = cost
