@@ -9,6 +9,7 @@ import pytest
 import problems
 import rs_ocp
 from problems.quadrotor import vertical_optimum
+from rs_ocp.solvers.time_shift import GOLDEN, _golden_section
 
 
 def test_shift_controls_advances_and_delays_with_the_end_controls_repeated():
@@ -48,10 +49,47 @@ def test_the_shift_search_moves_a_late_lift_off_to_the_closed_form_optimum():
     assert {c["shift"] for c in shift["candidates"]} >= {0, 11, 12, 13}
 
 
+def test_the_golden_section_finds_the_same_shift_in_fewer_polishes_and_counts_the_first_success():
+    problem = problems.make("quadrotor-takeoff")
+    best = vertical_optimum(problem)
+    late = rs_ocp.shift_controls(best["us"], -12)
+    result = rs_ocp.time_shift_polish(problem, late, threads=1, search="golden", step=2)
+    shift = result.extra["time_shift"]
+    assert shift["search"] == "golden" and shift["shift"] == 12
+    assert result.cost == pytest.approx(best["cost"], rel=1e-4)
+    assert len(shift["candidates"]) <= 10   # the grid polishes 23 shifts for the same answer
+    candidates = shift["candidates"]
+    first = next(k for k, c in enumerate(candidates) if c["first_success"] is not None)
+    before = sum(c["iterations"] for c in candidates[:first])
+    assert shift["first_success"] == before + candidates[first]["first_success"]
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_the_golden_section_brackets_the_minimum_of_one_valley_within_its_width(seed):
+    rng = np.random.default_rng(seed)
+    low = int(rng.integers(-30, 0))
+    high = low + int(rng.integers(5, 200))
+    width = int(rng.integers(2, 12))
+    valley, power = int(rng.integers(low, high + 1)), float(rng.uniform(0.5, 3.0))
+    calls = []
+
+    def polish(shifts):
+        calls.extend(s for s in shifts if s not in calls and low <= s <= high)
+
+    def key(s):
+        return abs(s - valley) ** power
+
+    _golden_section(low, high, width, polish, key)
+    found = min(calls, key=key) if calls else low
+    assert abs(found - valley) <= width
+    assert len(calls) <= np.ceil(np.log(max(high - low, 1) / width) / np.log(1 / GOLDEN)) + 3
+
+
 @pytest.mark.parametrize("kwargs, match", [(dict(shifts=(5, 2)), "low <= high"),
                                            (dict(shifts=(0, 10_000)), r"shifts\[1\]"),
                                            (dict(step=0), "step"),
-                                           (dict(max_iter=0), "max_iter"), (dict(scan_iter=0), "scan_iter")])
+                                           (dict(max_iter=0), "max_iter"), (dict(scan_iter=0), "scan_iter"),
+                                           (dict(search="binary"), "search")])
 def test_time_shift_polish_names_bad_arguments(kwargs, match):
     problem = problems.make("pendulum-friction")
     with pytest.raises(ValueError, match=match):
@@ -68,7 +106,6 @@ def test_time_shift_polish_refuses_controls_of_the_wrong_shape_and_options_of_an
 
 def test_a_smoothed_solve_with_the_time_shift_ends_at_the_quadrotor_optimum_and_counts_the_search():
     problem = problems.make("quadrotor-takeoff")
-    assert problem.defaults.ddp.options.time_shift and problem.defaults.ddp.max_iter == 20
     options = rs_ocp.DDPOptions(time_shift=True)
     plain = rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(4), seed=3, max_iter=20, threads=1,
                          options=rs_ocp.DDPOptions())
@@ -92,6 +129,21 @@ def test_a_smoothed_solve_with_the_time_shift_ends_at_the_quadrotor_optimum_and_
     assert result.extra["first_success"] is not None and result.extra["first_success"] <= result.iterations
 
 
-def test_time_shift_must_be_a_bool():
+def test_the_quadrotor_defaults_take_off_within_5_percent_of_the_optimum_in_at_most_60_iterations():
+    problem = problems.make("quadrotor-takeoff")
+    assert problem.defaults.ddp.options.time_shift_settings.search == "golden"
+    result = rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(), seed=3, threads=1)   # a tuning seed
+    assert result.success and result.cost < 1.05 * vertical_optimum(problem)["cost"]
+    assert result.iterations <= 60
+    assert result.extra["first_success"] < result.iterations
+
+
+def test_time_shift_must_be_a_bool_or_settings_and_the_settings_are_checked():
     with pytest.raises(TypeError, match="time_shift"):
         rs_ocp.DDPOptions(time_shift=1)
+    assert rs_ocp.DDPOptions(time_shift=True).time_shift_settings == rs_ocp.TimeShift()
+    assert rs_ocp.DDPOptions().time_shift_settings is None
+    with pytest.raises(ValueError, match="search"):
+        rs_ocp.TimeShift("random")
+    with pytest.raises(ValueError, match="scan_iter"):
+        rs_ocp.TimeShift(scan_iter=0)

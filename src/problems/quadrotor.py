@@ -22,9 +22,10 @@ The ground carries the drone's weight for free, so the optimum waits on the grou
 that decreases to zero (for N = 100, dt = 20 ms: lift-off at t = 1.24 s, true cost 0.312023, 2.0 cm short;
 ``vertical_optimum`` computes it). Below the weight, thrust on the ground has no gradient, so no local method
 moves a lift-off earlier, and the smoothed solutions lift off late (1.5-1.6 s). RDDP's defaults therefore run
-the first sub-problem (20 iterations at eps0 = two hover thrusts, 2.45 N per rotor), which takes the drone off
-the ground, and end with the time-shift search (``DDPOptions(time_shift=True)``, rs_ocp.solvers.time_shift:
-the controls shifted in time, each shift polished by classical DDP on the true problem). The Ipopt backend
+15 iterations of the first sub-problem (eps0 = two hover thrusts, 2.45 N per rotor), which take the drone off
+the ground, and end with the time-shift search (rs_ocp.solvers.time_shift: the controls shifted in time, each
+shift polished by classical DDP on the true problem) by golden section (``TimeShift("golden", step=10,
+scan_iter=8)``: the polished cost has one valley over the shifts here). The Ipopt backend
 starts its multiple shooting from the states on a straight line from x0 to the target at rest
 (``Problem.xs_init``), whose shooting gaps ask for thrust where the zero-thrust rollout on the ground has no
 gradient, with noise from a tenth of a hover thrust, and ends with the true problem
@@ -42,7 +43,8 @@ import pinocchio as pin
 
 from rs_ocp.constraints import CONSTRAINTS_MET, FramePositionBound, FramePositionEquality, StateEquality
 from rs_ocp import (AdaptiveSchedule, ContactPoint, ControlCost, DDPOptions, FramePositionCost, IpoptOptions,
-                    MethodDefaults, NCPDynamics, Problem, SolverDefaults, StateCost, interpolated_states)
+                    MethodDefaults, NCPDynamics, Problem, SolverDefaults, StateCost, TimeShift,
+                    interpolated_states)
 from rs_ocp.dynamics import state_names
 
 from .vertical_lift import optimal_vertical_lift
@@ -125,9 +127,10 @@ def make(mass: float = 0.5, leg: float = 0.05, mu: float = 0.7, height: float = 
                             (CONSTRAINTS_MET if constrained else ""),
         defaults=SolverDefaults(AdaptiveSchedule(eps0=2 * hover, alpha0=2e-4, eps_min=hover / 100, alpha_min=1e-6,
                                                  rho=1.5, gamma=1.5, warmup_iters=20),
-                                ddp=MethodDefaults(samples=4, max_iter=300 if constrained else 20,
+                                ddp=MethodDefaults(samples=4, max_iter=300 if constrained else 15,
                                                    max_iter_per_level=15, polish=True if constrained else None,
-                                                   options=DDPOptions(time_shift=True)),
+                                                   options=DDPOptions(time_shift=True if constrained else
+                                                                      TimeShift("golden", step=10, scan_iter=8))),
                                 ipopt=MethodDefaults(samples=4, max_iter=600, max_iter_per_level=30, polish=True,
                                                      eps0=hover / 10,
                                                      options=IpoptOptions(hessian="block-bfgs"))),

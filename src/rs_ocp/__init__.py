@@ -8,7 +8,7 @@ from .result import IterationRecord, Result, ResultFileError
 from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
 from .smoothing import Estimate, SmoothedDynamics, Smoothing
 from .solvers import METHODS, make_schedule, solve
-from .solvers.ddp import DDPOptions
+from .solvers.ddp import DDPOptions, TimeShift
 from .solvers.multiple_shooting import IpoptOptions
 from .solvers.time_shift import shift_controls, time_shift_polish
 
@@ -28,7 +28,7 @@ __all__ = [
     "Estimate", "FixedSchedule", "FramePositionCost", "IpoptOptions", "IterationRecord", "LinearDynamics", "METHODS",
     "MethodDefaults",
     "MultibodyStateSpace", "NCPDynamics", "NoSmoothing", "PinocchioDynamics", "Problem", "Result", "ResultFileError",
-    "Schedule", "SmoothedDynamics", "Smoothing", "SolverDefaults", "StateCost", "StateSpace", "SumCost",
+    "Schedule", "SmoothedDynamics", "Smoothing", "SolverDefaults", "StateCost", "StateSpace", "SumCost", "TimeShift",
     "actuation_matrix", "finite_difference_jacobians", "interpolated_states", "make_schedule", "shift_controls",
     "solve", "time_shift_polish",
 ]

@@ -50,6 +50,33 @@ from ._continuation import LevelOutcome
 from .augmented_lagrangian import AugmentedLagrangian
 
 
+SEARCHES = ("grid", "golden")
+
+
+@dataclass(frozen=True)
+class TimeShift:
+    """How ``time_shift_polish`` searches the shifts [nodes]: search "grid" (every ``step`` nodes over
+    ``shifts``, then around the best; for costs with several valleys over the shifts) or "golden" (a
+    golden-section search down to a bracket ``step`` wide; for a cost with one valley, in a fraction of the
+    polishes); shifts (low, high), None: [-N // 10, N // 2]; step None: max(1, N // 25) for "grid",
+    max(2, N // 20) for "golden"; each shift polished by classical DDP for ``scan_iter`` iterations (None:
+    ``max_iter``), the best one's polish continued to ``max_iter`` in all."""
+
+    search: str = "grid"
+    shifts: tuple[int, int] | None = None
+    step: int | None = None
+    scan_iter: int | None = None
+    max_iter: int = 50
+
+    def __post_init__(self):
+        if self.search not in SEARCHES:
+            raise ValueError(f"search must be one of {SEARCHES}, got {self.search!r}")
+        for name in ("step", "scan_iter"):
+            if getattr(self, name) is not None:
+                positive_int(name, getattr(self, name))
+        positive_int("max_iter", self.max_iter)
+
+
 @dataclass(frozen=True)
 class DDPOptions:
     """reg_* bound and scale the regularisation of Q_uu; armijo is the fraction of the predicted decrease a
@@ -68,7 +95,7 @@ class DDPOptions:
     sub-problem often ends on its budget before that); time_shift: end a smoothed solve with the time-shift
     search (rs_ocp.solvers.time_shift.with_time_shift: the controls shifted in time, each shift polished on
     the true problem, the best kept where it ranks first), for problems whose contact events local methods
-    cannot move earlier."""
+    cannot move earlier; True runs it at time_shift_polish's defaults, a rs_ocp.TimeShift with its settings."""
 
     reg_init: float = 1e-9
     reg_min: float = 1e-9
@@ -85,7 +112,7 @@ class DDPOptions:
     penalty_factor: float = 10.0
     penalty_max: float = 1e8
     multiplier_every: int = 10
-    time_shift: bool = False
+    time_shift: bool | TimeShift = False
 
     def __post_init__(self):
         if self.resample not in RESAMPLING:
@@ -99,8 +126,13 @@ class DDPOptions:
         real_number("penalty_factor", self.penalty_factor, minimum=1.0)
         real_number("penalty_max", self.penalty_max, minimum=self.penalty_init)
         positive_int("multiplier_every", self.multiplier_every)
-        if not isinstance(self.time_shift, bool):
-            raise TypeError(f"time_shift must be a bool, got {type(self.time_shift).__name__}")
+        if not isinstance(self.time_shift, (bool, TimeShift)):
+            raise TypeError(f"time_shift must be a bool or a rs_ocp.TimeShift, got {type(self.time_shift).__name__}")
+
+    @property
+    def time_shift_settings(self) -> TimeShift | None:
+        """The time-shift search's settings (None: no search)."""
+        return TimeShift() if self.time_shift is True else self.time_shift or None
 
 
 @dataclass

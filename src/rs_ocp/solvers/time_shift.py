@@ -6,21 +6,25 @@ cannot move in one direction: on the ground below the weight, more thrust has no
 problem's solution at the noise levels that set the lift-off lifts off late (docs/problems/history.md). Shifting
 the whole control sequence in time moves every event together; classical DDP on the true problem then
 reshapes what follows the event (a smooth problem there) and keeps its time. The true cost of the polished
-shifts is a function of one integer; ``time_shift_polish`` scans it on a coarse grid and refines around the
-best, and returns the best polished candidate (``Problem.rank``: the violation's excess over the tolerance,
-then the true cost; a candidate meeting the task's criterion before one that does not).
+shifts is a function of one integer; ``time_shift_polish`` either scans it on a coarse grid and refines
+around the best (``search="grid"``, for costs with several valleys over the shifts, as the hopper's), or
+brackets its minimum by a golden-section search (``search="golden"``, for a cost with one valley, as the
+quadrotor's, in a fraction of the polishes), and returns the best polished candidate (``Problem.rank``: the
+violation's excess over the tolerance, then the true cost; a candidate meeting the task's criterion before
+one that does not).
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 
 from ..problem import Problem
 from ..result import Result
-from ..validation import positive_int
-from .ddp import DDPOptions
+from .ddp import DDPOptions, TimeShift
+
+GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0   # 0.618...: the fraction of a bracket kept by one golden-section step
 
 
 def _check_shift(name: str, value, n: int) -> int:
@@ -50,19 +54,26 @@ def shift_controls(us: np.ndarray, shift: int) -> np.ndarray:
 
 def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tuple[int, int] | None = None,
                       step: int | None = None, scan_iter: int | None = None, max_iter: int = 50,
-                      options: DDPOptions | None = None, threads: int | None = None) -> Result:
+                      options: DDPOptions | None = None, threads: int | None = None,
+                      search: str = "grid") -> Result:
     """Classical DDP on the true problem from the controls of ``start`` (a Result or controls (N, nu)) shifted
-    by each of a grid of shifts (``shift_controls``): every ``step`` nodes over [shifts[0], shifts[1]] (default
-    [-N // 10, N // 2], step max(1, N // 25)), the shift 0, then the shifts within ``step`` of the best, each
-    polished for ``scan_iter`` iterations (None: ``max_iter``) with ``options`` (None: the problem's DDP
-    options; their time_shift is ignored); the best one's polish then goes on to ``max_iter`` iterations in
-    all (a short scan ranks the shifts less well: on the double pendulum, 10 iterations ended 0.10 and 0.11
-    above the full scan's true costs on 2 of 3 seeds). Returns the best
-    polished Result (see the module docstring); its ``extra["time_shift"]`` holds the shift chosen, the
-    iterations of all the polishes, those done until the end of the first polish that met the task's
-    criterion (None if none did), the dynamics and Jacobian evaluations and wall seconds of all the
-    polishes, and every candidate's (shift, true cost, violation, success, iterations), in the order they
-    ran."""
+    by shifts (``shift_controls``) within [shifts[0], shifts[1]] (default [-N // 10, N // 2]), each polished
+    for ``scan_iter`` iterations (None: ``max_iter``) with ``options`` (None: the problem's DDP options; their
+    time_shift is ignored); the best one's polish then goes on to ``max_iter`` iterations in all (a short scan
+    ranks the shifts less well: on the double pendulum, 10 iterations ended 0.10 and 0.11 above the full
+    scan's true costs on 2 of 3 seeds). The shifts polished (``search``):
+
+    - "grid": every ``step`` nodes over the range (default step max(1, N // 25)), the shift 0, then the
+      shifts within ``step`` of the best;
+    - "golden": a golden-section search of the range for the minimum of the polished shifts' standing (the
+      task's criterion, then Problem.rank), which assumes one valley, until the bracket is at most ``step``
+      wide (default max(2, N // 20)): about log(range / step) / log(1.618) + 2 polishes.
+
+    Returns the best polished Result (see the module docstring); its ``extra["time_shift"]`` holds the search,
+    the shift chosen, the iterations of all the polishes, those done when the true rollout of a polish's
+    iterate first met the task's criterion (None if none did), the dynamics and Jacobian evaluations and wall
+    seconds of all the polishes, and every candidate's (shift, true cost, violation, success, iterations, and
+    the iterations after which its true rollout first met the criterion), in the order they ran."""
     from . import solve
 
     us = problem.check_controls(start.us if isinstance(start, Result) else start, "start")
@@ -71,9 +82,9 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
     low, high = _check_shift("shifts[0]", low, n), _check_shift("shifts[1]", high, n)
     if low > high:
         raise ValueError(f"shifts must be (low, high) with low <= high, got {(low, high)}")
-    step = positive_int("step", max(1, n // 25) if step is None else step)
-    max_iter = positive_int("max_iter", max_iter)
-    scan_iter = max_iter if scan_iter is None else min(positive_int("scan_iter", scan_iter), max_iter)
+    TimeShift(search, None, step, scan_iter, max_iter)   # names a bad search, step or budget
+    step = (max(1, n // 25) if search == "grid" else max(2, n // 20)) if step is None else step
+    scan_iter = max_iter if scan_iter is None else min(scan_iter, max_iter)
     if options is not None and not isinstance(options, DDPOptions):
         raise TypeError(f"options must be a rs_ocp.DDPOptions or None, got {type(options).__name__}")
     options = replace(options or problem.defaults.ddp.options or DDPOptions(), time_shift=False)
@@ -86,11 +97,11 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
     def run(us_init, budget: int) -> Result:
         nonlocal done, first_success
         r = solve(problem, "ddp", us_init=us_init, max_iter=budget, options=options, threads=threads)
+        if first_success is None and r.extra.get("first_success") is not None:
+            first_success = done + r.extra["first_success"]
         done += r.iterations
         for k in totals:
             totals[k] += getattr(r, k)
-        if first_success is None and r.success:
-            first_success = done
         return r
 
     def polish(candidates) -> None:
@@ -98,10 +109,13 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
             if s not in polished and low <= s <= high:
                 polished[s] = run(shift_controls(us, s), scan_iter)
 
-    polish(range(low, high + 1, step))
-    polish([0])
-    best = min(polished, key=key)
-    polish(range(best - step + 1, best + step))
+    if search == "grid":
+        polish(range(low, high + 1, step))
+        polish([0])
+        best = min(polished, key=key)
+        polish(range(best - step + 1, best + step))
+    else:
+        _golden_section(low, high, step, polish, key)
     best = min(polished, key=key)
     result = polished[best]
     if result.status == "max_iter" and max_iter > result.iterations:
@@ -109,16 +123,36 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
         if _standing(problem, on) <= _standing(problem, result):
             result = on
     result.extra["time_shift"] = dict(
-        shift=best, iterations=done, first_success=first_success, **totals,
-        candidates=[dict(shift=s, cost=float(r.cost), violation=float(r.max_violation),
-                         success=bool(r.success), iterations=int(r.iterations)) for s, r in polished.items()])
+        search=search, shift=best, iterations=done, first_success=first_success, **totals,
+        candidates=[dict(shift=s, cost=float(r.cost), violation=float(r.max_violation), success=bool(r.success),
+                         iterations=int(r.iterations), first_success=r.extra.get("first_success"))
+                    for s, r in polished.items()])
     return result
+
+
+def _golden_section(low: int, high: int, width: int, polish, key) -> None:
+    """Narrow [low, high] around the minimum of key(shift) by golden-section steps on integer shifts until it
+    is at most ``width`` wide, calling polish([shifts]) before comparing their keys (polish skips the shifts
+    already polished, so each step polishes one new shift)."""
+    a, b = low, high
+    inner = lambda a, b: (b - round(GOLDEN * (b - a)), a + round(GOLDEN * (b - a)))   # noqa: E731
+    c, d = inner(a, b)
+    while b - a > width:
+        if d <= c:   # rounding on a narrow bracket
+            c, d = (c, c + 1) if c < b else (d - 1, d)
+        polish([c, d])
+        if key(c) <= key(d):   # the minimum lies in [a, d]; c becomes the new right inner point
+            b, d = d, c
+            c = b - round(GOLDEN * (b - a))
+        else:                  # in [c, b]; d becomes the new left inner point
+            a, c = c, d
+            d = a + round(GOLDEN * (b - a))
 
 
 def with_time_shift(problem: Problem, result: Result, options: DDPOptions | None = None,
                     threads: int | None = None) -> Result:
     """A smoothed solve's Result followed by ``time_shift_polish`` from its controls with the solve's
-    ``options`` (DDPOptions.time_shift):
+    ``options`` and their DDPOptions.time_shift settings:
     the polished shift's trajectory, status and gains where it ranks before the solve's own (the task's
     criterion, then Problem.rank), else the solve's. Either way ``iterations``, ``dynamics_evals``,
     ``jacobian_evals`` and ``wall_time`` count the whole search, ``history`` is the solve's followed by the
@@ -127,7 +161,8 @@ def with_time_shift(problem: Problem, result: Result, options: DDPOptions | None
     search's record (time_shift_polish) with "improved" (whether its trajectory was taken)."""
     if not np.all(np.isfinite(result.us)):
         return result
-    polished = time_shift_polish(problem, result, options=options, threads=threads)
+    settings = (options or DDPOptions()).time_shift_settings or TimeShift()
+    polished = time_shift_polish(problem, result, options=options, threads=threads, **asdict(settings))
     search = polished.extra["time_shift"]
     improved = _standing(problem, polished) < _standing(problem, result)
     out = replace(result, extra=dict(result.extra), history=list(result.history))
