@@ -4,6 +4,9 @@ Two point-mass links on revolute joints 'shoulder' and 'elbow' about y; x = (q1,
 Only ``actuated`` ('shoulder': a pendubot, or 'elbow': an acrobot) receives a torque. Dry friction
 ``friction`` [N m] on both joints. J = sum_t w_u u_t^2 + w_p ||p_tip(q_N) - p*||^2 + w_v ||v_N||^2 with
 p* = (0, 0, l1 + l2), the tip upright. Success: ||p_tip(q_N) - p*|| < 0.05 m.
+RDDP's seeds end on swing-ups of different timing (local optima, median +39 % over the best known); its
+defaults end with the time-shift search by golden section (rs_ocp.solvers.time_shift), which brings the median
+within 0.2 % of it. Results and their history: docs/problems/double-pendulum-friction.md, docs/problems/history.md.
 """
 
 from __future__ import annotations
@@ -11,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from rs_ocp import (AdaptiveSchedule, ControlCost, FramePositionCost, IpoptOptions, MethodDefaults, NCPDynamics,
-                    Problem, SolverDefaults, StateCost)
+from rs_ocp import (AdaptiveSchedule, ControlCost, DDPOptions, FramePositionCost, IpoptOptions, MethodDefaults,
+                    NCPDynamics, Problem, SolverDefaults, StateCost, TimeShift)
 from rs_ocp.dynamics import state_names
 
 
@@ -57,7 +60,8 @@ def make(masses=(1.0, 1.0), lengths=(0.5, 0.5), friction: float = 0.1, actuated:
         terminal_cost=terminal, x0=np.zeros(4), horizon=horizon, dt=dt, success_fn=success,
         success_description="tip within 5 cm of the upright position at the final time",
         defaults=SolverDefaults(AdaptiveSchedule(eps0=eps0, alpha0=5e-2, eps_min=5e-3, alpha_min=1e-4, warmup_iters=12),
-                                ddp=MethodDefaults(samples=4, max_iter=150, max_iter_per_level=10),
+                                ddp=MethodDefaults(samples=4, max_iter=150, max_iter_per_level=10,
+                                                   options=DDPOptions(time_shift=TimeShift("golden"))),
                                 ipopt=MethodDefaults(samples=4, max_iter=400, max_iter_per_level=30,
                                                      options=IpoptOptions(hessian="block-bfgs"))),
         params=dict(masses=tuple(masses), lengths=tuple(lengths), friction=friction, actuated=actuated,
