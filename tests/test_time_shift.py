@@ -69,7 +69,7 @@ def test_the_golden_section_brackets_the_minimum_of_one_valley_within_its_width(
     rng = np.random.default_rng(seed)
     low = int(rng.integers(-30, 0))
     high = low + int(rng.integers(5, 200))
-    width = int(rng.integers(2, 12))
+    width = int(rng.integers(1, 12))
     valley, power = int(rng.integers(low, high + 1)), float(rng.uniform(0.5, 3.0))
     calls = []
 
@@ -83,6 +83,19 @@ def test_the_golden_section_brackets_the_minimum_of_one_valley_within_its_width(
     found = min(calls, key=key) if calls else low
     assert abs(found - valley) <= width
     assert len(calls) <= np.ceil(np.log(max(high - low, 1) / width) / np.log(1 / GOLDEN)) + 3
+
+
+@pytest.mark.parametrize("low, high", [(0, 1), (0, 2), (0, 3), (0, 4), (-3, 5)])
+@pytest.mark.parametrize("valley", ["left", "right"])
+def test_the_golden_section_ends_on_narrow_brackets_at_a_width_of_one(low, high, valley):
+    calls = []
+    target = low if valley == "left" else high
+
+    def polish(shifts):
+        calls.extend(s for s in shifts if s not in calls and low <= s <= high)
+
+    _golden_section(low, high, 1, polish, lambda s: abs(s - target))   # once looped forever on (0, 2)
+    assert high - low <= 1 or target in calls
 
 
 @pytest.mark.parametrize("kwargs, match", [(dict(shifts=(5, 2)), "low <= high"),

@@ -133,13 +133,14 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
 def _golden_section(low: int, high: int, width: int, polish, key) -> None:
     """Narrow [low, high] around the minimum of key(shift) by golden-section steps on integer shifts until it
     is at most ``width`` wide, calling polish([shifts]) before comparing their keys (polish skips the shifts
-    already polished, so each step polishes one new shift)."""
+    already polished, so each step polishes one new shift). The steps run while the bracket is wider than 3
+    nodes, where both inner points lie strictly inside it and every step narrows it; a narrower bracket still
+    wider than ``width`` is polished whole."""
     a, b = low, high
-    inner = lambda a, b: (b - round(GOLDEN * (b - a)), a + round(GOLDEN * (b - a)))   # noqa: E731
-    c, d = inner(a, b)
-    while b - a > width:
-        if d <= c:   # rounding on a narrow bracket
-            c, d = (c, c + 1) if c < b else (d - 1, d)
+    c, d = b - round(GOLDEN * (b - a)), a + round(GOLDEN * (b - a))
+    while b - a > max(width, 3):
+        if d <= c:   # rounding: the two inner points fell on one node (a < c < b - 1 here)
+            d = c + 1
         polish([c, d])
         if key(c) <= key(d):   # the minimum lies in [a, d]; c becomes the new right inner point
             b, d = d, c
@@ -147,6 +148,8 @@ def _golden_section(low: int, high: int, width: int, polish, key) -> None:
         else:                  # in [c, b]; d becomes the new left inner point
             a, c = c, d
             d = a + round(GOLDEN * (b - a))
+    if b - a > width:
+        polish(range(a, b + 1))
 
 
 def with_time_shift(problem: Problem, result: Result, options: DDPOptions | None = None,
