@@ -153,7 +153,7 @@ def _ddp_passes(ref, fast, us, eps: float, rng, worst: Worst) -> None:
     bounds: Bounds = slow_solver.passes.bounds
     state = ref.dynamics.state
     for solver, model in ((quick_solver, quick), (slow_solver, slow)):   # the reference's own rollout too
-        xs_new, us_new, cost, _, _ = solver.forward(model, lin, us, pb, step)
+        (xs_new, us_new, cost, _, _, _), = solver.rollouts(model, lin, us, pb, (step,))
         expected = np.array([us[t] + step * pb.k[t] + pb.K[t] @ state.difference(lin.xs[t], xs_new[t])
                              for t in range(ref.horizon)])
         if bounds.bounded:

@@ -313,7 +313,7 @@ def test_the_line_search_takes_the_first_step_with_sufficient_decrease():
         return -(a * policy.dv1 + a * a * policy.dv2)     # 2a - a^2: 1 at a = 1, 0.75 at 1/2, 0.4375 at 1/4
 
     scripted = {1.0: 10.0 + 1e-9, 0.5: 10.0 - 0.5 * options.armijo * predicted(0.5), 0.25: 10.0 - 0.3}
-    solver._rollouts = lambda model, lin, us, policy, steps: [
+    solver.rollouts = lambda model, lin, us, policy, steps: [
         (problem.rollout(us + a), us + a, scripted.get(a, 11.0), scripted.get(a, 11.0), None, problem.horizon)
         for a in steps]
     model = rs_ocp.SmoothedDynamics.true(problem.dynamics)

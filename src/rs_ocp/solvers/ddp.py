@@ -223,17 +223,11 @@ class DDPSolver:
         model.absorb_counts(*halves)
         return float(np.max(np.abs(0.5 * (qus[0] - qus[1])))) if len(qus) == 2 else float("inf")
 
-    def forward(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy, step: float):
-        """Roll out u = u_bar + step k + K (x - x_bar) on the smoothed dynamics with its current samples:
-        (xs, us, cost with the augmented Lagrangian's terms, the problem's own cost, the true rollout of us
-        where the backend made it beside, else None)."""
-        (xs, us_new, cost, plain, true_xs, stepped), = self._rollouts(model, lin, us, policy, (step,))
-        model.count(stepped, False)
-        return xs, us_new, cost, plain, true_xs
-
-    def _rollouts(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy, steps) -> list:
-        """``forward`` for each step length of ``steps`` (at once where the backend can), uncounted: [(xs, us,
-        cost, plain cost, true rollout or None, nodes stepped)]."""
+    def rollouts(self, model: SmoothedDynamics, lin: _Linearization, us, policy: Policy, steps) -> list:
+        """For each step length a of ``steps`` (at once where the backend can), u = u_bar + a k + K (x - x_bar)
+        rolled out on the smoothed dynamics with its current samples, not counted in ``model``: [(xs (N+1, nx),
+        us (N, nu), cost with the augmented Lagrangian's terms, the problem's own cost, the true rollout of us
+        where the backend made it beside or None, the nodes stepped)]."""
         z, eps = model.node_samples(slice(0, self.problem.horizon))
         rolled = self.passes.forward_steps(lin.xs, us, policy, tuple(steps), z, eps)
         out = []
@@ -293,7 +287,7 @@ class DDPSolver:
         for first in range(0, len(opt.steps), width):
             steps = opt.steps[first:first + width]
             with np.errstate(over="ignore", invalid="ignore"):
-                rolled = self._rollouts(model, lin, us, policy, steps)
+                rolled = self.rollouts(model, lin, us, policy, steps)
             for a, (xs_new, us_new, cost_new, plain, true_xs, stepped) in zip(steps, rolled):
                 model.count(stepped, False)   # the rollouts the search takes in order, whatever ran beside
                 predicted = -(a * policy.dv1 + a * a * policy.dv2)
