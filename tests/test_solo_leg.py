@@ -57,6 +57,22 @@ def test_the_guide_stops_the_carriage_at_a_hip_height_of_7_cm(leg):
     assert lowest >= 0.07 - 1e-9 and lowest < 0.07 + 1e-3   # it fell onto the stop, not through it
 
 
+@pytest.mark.parametrize("knee_min", [-np.pi, -2.4])
+def test_a_folding_knee_stops_at_knee_min(knee_min):
+    """In the air (no contact), the knee driven to fold by the full torque comes to rest on its lower stop."""
+    leg = problems.make("solo-leg-jump", knee_min=knee_min)
+    x = leg.x0.copy()
+    x[0] = 0.8                                            # below the guide's upper stop, the foot far from the ground
+    lowest = x[2]
+    for _ in range(round(0.3 / leg.dt)):
+        x = leg.dynamics.step(x, np.array([0.0, -leg.params["max_torque"]]))
+        lowest = min(lowest, x[2])
+    assert lowest >= knee_min - 1e-9 and x[2] == pytest.approx(knee_min, abs=1e-3)
+    for bad in (0.0, -4.0, float("nan")):
+        with pytest.raises(ValueError, match="knee_min"):
+            problems.make("solo-leg-jump", knee_min=bad)
+
+
 def test_under_zero_torque_it_stays_standing(leg):
     x = leg.x0
     for _ in range(round(2.0 / leg.dt)):                  # 2 s

@@ -13,11 +13,12 @@ q = (base height [m], hip, knee [rad]), v in R^3; the controls are the hip and k
 bounded by ``max_torque`` (default: Solo's actuator limit, 0.025 N m/A x 12 A x 9 = 2.7 N m, robot_properties_
 solo; 8 N m on the whole robot); the base is not actuated. The joints carry Solo's reflected rotor inertia
 (armature 4.5e-6 kg m^2 x 9^2). The foot (frame FL_FOOT) and the knee (FL_KFE) touch the ground with Coulomb
-friction. The hip moves within +-``hip_range`` and a mechanical stop keeps the knee from extending past
-``knee_stop`` (3 degrees of hyper-extension, as a human knee locks). It starts standing on that stop,
-stretched, the foot under the hip, at rest: with zero torques gravity presses the knee into the stop and it
-stays standing (straight or slightly bent, it would buckle). There a small torque moves nothing (the foot
-sticks, the knee stays on its stop), so classical DDP has df/du = 0.
+friction. The hip moves within +-``hip_range`` and the knee within [``knee_min``, ``knee_stop``]: a mechanical
+stop keeps it from extending past ``knee_stop`` (3 degrees of hyper-extension, as a human knee locks), and by
+default from folding past -pi. It starts standing on that stop, stretched, the foot under the hip, at rest:
+with zero torques gravity presses the knee into the stop and it stays standing (straight or slightly bent, it
+would buckle). There a small torque moves nothing (the foot sticks, the knee stays on its stop), so classical
+DDP has df/du = 0.
 
 J = w_p (z_base(q_N) - z*)^2 + sum_t (w_u ||u_t||^2 + w_v ||(hip, knee) velocities||^2) with z* ``height``
 above the start. The leg is longest when stretched, so the base can only get there in flight: the solver
@@ -92,13 +93,16 @@ def build_model(model: str = "test-stand") -> pin.Model:
 
 def make(mu: float = 0.9, height: float = 0.3, horizon: int = 320, dt: float = 2.5e-3, w_p: float = 1000.0,
          w_u: float = 5e-4, w_v: float = 5e-5, knee_stop: float = 0.05, hip_range: float = np.pi / 2,
-         max_torque: float = SOLO_MAX_TORQUE, hold_torque: float = 0.3, model: str = "test-stand") -> Problem:
+         knee_min: float = -np.pi, max_torque: float = SOLO_MAX_TORQUE, hold_torque: float = 0.3,
+         model: str = "test-stand") -> Problem:
     """Jump so that the base is ``height`` metres above its start at t = horizon * dt (the test stand by default;
     ``model="whole-robot"`` for the heavy variant, registered as solo-leg-jump-heavy)."""
     if not 0 <= hold_torque <= max_torque:
         raise ValueError(f"hold_torque must be in [0, max_torque={max_torque}], got {hold_torque}")
     if knee_stop <= 0:
         raise ValueError(f"knee_stop must be > 0 (a hyper-extension stop), got {knee_stop}")
+    if not -np.pi <= knee_min < 0:
+        raise ValueError(f"knee_min must be in [-pi, 0) (the knee folded), got {knee_min}")
     robot = build_model(model)
     hold = np.array([0.0, hold_torque])    # the initial guess
     q0 = np.array([0.0, -knee_stop / 2, knee_stop])     # on the stop, the foot under the hip
@@ -106,7 +110,7 @@ def make(mu: float = 0.9, height: float = 0.3, horizon: int = 320, dt: float = 2
     pin.framesForwardKinematics(robot, data, q0)
     q0[0] = -data.oMf[robot.getFrameId("FL_FOOT")].translation[2]   # the foot on the ground z = 0
     contacts = [ContactPoint("FL_FOOT", mu=mu), ContactPoint("FL_KFE", mu=mu)]
-    limits = {"FL_HFE": (-hip_range, hip_range), "FL_KFE": (-np.pi, knee_stop)}
+    limits = {"FL_HFE": (-hip_range, hip_range), "FL_KFE": (knee_min, knee_stop)}
     if model == "test-stand":
         limits["root_joint"] = TEST_STAND_HIP_HEIGHT      # the hip frame is at the base's height
     else:
@@ -130,7 +134,8 @@ def make(mu: float = 0.9, height: float = 0.3, horizon: int = 320, dt: float = 2
         success_description=f"base within 3 cm of {height:g} m above its start at the final time",
         defaults=TEST_STAND_DEFAULTS if model == "test-stand" else DEFAULTS,
         params=dict(mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_v=w_v, knee_stop=knee_stop,
-                    hip_range=hip_range, max_torque=max_torque, hold_torque=hold_torque, model=model),
+                    hip_range=hip_range, knee_min=knee_min, max_torque=max_torque, hold_torque=hold_torque,
+                    model=model),
         state_names=state_names(dynamics.model), control_names=("hip torque [N m]", "knee torque [N m]"),
         target=target, u_init=hold,
     )
