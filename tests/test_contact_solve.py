@@ -249,3 +249,44 @@ def test_benchmark_contact_prints_the_probe(capsys):
     assert main(["benchmark", "quadrotor-takeoff", "--iterations", "0", "--rounds", "1", "--contact"]) == 0
     out = capsys.readouterr().out
     assert "the contact solve over 300 steps" in out and "with the early stop" in out and "at the cap" in out
+
+
+@pytest.mark.parametrize("backend", ["compiled", "reference"])
+def test_the_contact_counts_are_those_of_the_steps_solved(backend):
+    """Backend.contact_counts grows by one step per contact solve, by one at_cap per step whose PGS ran to its
+    iteration cap and by one fallback per step that kept PGS's impulses, as the steps' own reports say; on the
+    hopping quadrotor with PGS uninterrupted (verify_every=0) some steps reach the cap."""
+    problem = problems.make("quadrotor-takeoff").on_backend(backend)
+    problem.dynamics.configure_solver(verify_every=0)
+    pairs = _hopping_quadrotor(problem, nodes=10)
+    before = problem.dynamics.backend.contact_counts()
+    solutions = [problem.dynamics.backend.solution(x, u) for x, u in pairs]
+    after = problem.dynamics.backend.contact_counts()
+    cap = problem.dynamics.max_iter
+    expected = (len(pairs), sum(s.iterations >= cap for s in solutions), sum(bool(s.fallback) for s in solutions))
+    assert tuple(a - b for a, b in zip(after, before)) == expected
+    assert expected[1] > 0
+    assert problems.make("pendulum").dynamics.backend.contact_counts() is None   # no contact solve
+
+
+def test_a_solve_reports_its_contact_solves_for_any_thread_count(tmp_path, capsys):
+    """Result.extra["contact_solve"]: every step of the solve (the smoothed samples, the rollouts, the
+    time-shift search's polishes), the same steps at the cap and fallbacks on 1 and 2 threads (2 threads try
+    more step lengths at once, so make more steps), saved with the Result and printed by ``rs-ocp solve``."""
+    import rs_ocp
+    from rs_ocp.cli import main
+
+    problem = problems.make("quadrotor-takeoff")
+    one, two = (rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(), seed=0, threads=t) for t in (1, 2))
+    a, b = one.extra["contact_solve"], two.extra["contact_solve"]
+    first = one.extra["sub_problems"][0]["iterations"]
+    assert a["steps"] >= problem.horizon * 4 * first          # at least the smoothed rollouts' samples
+    assert b["steps"] >= a["steps"] and (a["at_cap"], a["fallbacks"]) == (b["at_cap"], b["fallbacks"])
+    one.save(tmp_path / "one")
+    assert rs_ocp.Result.load(tmp_path / "one").extra["contact_solve"] == a
+    assert "contact_solve" not in rs_ocp.solve(problems.make("pendulum"), max_iter=2).extra
+    main(["solve", "quadrotor-takeoff", "--smoothing", "adaptive", "--seed", "0", "--threads", "1", "--quiet",
+          "--out", str(tmp_path / "cli")])
+    line = f"contact solve: {a['at_cap']} of {a['steps']} steps ran PGS to its iteration cap, {a['fallbacks']} kept"
+    assert rs_ocp.Result.load(tmp_path / "cli").extra["contact_solve"] == a     # the same solve
+    assert (line in capsys.readouterr().out) == bool(a["at_cap"] or a["fallbacks"])

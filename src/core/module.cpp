@@ -81,6 +81,10 @@ NB_MODULE(_core, m) {
       .def("set_threads", [](Core& c, int threads) { c.smoother.set_threads(threads); }, nb::arg("threads"),
            "the threads of the smoothed sample loop (smoothed_*, ddp_forward); 1: this thread alone")
       .def_prop_ro("threads", [](const Core& c) { return c.smoother.threads(); })
+      .def("contact_counts", [](const Core& c) {
+        const ContactCounts n = c.smoother.contact_counts();
+        return nb::make_tuple(n.steps, n.at_cap, n.fallbacks);
+      }, "(steps, at_cap, fallbacks) of every contact solve of this step, on every thread (only grows)")
       .def_prop_ro("nc", [](const Core& c) { return c.step.nc(); })
       .def("step", [](Core& c, const VectorXd& x, const VectorXd& u) {
         c.solve(x, u);

@@ -23,11 +23,20 @@ void Smoother::set_threads(int threads) {
   if (threads < 1) throw std::invalid_argument("threads must be >= 1");
   pool_.reset();
   lanes_.clear();
+  for (const auto& copy : copies_) retired_ += copy.contact_counts();
   copies_.assign(threads - 1, step_);
+  for (auto& copy : copies_) copy.reset_contact_counts();   // step_'s own are counted on step_
   lanes_.resize(threads);
   lanes_[0].step = &step_;
   for (int w = 1; w < threads; ++w) lanes_[w].step = &copies_[w - 1];
   if (threads > 1) pool_ = std::make_unique<ThreadPool>(threads);
+}
+
+ContactCounts Smoother::contact_counts() const {
+  ContactCounts sum = step_.contact_counts();
+  sum += retired_;
+  for (const auto& copy : copies_) sum += copy.contact_counts();
+  return sum;
 }
 
 void Smoother::Samples::resize(Index M, bool derivatives) {

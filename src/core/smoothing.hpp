@@ -37,6 +37,8 @@ class Smoother {
   // the Step changes (pieces added, solver settings)
   void set_threads(int threads);
   int threads() const { return pool_ ? pool_->size() : 1; }
+  // the contact solves of the Step and of its threads' copies, those of earlier copies included (only grows)
+  ContactCounts contact_counts() const;
   // one node, samples Z (M, nu): writes row `node` of the estimates
   void node(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
             const SmoothingOptions& opt, Estimates& out, Index node);
@@ -92,6 +94,7 @@ class Smoother {
                const SmoothingOptions& opt, Estimates& out, Index node);
   Step& step_;
   std::vector<Step> copies_;        // the Steps of threads 1 .. threads-1
+  ContactCounts retired_;           // what the copies replaced by set_threads had counted
   std::vector<Lane> lanes_;         // one per thread; lane 0, the calling thread's, runs on step_
   std::unique_ptr<ThreadPool> pool_;
   Samples samples_;                 // a node's samples when they are shared out over the threads

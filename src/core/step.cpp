@@ -144,6 +144,9 @@ void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
     g.noalias() = cfg.J * v_free;
     g += cfg.b;
     contact_impulses(cfg, g, sol);
+    ++counts_.steps;
+    counts_.at_cap += sol.iterations >= max_iter_;
+    counts_.fallbacks += !sol.polished;
     if (sol.lam.allFinite()) last_impulses_ = sol.lam;
     sol.v_next.noalias() = cfg.minv_jt * sol.lam;
     sol.v_next += v_free;

@@ -81,6 +81,18 @@ struct Solution {
   bool factorized = false;
 };
 
+// what the contact solves of one Step came to: steps solved (with constraints), steps whose PGS ran to its cap,
+// and fallbacks (no exact mode set found: PGS's impulses kept)
+struct ContactCounts {
+  long steps = 0, at_cap = 0, fallbacks = 0;
+  ContactCounts& operator+=(const ContactCounts& o) {
+    steps += o.steps;
+    at_cap += o.at_cap;
+    fallbacks += o.fallbacks;
+    return *this;
+  }
+};
+
 struct Derivatives {
   MatrixXd fx, fu, dlam, dc;  // (ndx, ndx), (ndx, nu); with impulses (nc, ntheta), (nc, ntheta), else dlam may be empty
 };
@@ -116,6 +128,9 @@ class Step {
   // tangent-space operations on x = (q, v)
   VectorXd integrate(const VectorXd& x, const VectorXd& dx) const;
   VectorXd difference(const VectorXd& x0, const VectorXd& x1) const;
+
+  const ContactCounts& contact_counts() const { return counts_; }
+  void reset_contact_counts() { counts_ = ContactCounts(); }
 
   // timings from C++ of M samples at one node (see bench.cpp)
   StepTimings time_step(const VectorXd& x, const Eigen::Ref<const RowMatrixXd>& us, int number, int rounds);
@@ -248,6 +263,7 @@ class Step {
   pinocchio::PGSSolverResult result_;
   VectorXd last_impulses_, zero_impulses_;   // PGS's guess: the previous step's impulses, or zero
   bool euclidean_ = true;
+  ContactCounts counts_;
 };
 
 }  // namespace rs_ocp

@@ -196,6 +196,10 @@ def _cmd_solve(args) -> int:
             print(f"wrote {out}/filmstrip.png and motion.gif")
     print(f"success={result.success} ({problem.success_description}); status={result.status}; "
           f"true cost={result.cost:.6g}; iterations={result.iterations}; wall time={result.wall_time:.2f} s")
+    contact = result.extra.get("contact_solve")
+    if contact and (contact["at_cap"] or contact["fallbacks"]):
+        print(f"contact solve: {contact['at_cap']} of {contact['steps']} steps ran PGS to its iteration cap, "
+              f"{contact['fallbacks']} kept PGS's approximate impulses (no exact mode set found)")
     print(f"wrote {out}/result.json, trajectory.npz, convergence.png, trajectories.png")
     return 0
 

@@ -12,7 +12,10 @@
   how each sub-problem ended (level, eps, alpha, status: "converged" when ||Q_u||_inf < alpha, with that
   qu_inf, or "max_iter"..., and the iterations so far); "first_success", the number of iterations after which the
   true rollout of an iterate first met the task's criterion (0: the initial guess did; null: none did); "starts",
-  each start's outcome of a multi-start solve (see rs_ocp.multistart); "interrupted", the signal that stopped it
+  each start's outcome of a multi-start solve (see rs_ocp.multistart); "contact_solve", for dynamics with a
+  contact solve, {"steps", "at_cap", "fallbacks"}: the steps the solve made (every sample, rollout and polish),
+  those whose PGS ran to its iteration cap and those that kept PGS's approximate impulses, no exact mode set
+  found (rs_ocp.dynamics.step_data.ContactCounts); "interrupted", the signal that stopped it
   ("SIGINT" for a Ctrl-C, "SIGTERM"); what a study adds), "arrays" (the shapes of xs and us and the SHA-256 of their
   bytes)}. Non-finite numbers are written as null.
 - ``trajectory.npz``: arrays xs (N+1, nx) and us (N, nu), and each array of ``sensitivities`` under its key

@@ -26,6 +26,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from ..dynamics.step_data import ContactCounts
 from .box_qp import box_qp, clamped_at
 
 
@@ -146,6 +147,12 @@ class Backend:
     def mode_derivatives(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(d lambda, d c) / d (dq, dv, u) at (x, u): (nc, ndx + nu) each."""
         return self.dynamics.reference_mode_derivatives(x, u)
+
+    def contact_counts(self) -> ContactCounts | None:
+        """Every contact solve of this backend so far, on every thread (the counts only grow: a solve's own
+        are the difference of two readings); None for dynamics without a contact solve."""
+        counts = getattr(self.dynamics, "reference_contact_counts", None)
+        return None if counts is None else counts()
 
     # -- smoothing over given samples ------------------------------------------------------------------------
     def sample_estimate(self, x: np.ndarray, u: np.ndarray, z: np.ndarray, eps: float, zero_order: bool,

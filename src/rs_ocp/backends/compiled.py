@@ -13,7 +13,7 @@ import numpy as np
 
 from ..costs import ControlTerm, FrameTerm, StateTerm
 from ..dynamics.modes import Mode
-from ..dynamics.step_data import Selection, StepSolution
+from ..dynamics.step_data import ContactCounts, Selection, StepSolution
 from .base import Backend, Bounds, DDPPasses, Estimate, Policy
 
 try:
@@ -114,6 +114,9 @@ class CompiledBackend(Backend):
         selection = Selection(np.array(sel[0], int), sel[1], sel[2], sel[3], sel[4]) if polished else None
         return StepSolution(x_next, v_next, lam, c, converged, iterations, self._piece_modes(modes), polished,
                             fallback, selection)
+
+    def contact_counts(self) -> ContactCounts | None:
+        return ContactCounts(*self.core.contact_counts()) if self.core.nc else None
 
     def _piece_modes(self, flat: list[int]) -> list[list[str]]:
         out, k = [], 0

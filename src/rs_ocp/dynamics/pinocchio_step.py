@@ -38,7 +38,7 @@ from .base import BackendDynamics
 from .constraints import ContactPoint, JointFriction, JointLimit, PointContact, check_contact, joint_friction_levels
 from .derivatives import StepDerivatives, step_jacobians
 from .pinocchio_smooth import MultibodyStateSpace, actuation_matrix
-from .step_data import Configuration, StepSolution
+from .step_data import Configuration, ContactCounts, StepSolution
 
 SEARCH_ROUND = 8   # the round of the verified early stop after which the polish's whole search is tried, once
 
@@ -144,6 +144,7 @@ class NCPDynamics(BackendDynamics):
         self.verify_every = positive_int("verify_every", verify_every, minimum=0)
         self._set_solver(tol, max_iter)
         self._last_impulses = np.zeros(self.nc)
+        self._contact_counts = [0, 0, 0]   # the reference's ContactCounts: steps, at_cap, fallbacks
         self._lower = np.tril_indices(self.model.nv, -1)
         self._has_gaps = any(p.has_gaps for p in self.pieces)
         self.backend = bind(self, backend)
@@ -280,6 +281,10 @@ class NCPDynamics(BackendDynamics):
             return StepSolution(np.concatenate([q_next, v_free]), v_free, np.zeros(0), np.zeros(0), True, 0)
         g = cfg.J @ v_free + cfg.b
         lam, converged, iterations, modes, selection, fallback = self._contact_impulses(cfg, g)
+        counts = self._contact_counts
+        counts[0] += 1
+        counts[1] += iterations >= self.max_iter
+        counts[2] += bool(fallback)
         if np.all(np.isfinite(lam)):
             self._last_impulses = lam
         v_next = v_free + cfg.minv @ (cfg.J.T @ lam)
@@ -371,6 +376,11 @@ class NCPDynamics(BackendDynamics):
 
     def reference_solution(self, x, u) -> StepSolution:
         return self.solve_step(self.configuration(x), u)
+
+    def reference_contact_counts(self) -> ContactCounts | None:
+        """The ContactCounts of every step the reference has solved (NCPDynamics.solve_step); None without
+        constraints."""
+        return ContactCounts(*self._contact_counts) if self.nc else None
 
     def reference_mode_derivatives(self, x, u) -> tuple[np.ndarray, np.ndarray]:
         cfg = self.configuration(x)

@@ -4,8 +4,19 @@ derivatives (derivatives)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
+
+
+class ContactCounts(NamedTuple):
+    """What a dynamics' contact solves came to since the last reset: ``steps`` solved with constraints,
+    ``at_cap`` whose iterative solver (PGS) ran to its iteration cap, ``fallbacks`` where no exact mode set was
+    found and the step kept the solver's approximate impulses (``StepSolution.fallback``)."""
+
+    steps: int
+    at_cap: int
+    fallbacks: int
 
 
 @dataclass

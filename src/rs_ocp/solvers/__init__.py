@@ -156,6 +156,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
                 kwargs[key] = value
         return solve_starts(problem, starts, seed, kwargs, workers=workers, executor=executor,
                             first_success=first_success)
+    backend = problem.dynamics.backend
+    counts_before = backend.contact_counts()
     with naming_user_code(f"in a solve of problem {problem.name!r}"):
         solver = (IpoptSolver(problem, options, estimator=smoothing.estimator) if method == "ipopt"
                   else DDPSolver(problem, options))
@@ -167,6 +169,10 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
                                   max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
                                   verbose=verbose)
         if method == "ddp" and options.time_shift and schedule.smoothed and result.status != "stopped":
-            result = with_time_shift(problem, result, options, threads=problem.dynamics.backend.threads)
-    result.extra["threads"] = problem.dynamics.backend.threads
+            result = with_time_shift(problem, result, options, threads=backend.threads)
+    result.extra["threads"] = backend.threads
+    if counts_before is not None:
+        counts = backend.contact_counts()
+        result.extra["contact_solve"] = {k: int(getattr(counts, k) - getattr(counts_before, k))
+                                         for k in counts._fields}
     return result
