@@ -222,7 +222,9 @@ def test_a_pgs_stop_judged_on_a_stale_sweep_is_not_taken(backend, monkeypatch):
     np.testing.assert_allclose(sol.x_next, other.dynamics.backend.solution(x, u).x_next, rtol=0, atol=1e-12)
     if backend == "reference":   # taking PGS's stop, the step is PGS's impulses (a fallback), the foot unloaded
         monkeypatch.setattr(mode_system, "contradicted", lambda *args: False)
-        taken = problems.make("solo-leg-jump").on_backend(backend).dynamics.backend.solution(x, u)
+        taking = problems.make("solo-leg-jump").on_backend(backend)
+        taking.dynamics.configure_solver(admm_polish=False)   # (ADMM's polish would mend that step)
+        taken = taking.dynamics.backend.solution(x, u)
         assert not taken.polished and taken.impulses[2] == 0.0
 
 
@@ -233,6 +235,18 @@ def test_contact_probe_reports_the_cap_and_the_early_stops():
     assert out["with"]["stopped_early"] > 0 and out["without"]["stopped_early"] == 0
     assert out["with"]["mean_iterations"] < out["without"]["mean_iterations"]
     assert out["velocity_change"] < 4e-7   # 4x the polish's velocity tolerance (1e3 x PGS's 1e-10)
+
+
+def test_admm_polish_must_be_true_or_false():
+    from rs_ocp import NCPDynamics
+
+    dyn = problems.make("cube-lift").dynamics
+    assert dyn.admm_polish is True
+    for bad in (1, "yes", None):
+        with pytest.raises(TypeError, match="admm_polish"):
+            NCPDynamics(dyn.model, dyn.dt, admm_polish=bad)
+    with pytest.raises(TypeError, match="admm_polish"):
+        dyn.configure_solver(admm_polish="no")
 
 
 def test_verify_every_must_be_a_nonnegative_integer():
@@ -290,3 +304,41 @@ def test_a_solve_reports_its_contact_solves_for_any_thread_count(tmp_path, capsy
     line = f"contact solve: {a['at_cap']} of {a['steps']} steps ran PGS to its iteration cap, {a['fallbacks']} kept"
     assert rs_ocp.Result.load(tmp_path / "cli").extra["contact_solve"] == a     # the same solve
     assert (line in capsys.readouterr().out) == bool(a["at_cap"] or a["fallbacks"])
+
+
+def test_steps_pgs_leaves_without_exact_modes_are_polished_from_admm():
+    """Where the polish finds no exact mode set from PGS's impulses (the hopping quadrotor's sliding feet),
+    Pinocchio's ADMM is run and the polish tried from its impulses: on these steps most become exact, and
+    every one that does satisfies the cones and complementarity (checked on the solution), on both backends
+    alike; the others keep PGS's impulses as before."""
+    from tests.test_ncp_step import check_cone_and_complementarity
+
+    import rs_ocp
+
+    fast = problems.make("quadrotor-takeoff")
+    ref = fast.on_backend("reference")
+    eps, pairs = fast.defaults.schedule.eps0, []
+    for iterations in (1, 3):   # the samples of RDDP's first iterations, where the drone hops on its feet
+        us = rs_ocp.solve(fast, smoothing=rs_ocp.Smoothing(), seed=0, max_iter=iterations, threads=1,
+                          options=rs_ocp.DDPOptions(time_shift=False)).us
+        z = np.random.default_rng(100 + iterations).standard_normal((fast.horizon, 4, fast.nu))
+        xs, _ = fast.dynamics.backend.smoothed_rollout(fast.x0, us, z, eps, False, False, False)
+        pairs += [(xs[t], us[t] + eps * z[t, i]) for t in range(fast.horizon) for i in range(4)]
+    with_admm = [ref.dynamics.backend.solution(x, u) for x, u in pairs]
+    compiled = [fast.dynamics.backend.solution(x, u) for x, u in pairs]
+    for problem in (ref, fast):
+        problem.dynamics.configure_solver(admm_polish=False)
+    pgs_only = [ref.dynamics.backend.solution(x, u) for x, u in pairs]
+    assert [bool(fast.dynamics.backend.solution(x, u).fallback) for x, u in pairs] == \
+        [bool(a.fallback) for a in pgs_only]   # off on the compiled backend too
+    rescued = [i for i, (a, b) in enumerate(zip(pgs_only, with_admm)) if a.fallback and not b.fallback]
+    left = sum(bool(b.fallback) for b in with_admm)
+    assert len(rescued) > left, (len(rescued), left)
+    for i in rescued:
+        check_cone_and_complementarity(ref.dynamics, with_admm[i], tol=1e-9)
+        assert compiled[i].polished and compiled[i].modes == with_admm[i].modes
+        np.testing.assert_allclose(compiled[i].x_next, with_admm[i].x_next, rtol=0,
+                                   atol=1e-9 * (1.0 + np.abs(with_admm[i].v_next).max()))
+    for a, b in zip(pgs_only, with_admm):   # a step PGS's polish made exact is not touched
+        if not a.fallback:
+            np.testing.assert_array_equal(a.x_next, b.x_next)

@@ -21,16 +21,40 @@ void Step::constraints_at(const VectorXd& q, MatrixXd& J, VectorXd& gap) {
   for (std::size_t i = 0; i < pieces_.size(); ++i) pieces_[i]->gaps(data_, cdatas_[i], gap);
 }
 
+namespace {
+
+// one run of a Pinocchio NCP solver on (G, g) from `guess`, on a Delassus operator of its own (ADMM damps it):
+// the impulses into lam (converged?)
+template <class Solver, class Settings, class Result, class Models, class Datas>
+bool solve_ncp(Solver& solver, const Settings& settings, Result& result, const MatrixXd& G, const VectorXd& g,
+               const VectorXd& guess, const Models& cmodels, const Datas& cdatas, VectorXd& lam, int& iterations) {
+  pin::DelassusOperatorDense delassus(G);
+  result.setConstraintImpulseGuess(guess);
+  const bool converged = solver.solve(delassus, g, cmodels, cdatas, settings, result);
+  lam.resize(g.size());
+  result.retrieveConstraintImpulses(lam);
+  iterations = static_cast<int>(result.iterations);
+  return converged;
+}
+
+}  // namespace
+
 bool Step::pgs(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, int max_iterations, VectorXd& lam,
                int& iterations) {
-  pin::DelassusOperatorDense delassus(G);
   settings_.max_iterations = static_cast<std::size_t>(max_iterations);
-  result_.setConstraintImpulseGuess(guess);
-  const bool converged = solver_.solve(delassus, g, cmodels_, cdatas_, settings_, result_);
-  lam.resize(nc_);
-  result_.retrieveConstraintImpulses(lam);
-  iterations = static_cast<int>(result_.iterations);
-  return converged;
+  return solve_ncp(solver_, settings_, result_, G, g, guess, cmodels_, cdatas_, lam, iterations);
+}
+
+bool Step::admm(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, int max_iterations, VectorXd& lam,
+                int& iterations) {
+  pin::ADMMConstraintSolver solver(static_cast<std::size_t>(nc_));
+  pin::ADMMSolverSettings settings;
+  settings.solve_ncp = true;
+  settings.max_iterations = static_cast<std::size_t>(max_iterations);
+  settings.absolute_feasibility_tol = settings.relative_feasibility_tol = tol_;
+  settings.absolute_complementarity_tol = settings.relative_complementarity_tol = tol_;
+  pin::ADMMSolverResult result;
+  return solve_ncp(solver, settings, result, G, g, guess, cmodels_, cdatas_, lam, iterations);
 }
 
 }  // namespace rs_ocp

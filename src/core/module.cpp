@@ -86,6 +86,11 @@ NB_MODULE(_core, m) {
         return nb::make_tuple(n.steps, n.at_cap, n.fallbacks);
       }, "(steps, at_cap, fallbacks) of every contact solve of this step, on every thread (only grows)")
       .def_prop_ro("nc", [](const Core& c) { return c.step.nc(); })
+      .def_prop_rw("admm_polish", [](const Core& c) { return c.step.admm_polish; },
+                   [](Core& c, bool on) {
+                     c.step.admm_polish = on;
+                     c.changed();
+                   })
       .def("step", [](Core& c, const VectorXd& x, const VectorXd& u) {
         c.solve(x, u);
         return VectorXd(c.sol.x_next);

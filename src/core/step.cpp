@@ -203,7 +203,32 @@ void Step::contact_impulses(const Configuration& cfg, const VectorXd& g, Solutio
     }
     guess = &sol.lam;
   }
-  polish(cfg, g, sol);
+  if (!polish(cfg, g, sol) && admm_polish) polish_from_admm(cfg, g, sol);
+}
+
+// ADMM converges where PGS stalls on some of these steps (sliding feet at the stick/slip boundary), and the modes
+// of its impulses can be exact where PGS's are not; ADMM runs from zero impulses (from PGS's it found exact modes
+// on 4 of 16 such quadrotor steps, from zero on 12), at most max_iter_ iterations (not counted in
+// sol.iterations, which stay PGS's). Where its modes are not exact either, sol is PGS's fallback as it was.
+bool Step::polish_from_admm(const Configuration& cfg, const VectorXd& g, Solution& sol) {
+  ModeWork& w = modes_work_;
+  int iterations = 0;
+  admm(cfg.G_solver, g, zero_impulses_, max_iter_, w.lam_admm, iterations);
+  if (!w.lam_admm.allFinite()) return false;
+  w.lam_kept = sol.lam;
+  w.modes_kept = sol.modes;
+  w.fallback_kept = sol.fallback;
+  sol.lam = w.lam_admm;
+  w.c.noalias() = cfg.G * sol.lam;
+  w.c += g;
+  identify(sol.lam, w.c, sol.modes);
+  sol.polished = true;
+  sol.fallback.clear();
+  if (polish(cfg, g, sol)) return true;
+  sol.lam = w.lam_kept;
+  sol.modes = w.modes_kept;
+  sol.fallback = w.fallback_kept;
+  return false;
 }
 
 }  // namespace rs_ocp

@@ -17,6 +17,7 @@
 #include <pinocchio/multibody/data.hpp>
 #include <pinocchio/constraints.hpp>
 #include <pinocchio/algorithm/solvers/pgs-solver.hpp>
+#include <pinocchio/algorithm/solvers/admm-solver.hpp>
 
 #include "bench.hpp"
 #include "constraints.hpp"
@@ -129,6 +130,8 @@ class Step {
   VectorXd integrate(const VectorXd& x, const VectorXd& dx) const;
   VectorXd difference(const VectorXd& x0, const VectorXd& x1) const;
 
+  // where the polish finds no exact modes from PGS's impulses, the polish from ADMM's (polish_from_admm)
+  bool admm_polish = true;
   const ContactCounts& contact_counts() const { return counts_; }
   void reset_contact_counts() { counts_ = ContactCounts(); }
 
@@ -158,7 +161,9 @@ class Step {
     RowTypes types;
     Rows rows;
     OwnEquations own;
-    VectorXd residual, cV, lamV, selection_lamV, step, tau, v_free, g, lam_pgs, c_pgs, lam, c;
+    VectorXd residual, cV, lamV, selection_lamV, step, tau, v_free, g, lam_pgs, c_pgs, lam, c, lam_admm, lam_kept;
+    std::vector<int> modes_kept;
+    std::string fallback_kept;
     VectorXd turned, root, root_c;   // solve_modes' second start: its start, the first root and its c
     MatrixXd sys, GV;
     Selection sel;
@@ -222,6 +227,11 @@ class Step {
   void constraints_at(const VectorXd& q, MatrixXd& J, VectorXd& gap);
   bool pgs(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, int max_iterations, VectorXd& lam,
            int& iterations);
+  // Pinocchio's ADMM on the same NCP from `guess`, at most max_iterations (converged?)
+  bool admm(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, int max_iterations, VectorXd& lam,
+            int& iterations);
+  // where the polish found no exact mode set from PGS's impulses: the polish again from ADMM's (true: exact)
+  bool polish_from_admm(const Configuration& cfg, const VectorXd& g, Solution& sol);
   void velocity_dq(const VectorXd& q, const VectorXd& velocity, MatrixXd& out,
                    const std::vector<Index>* position = nullptr);
   void force_dq(const Configuration& cfg, const VectorXd& w, MatrixXd& out);

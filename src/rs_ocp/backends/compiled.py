@@ -4,7 +4,8 @@ It follows the reference (rs_ocp.backends.base and the dynamics' own Python step
 (src/core/) for NCPDynamics and PinocchioDynamics: the step and its Jacobians, the smoothing sample loop, and
 DDP's passes; the cost derivatives and the line-search rollout run compiled when every cost of the problem
 has typed terms (Cost.compiled_terms), else in Python around the compiled step. NCPDynamics with
-solver="admm" is not offered: the core has Pinocchio's PGS only.
+solver="admm" is not offered: the core's iterative solver is Pinocchio's PGS (its ADMM only where the polish
+finds no exact modes from PGS's impulses, as in the reference).
 """
 
 from __future__ import annotations
@@ -92,6 +93,7 @@ class CompiledBackend(Backend):
         if self.core.threads > 1 and d.warm_start == "previous":
             self.core.set_threads(1)
         self.core.configure_solver(d.tol, d.max_iter, d.warm_start == "previous", d.verify_every)
+        self.core.admm_polish = d.admm_polish
 
     @property
     def threads(self) -> int:
@@ -209,6 +211,7 @@ def _make_step(dynamics):
                       getattr(dynamics, "verify_every", 0))
     for piece in getattr(dynamics, "pieces", []):
         piece.add_to_compiled(core, dynamics.model)
+    core.admm_polish = getattr(dynamics, "admm_polish", True)
     if core.nc != getattr(dynamics, "nc", 0):
         raise RuntimeError(f"compiled step has {core.nc} constraint rows, the reference {dynamics.nc}")
     return core

@@ -20,9 +20,10 @@ PGS's impulses are then polished (``mode_system.polish``): at the modes they sho
 solved to machine precision, and the impulses that no velocity determines (four coplanar corners, internal
 forces between sticking contacts) are fixed by a rule, so that the step is a smooth function of (x, u) within
 each mode and ``derivatives.step_jacobians`` differentiates that same function. Where no consistent mode set
-is found (PGS at its iteration cap between several solutions of the Coulomb problem), the step keeps PGS's
-impulses and says so (``StepSolution.fallback``); ``mode_report`` gives each constraint's distance to its
-mode's boundary.
+is found from PGS's impulses (PGS stalled between several solutions of the Coulomb problem, sliding contacts at
+the stick/slip boundary), Pinocchio's ADMM is run and the polish tried from its impulses; where that fails too,
+the step keeps PGS's impulses and says so (``StepSolution.fallback``); ``mode_report`` gives each constraint's
+distance to its mode's boundary.
 
 x = (q, v), nx = nq + nv, ndx = 2 nv; u (nu,) with generalised forces B u.
 """
@@ -59,6 +60,12 @@ def gap_law(y: np.ndarray, max_speed: float) -> tuple[np.ndarray, np.ndarray]:
     return b, slope
 
 
+def _flag(name: str, value) -> bool:
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
 class NCPDynamics(BackendDynamics):
     """Non-smooth multibody dynamics of a Pinocchio model (see the module docstring).
 
@@ -88,6 +95,8 @@ class NCPDynamics(BackendDynamics):
         which PGS was still iterating after ``verify_every`` iterations, and those only within the polish's
         tolerance where they were exact (a contact at the stick/slip boundary may change its label); see
         docs/performance.md.
+    admm_polish : where the polish finds no exact mode set from PGS's impulses, run Pinocchio's ADMM and try
+        the polish from its impulses (True, the default; False: such a step keeps PGS's impulses at once).
     warm_start : "zero" (every step from lambda = 0: the step is a function of (x, u) alone) or "previous"
         (from the last impulses computed, whatever state they were for: fewer solver iterations in a
         simulation loop, but the result then depends on the call history, within the solver tolerance, and
@@ -104,7 +113,7 @@ class NCPDynamics(BackendDynamics):
                  actuation: np.ndarray | None = None,
                  baumgarte: float = 1.0, solver: str = "pgs", tol: float = 1e-10, max_iter: int = 2000,
                  ground_height: float = 0.0, warm_start: str = "zero", max_recovery_speed: float = 0.1,
-                 verify_every: int = 25, backend: str = "auto"):
+                 verify_every: int = 25, admm_polish: bool = True, backend: str = "auto"):
         from ..backends import bind
 
         self.model = pin.Model(model)
@@ -142,6 +151,7 @@ class NCPDynamics(BackendDynamics):
         self._cmodel_list, self._cdata_list = list(self._cmodels), list(self._cdatas)
         self.solver_name = solver
         self.verify_every = positive_int("verify_every", verify_every, minimum=0)
+        self.admm_polish = _flag("admm_polish", admm_polish)
         self._set_solver(tol, max_iter)
         self._last_impulses = np.zeros(self.nc)
         self._contact_counts = [0, 0, 0]   # the reference's ContactCounts: steps, at_cap, fallbacks
@@ -191,11 +201,14 @@ class NCPDynamics(BackendDynamics):
         return names
 
     def configure_solver(self, tol: float | None = None, max_iter: int | None = None,
-                         warm_start: str | None = None, verify_every: int | None = None) -> None:
-        """Change the NCP solver's tolerance, iteration cap, warm start or verified early stop (e.g. tight and
-        frozen for finite differences)."""
+                         warm_start: str | None = None, verify_every: int | None = None,
+                         admm_polish: bool | None = None) -> None:
+        """Change the NCP solver's tolerance, iteration cap, warm start, verified early stop (e.g. tight and
+        frozen for finite differences) or ADMM's polish where PGS's modes are not exact."""
         if verify_every is not None:
             self.verify_every = positive_int("verify_every", verify_every, minimum=0)
+        if admm_polish is not None:
+            self.admm_polish = _flag("admm_polish", admm_polish)
         if warm_start is not None:
             if warm_start not in ("previous", "zero"):
                 raise ValueError(f"warm_start must be 'previous' or 'zero', got {warm_start!r}")
@@ -255,7 +268,7 @@ class NCPDynamics(BackendDynamics):
         G_solver[degenerate, degenerate] = max(scale, 1.0)
         b, db_dgap = gap_law((self.baumgarte / self.dt) * gap, self.max_recovery_speed)
         return Configuration(q, v, minv, nle, jac, G, b, (self.baumgarte / self.dt) * db_dgap,
-                             pin.DelassusOperatorDense(G_solver))
+                             pin.DelassusOperatorDense(G_solver), G_solver)
 
     def _gaps(self) -> np.ndarray:
         """Signed gap per row (nc,): height above the ground on normal rows, distance to the limit on limit
@@ -338,8 +351,34 @@ class NCPDynamics(BackendDynamics):
                 if not fallback:
                     return polished, converged, total, exact_modes, selection, ""
             guess = lam
-        lam, _, modes, selection, fallback = mode_system.polish(self.pieces, cfg, g, lam, modes, self.tol)
-        return lam, converged, total, modes, selection, fallback
+        polished, _, exact_modes, selection, fallback = mode_system.polish(self.pieces, cfg, g, lam, modes, self.tol)
+        if fallback and self.admm_polish and self.solver_name == "pgs":
+            polished, exact_modes, selection, fallback = self._polish_from_admm(cfg, g, polished, exact_modes,
+                                                                                selection, fallback)
+        return polished, converged, total, exact_modes, selection, fallback
+
+    def _polish_from_admm(self, cfg: Configuration, g: np.ndarray, lam, modes, selection, fallback):
+        """Where the polish found no exact mode set from PGS's impulses lam (nc,): Pinocchio's ADMM from zero
+        impulses (at most max_iter iterations, on a copy of the node's Delassus operator, which ADMM damps), and
+        the polish from ADMM's impulses; ADMM converges where PGS stalls on some of these steps (sliding
+        contacts at the stick/slip boundary; started from PGS's impulses it found exact modes on 4 of 16 such
+        quadrotor steps, from zero on 12). Returns (lam, modes, selection, fallback): the exact solution, or the
+        arguments, PGS's fallback, where ADMM's modes are not exact either."""
+        solver, settings, result = pin.ADMMConstraintSolver(self.nc), pin.ADMMSolverSettings(), pin.ADMMSolverResult()
+        settings.solve_ncp = True
+        settings.max_iterations = self.max_iter
+        for name in ("absolute_feasibility_tol", "relative_feasibility_tol", "absolute_complementarity_tol",
+                     "relative_complementarity_tol"):
+            setattr(settings, name, self.tol)
+        result.setConstraintImpulseGuess(np.zeros(self.nc))
+        solver.solve(pin.DelassusOperatorDense(cfg.G_solver), g, self._cmodels, self._cdatas, settings, result)
+        lam_admm = np.array(result.retrieveConstraintImpulses())
+        if not np.all(np.isfinite(lam_admm)):
+            return lam, modes, selection, fallback
+        start = mode_system.identify(self.pieces, lam_admm, cfg.G @ lam_admm + g, self.tol)
+        exact, _, exact_modes, exact_selection, reason = mode_system.polish(self.pieces, cfg, g, lam_admm, start,
+                                                                            self.tol)
+        return (lam, modes, selection, fallback) if reason else (exact, exact_modes, exact_selection, "")
 
     def reference_step(self, x, u):
         return self.solve_step(self.configuration(x), u).x_next

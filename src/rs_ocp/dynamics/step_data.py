@@ -32,6 +32,7 @@ class Configuration:
     b: np.ndarray           # (nc,) gap law
     db_dgap: np.ndarray     # (nc,) its slope
     delassus: object        # the pin Delassus operator PGS solves with (degenerate rows given a diagonal)
+    G_solver: np.ndarray | None = None   # (nc, nc) its matrix
 
 
 @dataclass
