@@ -87,6 +87,13 @@ def positive_int(name: str, value, minimum: int = 1) -> int:
     return int(value)
 
 
+def flag(name: str, value) -> bool:
+    """Return ``value`` as a bool (True or False, numpy's included), or raise naming ``name``."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
+
+
 def real_number(name: str, value, *, minimum: float | None = None, strict: bool = False) -> float:
     """Return ``value`` as a finite float (>= or > ``minimum``), or raise naming ``name``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):

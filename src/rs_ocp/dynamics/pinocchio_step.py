@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from ..validation import positive_int, real_number
+from ..validation import flag, positive_int, real_number
 from . import mode_system
 from .base import BackendDynamics
 from .constraints import ContactPoint, JointFriction, JointLimit, PointContact, check_contact, joint_friction_levels
@@ -58,12 +58,6 @@ def gap_law(y: np.ndarray, max_speed: float) -> tuple[np.ndarray, np.ndarray]:
     b[deep] = -h + h * t
     slope[deep] = 1.0 - t * t
     return b, slope
-
-
-def _flag(name: str, value) -> bool:
-    if not isinstance(value, (bool, np.bool_)):
-        raise TypeError(f"{name} must be True or False, got {value!r}")
-    return bool(value)
 
 
 class NCPDynamics(BackendDynamics):
@@ -151,7 +145,7 @@ class NCPDynamics(BackendDynamics):
         self._cmodel_list, self._cdata_list = list(self._cmodels), list(self._cdatas)
         self.solver_name = solver
         self.verify_every = positive_int("verify_every", verify_every, minimum=0)
-        self.admm_polish = _flag("admm_polish", admm_polish)
+        self.admm_polish = flag("admm_polish", admm_polish)
         self._set_solver(tol, max_iter)
         self._last_impulses = np.zeros(self.nc)
         self._contact_counts = [0, 0, 0]   # the reference's ContactCounts: steps, at_cap, fallbacks
@@ -208,7 +202,7 @@ class NCPDynamics(BackendDynamics):
         if verify_every is not None:
             self.verify_every = positive_int("verify_every", verify_every, minimum=0)
         if admm_polish is not None:
-            self.admm_polish = _flag("admm_polish", admm_polish)
+            self.admm_polish = flag("admm_polish", admm_polish)
         if warm_start is not None:
             if warm_start not in ("previous", "zero"):
                 raise ValueError(f"warm_start must be 'previous' or 'zero', got {warm_start!r}")
