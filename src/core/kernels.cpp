@@ -47,14 +47,10 @@ bool Step::pgs(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, int 
 
 bool Step::admm(const MatrixXd& G, const VectorXd& g, const VectorXd& guess, int max_iterations, VectorXd& lam,
                 int& iterations) {
-  pin::ADMMConstraintSolver solver(static_cast<std::size_t>(nc_));
-  pin::ADMMSolverSettings settings;
-  settings.solve_ncp = true;
-  settings.max_iterations = static_cast<std::size_t>(max_iterations);
-  settings.absolute_feasibility_tol = settings.relative_feasibility_tol = tol_;
-  settings.absolute_complementarity_tol = settings.relative_complementarity_tol = tol_;
+  pin::ADMMConstraintSolver solver(static_cast<std::size_t>(nc_));   // a fresh one: rarely run, no state kept
   pin::ADMMSolverResult result;
-  return solve_ncp(solver, settings, result, G, g, guess, cmodels_, cdatas_, lam, iterations);
+  admm_settings_.max_iterations = static_cast<std::size_t>(max_iterations);
+  return solve_ncp(solver, admm_settings_, result, G, g, guess, cmodels_, cdatas_, lam, iterations);
 }
 
 }  // namespace rs_ocp

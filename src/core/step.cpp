@@ -28,9 +28,13 @@ void Step::configure_solver(double tol, int max_iter, bool warm_previous, int ve
   max_iter_ = max_iter;
   verify_every_ = verify_every;
   warm_previous_ = warm_previous;
-  settings_.absolute_feasibility_tol = settings_.relative_feasibility_tol = tol;
-  settings_.absolute_complementarity_tol = settings_.relative_complementarity_tol = tol;
-  settings_.solve_ncp = true;
+  const auto set = [tol](auto& settings) {
+    settings.absolute_feasibility_tol = settings.relative_feasibility_tol = tol;
+    settings.absolute_complementarity_tol = settings.relative_complementarity_tol = tol;
+    settings.solve_ncp = true;
+  };
+  set(settings_);
+  set(admm_settings_);
 }
 
 void Step::bind(std::shared_ptr<Constraint> piece) {

@@ -270,6 +270,7 @@ class Step {
   std::vector<pinocchio::ConstraintData> cdatas_;
   pinocchio::PGSConstraintSolver solver_;
   pinocchio::PGSSolverSettings settings_;
+  pinocchio::ADMMSolverSettings admm_settings_;   // polish_from_admm's, at the same tolerances
   pinocchio::PGSSolverResult result_;
   VectorXd last_impulses_, zero_impulses_;   // PGS's guess: the previous step's impulses, or zero
   bool euclidean_ = true;

@@ -60,6 +60,23 @@ def gap_law(y: np.ndarray, max_speed: float) -> tuple[np.ndarray, np.ndarray]:
     return b, slope
 
 
+_NCP_SOLVERS = {"pgs": (pin.PGSConstraintSolver, pin.PGSSolverSettings, pin.PGSSolverResult),
+                "admm": (pin.ADMMConstraintSolver, pin.ADMMSolverSettings, pin.ADMMSolverResult)}
+
+
+def _ncp_solver(name: str, nc: int, tol: float, max_iter: int) -> tuple:
+    """Pinocchio's solver ``name`` ("pgs" or "admm") of the Coulomb NCP (solve_ncp) on nc rows: (solver, its
+    settings at tolerance tol and at most max_iter iterations, a result)."""
+    solver_type, settings_type, result_type = _NCP_SOLVERS[name]
+    settings = settings_type()
+    settings.solve_ncp = True
+    settings.max_iterations = int(max_iter)
+    for attr in ("absolute_feasibility_tol", "relative_feasibility_tol", "absolute_complementarity_tol",
+                 "relative_complementarity_tol"):
+        setattr(settings, attr, float(tol))
+    return solver_type(nc), settings, result_type()
+
+
 class NCPDynamics(BackendDynamics):
     """Non-smooth multibody dynamics of a Pinocchio model (see the module docstring).
 
@@ -212,20 +229,7 @@ class NCPDynamics(BackendDynamics):
         self.backend.refresh()
 
     def _set_solver(self, tol: float, max_iter: int):
-        if self.solver_name == "pgs":
-            self._solver = pin.PGSConstraintSolver(self.nc)
-            self._settings = pin.PGSSolverSettings()
-            self._result = pin.PGSSolverResult()
-        else:
-            self._solver = pin.ADMMConstraintSolver(self.nc)
-            self._settings = pin.ADMMSolverSettings()
-            self._result = pin.ADMMSolverResult()
-        s = self._settings
-        s.solve_ncp = True
-        s.max_iterations = int(max_iter)
-        for name in ("absolute_feasibility_tol", "relative_feasibility_tol", "absolute_complementarity_tol",
-                     "relative_complementarity_tol"):
-            setattr(s, name, float(tol))
+        self._solver, self._settings, self._result = _ncp_solver(self.solver_name, self.nc, tol, max_iter)
         self.tol, self.max_iter = float(tol), int(max_iter)
 
     # -- shared per-configuration work ----------------------------------------------------------------------
@@ -358,12 +362,7 @@ class NCPDynamics(BackendDynamics):
         contacts at the stick/slip boundary; started from PGS's impulses it found exact modes on 4 of 16 such
         quadrotor steps, from zero on 12). Returns (lam, modes, selection, fallback): the exact solution, or the
         arguments, PGS's fallback, where ADMM's modes are not exact either."""
-        solver, settings, result = pin.ADMMConstraintSolver(self.nc), pin.ADMMSolverSettings(), pin.ADMMSolverResult()
-        settings.solve_ncp = True
-        settings.max_iterations = self.max_iter
-        for name in ("absolute_feasibility_tol", "relative_feasibility_tol", "absolute_complementarity_tol",
-                     "relative_complementarity_tol"):
-            setattr(settings, name, self.tol)
+        solver, settings, result = _ncp_solver("admm", self.nc, self.tol, self.max_iter)
         result.setConstraintImpulseGuess(np.zeros(self.nc))
         solver.solve(pin.DelassusOperatorDense(cfg.G_solver), g, self._cmodels, self._cdatas, settings, result)
         lam_admm = np.array(result.retrieveConstraintImpulses())

@@ -10,7 +10,7 @@ import numpy as np
 
 
 class ContactCounts(NamedTuple):
-    """What a dynamics' contact solves came to since the last reset: ``steps`` solved with constraints,
+    """What a dynamics' contact solves have come to so far (the counts only grow): ``steps`` solved with constraints,
     ``at_cap`` whose iterative solver (PGS) ran to its iteration cap, ``fallbacks`` where no exact mode set was
     found and the step kept the solver's approximate impulses (``StepSolution.fallback``)."""
 
