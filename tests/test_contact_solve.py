@@ -10,6 +10,7 @@ import problems
 from rs_ocp.bench import contact_probe
 from rs_ocp.dynamics import mode_system
 from rs_ocp.dynamics.checks import random_rollout, random_state
+from rs_ocp.dynamics.pinocchio_step import SEARCH_ROUND
 
 CONTACT_PROBLEMS = ["pendulum-friction", "cartpole-friction", "double-pendulum-friction", "cube-lift",
                     "quadrotor-takeoff", "solo-leg-jump"]
@@ -193,12 +194,13 @@ def test_a_root_with_friction_along_the_slip_is_solved_again_against_it(backend,
     full = at_cap.dynamics.backend.solution(_SLOW_SLIDE_X, u)
     assert full.iterations >= at_cap.dynamics.max_iter and full.modes == sol.modes
     np.testing.assert_allclose(sol.x_next, full.x_next, rtol=0, atol=1e-12)
-    if backend == "reference":   # without the second start, the step runs PGS to its cap
+    if backend == "reference":   # without the second start (and ADMM's rescue), the step runs PGS to its cap
         from rs_ocp.dynamics.constraints import PointContact
 
         monkeypatch.setattr(PointContact, "against_slip", lambda self, lam, c, modes, vel_tol: None)
-        again = problems.make("quadrotor-takeoff").on_backend(backend).dynamics.backend.solution(_SLOW_SLIDE_X, u)
-        assert again.iterations >= problem.dynamics.max_iter
+        again = problems.make("quadrotor-takeoff").on_backend(backend)
+        again.dynamics.configure_solver(admm_polish=False)
+        assert again.dynamics.backend.solution(_SLOW_SLIDE_X, u).iterations >= problem.dynamics.max_iter
 
 
 @pytest.mark.parametrize("backend", ["compiled", "reference"])
@@ -307,10 +309,11 @@ def test_a_solve_reports_its_contact_solves_for_any_thread_count(tmp_path, capsy
 
 
 def test_steps_pgs_leaves_without_exact_modes_are_polished_from_admm():
-    """Where the polish finds no exact mode set from PGS's impulses (the hopping quadrotor's sliding feet),
-    Pinocchio's ADMM is run and the polish tried from its impulses: on these steps most become exact, and
-    every one that does satisfies the cones and complementarity (checked on the solution), on both backends
-    alike; the others keep PGS's impulses as before."""
+    """Where the polish finds no exact mode set from PGS's impulses after SEARCH_ROUND rounds (the hopping
+    quadrotor's sliding feet), Pinocchio's ADMM is run and the polish tried from its impulses: on these steps
+    most become exact, and every one that does satisfies the cones and complementarity (checked on the
+    solution), on both backends alike; the others keep PGS's impulses as before, and fewer steps run PGS to its
+    cap. A step PGS's polish made exact keeps its solution (bit for bit where it was exact before ADMM's round)."""
     from tests.test_ncp_step import check_cone_and_complementarity
 
     import rs_ocp
@@ -331,6 +334,7 @@ def test_steps_pgs_leaves_without_exact_modes_are_polished_from_admm():
     pgs_only = [ref.dynamics.backend.solution(x, u) for x, u in pairs]
     assert [bool(fast.dynamics.backend.solution(x, u).fallback) for x, u in pairs] == \
         [bool(a.fallback) for a in pgs_only]   # off on the compiled backend too
+    assert all(s.polished == (not s.fallback) for s in compiled + with_admm + pgs_only)   # exact, or why not
     rescued = [i for i, (a, b) in enumerate(zip(pgs_only, with_admm)) if a.fallback and not b.fallback]
     left = sum(bool(b.fallback) for b in with_admm)
     assert len(rescued) > left, (len(rescued), left)
@@ -339,6 +343,13 @@ def test_steps_pgs_leaves_without_exact_modes_are_polished_from_admm():
         assert compiled[i].polished and compiled[i].modes == with_admm[i].modes
         np.testing.assert_allclose(compiled[i].x_next, with_admm[i].x_next, rtol=0,
                                    atol=1e-9 * (1.0 + np.abs(with_admm[i].v_next).max()))
-    for a, b in zip(pgs_only, with_admm):   # a step PGS's polish made exact is not touched
-        if not a.fallback:
+    rescue_round = SEARCH_ROUND * ref.dynamics.verify_every   # where ADMM is tried, before PGS's cap
+    cap = ref.dynamics.max_iter
+    for a, b in zip(pgs_only, with_admm):   # a step PGS's polish made exact: untouched, or the same solution
+        if not a.fallback and a.iterations <= rescue_round:
             np.testing.assert_array_equal(a.x_next, b.x_next)
+        elif not a.fallback:   # exact at PGS's later rounds or its cap; ADMM's rescue found it at rescue_round
+            assert b.iterations <= a.iterations   # (a contact without impulse or speed may be labelled otherwise)
+            np.testing.assert_allclose(b.x_next, a.x_next, rtol=0, atol=1e-12 * (1.0 + np.abs(a.v_next).max()))
+    at_cap = [sum(s.iterations >= cap for s in run) for run in (pgs_only, with_admm)]
+    assert at_cap[1] < at_cap[0], at_cap   # the steps ADMM rescues end at its round, not at PGS's cap

@@ -165,7 +165,8 @@ void Step::solve(const Configuration& cfg, const VectorXd& u, Solution& sol) {
 
 // PGS in rounds of verify_every_ iterations (one round to the cap when 0): after a round that ends short of the
 // tolerance, the exact solution at the modes of PGS's current impulses is tried (one mode system, a mode set
-// once; after round kSearchRound, once, the whole search of the polish); if it satisfies every condition of the
+// once; after round kSearchRound, once, the whole search of the polish, then ADMM's polish where admm_polish:
+// a step it makes exact ends there rather than at PGS's cap); if it satisfies every condition of the
 // NCP, it is the step's solution and PGS stops there, else PGS goes on from where it stopped (the iterates of one
 // uninterrupted run, to rounding). At the tolerance or the cap, the whole polish; a stop at the tolerance whose
 // impulses contradict their own modes is not taken (see below).
@@ -175,6 +176,7 @@ void Step::contact_impulses(const Configuration& cfg, const VectorXd& g, Solutio
   int checks = 0;
   w.tried.clear();
   const VectorXd* guess = warm_previous_ ? &last_impulses_ : &zero_impulses_;
+  bool admm_tried = false;
   while (true) {
     const int left = max_iter_ - sol.iterations;
     int iterations = 0;
@@ -205,9 +207,16 @@ void Step::contact_impulses(const Configuration& cfg, const VectorXd& g, Solutio
       sol.polished = true;
       sol.fallback.clear();
     }
+    if (search && admm_polish) {   // ADMM's rescue here rather than after PGS's run to the cap
+      admm_tried = true;
+      if (polish_from_admm(cfg, g, sol)) return;
+      sol.polished = true;   // else sol is PGS's, and PGS goes on (as after a polish that found nothing)
+      sol.fallback.clear();
+    }
     guess = &sol.lam;
   }
-  if (!polish(cfg, g, sol) && admm_polish) polish_from_admm(cfg, g, sol);
+  // ADMM from zero impulses is deterministic: where its polish failed at kSearchRound it fails again
+  if (!polish(cfg, g, sol) && admm_polish && !admm_tried) polish_from_admm(cfg, g, sol);
 }
 
 // ADMM converges where PGS stalls on some of these steps (sliding feet at the stick/slip boundary), and the modes

@@ -130,7 +130,8 @@ class Step {
   VectorXd integrate(const VectorXd& x, const VectorXd& dx) const;
   VectorXd difference(const VectorXd& x0, const VectorXd& x1) const;
 
-  // where the polish finds no exact modes from PGS's impulses, the polish from ADMM's (polish_from_admm)
+  // where the polish finds no exact modes from PGS's impulses, the polish from ADMM's (polish_from_admm), once:
+  // at round kSearchRound of the verified early stop, else at PGS's cap
   bool admm_polish = true;
   const ContactCounts& contact_counts() const { return counts_; }
   void reset_contact_counts() { counts_ = ContactCounts(); }

@@ -107,7 +107,9 @@ class NCPDynamics(BackendDynamics):
         tolerance where they were exact (a contact at the stick/slip boundary may change its label); see
         docs/performance.md.
     admm_polish : where the polish finds no exact mode set from PGS's impulses, run Pinocchio's ADMM and try
-        the polish from its impulses (True, the default; False: such a step keeps PGS's impulses at once).
+        the polish from its impulses, once: after SEARCH_ROUND rounds of the verified early stop, where the
+        polish's whole search has failed (a step ADMM makes exact ends there instead of at PGS's cap), else at
+        the cap (True, the default; False: PGS alone, and such a step keeps PGS's impulses).
     warm_start : "zero" (every step from lambda = 0: the step is a function of (x, u) alone) or "previous"
         (from the last impulses computed, whatever state they were for: fewer solver iterations in a
         simulation loop, but the result then depends on the call history, within the solver tolerance, and
@@ -307,12 +309,14 @@ class NCPDynamics(BackendDynamics):
     def _contact_impulses(self, cfg: Configuration, g: np.ndarray):
         """The solver in rounds of ``verify_every`` iterations (one round to the cap when 0), the exact solution
         at its current modes tried after each round that ends short of the tolerance (one mode system, a mode
-        set once; after round SEARCH_ROUND, once, the polish's whole search), taken where it meets every
-        condition of the NCP; at the tolerance or the cap the whole polish (a stop at the tolerance whose
-        impulses contradict their own modes is not taken: PGS goes on where the polish finds nothing exact).
+        set once; after round SEARCH_ROUND, once, the polish's whole search and then, with admm_polish, ADMM's),
+        taken where it meets every condition of the NCP; at the tolerance or the cap the whole polish (and
+        ADMM's, where not tried yet; a stop at the tolerance whose impulses contradict their own modes is not
+        taken: PGS goes on where the polish finds nothing exact).
         Returns (lam (nc,), converged, iterations, modes, selection, fallback)."""
         settings, guess, total, checks, tried = self._settings, self._impulse_guess(), 0, 0, None
         every = self.verify_every if self.solver_name == "pgs" else 0   # ADMM's state does not survive a restart
+        rescue = self.admm_polish and self.solver_name == "pgs"   # ADMM's, once: at SEARCH_ROUND or the cap
         while True:
             settings.max_iterations = min(every, self.max_iter - total) if every else self.max_iter - total
             self._result.setConstraintImpulseGuess(guess)
@@ -348,30 +352,33 @@ class NCPDynamics(BackendDynamics):
                     self.pieces, cfg, g, lam, modes, self.tol, max_solves=mode_system.MAX_MODE_SYSTEMS if search else 1)
                 if not fallback:
                     return polished, converged, total, exact_modes, selection, ""
+            if search and rescue:   # ADMM's rescue here rather than after PGS's run to the cap
+                rescue, rescued = False, self._polish_from_admm(cfg, g)
+                if rescued is not None:
+                    return rescued[0], converged, total, rescued[1], rescued[2], ""
             guess = lam
         polished, _, exact_modes, selection, fallback = mode_system.polish(self.pieces, cfg, g, lam, modes, self.tol)
-        if fallback and self.admm_polish and self.solver_name == "pgs":
-            polished, exact_modes, selection, fallback = self._polish_from_admm(cfg, g, polished, exact_modes,
-                                                                                selection, fallback)
+        rescued = self._polish_from_admm(cfg, g) if fallback and rescue else None
+        if rescued is not None:
+            return rescued[0], converged, total, rescued[1], rescued[2], ""
         return polished, converged, total, exact_modes, selection, fallback
 
-    def _polish_from_admm(self, cfg: Configuration, g: np.ndarray, lam, modes, selection, fallback):
-        """Where the polish found no exact mode set from PGS's impulses lam (nc,): Pinocchio's ADMM from zero
-        impulses (at most max_iter iterations, on a copy of the node's Delassus operator, which ADMM damps), and
-        the polish from ADMM's impulses; ADMM converges where PGS stalls on some of these steps (sliding
-        contacts at the stick/slip boundary; started from PGS's impulses it found exact modes on 4 of 16 such
-        quadrotor steps, from zero on 12). Returns (lam, modes, selection, fallback): the exact solution, or the
-        arguments, PGS's fallback, where ADMM's modes are not exact either."""
+    def _polish_from_admm(self, cfg: Configuration, g: np.ndarray):
+        """Where the polish found no exact mode set from PGS's impulses: Pinocchio's ADMM from zero impulses (at
+        most max_iter iterations, on a copy of the node's Delassus operator, which ADMM damps), and the polish
+        from ADMM's impulses; ADMM converges where PGS stalls on some of these steps (sliding contacts at the
+        stick/slip boundary; started from PGS's impulses it found exact modes on 4 of 16 such quadrotor steps,
+        from zero on 12). Returns the exact solution (lam (nc,), modes, selection), or None where ADMM's modes
+        are not exact either."""
         solver, settings, result = _ncp_solver("admm", self.nc, self.tol, self.max_iter)
         result.setConstraintImpulseGuess(np.zeros(self.nc))
         solver.solve(pin.DelassusOperatorDense(cfg.G_solver), g, self._cmodels, self._cdatas, settings, result)
         lam_admm = np.array(result.retrieveConstraintImpulses())
         if not np.all(np.isfinite(lam_admm)):
-            return lam, modes, selection, fallback
+            return None
         start = mode_system.identify(self.pieces, lam_admm, cfg.G @ lam_admm + g, self.tol)
-        exact, _, exact_modes, exact_selection, reason = mode_system.polish(self.pieces, cfg, g, lam_admm, start,
-                                                                            self.tol)
-        return (lam, modes, selection, fallback) if reason else (exact, exact_modes, exact_selection, "")
+        exact, _, exact_modes, selection, reason = mode_system.polish(self.pieces, cfg, g, lam_admm, start, self.tol)
+        return None if reason else (exact, exact_modes, selection)
 
     def reference_step(self, x, u):
         return self.solve_step(self.configuration(x), u).x_next
