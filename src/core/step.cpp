@@ -209,9 +209,7 @@ void Step::contact_impulses(const Configuration& cfg, const VectorXd& g, Solutio
     }
     if (search && admm_polish) {   // ADMM's rescue here rather than after PGS's run to the cap
       admm_tried = true;
-      if (polish_from_admm(cfg, g, sol)) return;
-      sol.polished = true;   // else sol is PGS's, and PGS goes on (as after a polish that found nothing)
-      sol.fallback.clear();
+      if (polish_from_admm(cfg, g, sol)) return;   // else sol is as it was, and PGS goes on
     }
     guess = &sol.lam;
   }
@@ -222,7 +220,7 @@ void Step::contact_impulses(const Configuration& cfg, const VectorXd& g, Solutio
 // ADMM converges where PGS stalls on some of these steps (sliding feet at the stick/slip boundary), and the modes
 // of its impulses can be exact where PGS's are not; ADMM runs from zero impulses (from PGS's it found exact modes
 // on 4 of 16 such quadrotor steps, from zero on 12), at most max_iter_ iterations (not counted in
-// sol.iterations, which stay PGS's). Where its modes are not exact either, sol is PGS's fallback as it was.
+// sol.iterations, which stay PGS's). Where its modes are not exact either, sol is left as it was.
 bool Step::polish_from_admm(const Configuration& cfg, const VectorXd& g, Solution& sol) {
   ModeWork& w = modes_work_;
   int iterations = 0;
@@ -231,6 +229,7 @@ bool Step::polish_from_admm(const Configuration& cfg, const VectorXd& g, Solutio
   w.lam_kept = sol.lam;
   w.modes_kept = sol.modes;
   w.fallback_kept = sol.fallback;
+  const bool polished_kept = sol.polished;
   sol.lam = w.lam_admm;
   w.c.noalias() = cfg.G * sol.lam;
   w.c += g;
@@ -238,9 +237,10 @@ bool Step::polish_from_admm(const Configuration& cfg, const VectorXd& g, Solutio
   sol.polished = true;
   sol.fallback.clear();
   if (polish(cfg, g, sol)) return true;
-  sol.lam = w.lam_kept;
+  sol.lam = w.lam_kept;   // sol as it was (the polish's selection stays cleared, as after any failed polish)
   sol.modes = w.modes_kept;
   sol.fallback = w.fallback_kept;
+  sol.polished = polished_kept;
   return false;
 }
 
