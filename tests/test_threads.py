@@ -139,3 +139,78 @@ def test_a_solve_defaults_to_the_machines_cores_but_to_one_thread_within_a_task_
     assert workers.default_threads() == workers.machine_cores()
     problem = problems.make("cube-lift", horizon=10)
     assert solve(problem, max_iter=1).extra["threads"] == workers.machine_cores()
+
+
+def jacobians_along(problem, passes, xs_ref, us, policy, z, eps, threads, steps=(1.0, 0.5)):
+    """The line search's rollouts of ``steps`` on ``threads`` threads (one after the other on one), then the
+    smoothed Jacobians along each: [(rollout, estimates, contact steps the estimates solved)]."""
+    backend = problem.dynamics.backend
+    backend.set_threads(threads)
+    rolled = passes.forward_steps(xs_ref, us, policy, steps, z, eps) if threads > 1 else \
+        [passes.forward_beside_true(xs_ref, us, policy, a, z, eps) for a in steps]
+    out = []
+    for r in (rolled[-1], rolled[0]) if threads > 1 else (rolled[-1],):   # a rollout on each thread's trace
+        before = backend.contact_counts().steps
+        est = backend.smoothed(r[0][:-1], r[1], z, eps, False, True, True)
+        out.append((r, dataclasses.astuple(est), backend.contact_counts().steps - before))
+    backend.set_threads(1)
+    return out
+
+
+@pytest.mark.parametrize("name, samples, noisy", [("quadrotor-takeoff", 1, False), ("solo-leg-jump", 1, False),
+                                                  ("cube-lift", 3, True)])
+def test_the_jacobians_along_the_line_searchs_rollout_reuse_its_solves_bit_for_bit(name, samples, noisy):
+    """Classical DDP (eps = 0) linearizes along the rollout its line search has just taken: the compiled sample
+    loop reuses that rollout's solves (Smoother's traces) and gives the Jacobians that solving the steps again
+    gives, bit for bit, on one and two threads, solving no step; a rollout at other controls, or a step changed
+    since (configure_solver), is solved again; a smoothed rollout (frozen samples) is not traced."""
+    n = 15
+    problem, passes, eps, us, xs_ref, policy = line_search_case(name, n, 8, 0.3)
+    backend, core = problem.dynamics.backend, problem.dynamics.backend.core
+    eps = eps if noisy else 0.0
+    z = np.random.default_rng(9).standard_normal((n, samples, problem.nu)) if noisy else np.zeros((n, 1, problem.nu))
+    core.reuse_traces = False
+    again = jacobians_along(problem, passes, xs_ref, us, policy, z, eps, 1)
+    core.reuse_traces = True
+    reused = jacobians_along(problem, passes, xs_ref, us, policy, z, eps, 1)
+    assert again[0][2] == n * samples and reused[0][2] == (n * samples if noisy else 0)
+    for a, b in zip(again[0][1], reused[0][1]):
+        assert (a is None and b is None) or np.array_equal(a, b, equal_nan=True)
+    if not noisy:   # the step lengths at once: each thread traces its own rollout
+        two = jacobians_along(problem, passes, xs_ref, us, policy, z, eps, 2)
+        assert [solved for *_, solved in two] == [0, 0]
+        for a, b in zip(reused[0][1], two[0][1]):
+            assert (a is None and b is None) or np.array_equal(a, b, equal_nan=True)
+    if noisy:
+        return
+    # the first of two rollouts: only its nodes at the second's state and control (a control at its bound) reused
+    r = passes.forward_beside_true(xs_ref, us, policy, 1.0, z, eps)
+    last = passes.forward_beside_true(xs_ref, us, policy, 0.25, z, eps)
+    shared = sum(np.array_equal(r[0][t], last[0][t]) and np.array_equal(r[1][t], last[1][t]) for t in range(n))
+    assert shared < n
+    before = backend.contact_counts().steps
+    backend.smoothed(r[0][:-1], r[1], z, eps, False, True, True)
+    assert backend.contact_counts().steps - before == (n - shared) * samples
+    # after the step changed, every node solved again
+    r = passes.forward_beside_true(xs_ref, us, policy, 1.0, z, eps)
+    problem.dynamics.configure_solver(tol=problem.dynamics.tol)
+    before = backend.contact_counts().steps
+    backend.smoothed(r[0][:-1], r[1], z, eps, False, True, True)
+    assert backend.contact_counts().steps - before == n * samples
+
+
+def test_a_solve_reusing_the_line_searchs_solves_returns_the_result_of_solving_again():
+    """RDDP and the time-shift search's classical DDP polishes on the quadrotor, with the traces reused and
+    without: the same Result, fewer contact solves (the polishes' linearizations solve nothing)."""
+    problem = problems.make("quadrotor-takeoff", horizon=40)
+    core = problem.dynamics.backend.core
+    runs = []
+    for reuse in (False, True):
+        core.reuse_traces = reuse
+        runs.append(solve(problem, smoothing=Smoothing(), seed=1, threads=1))
+    core.reuse_traces = True
+    for a, b in zip(strip(runs[0]), strip(runs[1])):
+        assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+    assert runs[0].extra["time_shift"]["iterations"] >= 10
+    counts = [r.extra["contact_solve"] for r in runs]
+    assert counts[1]["steps"] < counts[0]["steps"]

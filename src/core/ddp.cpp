@@ -204,6 +204,11 @@ double forward(Step& step, Smoother& smoother, CostModel& running, CostModel& te
   }
   double cost = 0.0;
   stepped = 0;
+  smoother.start_trace(0);   // for the linearization along this rollout, if the line search takes it
+  struct StopTrace {
+    Smoother& s;
+    ~StopTrace() { s.stop_trace(0); }
+  } stop_trace{smoother};
   for (Index t = 0; t < N; ++t) {
     const VectorXd x = xs.row(t).transpose();
     const VectorXd u = policy_control(step, xs_ref, us_ref, policy, alpha, bounds, t, x);
@@ -240,6 +245,7 @@ std::vector<ForwardRollout> forward_steps(Smoother& smoother, CostModel& running
       f.xs.setConstant(N + 1, nx, nan);
       f.us.setZero(N, nu);
       f.xs.row(0) = x0.transpose();
+      smoother.start_trace(w);
       for (Index t = 0; t < N; ++t) {
         const VectorXd x = f.xs.row(t).transpose();
         const VectorXd u = policy_control(step, xs_ref, us_ref, policy, alphas[k], bounds, t, x);
@@ -249,6 +255,7 @@ std::vector<ForwardRollout> forward_steps(Smoother& smoother, CostModel& running
         f.stepped = t + 1;
         if (!x_next.allFinite()) break;
       }
+      smoother.stop_trace(w);
     }
   });
   for (ForwardRollout& f : out) {   // forward's costs, and its stop at the first non-finite cost or state

@@ -33,6 +33,7 @@ struct Core {
   }
   // after the Step changed: the sample loop's threads copy it again
   void changed() {
+    smoother.forget();
     if (smoother.threads() > 1) smoother.set_threads(smoother.threads());
   }
 };
@@ -85,6 +86,9 @@ NB_MODULE(_core, m) {
         const ContactCounts n = c.smoother.contact_counts();
         return nb::make_tuple(n.steps, n.at_cap, n.fallbacks);
       }, "(steps, at_cap, fallbacks) of every contact solve of this step, on every thread (only grows)")
+      .def_prop_rw("reuse_traces", [](const Core& c) { return c.smoother.reuse_traces; },
+                   [](Core& c, bool on) { c.smoother.reuse_traces = on; },
+                   "whether the Jacobians along the line search's last rollout reuse its solves (Smoother)")
       .def_prop_ro("nc", [](const Core& c) { return c.step.nc(); })
       .def_prop_rw("admm_polish", [](const Core& c) { return c.step.admm_polish; },
                    [](Core& c, bool on) {

@@ -61,9 +61,69 @@ void Smoother::sample(Lane& lane, const VectorXd& u, const Eigen::Ref<const RowM
 
 void Smoother::samples_on(Lane& lane, const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
                           double eps, bool derivatives, Samples& out) {
-  out.resize(Z.rows(), derivatives);
+  const Index M = Z.rows();
+  out.resize(M, derivatives);
+  Trace& trace = lane.trace;
+  // traced: the true dynamics' rollouts (classical DDP's line search, one noise-free sample a node); a smoothed
+  // rollout's samples are drawn anew for RDDP's linearization, and keeping M solves a node (cold memory instead
+  // of one warm Solution) measured 20 % slower on the hopper's M = 16
+  if (trace.on && (derivatives || M != 1 || eps != 0.0 || lane.step->warm_previous())) trace.on = false;
+  if (trace.on) {   // the node traced: solved in its slot, the slots reused from rollout to rollout
+    if (trace.length == static_cast<Index>(trace.nodes.size())) trace.nodes.emplace_back();
+    Traced& node = trace.nodes[trace.length++];
+    node.x = x;
+    node.us.resize(M);
+    node.sols.resize(M);
+    lane.step->configure(x, node.cfg);
+    for (Index i = 0; i < M; ++i) {
+      node.us[i] = u + eps * Z.row(i).transpose();
+      lane.step->solve(node.cfg, node.us[i], node.sols[i]);
+      out.xs[i] = node.sols[i].x_next;
+    }
+    return;
+  }
   lane.step->configure(x, lane.cfg);
-  for (Index i = 0; i < Z.rows(); ++i) sample(lane, u, Z, eps, derivatives, i, out);
+  for (Index i = 0; i < M; ++i) sample(lane, u, Z, eps, derivatives, i, out);
+}
+
+void Smoother::start_trace(int w) {
+  lanes_[w].trace.length = 0;
+  lanes_[w].trace.on = true;
+}
+
+void Smoother::forget() {
+  for (Lane& lane : lanes_) {
+    lane.trace.length = 0;
+    lane.trace.on = false;
+  }
+}
+
+const Smoother::Traced* Smoother::traced(Index node, const VectorXd& x, const VectorXd& u,
+                                         const Eigen::Ref<const RowMatrixXd>& Z, double eps) const {
+  if (!reuse_traces) return nullptr;
+  for (const Lane& lane : lanes_) {
+    if (node >= lane.trace.length) continue;
+    const Traced& t = lane.trace.nodes[node];
+    if (static_cast<Index>(t.us.size()) != Z.rows() || !(t.x.array() == x.array()).all()) continue;
+    bool same = true;
+    for (Index i = 0; i < Z.rows() && same; ++i) {
+      const VectorXd ui = u + eps * Z.row(i).transpose();   // as sample() and samples_on() make it
+      same = (ui.array() == t.us[i].array()).all();
+    }
+    if (same) return &t;
+  }
+  return nullptr;
+}
+
+void Smoother::from_trace(Lane& lane, const Traced& node, Samples& out) {
+  const Index M = static_cast<Index>(node.sols.size());
+  out.resize(M, true);
+  for (Index i = 0; i < M; ++i) {
+    out.xs[i] = node.sols[i].x_next;
+    lane.step->derivatives(node.cfg, node.us[i], node.sols[i], lane.der);
+    out.fxs[i] = lane.der.fx;
+    out.fus[i] = lane.der.fu;
+  }
 }
 
 void Smoother::solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
@@ -81,6 +141,7 @@ void Smoother::solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::
     if (beside) step_beside(lanes_[0]);
     return;
   }
+  lanes_[0].trace.on = false;   // a node shared out is not traced
   // each lane takes the next task not taken (a contact solve can take 100x another's time): task 0 is the step
   // beside, if any, then the samples, each lane configured at x before its first sample; what a task gives does
   // not depend on the lane that computes it
@@ -124,9 +185,11 @@ void Smoother::node_on(Lane* lane, const VectorXd& x, const VectorXd& u, const E
                        const SmoothingOptions& opt, Estimates& out, Index node) {
   const Index M = Z.rows(), ndx = 2 * step_.nv(), nu = step_.nu();
   const double nan = std::numeric_limits<double>::quiet_NaN();
-  Samples* got = &samples_;
-  if (lane) {
-    got = &lane->own;
+  Samples* got = lane ? &lane->own : &samples_;
+  const Traced* done = opt.derivatives && !opt.zero_order ? traced(node, x, u, Z, opt.eps) : nullptr;
+  if (done) {
+    from_trace(lane ? *lane : lanes_[0], *done, *got);
+  } else if (lane) {
     samples_on(*lane, x, u, Z, opt.eps, opt.derivatives, *got);
   } else {
     solve_samples(x, u, Z, opt.eps, opt.derivatives);

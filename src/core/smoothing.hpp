@@ -7,6 +7,11 @@
 // node's state (so no scratch is shared); `evaluate` at given states shares out whole nodes instead (no barrier
 // per node, one configuration per node). A sample's outcome does not depend on the thread, and the sums run over
 // a node's samples in their order afterwards, so the estimates are bit-identical for any thread count.
+// A lane can trace a rollout of the true dynamics it steps on its own (classical DDP's line search: one
+// noise-free sample a node, no derivatives): per node its state, control, configuration and solution; the
+// Jacobians at the same state and control (the linearization along the trajectory the line search has just
+// taken) then reuse that solve instead of solving the node's step again. Only where the step is a function of
+// (x, u) (PGS from zero impulses), so what is reused is what solving again gives, bit for bit.
 #pragma once
 
 #include <memory>
@@ -55,6 +60,14 @@ class Smoother {
                          double eps);
   // task(w) for w = 0 .. threads() - 1, each on its own thread (w = 0 on this one)
   void on_threads(const std::function<void(int)>& task);
+  // lane w's trace: start_trace forgets its last rollout and records the nodes it steps from now on on the lane
+  // itself (next_state_on, or next_state on one thread), until stop_trace or a node that is not the true
+  // dynamics' (more samples, noise, derivatives); forget drops every lane's (after the Step changed)
+  void start_trace(int w);
+  void stop_trace(int w) { lanes_[w].trace.on = false; }
+  void forget();
+  // whether derivatives reuse the traced solves (default true; false: every node solved again, as before)
+  bool reuse_traces = true;
   // all N nodes from given states xs (N, nx), controls us (N, nu), samples Z (N * M, nu); with threads, each
   // thread takes the next node not taken
   void evaluate(const Eigen::Ref<const RowMatrixXd>& xs, const Eigen::Ref<const RowMatrixXd>& us,
@@ -71,12 +84,24 @@ class Smoother {
     std::vector<MatrixXd> fxs, fus;  // Jacobians
     void resize(Index M, bool derivatives);
   };
+  struct Traced {   // one node of a traced rollout: its state, the samples' controls u + eps Z_i, their solves
+    VectorXd x;
+    std::vector<VectorXd> us;
+    Configuration cfg;
+    std::vector<Solution> sols;
+  };
+  struct Trace {
+    std::vector<Traced> nodes;   // the first `length` are the rollout's nodes 0 .. length-1
+    Index length = 0;
+    bool on = false;
+  };
   struct Lane {   // what one thread of the sample loop works with
     Step* step;
     Configuration cfg;
     Solution sol;
     Derivatives der;
     Samples own;   // a whole node's samples, when `evaluate` gives this lane whole nodes
+    Trace trace;
   };
   VectorXd mean(const std::vector<VectorXd>& xs) const;
   // solve (and differentiate) the M samples u + eps Z_i at x into samples_, shared out over the threads (and
@@ -86,6 +111,12 @@ class Smoother {
   // sample i (u + eps Z_i) on the lane's Step at its configuration: into out.xs[i] (and out.fxs[i], out.fus[i])
   static void sample(Lane& lane, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps,
                      bool derivatives, Index i, Samples& out);
+  // the traced node `node` of some lane at state x with the controls u + eps Z_i, if one was traced (and reuse is
+  // on), else nullptr
+  const Traced* traced(Index node, const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
+                       double eps) const;
+  // the samples' next states and Jacobians from a traced node's solves, on the lane's Step: into out
+  static void from_trace(Lane& lane, const Traced& node, Samples& out);
   // the M samples at x on one lane, one after the other, its Step configured at x first: into out
   static void samples_on(Lane& lane, const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
                          double eps, bool derivatives, Samples& out);

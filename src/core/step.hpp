@@ -121,6 +121,9 @@ class Step {
   int nu() const { return static_cast<int>(B_.cols()); }
   int nc() const { return static_cast<int>(nc_); }
 
+  // whether a step starts PGS from the previous step's impulses (else from zero: the step is a function of (x, u))
+  bool warm_previous() const { return warm_previous_; }
+
   void configure(const VectorXd& x, Configuration& cfg);
   void solve(const Configuration& cfg, const VectorXd& u, Solution& sol);
   void derivatives(const Configuration& cfg, const VectorXd& u, const Solution& sol, Derivatives& d,

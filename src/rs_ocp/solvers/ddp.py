@@ -183,7 +183,8 @@ class DDPSolver:
         rollout", "the cost") when something is not. ``xs`` (N+1, nx): the rollout of us on these dynamics with
         their current samples, where the line search has just made it; then the Jacobians are evaluated at
         those states (the nodes independent of one another, so the compiled backend shares whole nodes out
-        over its threads) instead of rolling out again."""
+        over its threads, and on the true dynamics reuses the line search's solves of those nodes) instead of
+        rolling out again."""
         if xs is None:
             xs, est = model.rollout(self.problem.x0, us, derivatives=True)
         else:
