@@ -72,14 +72,10 @@ void Smoother::samples_on(Lane& lane, const VectorXd& x, const VectorXd& u, cons
     if (trace.length == static_cast<Index>(trace.nodes.size())) trace.nodes.emplace_back();
     Traced& node = trace.nodes[trace.length++];
     node.x = x;
-    node.us.resize(M);
-    node.sols.resize(M);
+    node.u = u + eps * Z.row(0).transpose();   // as sample() makes it
     lane.step->configure(x, node.cfg);
-    for (Index i = 0; i < M; ++i) {
-      node.us[i] = u + eps * Z.row(i).transpose();
-      lane.step->solve(node.cfg, node.us[i], node.sols[i]);
-      out.xs[i] = node.sols[i].x_next;
-    }
+    lane.step->solve(node.cfg, node.u, node.sol);
+    out.xs[0] = node.sol.x_next;
     return;
   }
   lane.step->configure(x, lane.cfg);
@@ -100,30 +96,22 @@ void Smoother::forget() {
 
 const Smoother::Traced* Smoother::traced(Index node, const VectorXd& x, const VectorXd& u,
                                          const Eigen::Ref<const RowMatrixXd>& Z, double eps) const {
-  if (!reuse_traces) return nullptr;
+  if (!reuse_traces || Z.rows() != 1) return nullptr;   // only one-sample nodes are traced
+  const VectorXd u0 = u + eps * Z.row(0).transpose();    // as sample() makes it
   for (const Lane& lane : lanes_) {
     if (node >= lane.trace.length) continue;
     const Traced& t = lane.trace.nodes[node];
-    if (static_cast<Index>(t.us.size()) != Z.rows() || !(t.x.array() == x.array()).all()) continue;
-    bool same = true;
-    for (Index i = 0; i < Z.rows() && same; ++i) {
-      const VectorXd ui = u + eps * Z.row(i).transpose();   // as sample() and samples_on() make it
-      same = (ui.array() == t.us[i].array()).all();
-    }
-    if (same) return &t;
+    if ((t.x.array() == x.array()).all() && (t.u.array() == u0.array()).all()) return &t;
   }
   return nullptr;
 }
 
 void Smoother::from_trace(Lane& lane, const Traced& node, Samples& out) {
-  const Index M = static_cast<Index>(node.sols.size());
-  out.resize(M, true);
-  for (Index i = 0; i < M; ++i) {
-    out.xs[i] = node.sols[i].x_next;
-    lane.step->derivatives(node.cfg, node.us[i], node.sols[i], lane.der);
-    out.fxs[i] = lane.der.fx;
-    out.fus[i] = lane.der.fu;
-  }
+  out.resize(1, true);
+  out.xs[0] = node.sol.x_next;
+  lane.step->derivatives(node.cfg, node.u, node.sol, lane.der);
+  out.fxs[0] = lane.der.fx;
+  out.fus[0] = lane.der.fu;
 }
 
 void Smoother::solve_samples(const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,

@@ -84,11 +84,10 @@ class Smoother {
     std::vector<MatrixXd> fxs, fus;  // Jacobians
     void resize(Index M, bool derivatives);
   };
-  struct Traced {   // one node of a traced rollout: its state, the samples' controls u + eps Z_i, their solves
-    VectorXd x;
-    std::vector<VectorXd> us;
+  struct Traced {   // one node of a traced rollout: its state, its one sample's control u + eps Z_0, the solve
+    VectorXd x, u;
     Configuration cfg;
-    std::vector<Solution> sols;
+    Solution sol;
   };
   struct Trace {
     std::vector<Traced> nodes;   // the first `length` are the rollout's nodes 0 .. length-1
@@ -111,11 +110,11 @@ class Smoother {
   // sample i (u + eps Z_i) on the lane's Step at its configuration: into out.xs[i] (and out.fxs[i], out.fus[i])
   static void sample(Lane& lane, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z, double eps,
                      bool derivatives, Index i, Samples& out);
-  // the traced node `node` of some lane at state x with the controls u + eps Z_i, if one was traced (and reuse is
-  // on), else nullptr
+  // the traced node `node` of some lane at state x with the one sample's control u + eps Z_0, if one was traced
+  // (and reuse is on), else nullptr
   const Traced* traced(Index node, const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
                        double eps) const;
-  // the samples' next states and Jacobians from a traced node's solves, on the lane's Step: into out
+  // the sample's next state and Jacobians from a traced node's solve, on the lane's Step: into out
   static void from_trace(Lane& lane, const Traced& node, Samples& out);
   // the M samples at x on one lane, one after the other, its Step configured at x first: into out
   static void samples_on(Lane& lane, const VectorXd& x, const VectorXd& u, const Eigen::Ref<const RowMatrixXd>& Z,
