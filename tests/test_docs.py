@@ -4,6 +4,7 @@ import os
 import re
 import subprocess
 import sys
+from decimal import Decimal
 from pathlib import Path
 
 import pytest
@@ -57,6 +58,58 @@ def test_every_problem_has_its_page_in_the_navigation():
         assert f"problems/{name}.md" in nav and f"]({name}.md)" in (page.parent / "index.md").read_text()
         for image in re.findall(r"!\[[^]]*\]\(([^)]+)\)", page.read_text()):
             assert (page.parent / image).resolve().exists(), f"{page.name}: missing figure {image}"
+
+
+
+def _defaults_table(page: Path) -> dict[str, tuple[str, str]]:
+    """The rows of a problem page's "## Defaults" table: setting -> (RDDP cell, R-Ipopt cell), with the header
+    row as "setting"."""
+    section = page.read_text().split("## Defaults", 1)[1].split("\n## ", 1)[0]
+    rows = [[c.strip() for c in line.strip().strip("|").split("|")] for line in section.splitlines()
+            if line.startswith("|") and not line.startswith("|---")]
+    return {r[0]: (r[1], r[2]) for r in rows}
+
+
+def _numbers(cell: str, count: int) -> list[str]:
+    """The first ``count`` numbers written in a table cell, as written."""
+    found = re.findall(r"-?\d+(?:\.\d+)?(?:e-?\d+)?", cell)
+    assert len(found) >= count, cell
+    return found[:count]
+
+
+def _as_printed(written: str, value: float) -> bool:
+    """Whether ``written`` is ``value`` to the digits it shows (within half a unit of its last digit)."""
+    exponent = Decimal(written).as_tuple().exponent
+    return abs(float(written) - value) <= 0.5 * 10.0 ** exponent * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("name", problems.names())
+def test_the_defaults_table_of_each_problem_page_is_the_problems_defaults(name):
+    """Every number of a page's defaults table (to the digits printed), the Hessian, the polish and the
+    time-shift search row, against problem.defaults as the solvers resolve them (SolverDefaults.schedule_for)."""
+    problem = problems.make(name)
+    table = _defaults_table(ROOT / "docs" / "problems" / f"{name}.md")
+    d = problem.defaults
+    hessian = getattr(d.ipopt.options, "hessian", "gauss-newton")
+    assert f"{hessian} Hessian" in table["setting"][1]
+    for column, method in enumerate(("ddp", "ipopt")):
+        s, m = d.schedule_for("adaptive", method), d.for_method(method)
+        expected = {"first noise eps0 / last eps_min": [s.eps0, s.eps_min],
+                    "precision alpha0 / alpha_min": [s.alpha0, s.alpha_min],
+                    "rho, gamma (noise and precision divided by)": [s.rho, s.gamma],
+                    "samples M": [m.samples],
+                    "iterations: all / per sub-problem / warm-up": [m.max_iter, m.max_iter_per_level, s.warmup_iters],
+                    "redraws, polish on the true problem": [s.redraws]}
+        for setting, values in expected.items():
+            written = _numbers(table[setting][column], len(values))
+            assert all(map(_as_printed, written, values)), f"{name}, {method}: {setting} {written} != {values}"
+        polish = table["redraws, polish on the true problem"][column].split(",", 1)[1].strip()
+        assert polish.startswith("yes" if s.polish else "no"), f"{name}: polish {polish!r}"
+    search = d.ddp.options.time_shift_settings if d.ddp.options is not None else None
+    then = table.get("then", ("-", "-"))[0]
+    assert ("time-shift search" in then) == (search is not None), f"{name}: 'then' row {then!r}"
+    if search is not None:
+        assert ("golden section" in then) == (search.search == "golden"), f"{name}: 'then' row {then!r}"
 
 
 def test_site_builds_strict(tmp_path):

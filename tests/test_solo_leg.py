@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import problems  # example-robot-data is in the test extra: a missing one fails, it is not skipped
+import rs_ocp
 from tests.test_ncp_step import fd_check
 
 G = 9.81
@@ -40,6 +41,8 @@ def test_the_default_is_the_leg_test_stand_and_the_heavy_variant_the_whole_robot
     assert leg.u_upper.tolist() == [2.7, 2.7] and heavy.u_upper.tolist() == [8.0, 8.0]
     assert leg.params["model"] == "test-stand" and heavy.params["model"] == "whole-robot"
     assert heavy.name == "solo-leg-jump-heavy" and heavy.params["hold_torque"] == 1.0
+    # one set of solver defaults; RDDP ends with the time-shift search on both (docs/problems/history.md)
+    assert heavy.defaults == leg.defaults and leg.defaults.ddp.options.time_shift_settings == rs_ocp.TimeShift()
     with pytest.raises(ValueError, match="model"):
         problems.make("solo-leg-jump", model="quadruped")
     with pytest.raises(ValueError, match="model"):

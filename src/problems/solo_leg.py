@@ -29,7 +29,7 @@ free, and the control cost is measured from that hold. On the true dynamics the 
 torques stand as well); on the smoothed dynamics it keeps the smoothed nominal standing, where noise on a knee
 resting on its stop would otherwise flex it and fold the leg onto the ground.
 
-dt = 2.5 ms because the leg's joints turn at 50+ rad/s in a jump. On the test stand, RDDP ends with the
+dt = 2.5 ms because the leg's joints turn at 50+ rad/s in a jump. On both models RDDP ends with the
 time-shift search (``DDPOptions(time_shift=True)``: the controls shifted in time, each shift polished by
 classical DDP on the true problem), which moves the jump's timing. The solver defaults and what they achieve:
 docs/problems/solo-leg-jump.md; how they were chosen: docs/problems/history.md.
@@ -38,8 +38,6 @@ Needs example-robot-data (``pip install "rs_ocp[robots]"``; Crocoddyl brings it 
 """
 
 from __future__ import annotations
-
-from dataclasses import replace
 
 import numpy as np
 import pinocchio as pin
@@ -57,13 +55,13 @@ TEST_STAND_MASS = 0.65             # kg, carriage + electronics + 2-dof leg (leg
 TEST_STAND_HIP_HEIGHT = (0.07, 0.92)   # m, the guide's stops (leg_test_stand_v1/README.md)
 BASE_HALF_HEIGHT = 0.025   # m, the underside of Solo's body below the base frame (whole-robot model)
 
-# both models (tuned on the whole robot in earlier rounds; on the test stand they succeed on seeds 0-3, 4/4)
+# both models: RDDP ends with the time-shift search (rs_ocp.solvers.time_shift), which moves the jump's timing
+# (the schedule tuned on the whole robot in earlier rounds, the search on the test stand, then on both)
 DEFAULTS = SolverDefaults(AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=1e-2, alpha_min=1e-4, warmup_iters=20,
                                            redraws=3, polish=True),
-                          ddp=MethodDefaults(samples=16, max_iter=300, max_iter_per_level=20),
+                          ddp=MethodDefaults(samples=16, max_iter=300, max_iter_per_level=20,
+                                             options=DDPOptions(time_shift=True)),
                           ipopt=MethodDefaults(samples=16, max_iter=400, max_iter_per_level=30))
-# the test stand's RDDP ends with the time-shift search (rs_ocp.solvers.time_shift): the jump's timing moved
-TEST_STAND_DEFAULTS = replace(DEFAULTS, ddp=replace(DEFAULTS.ddp, options=DDPOptions(time_shift=True)))
 
 
 def build_model(model: str = "test-stand") -> pin.Model:
@@ -132,7 +130,7 @@ def make(mu: float = 0.9, height: float = 0.3, horizon: int = 320, dt: float = 2
         x0=x0, horizon=horizon, dt=dt, success_fn=success, u_lower=-max_torque * np.ones(2),
         u_upper=max_torque * np.ones(2),
         success_description=f"base within 3 cm of {height:g} m above its start at the final time",
-        defaults=TEST_STAND_DEFAULTS if model == "test-stand" else DEFAULTS,
+        defaults=DEFAULTS,
         params=dict(mu=mu, height=height, horizon=horizon, dt=dt, w_p=w_p, w_u=w_u, w_v=w_v, knee_stop=knee_stop,
                     hip_range=hip_range, knee_min=knee_min, max_torque=max_torque, hold_torque=hold_torque,
                     model=model),
