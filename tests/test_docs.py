@@ -84,11 +84,15 @@ def _as_printed(written: str, value: float) -> bool:
 
 
 @pytest.mark.parametrize("name", problems.names())
-def test_the_defaults_table_of_each_problem_page_is_the_problems_defaults(name):
+def test_each_problem_pages_defaults_and_best_known_are_the_codes(name):
     """Every number of a page's defaults table (to the digits printed), the Hessian, the polish and the
-    time-shift search row, against problem.defaults as the solvers resolve them (SolverDefaults.schedule_for)."""
+    time-shift search row, against problem.defaults as the solvers resolve them (SolverDefaults.schedule_for);
+    the page's best known true cost, against problems.BEST_KNOWN (what the studies measure gaps against)."""
     problem = problems.make(name)
-    table = _defaults_table(ROOT / "docs" / "problems" / f"{name}.md")
+    page = ROOT / "docs" / "problems" / f"{name}.md"
+    best = re.search(r"Best known true cost: \*\*([\d.e-]+)\*\*", page.read_text()).group(1)
+    assert float(best) == problems.BEST_KNOWN[name][0], f"{name}: the page's best known {best}"
+    table = _defaults_table(page)
     d = problem.defaults
     hessian = getattr(d.ipopt.options, "hessian", "gauss-newton")
     assert f"{hessian} Hessian" in table["setting"][1]
