@@ -31,8 +31,10 @@ resting on its stop would otherwise flex it and fold the leg onto the ground.
 
 dt = 2.5 ms because the leg's joints turn at 50+ rad/s in a jump. On both models RDDP ends with the
 time-shift search (``DDPOptions(time_shift=True)``: the controls shifted in time, each shift polished by
-classical DDP on the true problem), which moves the jump's timing. The solver defaults and what they achieve:
-docs/problems/solo-leg-jump.md; how they were chosen: docs/problems/history.md.
+classical DDP on the true problem), which moves the jump's timing, then the control-scaling search
+(``control_scaling=True``: the hip's or the knee's torques scaled, each candidate polished), which takes back
+the torque the smoothed solutions spend holding the hip on its stop, where it has no gradient. The solver
+defaults and what they achieve: docs/problems/solo-leg-jump.md; how they were chosen: docs/problems/history.md.
 
 Needs example-robot-data (``pip install "rs_ocp[robots]"``; Crocoddyl brings it too).
 """
@@ -55,12 +57,13 @@ TEST_STAND_MASS = 0.65             # kg, carriage + electronics + 2-dof leg (leg
 TEST_STAND_HIP_HEIGHT = (0.07, 0.92)   # m, the guide's stops (leg_test_stand_v1/README.md)
 BASE_HALF_HEIGHT = 0.025   # m, the underside of Solo's body below the base frame (whole-robot model)
 
-# both models: RDDP ends with the time-shift search (rs_ocp.solvers.time_shift), which moves the jump's timing
-# (the schedule tuned on the whole robot in earlier rounds, the search on the test stand, then on both)
+# both models: RDDP ends with the time-shift search (rs_ocp.solvers.time_shift), which moves the jump's timing,
+# then the control-scaling search (rs_ocp.solvers.control_scaling), which takes back the effort a joint spends
+# on its stop (the schedule tuned on the whole robot in earlier rounds, the searches on the test stand)
 DEFAULTS = SolverDefaults(AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=1e-2, alpha_min=1e-4, warmup_iters=20,
                                            redraws=3, polish=True),
                           ddp=MethodDefaults(samples=16, max_iter=300, max_iter_per_level=20,
-                                             options=DDPOptions(time_shift=True)),
+                                             options=DDPOptions(time_shift=True, control_scaling=True)),
                           ipopt=MethodDefaults(samples=16, max_iter=400, max_iter_per_level=30))
 
 

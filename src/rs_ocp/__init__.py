@@ -8,7 +8,8 @@ from .result import IterationRecord, Result, ResultFileError
 from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
 from .smoothing import Estimate, SmoothedDynamics, Smoothing
 from .solvers import METHODS, make_schedule, solve
-from .solvers.ddp import DDPOptions, TimeShift
+from .solvers.ddp import ControlScaling, DDPOptions, TimeShift
+from .solvers.control_scaling import control_scaling_polish, scale_controls
 from .solvers.multiple_shooting import IpoptOptions
 from .solvers.time_shift import shift_controls, time_shift_polish
 
@@ -24,11 +25,10 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'rs_ocp' has no attribute {name!r}")
 
 __all__ = [
-    "AdaptiveSchedule", "ContactPoint", "ControlCost", "Cost", "CostDerivatives", "DDPOptions", "Dynamics",
-    "Estimate", "FixedSchedule", "FramePositionCost", "IpoptOptions", "IterationRecord", "LinearDynamics", "METHODS",
-    "MethodDefaults",
-    "MultibodyStateSpace", "NCPDynamics", "NoSmoothing", "PinocchioDynamics", "Problem", "Result", "ResultFileError",
-    "Schedule", "SmoothedDynamics", "Smoothing", "SolverDefaults", "StateCost", "StateSpace", "SumCost", "TimeShift",
-    "actuation_matrix", "finite_difference_jacobians", "interpolated_states", "make_schedule", "shift_controls",
-    "solve", "time_shift_polish",
+    "AdaptiveSchedule", "ContactPoint", "ControlCost", "ControlScaling", "Cost", "CostDerivatives", "DDPOptions",
+    "Dynamics", "Estimate", "FixedSchedule", "FramePositionCost", "IpoptOptions", "IterationRecord", "LinearDynamics",
+    "METHODS", "MethodDefaults", "MultibodyStateSpace", "NCPDynamics", "NoSmoothing", "PinocchioDynamics", "Problem",
+    "Result", "ResultFileError", "Schedule", "SmoothedDynamics", "Smoothing", "SolverDefaults", "StateCost",
+    "StateSpace", "SumCost", "TimeShift", "actuation_matrix", "control_scaling_polish", "finite_difference_jacobians",
+    "interpolated_states", "make_schedule", "scale_controls", "shift_controls", "solve", "time_shift_polish",
 ]

@@ -15,6 +15,7 @@ from ..smoothing import Smoothing
 from ._continuation import run_continuation
 from .ddp import DDPOptions, DDPSolver
 from .multiple_shooting import IpoptOptions, IpoptSolver
+from .control_scaling import with_control_scaling
 from .time_shift import with_time_shift
 
 METHODS = ("ddp", "ipopt")
@@ -168,8 +169,11 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         result = run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
                                   max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
                                   verbose=verbose)
-        if method == "ddp" and options.time_shift and schedule.smoothed and result.status != "stopped":
-            result = with_time_shift(problem, result, options, threads=backend.threads)
+        if method == "ddp" and schedule.smoothed and result.status != "stopped":   # the global steps, in order
+            if options.time_shift:
+                result = with_time_shift(problem, result, options, threads=backend.threads)
+            if options.control_scaling:
+                result = with_control_scaling(problem, result, options, threads=backend.threads)
     result.extra["threads"] = backend.threads
     if counts_before is not None:
         counts = backend.contact_counts()

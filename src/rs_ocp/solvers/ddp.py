@@ -78,6 +78,28 @@ class TimeShift:
 
 
 @dataclass(frozen=True)
+class ControlScaling:
+    """How ``control_scaling_polish`` searches the controls' amplitudes: in each of at most ``rounds`` rounds,
+    every control channel of the best controls so far multiplied by each factor of ``scales`` (clipped to the
+    bounds), each candidate polished by classical DDP for at most ``max_iter`` iterations; a round that improves
+    nothing ends the search."""
+
+    scales: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.25)
+    max_iter: int = 100
+    rounds: int = 3
+
+    def __post_init__(self):
+        scales = tuple(self.scales) if isinstance(self.scales, (tuple, list)) else None
+        if not scales or any(isinstance(s, bool) or not isinstance(s, (int, float)) or not np.isfinite(s) or s < 0
+                             or s == 1 for s in scales):
+            raise ValueError(f"scales must be a non-empty tuple of finite factors >= 0 other than 1, got "
+                             f"{self.scales!r}")
+        object.__setattr__(self, "scales", tuple(float(s) for s in scales))
+        positive_int("max_iter", self.max_iter)
+        positive_int("rounds", self.rounds)
+
+
+@dataclass(frozen=True)
 class DDPOptions:
     """reg_* bound and scale the regularisation of Q_uu; armijo is the fraction of the predicted decrease a
     step must achieve; steps are the line-search step lengths tried in order; resample: "iteration" (new
@@ -95,7 +117,11 @@ class DDPOptions:
     sub-problem often ends on its budget before that); time_shift: end a smoothed solve with the time-shift
     search (rs_ocp.solvers.time_shift.with_time_shift: the controls shifted in time, each shift polished on
     the true problem, the best kept where it ranks first), for problems whose contact events local methods
-    cannot move earlier; True runs it at time_shift_polish's defaults, a rs_ocp.TimeShift with its settings."""
+    cannot move earlier; True runs it at time_shift_polish's defaults, a rs_ocp.TimeShift with its settings;
+    control_scaling: then the control-scaling search (rs_ocp.solvers.control_scaling.with_control_scaling: one
+    control's amplitude scaled, each candidate polished on the true problem), for problems whose solutions rest
+    a joint on a stop or a contact where its torque has no gradient; True at ControlScaling's defaults, a
+    rs_ocp.ControlScaling with its settings."""
 
     reg_init: float = 1e-9
     reg_min: float = 1e-9
@@ -113,6 +139,7 @@ class DDPOptions:
     penalty_max: float = 1e8
     multiplier_every: int = 10
     time_shift: bool | TimeShift = False
+    control_scaling: bool | ControlScaling = False
 
     def __post_init__(self):
         if self.resample not in RESAMPLING:
@@ -128,11 +155,19 @@ class DDPOptions:
         positive_int("multiplier_every", self.multiplier_every)
         if not isinstance(self.time_shift, (bool, TimeShift)):
             raise TypeError(f"time_shift must be a bool or a rs_ocp.TimeShift, got {type(self.time_shift).__name__}")
+        if not isinstance(self.control_scaling, (bool, ControlScaling)):
+            raise TypeError(f"control_scaling must be a bool or a rs_ocp.ControlScaling, got "
+                            f"{type(self.control_scaling).__name__}")
 
     @property
     def time_shift_settings(self) -> TimeShift | None:
         """The time-shift search's settings (None: no search)."""
         return TimeShift() if self.time_shift is True else self.time_shift or None
+
+    @property
+    def control_scaling_settings(self) -> ControlScaling | None:
+        """The control-scaling search's settings (None: no search)."""
+        return ControlScaling() if self.control_scaling is True else self.control_scaling or None
 
 
 @dataclass

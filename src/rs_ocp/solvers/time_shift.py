@@ -16,13 +16,14 @@ one that does not).
 
 from __future__ import annotations
 
-from dataclasses import asdict, replace
+from dataclasses import asdict
 
 import numpy as np
 
 from ..problem import Problem
 from ..result import Result
 from .ddp import DDPOptions, TimeShift
+from .polish_search import Polishes, fold_search, standing
 
 GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0   # 0.618...: the fraction of a bracket kept by one golden-section step
 
@@ -32,11 +33,6 @@ def _check_shift(name: str, value, n: int) -> int:
     if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or not -n < value < n:
         raise ValueError(f"{name} must be an integer in ({-n}, {n}), got {value!r}")
     return int(value)
-
-
-def _standing(problem: Problem, r: Result) -> tuple:
-    """The order of two Results here (smaller first): meeting the task's criterion, then Problem.rank."""
-    return (not r.success, problem.rank(r.cost, r.max_violation))
 
 
 def shift_controls(us: np.ndarray, shift: int) -> np.ndarray:
@@ -59,7 +55,7 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
     """Classical DDP on the true problem from the controls of ``start`` (a Result or controls (N, nu)) shifted
     by shifts (``shift_controls``) within [shifts[0], shifts[1]] (default [-N // 10, N // 2]), each polished
     for ``scan_iter`` iterations (None: ``max_iter``) with ``options`` (None: the problem's DDP options; their
-    time_shift is ignored); the best one's polish then goes on to ``max_iter`` iterations in all (a short scan
+    global steps are turned off); the best one's polish then goes on to ``max_iter`` iterations in all (a short scan
     ranks the shifts less well: on the double pendulum, 10 iterations ended 0.10 and 0.11 above the full
     scan's true costs on 2 of 3 seeds). The shifts polished (``search``):
 
@@ -74,8 +70,6 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
     iterate first met the task's criterion (None if none did), the dynamics and Jacobian evaluations and wall
     seconds of all the polishes, and every candidate's (shift, true cost, violation, success, iterations, and
     the iterations after which its true rollout first met the criterion), in the order they ran."""
-    from . import solve
-
     us = problem.check_controls(start.us if isinstance(start, Result) else start, "start")
     n = problem.horizon
     low, high = (-(n // 10), n // 2) if shifts is None else shifts
@@ -85,29 +79,16 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
     TimeShift(search, None, step, scan_iter, max_iter)   # names a bad search, step or budget
     step = (max(1, n // 25) if search == "grid" else max(2, n // 20)) if step is None else step
     scan_iter = max_iter if scan_iter is None else min(scan_iter, max_iter)
-    if options is not None and not isinstance(options, DDPOptions):
-        raise TypeError(f"options must be a rs_ocp.DDPOptions or None, got {type(options).__name__}")
-    options = replace(options or problem.defaults.ddp.options or DDPOptions(), time_shift=False)
+    polishes = Polishes(problem, options, threads)
     polished: dict[int, Result] = {}
-    done, first_success, totals = 0, None, dict(dynamics_evals=0, jacobian_evals=0, wall_time=0.0)
 
     def key(s: int):
-        return (*_standing(problem, polished[s]), abs(s))
-
-    def run(us_init, budget: int) -> Result:
-        nonlocal done, first_success
-        r = solve(problem, "ddp", us_init=us_init, max_iter=budget, options=options, threads=threads)
-        if first_success is None and r.extra.get("first_success") is not None:
-            first_success = done + r.extra["first_success"]
-        done += r.iterations
-        for k in totals:
-            totals[k] += getattr(r, k)
-        return r
+        return (*standing(problem, polished[s]), abs(s))
 
     def polish(candidates) -> None:
         for s in candidates:
             if s not in polished and low <= s <= high:
-                polished[s] = run(shift_controls(us, s), scan_iter)
+                polished[s] = polishes.run(shift_controls(us, s), scan_iter)
 
     if search == "grid":
         polish(range(low, high + 1, step))
@@ -119,11 +100,11 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
     best = min(polished, key=key)
     result = polished[best]
     if result.status == "max_iter" and max_iter > result.iterations:
-        on = run(result.us, max_iter - result.iterations)
-        if _standing(problem, on) <= _standing(problem, result):
+        on = polishes.run(result.us, max_iter - result.iterations)
+        if standing(problem, on) <= standing(problem, result):
             result = on
     result.extra["time_shift"] = dict(
-        search=search, shift=best, iterations=done, first_success=first_success, **totals,
+        search=search, shift=best, **polishes.record(),
         candidates=[dict(shift=s, cost=float(r.cost), violation=float(r.max_violation), success=bool(r.success),
                          iterations=int(r.iterations), first_success=r.extra.get("first_success"))
                     for s, r in polished.items()])
@@ -155,40 +136,12 @@ def _golden_section(low: int, high: int, width: int, polish, key) -> None:
 def with_time_shift(problem: Problem, result: Result, options: DDPOptions | None = None,
                     threads: int | None = None) -> Result:
     """A smoothed solve's Result followed by ``time_shift_polish`` from its controls with the solve's
-    ``options`` and their DDPOptions.time_shift settings:
-    the polished shift's trajectory, status and gains where it ranks before the solve's own (the task's
-    criterion, then Problem.rank), else the solve's. Either way ``iterations``, ``dynamics_evals``,
-    ``jacobian_evals`` and ``wall_time`` count the whole search, ``history`` is the solve's followed by the
-    chosen polish's iterations (one level past the last: eps = 0), ``extra["first_success"]`` counts the
-    search's iterations where the solve itself never met the criterion, and ``extra["time_shift"]`` is the
-    search's record (time_shift_polish) with "improved" (whether its trajectory was taken)."""
+    ``options`` and their DDPOptions.time_shift settings, folded in by polish_search.fold_search (the polished
+    shift's trajectory where it ranks before the solve's own; the search counted either way);
+    ``extra["time_shift"]`` is the search's record (time_shift_polish) with "improved" and "cost_before"."""
     if not np.all(np.isfinite(result.us)):
         return result
     settings = (options or DDPOptions()).time_shift_settings or TimeShift()
     polished = time_shift_polish(problem, result, options=options, threads=threads, **asdict(settings))
-    search = polished.extra["time_shift"]
-    improved = _standing(problem, polished) < _standing(problem, result)
-    out = replace(result, extra=dict(result.extra), history=list(result.history))
-    out.extra["time_shift"] = dict(search, improved=improved, cost_before=float(result.cost))
-    if out.extra.get("first_success") is None and search["first_success"] is not None:
-        out.extra["first_success"] = result.iterations + search["first_success"]
-    if improved:   # the chosen polish's records placed at the end of the search, times and evaluations cumulative
-        level = 1 + max((r.level for r in result.history), default=-1)
-        time0 = result.wall_time + search["wall_time"] - polished.wall_time
-        evals0 = result.dynamics_evals + search["dynamics_evals"] - polished.dynamics_evals
-        out.history += [replace(r, iteration=result.iterations + k, level=level, time=time0 + r.time,
-                                dynamics_evals=evals0 + r.dynamics_evals)
-                        for k, r in enumerate(polished.history)]
-        out.us, out.xs, out.cost, out.success = polished.us, polished.xs, polished.cost, polished.success
-        out.max_violation, out.status = polished.max_violation, polished.status
-        out.sensitivities = dict(polished.sensitivities)
-        out.extra["returned"] = f"the time-shift polish (controls shifted {search['shift']} nodes)"
-        out.message = (f"{result.message}; time-shift polish: controls shifted {search['shift']} nodes, true cost "
-                       f"{result.cost:.6g} -> {polished.cost:.6g}")
-    else:
-        out.message = f"{result.message}; time-shift polish: no shift ranks before the solve's own trajectory"
-    out.iterations = result.iterations + search["iterations"]
-    out.dynamics_evals += search["dynamics_evals"]
-    out.jacobian_evals += search["jacobian_evals"]
-    out.wall_time += search["wall_time"]
-    return out
+    return fold_search(problem, result, polished, "time_shift",
+                       f"controls shifted {polished.extra['time_shift']['shift']} nodes")
