@@ -69,21 +69,31 @@ def test_the_search_takes_an_over_scaled_swing_up_back_to_the_optimum(swing):
     np.testing.assert_array_equal(result.xs, problem.rollout(result.us))
 
 
-def test_in_a_solve_the_search_comes_last_and_is_counted(swing):
-    """RDDP's swing-up, then the search: its best candidate (polished on the true problem) ranks before RDDP's
-    own trajectory, which the Result then ends with; iterations, evaluations and history count the search."""
+def test_in_a_solve_the_search_comes_last_and_is_counted(swing, tmp_path):
+    """RDDP's swing-up, its time-shift search, then the control-scaling search: the scaled candidate's polish
+    ranks before the time shift's trajectory, which the Result then ends with; iterations, evaluations and
+    history count both searches, the history numbered on without gaps (the convergence figure draws it)."""
     problem, plain = swing
-    options = rs_ocp.DDPOptions(control_scaling=rs_ocp.ControlScaling(scales=(0.0, 0.5), rounds=2, max_iter=20))
-    result = rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(), seed=0, threads=1, options=options)
+    scaling = rs_ocp.ControlScaling(scales=(0.0, 0.5), rounds=2, max_iter=20)
+    shifted = rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(), seed=0, threads=1,
+                           options=rs_ocp.DDPOptions(time_shift=rs_ocp.TimeShift("golden", scan_iter=5)))
+    result = rs_ocp.solve(problem, smoothing=rs_ocp.Smoothing(), seed=0, threads=1,
+                          options=rs_ocp.DDPOptions(time_shift=rs_ocp.TimeShift("golden", scan_iter=5),
+                                                    control_scaling=scaling))
     search = result.extra["control_scaling"]
-    assert search["improved"] and search["cost_before"] == plain.cost and result.cost < plain.cost
+    assert dict(result.extra["time_shift"], wall_time=0) == dict(shifted.extra["time_shift"], wall_time=0)
+    assert search["improved"] and search["cost_before"] == shifted.cost and result.cost < shifted.cost
     assert result.success and result.extra["returned"].startswith("the control-scaling polish (")
-    assert result.iterations == plain.iterations + search["iterations"] > plain.iterations
-    assert result.dynamics_evals == plain.dynamics_evals + search["dynamics_evals"]
+    assert result.iterations == shifted.iterations + search["iterations"] > shifted.iterations > plain.iterations
+    assert result.dynamics_evals == shifted.dynamics_evals + search["dynamics_evals"]
     untimed = [dataclasses.replace(r, time=0.0) for r in result.history]
-    assert untimed[:len(plain.history)] == [dataclasses.replace(r, time=0.0) for r in plain.history]
-    assert {r.eps for r in result.history[len(plain.history):]} == {0.0}
+    assert untimed[:len(shifted.history)] == [dataclasses.replace(r, time=0.0) for r in shifted.history]
+    assert {r.eps for r in result.history[len(shifted.history):]} == {0.0}
+    assert [r.iteration for r in result.history] == list(range(len(result.history)))
+    assert len(result.sub_problem_starts()) == len(shifted.sub_problem_starts()) + 1
     np.testing.assert_array_equal(result.xs, problem.rollout(result.us))
+    rs_ocp.plotting.convergence([result], path=tmp_path / "convergence.png")
+    assert (tmp_path / "convergence.png").stat().st_size > 0
 
 
 def test_a_search_whose_candidates_rank_no_better_leaves_the_trajectory(swing):

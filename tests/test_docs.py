@@ -86,7 +86,7 @@ def _as_printed(written: str, value: float) -> bool:
 @pytest.mark.parametrize("name", problems.names())
 def test_each_problem_pages_defaults_and_best_known_are_the_codes(name):
     """Every number of a page's defaults table (to the digits printed), the Hessian, the polish and the
-    time-shift search row, against problem.defaults as the solvers resolve them (SolverDefaults.schedule_for);
+    searches of the 'then' row, against problem.defaults as the solvers resolve them (SolverDefaults.schedule_for);
     the page's best known true cost, against problems.BEST_KNOWN (what the studies measure gaps against)."""
     problem = problems.make(name)
     page = ROOT / "docs" / "problems" / f"{name}.md"
@@ -110,8 +110,10 @@ def test_each_problem_pages_defaults_and_best_known_are_the_codes(name):
         polish = table["redraws, polish on the true problem"][column].split(",", 1)[1].strip()
         assert polish.startswith("yes" if s.polish else "no"), f"{name}: polish {polish!r}"
     search = d.ddp.options.time_shift_settings if d.ddp.options is not None else None
+    scaling = d.ddp.options.control_scaling_settings if d.ddp.options is not None else None
     then = table.get("then", ("-", "-"))[0]
     assert ("time-shift search" in then) == (search is not None), f"{name}: 'then' row {then!r}"
+    assert ("control-scaling search" in then) == (scaling is not None), f"{name}: 'then' row {then!r}"
     if search is not None:
         assert ("golden section" in then) == (search.search == "golden"), f"{name}: 'then' row {then!r}"
 

@@ -46,7 +46,7 @@ BEST_KNOWN: dict[str, tuple[float, str]] = {
     "cube-lift": (0.0054952, "the closed-form best straight lift, problems.cube.vertical_optimum"),
     "cube-slide": (0.153743, "classical DDP from RDDP seed 11"),
     "quadrotor-takeoff": (0.312023, "the closed form problems.quadrotor.vertical_optimum"),
-    "solo-leg-jump": (1.03166, "RDDP seed 11 and the time-shift search, then classical DDP (2026-12-24)"),
+    "solo-leg-jump": (1.00789, "RDDP seed 4 at the defaults (both searches), then classical DDP (2026-12-25)"),
     "solo-leg-jump-heavy": (3.62977, "classical DDP from the hand-made jump of examples/solo_leg_feasibility.py"),
 }
 

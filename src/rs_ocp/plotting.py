@@ -85,9 +85,10 @@ def _draw_convergence(ax_cost, ax_grad, results, labels, x_axis):
         xs = np.array([getattr(r, x_axis) for r in hist])
         ax_cost.plot(xs, [r.true_cost for r in hist], color=color, label=label)
         ax_grad.plot(xs, np.where(grads > 0, grads, np.nan), color=color, label=label)
-        for it in result.sub_problem_starts():
+        starts = set(result.sub_problem_starts())
+        for x in (x for r, x in zip(hist, xs) if r.iteration in starts):
             for ax in (ax_cost, ax_grad):
-                ax.axvline(xs[it], color=color, linestyle=":", linewidth=0.8, alpha=0.7)
+                ax.axvline(x, color=color, linestyle=":", linewidth=0.8, alpha=0.7)
     grad_name = r"$\|Q_u\|_\infty$"
     if any(r.method == "ipopt" for r in results):
         grad_name += " (Ipopt: dual infeasibility)"

@@ -58,7 +58,8 @@ def fold_search(problem: Problem, result: Result, polished: Result, name: str, c
     (e.g. "controls shifted 12 nodes"). The polished trajectory, status and gains are taken where it ranks
     before the solve's own (``standing``); either way ``iterations``, ``dynamics_evals``, ``jacobian_evals`` and
     ``wall_time`` count the whole search, ``history`` is the solve's followed by the chosen polish's iterations
-    (one level past the last: eps = 0), ``extra["first_success"]`` counts the search's iterations where the
+    (one level past the last: eps = 0; numbered on from the last record, the other candidates' polishes counted
+    in ``iterations`` but not recorded), ``extra["first_success"]`` counts the search's iterations where the
     solve itself never met the criterion, and ``extra[name]`` is the search's record with "improved" (whether
     its trajectory was taken) and "cost_before"."""
     search = polished.extra[name]
@@ -68,11 +69,13 @@ def fold_search(problem: Problem, result: Result, polished: Result, name: str, c
     if out.extra.get("first_success") is None and search["first_success"] is not None:
         out.extra["first_success"] = result.iterations + search["first_success"]
     label = name.replace("_", "-")
-    if improved:   # the chosen polish's records placed at the end of the search, times and evaluations cumulative
+    if improved:   # the chosen polish's records numbered on from the last record (the other candidates' are
+        # not recorded), placed at the end of the search in time and evaluations (cumulative)
         level = 1 + max((r.level for r in result.history), default=-1)
+        first = 1 + result.history[-1].iteration if result.history else result.iterations
         time0 = result.wall_time + search["wall_time"] - polished.wall_time
         evals0 = result.dynamics_evals + search["dynamics_evals"] - polished.dynamics_evals
-        out.history += [replace(r, iteration=result.iterations + k, level=level, time=time0 + r.time,
+        out.history += [replace(r, iteration=first + k, level=level, time=time0 + r.time,
                                 dynamics_evals=evals0 + r.dynamics_evals)
                         for k, r in enumerate(polished.history)]
         out.us, out.xs, out.cost, out.success = polished.us, polished.xs, polished.cost, polished.success
