@@ -47,7 +47,7 @@ BEST_KNOWN: dict[str, tuple[float, str]] = {
     "cube-slide": (0.153743, "classical DDP from RDDP seed 11"),
     "quadrotor-takeoff": (0.312023, "the closed form problems.quadrotor.vertical_optimum"),
     "solo-leg-jump": (1.00789, "RDDP seed 4 at the defaults (both searches), then classical DDP (2026-12-25)"),
-    "solo-leg-jump-heavy": (3.62977, "classical DDP from the hand-made jump of examples/solo_leg_feasibility.py"),
+    "solo-leg-jump-heavy": (3.39032, "RDDP seed 8 at the defaults (its time-shift search) (2026-12-25)"),
 }
 
 ENTRY_POINTS = "rs_ocp.problems"
