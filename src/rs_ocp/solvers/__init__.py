@@ -13,9 +13,9 @@ from ..result import Result
 from ..schedule import Schedule
 from ..smoothing import Smoothing
 from ._continuation import run_continuation
+from .control_scaling import with_control_scaling
 from .ddp import DDPOptions, DDPSolver
 from .multiple_shooting import IpoptOptions, IpoptSolver
-from .control_scaling import with_control_scaling
 from .time_shift import with_time_shift
 
 METHODS = ("ddp", "ipopt")
