@@ -46,7 +46,8 @@ BEST_KNOWN: dict[str, tuple[float, str]] = {
     "cube-lift": (0.0054952, "the closed-form best straight lift, problems.cube.vertical_optimum"),
     "cube-slide": (0.153743, "classical DDP from RDDP seed 11"),
     "quadrotor-takeoff": (0.312023, "the closed form problems.quadrotor.vertical_optimum"),
-    "solo-leg-jump": (1.00789, "RDDP seed 4 at the defaults (both searches), then classical DDP (2026-12-25)"),
+    "solo-leg-jump": (0.968734, "start 1 of the 4-start RDDP solve of seed 18 at the defaults (both searches), then "
+                                 "classical DDP (2026-12-25)"),
     "solo-leg-jump-heavy": (3.39032, "RDDP seed 8 at the defaults (its time-shift search) (2026-12-25)"),
 }
 
