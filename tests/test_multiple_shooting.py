@@ -286,7 +286,8 @@ def test_ipopt_gets_its_own_budgets_redraws_warmup_and_polish_from_the_problem(m
     budgets = {}
     monkeypatch.setattr(rs_ocp.solvers, "run_continuation",
                         lambda *a, method, max_iter, max_iter_per_level, smoothing, **k: budgets.update(
-                            {method: (max_iter, max_iter_per_level, smoothing.samples)}) or SimpleNamespace(extra={}))
+                            {method: (max_iter, max_iter_per_level, smoothing.samples)})
+                        or SimpleNamespace(extra={}, status="converged"))
     for method in ("ddp", "ipopt"):
         solve(cube, method=method, smoothing=Smoothing())
     assert budgets == {"ddp": (d.ddp.max_iter, d.ddp.max_iter_per_level, d.ddp.samples),

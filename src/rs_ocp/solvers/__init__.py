@@ -169,8 +169,7 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         result = run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
                                   max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
                                   verbose=verbose)
-        global_steps = method == "ddp" and (options.time_shift or options.control_scaling)
-        if global_steps and schedule.smoothed and result.status != "stopped":   # the global steps, in order
+        if method == "ddp" and schedule.smoothed and result.status != "stopped":   # the global steps, in order
             if options.time_shift:
                 result = with_time_shift(problem, result, options, threads=backend.threads)
             if options.control_scaling:
