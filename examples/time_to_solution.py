@@ -5,6 +5,7 @@ problem) divided by the threads of the solve. The smooth pendulum also without s
 
     python examples/time_to_solution.py [--seeds 10-12] [--budget 240] [--out docs/results/time-to-solution]
     python examples/time_to_solution.py --problems "" --merge      # the Crocoddyl rows again, the others kept
+    python examples/time_to_solution.py --problems solo-leg-jump --methods ddp --no-crocoddyl --merge
 
 A row stops taking seeds once its solves have taken ``--budget`` seconds (the seeds it ran are in the table).
 Solves run one after another in this process, each on the machine's cores (rs_ocp.workers.default_threads).
@@ -89,12 +90,15 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default="docs/results/time-to-solution")
     parser.add_argument("--merge", action="store_true", help="keep the rows of --out's rows.json that this run "
                                                              "does not measure")
+    parser.add_argument("--methods", default="ddp,ipopt", help="the methods of the problems' rows")
     parser.add_argument("--no-crocoddyl", action="store_true")
     args = parser.parse_args(argv)
+    if not set(filter(None, args.methods.split(","))) <= {"ddp", "ipopt"}:
+        parser.error(f"--methods: a comma-separated list of ddp and ipopt, got {args.methods!r}")
     seeds = seed_list(parse_seeds(args.seeds))
     rows = [] if args.no_crocoddyl else crocoddyl_rows()
     for name in filter(None, args.problems.split(",")):
-        for method in ("ddp", "ipopt"):
+        for method in filter(None, args.methods.split(",")):
             rows.append(row(name, method, seeds, args.budget))
     out = Path(args.out)
     if args.merge and (out / "rows.json").exists():   # the rows measured now in their earlier places, new ones last

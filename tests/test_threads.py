@@ -3,12 +3,15 @@ states, and the true rollout beside the line search's), and everything it comput
 thread count (each thread has its own copy of the step, the sums run over the samples in their order)."""
 
 import dataclasses
+import os
+import signal
+import threading
 
 import numpy as np
 import pytest
 
 import problems
-from rs_ocp import IpoptOptions, Smoothing, solve
+from rs_ocp import ControlScaling, DDPOptions, IpoptOptions, Smoothing, TimeShift, solve
 from rs_ocp import workers
 from rs_ocp.backends import compiled
 from rs_ocp.backends.base import Bounds, Policy
@@ -214,3 +217,61 @@ def test_a_solve_reusing_the_line_searchs_solves_returns_the_result_of_solving_a
     assert runs[0].extra["time_shift"]["iterations"] >= 10
     counts = [r.extra["contact_solve"] for r in runs]
     assert counts[1]["steps"] < counts[0]["steps"]
+
+
+def test_a_searchs_polishes_on_two_threads_return_the_results_of_one_after_another():
+    """The time-shift and control-scaling searches after RDDP on the cube: with 2 threads each batch of
+    candidates is polished concurrently, one polish a thread on a copy of the problem; the Result, the searches'
+    records and the contact solves counted are those of one thread, bit for bit."""
+    problem = problems.make("cube-lift", horizon=30)
+    options = DDPOptions(time_shift=TimeShift(shifts=(-3, 6), step=3, max_iter=6),
+                         control_scaling=ControlScaling(scales=(0.5, 1.25), max_iter=4, rounds=2))
+    runs = [solve(problem, smoothing=Smoothing(4), seed=1, max_iter=6, options=options, threads=t) for t in (1, 2)]
+    for a, b in zip(strip(runs[0]), strip(runs[1])):
+        assert np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+    for name in ("time_shift", "control_scaling"):
+        one, two = (dict(r.extra[name], wall_time=0.0, contact_solve_on_copies=None) for r in runs)
+        assert one == two and len(one["candidates"]) >= 4
+        assert runs[0].extra[name]["contact_solve_on_copies"] is None   # one thread: no copies
+        assert runs[1].extra[name]["contact_solve_on_copies"]["steps"] > 0   # two: the batches ran on copies
+    assert runs[0].extra["contact_solve"] == runs[1].extra["contact_solve"]
+    assert runs[0].dynamics_evals == runs[1].dynamics_evals
+
+
+def test_a_problems_independent_copy_shares_no_state_that_a_solve_changes():
+    problem = problems.make("quadrotor-takeoff", horizon=20, constrained=True)
+    problem.dynamics.backend.core.reuse_traces = False
+    twin = problem.independent_copy()
+    assert twin.dynamics is not problem.dynamics and twin.dynamics.backend.core is not problem.dynamics.backend.core
+    assert twin.dynamics.backend.core.reuse_traces is False
+    assert twin.terminal_cost.data is not problem.terminal_cost.data
+    assert all(a is not b for a, b in zip(twin.constraints, problem.constraints))
+    us = np.full((problem.horizon, problem.nu), 4.0)   # a take-off
+    assert np.array_equal(problem.true_evaluation(us)[0], twin.true_evaluation(us)[0])
+
+
+def test_a_ctrl_c_during_a_batch_of_concurrent_polishes_stops_them_and_the_solve_returns(monkeypatch):
+    """SIGINT while a batch's polishes run on two threads: they stop at the end of their iteration (as a
+    single polish does on one thread), and the solve returns its Result instead of raising."""
+    from rs_ocp.solvers import polish_search
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)   # as in a terminal
+    original, batches = polish_search.Polishes._concurrently, []
+
+    def interrupted(self, starts, budget, workers):
+        if not batches:   # the first batch: a Ctrl-C once its polishes are under way
+            threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+        batches.append(len(starts))
+        return original(self, starts, budget, workers)
+
+    monkeypatch.setattr(polish_search.Polishes, "_concurrently", interrupted)
+    problem = problems.make("double-pendulum-friction")   # its polishes from 3 RDDP iterations: 33-189 iterations
+    options = DDPOptions(time_shift=TimeShift(shifts=(0, 3), step=1, max_iter=300))
+    try:
+        runs = [solve(problem, smoothing=Smoothing(2), seed=0, max_iter=3, options=options, threads=2)
+                for _ in range(2)]
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    stopped, whole = (r.extra["time_shift"] for r in runs)
+    assert batches[0] == 4 and stopped["iterations"] < whole["iterations"] / 2
+    assert np.isfinite(runs[0].cost) and len(stopped["candidates"]) == len(whole["candidates"])

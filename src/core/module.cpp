@@ -105,6 +105,7 @@ NB_MODULE(_core, m) {
         return nb::make_tuple(c.sol.x_next, c.der.fx, c.der.fu);
       })
       .def("step_batch", [](Core& c, const VectorXd& x, const RowRef& us) {
+        nb::gil_scoped_release unlocked;
         c.step.configure(x, c.cfg);
         RowMatrixXd out(us.rows(), x.size());
         for (Index i = 0; i < us.rows(); ++i) {
@@ -117,6 +118,8 @@ NB_MODULE(_core, m) {
         c.step.configure(x, c.cfg);
         const Index M = us.rows(), ndx = 2 * c.step.nv(), nu = c.step.nu();
         RowMatrixXd xs(M, x.size()), fx(M * ndx, ndx), fu(M * ndx, nu);
+        {
+        nb::gil_scoped_release unlocked;
         for (Index i = 0; i < M; ++i) {
           const VectorXd u = us.row(i).transpose();
           c.step.solve(c.cfg, u, c.sol);
@@ -124,6 +127,7 @@ NB_MODULE(_core, m) {
           xs.row(i) = c.sol.x_next.transpose();
           fx.middleRows(i * ndx, ndx) = c.der.fx;
           fu.middleRows(i * ndx, ndx) = c.der.fu;
+        }
         }
         return nb::make_tuple(xs, fx, fu);
       })
@@ -145,13 +149,19 @@ NB_MODULE(_core, m) {
         SmoothingOptions opt = options(eps, zero_order, derivatives, stderr_);
         Estimates e;
         e.resize(1, x.size(), 2 * c.step.nv(), c.step.nu(), opt);
-        c.smoother.node(x, u, Z, opt, e, 0);
+        {
+          nb::gil_scoped_release unlocked;
+          c.smoother.node(x, u, Z, opt, e, 0);
+        }
         return estimates(e);
       })
       .def("smoothed_evaluate", [](Core& c, const RowRef& xs, const RowRef& us, const RowRef& Z, Index samples,
                                    double eps, bool zero_order, bool derivatives, bool stderr_) {
         Estimates e;
-        c.smoother.evaluate(xs, us, Z, samples, options(eps, zero_order, derivatives, stderr_), e);
+        {
+          nb::gil_scoped_release unlocked;
+          c.smoother.evaluate(xs, us, Z, samples, options(eps, zero_order, derivatives, stderr_), e);
+        }
         return estimates(e);
       })
       .def("ddp_forward", [](Core& c, CostModel& running, CostModel& terminal, const VectorXd& x0,
@@ -164,9 +174,13 @@ NB_MODULE(_core, m) {
         Bounds bounds{bounded, lower, upper};
         RowMatrixXd xs, us, xs_true;
         Index stepped = 0;
-        const double cost = forward(c.step, c.smoother, running, terminal, x0, xs_ref, us_ref, policy, alpha, Z,
+        double cost;
+        {
+        nb::gil_scoped_release unlocked;
+        cost = forward(c.step, c.smoother, running, terminal, x0, xs_ref, us_ref, policy, alpha, Z,
                                     samples, options(eps, false, false, false), bounds, xs, us, stepped,
                                     with_true ? &xs_true : nullptr);
+        }
         nb::object true_states = nb::none();
         if (with_true) true_states = nb::cast(xs_true);
         return nb::make_tuple(xs, us, cost, stepped, true_states);
@@ -178,9 +192,13 @@ NB_MODULE(_core, m) {
         Policy policy;
         policy.k = k;
         policy.K = K;
-        const std::vector<ForwardRollout> rollouts =
+        std::vector<ForwardRollout> rollouts;
+        {
+        nb::gil_scoped_release unlocked;
+        rollouts =
             forward_steps(c.smoother, running, terminal, c.step, x0, xs_ref, us_ref, policy, alphas, Z, samples,
                           options(eps, false, false, false), Bounds{bounded, lower, upper});
+        }
         nb::list out;
         for (const ForwardRollout& f : rollouts) out.append(nb::make_tuple(f.xs, f.us, f.cost, f.stepped));
         return out;
@@ -192,7 +210,11 @@ NB_MODULE(_core, m) {
       .def("smoothed_rollout", [](Core& c, const VectorXd& x0, const RowRef& us, const RowRef& Z, Index samples,
                                   double eps, bool zero_order, bool derivatives, bool stderr_) {
         Estimates e;
-        RowMatrixXd xs = c.smoother.rollout(x0, us, Z, samples, options(eps, zero_order, derivatives, stderr_), e);
+        RowMatrixXd xs;
+        {
+        nb::gil_scoped_release unlocked;
+        xs = c.smoother.rollout(x0, us, Z, samples, options(eps, zero_order, derivatives, stderr_), e);
+        }
         return nb::make_tuple(xs, estimates(e));
       });
 
@@ -211,7 +233,11 @@ NB_MODULE(_core, m) {
       }, nb::arg("x"), nb::arg("u").none());
 
   m.def("trajectory_costs", [](CostModel& running, CostModel& terminal, const RowRef& xs, const RowRef& us) {
-    TrajectoryCosts c = trajectory_costs(running, terminal, xs, us);
+    TrajectoryCosts c;
+    {
+      nb::gil_scoped_release unlocked;
+      c = trajectory_costs(running, terminal, xs, us);
+    }
     return nb::make_tuple(c.cost, c.lx, c.lu, c.lxx, c.luu, c.lux);
   });
   m.def("ddp_backward", [](const RowRef& fx, const RowRef& fu, const RowRef& lx, const RowRef& lu, const RowRef& lxx,
@@ -223,7 +249,11 @@ NB_MODULE(_core, m) {
     c.lxx = lxx;
     c.luu = luu;
     c.lux = lux;
-    Policy p = backward(fx, fu, c, reg, us, Bounds{bounded, lower, upper});
+    Policy p;
+    {
+      nb::gil_scoped_release unlocked;
+      p = backward(fx, fu, c, reg, us, Bounds{bounded, lower, upper});
+    }
     return nb::make_tuple(p.ok, p.k, p.K, p.dv1, p.dv2, p.qu_inf);
   });
 }

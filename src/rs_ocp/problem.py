@@ -212,6 +212,15 @@ class Problem:
         dynamics.backend = bind(dynamics, backend)
         return replace(self, dynamics=dynamics)
 
+    def independent_copy(self) -> "Problem":
+        """A copy that shares no mutable state with this one, for a solve on another thread beside one of this:
+        its dynamics a shallow copy on a backend of their own (Backend.copy_for: a compiled step of its own), its
+        costs and constraints deep copies (Pinocchio Data of their own)."""
+        dynamics = copy.copy(self.dynamics)
+        dynamics.backend = self.dynamics.backend.copy_for(dynamics)
+        return replace(self, dynamics=dynamics, running_cost=copy.deepcopy(self.running_cost),
+                       terminal_cost=copy.deepcopy(self.terminal_cost), constraints=copy.deepcopy(self.constraints))
+
     @property
     def nx(self) -> int:
         return self.dynamics.nx

@@ -127,6 +127,11 @@ class Backend:
     def refresh(self) -> None:
         """The dynamics' solver settings changed (NCPDynamics.configure_solver): take them up."""
 
+    def copy_for(self, dynamics) -> "Backend":
+        """A backend of this kind for ``dynamics`` (a copy of this one's), with this one's settings and no state
+        shared with it (Problem.independent_copy)."""
+        return type(self)(dynamics)
+
     # -- threads of the smoothed sample loop ----------------------------------------------------------------
     threads = 1
     can_thread = False   # whether set_threads takes more than one

@@ -95,6 +95,11 @@ class CompiledBackend(Backend):
         self.core.configure_solver(d.tol, d.max_iter, d.warm_start == "previous", d.verify_every)
         self.core.admm_polish = d.admm_polish
 
+    def copy_for(self, dynamics) -> "CompiledBackend":
+        twin = super().copy_for(dynamics)
+        twin.core.reuse_traces = self.core.reuse_traces
+        return twin
+
     @property
     def threads(self) -> int:
         return self.core.threads

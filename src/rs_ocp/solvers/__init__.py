@@ -70,8 +70,9 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         concurrent.futures.Executor / dask.distributed Client (the problem must come from problems.make).
     first_success : end the multi-start once a start meets the criterion (faster; on workers, which start
         that is depends on timing).
-    threads : the threads of the compiled backend's smoothed sample loop (a node's samples split over them;
-        the Result is bit-identical for any count); None: the cores this process may run on, but 1 within a
+    threads : the threads of the compiled backend's smoothed sample loop (a node's samples split over them)
+        and of the searches after RDDP (their candidates polished concurrently, one a thread); the Result is
+        bit-identical for any count; None: the cores this process may run on, but 1 within a
         task of a multi-run job or a multi-start on workers (rs_ocp.workers.default_threads), and 1 on the
         reference and casadi backends, which refuse more.
 
@@ -175,8 +176,11 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
             if options.control_scaling:
                 result = with_control_scaling(problem, result, options, threads=backend.threads)
     result.extra["threads"] = backend.threads
-    if counts_before is not None:
+    if counts_before is not None:   # this problem's, and those of the searches' polishes on copies of it
         counts = backend.contact_counts()
         result.extra["contact_solve"] = {k: int(getattr(counts, k) - getattr(counts_before, k))
                                          for k in counts._fields}
+        for search in ("time_shift", "control_scaling"):
+            for k, n in ((result.extra.get(search) or {}).get("contact_solve_on_copies") or {}).items():
+                result.extra["contact_solve"][k] += n
     return result

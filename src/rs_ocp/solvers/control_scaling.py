@@ -62,17 +62,18 @@ def control_scaling_polish(problem: Problem, start: Result | np.ndarray,
     top, origin, candidates, k = None, us, [], 0   # top: (the best polish so far, its round, channel, factor)
     for k in range(settings.rounds):
         improved = False
-        for j in range(problem.nu):
-            for s in settings.scales:
-                r = polishes.run(scale_controls(origin, j, s, problem.u_lower, problem.u_upper), settings.max_iter)
-                candidates.append(dict(round=k, channel=j, factor=s, cost=float(r.cost),
-                                       violation=float(r.max_violation), success=bool(r.success),
-                                       iterations=int(r.iterations)))
-                key = standing(problem, r)
-                if top is None or key < standing(problem, top[0]):
-                    top = (r, k, j, s)
-                if key < to_beat:
-                    to_beat, improved = key, True
+        pairs = [(j, s) for j in range(problem.nu) for s in settings.scales]   # a round's candidates: one batch
+        polished = polishes.run_all([scale_controls(origin, j, s, problem.u_lower, problem.u_upper)
+                                     for j, s in pairs], settings.max_iter)
+        for (j, s), r in zip(pairs, polished):
+            candidates.append(dict(round=k, channel=j, factor=s, cost=float(r.cost),
+                                   violation=float(r.max_violation), success=bool(r.success),
+                                   iterations=int(r.iterations)))
+            key = standing(problem, r)
+            if top is None or key < standing(problem, top[0]):
+                top = (r, k, j, s)
+            if key < to_beat:
+                to_beat, improved = key, True
         if not improved:
             break
         origin = top[0].us   # the next round's candidates are made from the best so far

@@ -6,12 +6,16 @@ classical DDP on the true problem, the best kept. ``Polishes`` runs and counts t
 
 from __future__ import annotations
 
+import queue
+import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
 
 from ..problem import Problem
 from ..result import Result
+from ._continuation import sigint_stops
 from .ddp import DDPOptions
 
 
@@ -23,33 +27,93 @@ def standing(problem: Problem, r: Result) -> tuple:
 class Polishes:
     """Classical DDP on the true problem (``rs_ocp.solve(problem, "ddp", us_init=...)``) with ``options`` (their
     global steps turned off), counted over one search: the iterations done, those done when a polish's true
-    rollout first met the task's criterion (None while none has), the dynamics and Jacobian evaluations and the
-    wall seconds."""
+    rollout first met the task's criterion (None while none has), the dynamics and Jacobian evaluations, the
+    wall seconds, and the contact solves of the polishes run on copies of the problem (below; ContactCounts'
+    fields, None where none ran there: ``solve`` adds them to the problem's own).
+
+    ``threads``: the threads the search may use (None: as ``solve`` chooses, rs_ocp.workers.default_threads on
+    a backend that threads). Where a batch of polishes (``run_all``) has more than one and so has the search,
+    they run concurrently, one polish a thread, on independent copies of the problem (Problem.independent_copy;
+    the compiled core releases the GIL): the polishes of a batch are independent of one another, so the
+    Results are those of one after another on one thread, to the bit."""
 
     def __init__(self, problem: Problem, options: DDPOptions | None, threads: int | None):
+        from ..workers import default_threads
+
         if options is not None and not isinstance(options, DDPOptions):
             raise TypeError(f"options must be a rs_ocp.DDPOptions or None, got {type(options).__name__}")
-        self.problem, self.threads = problem, threads
+        self.problem = problem
+        can_thread = problem.dynamics.backend.can_thread
+        self.threads = threads if threads is not None else default_threads() if can_thread else 1
+        self.concurrent = can_thread and self.threads > 1
         self.options = replace(options or problem.defaults.ddp.options or DDPOptions(), time_shift=False,
                                control_scaling=False)
         self.done, self.first_success = 0, None
-        self.totals = dict(dynamics_evals=0, jacobian_evals=0, wall_time=0.0)
+        self.totals = dict(dynamics_evals=0, jacobian_evals=0)
+        self.copies: list[Problem] = []   # the independent copies of the problem that concurrent polishes run on
+        self.started = time.perf_counter()
 
     def run(self, us_init: np.ndarray, budget: int) -> Result:
         """The polish of the controls us_init (N, nu) for at most ``budget`` iterations, counted."""
+        return self.run_all([us_init], budget)[0]
+
+    def run_all(self, starts: list[np.ndarray], budget: int) -> list[Result]:
+        """The polishes of the controls starts[k] (N, nu), each for at most ``budget`` iterations, counted in
+        the order given; concurrently where the search has threads (see the class docstring). A first Ctrl-C
+        (SIGINT, or SIGTERM within a job) stops the batch's polishes at the end of their iterations (status
+        "stopped"), as it stops a single solve; a second raises KeyboardInterrupt."""
         from . import solve
 
-        r = solve(self.problem, "ddp", us_init=us_init, max_iter=budget, options=self.options, threads=self.threads)
+        workers = min(len(starts), self.threads) if self.concurrent else 1
+        if workers < 2:
+            results = [solve(self.problem, "ddp", us_init=us, max_iter=budget, options=self.options,
+                             threads=self.threads) for us in starts]
+        else:
+            results = self._concurrently(starts, budget, workers)
+        for r in results:
+            self._count(r)
+        return results
+
+    def _concurrently(self, starts: list[np.ndarray], budget: int, workers: int) -> list[Result]:
+        """run_all's polishes on ``workers`` threads, each polish on a copy of the problem that no other polish
+        uses meanwhile, on threads // workers threads of its own."""
+        from . import solve
+
+        self.copies += [self.problem.independent_copy() for _ in range(workers - len(self.copies))]
+        free = queue.SimpleQueue()
+        for problem in self.copies[:workers]:
+            free.put(problem)
+        with sigint_stops() as interrupt:
+            def polish(us: np.ndarray) -> Result:
+                problem = free.get()
+                try:
+                    return solve(problem, "ddp", us_init=us, max_iter=budget, options=self.options,
+                                 threads=self.threads // workers, callback=lambda record: interrupt.requested)
+                finally:
+                    free.put(problem)
+
+            with ThreadPoolExecutor(workers) as pool:
+                futures = [pool.submit(polish, us) for us in starts]
+                try:
+                    return [f.result() for f in futures]
+                except BaseException:   # a second Ctrl-C, or a polish that raised: the others stop too
+                    interrupt.requested = True
+                    raise
+
+    def _count(self, r: Result) -> None:
         if self.first_success is None and r.extra.get("first_success") is not None:
             self.first_success = self.done + r.extra["first_success"]
         self.done += r.iterations
         for k in self.totals:
             self.totals[k] += getattr(r, k)
-        return r
 
     def record(self) -> dict:
-        """iterations, first_success and the totals, for a search's record in Result.extra."""
-        return dict(iterations=self.done, first_success=self.first_success, **self.totals)
+        """iterations, first_success, the totals, wall_time (seconds since the search began) and
+        contact_solve_on_copies, for a search's record in Result.extra."""
+        counts = [c for c in (p.dynamics.backend.contact_counts() for p in self.copies) if c is not None]
+        on_copies = {k: int(sum(getattr(c, k) for c in counts)) for k in counts[0]._fields} if counts else None
+        return dict(iterations=self.done, first_success=self.first_success, **self.totals,
+                    wall_time=time.perf_counter() - self.started, contact_solve_on_copies=on_copies)
 
 
 def fold_search(problem: Problem, result: Result, polished: Result, name: str, chosen: str) -> Result:
@@ -57,11 +121,11 @@ def fold_search(problem: Problem, result: Result, polished: Result, name: str, c
     search's record (Polishes.record and the search's own keys); ``chosen``: what the polished candidate is
     (e.g. "controls shifted 12 nodes"). The polished trajectory, status and gains are taken where it ranks
     before the solve's own (``standing``); either way ``iterations``, ``dynamics_evals``, ``jacobian_evals`` and
-    ``wall_time`` count the whole search, ``history`` is the solve's followed by the chosen polish's iterations
-    (one level past the last: eps = 0; numbered on from the last record, the other candidates' polishes counted
-    in ``iterations`` but not recorded), ``extra["first_success"]`` counts the search's iterations where the
-    solve itself never met the criterion, and ``extra[name]`` is the search's record with "improved" (whether
-    its trajectory was taken) and "cost_before"."""
+    ``wall_time`` count the whole search, ``history`` is the solve's followed by
+    the chosen polish's iterations (one level past the last: eps = 0; numbered on from the last record, the other
+    candidates' polishes counted in ``iterations`` but not recorded), ``extra["first_success"]`` counts the
+    search's iterations where the solve itself never met the criterion, and ``extra[name]`` is the search's
+    record with "improved" (whether its trajectory was taken) and "cost_before"."""
     search = polished.extra[name]
     improved = standing(problem, polished) < standing(problem, result)
     out = replace(result, extra=dict(result.extra), history=list(result.history))

@@ -85,14 +85,12 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
     def key(s: int):
         return (*standing(problem, polished[s]), abs(s))
 
-    def polish(candidates) -> None:
-        for s in candidates:
-            if s not in polished and low <= s <= high:
-                polished[s] = polishes.run(shift_controls(us, s), scan_iter)
+    def polish(candidates) -> None:   # the shifts not polished yet, as one batch (Polishes.run_all)
+        todo = [s for s in dict.fromkeys(candidates) if s not in polished and low <= s <= high]
+        polished.update(zip(todo, polishes.run_all([shift_controls(us, s) for s in todo], scan_iter)))
 
     if search == "grid":
-        polish(range(low, high + 1, step))
-        polish([0])
+        polish([*range(low, high + 1, step), 0])
         best = min(polished, key=key)
         polish(range(best - step + 1, best + step))
     else:
