@@ -250,28 +250,34 @@ def test_a_problems_independent_copy_shares_no_state_that_a_solve_changes():
     assert np.array_equal(problem.true_evaluation(us)[0], twin.true_evaluation(us)[0])
 
 
-def test_a_ctrl_c_during_a_batch_of_concurrent_polishes_stops_them_and_the_solve_returns(monkeypatch):
-    """SIGINT while a batch's polishes run on two threads: they stop at the end of their iteration (as a
-    single polish does on one thread), and the solve returns its Result instead of raising."""
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_ctrl_c_during_a_search_stops_it_and_the_solve_returns_the_best_so_far_as_stopped(monkeypatch, threads):
+    """SIGINT while the time-shift search's first batch is being polished (on one thread, or one polish a thread
+    on two): the polishes in flight stop at the end of their iteration, none starts after them, and the solve
+    returns the best polished so far with status "stopped", instead of raising."""
     from rs_ocp.solvers import polish_search
 
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)   # as in a terminal
-    original, batches = polish_search.Polishes._concurrently, []
+    original, batches = polish_search.Polishes.run_all, []
 
-    def interrupted(self, starts, budget, workers):
+    def interrupted(self, starts, budget):
         if not batches:   # the first batch: a Ctrl-C once its polishes are under way
             threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
         batches.append(len(starts))
-        return original(self, starts, budget, workers)
+        return original(self, starts, budget)
 
-    monkeypatch.setattr(polish_search.Polishes, "_concurrently", interrupted)
+    monkeypatch.setattr(polish_search.Polishes, "run_all", interrupted)
     problem = problems.make("double-pendulum-friction")   # its polishes from 3 RDDP iterations: 33-189 iterations
     options = DDPOptions(time_shift=TimeShift(shifts=(0, 3), step=1, max_iter=300))
     try:
-        runs = [solve(problem, smoothing=Smoothing(2), seed=0, max_iter=3, options=options, threads=2)
-                for _ in range(2)]
+        stopped = solve(problem, smoothing=Smoothing(2), seed=0, max_iter=3, options=options, threads=threads)
     finally:
         signal.signal(signal.SIGINT, previous)
-    stopped, whole = (r.extra["time_shift"] for r in runs)
-    assert batches[0] == 4 and stopped["iterations"] < whole["iterations"] / 2
-    assert np.isfinite(runs[0].cost) and len(stopped["candidates"]) == len(whole["candidates"])
+    batches_stopped = list(batches)
+    whole = solve(problem, smoothing=Smoothing(2), seed=0, max_iter=3, options=options, threads=threads)
+    assert batches_stopped == [4]   # the refinement around the best never started
+    assert stopped.status == "stopped" and stopped.extra["interrupted"] == "SIGINT"
+    search = stopped.extra["time_shift"]
+    assert search["interrupted"] == "SIGINT" and search["iterations"] < whole.extra["time_shift"]["iterations"] / 2
+    assert whole.status != "stopped" and whole.extra["time_shift"]["interrupted"] is None
+    assert np.isfinite(stopped.cost) and stopped.iterations == 3 + search["iterations"]

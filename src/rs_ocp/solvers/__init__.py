@@ -170,10 +170,10 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         result = run_continuation(problem, schedule, solver, us, method=method, smoothing=smoothing, seed=seed,
                                   max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
                                   verbose=verbose)
-        if method == "ddp" and schedule.smoothed and result.status != "stopped":   # the global steps, in order
-            if options.time_shift:
+        if method == "ddp" and schedule.smoothed:   # the global steps, in order, unless a Ctrl-C stopped the solve
+            if options.time_shift and result.status != "stopped":
                 result = with_time_shift(problem, result, options, threads=backend.threads)
-            if options.control_scaling:
+            if options.control_scaling and result.status != "stopped":
                 result = with_control_scaling(problem, result, options, threads=backend.threads)
     result.extra["threads"] = backend.threads
     if counts_before is not None:   # this problem's, and those of the searches' polishes on copies of it

@@ -56,30 +56,31 @@ def control_scaling_polish(problem: Problem, start: Result | np.ndarray,
     order they ran."""
     us = problem.check_controls(start.us if isinstance(start, Result) else start, "start")
     settings = ControlScaling(scales, max_iter, rounds)   # names a bad setting
-    polishes = Polishes(problem, options, threads)
     xs, cost, violation = problem.true_evaluation(us)
     to_beat = (not problem.success(xs, us), problem.rank(cost, violation))   # the start's own standing
     top, origin, candidates, k = None, us, [], 0   # top: (the best polish so far, its round, channel, factor)
-    for k in range(settings.rounds):
-        improved = False
-        pairs = [(j, s) for j in range(problem.nu) for s in settings.scales]   # a round's candidates: one batch
-        polished = polishes.run_all([scale_controls(origin, j, s, problem.u_lower, problem.u_upper)
-                                     for j, s in pairs], settings.max_iter)
-        for (j, s), r in zip(pairs, polished):
-            candidates.append(dict(round=k, channel=j, factor=s, cost=float(r.cost),
-                                   violation=float(r.max_violation), success=bool(r.success),
-                                   iterations=int(r.iterations)))
-            key = standing(problem, r)
-            if top is None or key < standing(problem, top[0]):
-                top = (r, k, j, s)
-            if key < to_beat:
-                to_beat, improved = key, True
-        if not improved:
-            break
-        origin = top[0].us   # the next round's candidates are made from the best so far
-    best = top[0]
-    best.extra["control_scaling"] = dict(rounds=k + 1, chosen=dict(round=top[1], channel=top[2], factor=top[3]),
-                                         **polishes.record(), candidates=candidates)
+    with Polishes(problem, options, threads) as polishes:
+        for k in range(settings.rounds):
+            improved = False
+            pairs = [(j, s) for j in range(problem.nu) for s in settings.scales]   # a round's candidates: a batch
+            polished = polishes.run_all([scale_controls(origin, j, s, problem.u_lower, problem.u_upper)
+                                         for j, s in pairs], settings.max_iter)
+            for (j, s), r in zip(pairs, polished):
+                candidates.append(dict(round=k, channel=j, factor=s, cost=float(r.cost),
+                                       violation=float(r.max_violation), success=bool(r.success),
+                                       iterations=int(r.iterations)))
+                key = standing(problem, r)
+                if top is None or key < standing(problem, top[0]):
+                    top = (r, k, j, s)
+                if key < to_beat:
+                    to_beat, improved = key, True
+            if not improved or polishes.interrupted:   # (a Ctrl-C: the best of the polishes so far)
+                break
+            origin = top[0].us   # the next round's candidates are made from the best so far
+        best = top[0]
+        best.extra["control_scaling"] = dict(rounds=k + 1, chosen=dict(round=top[1], channel=top[2],
+                                                                       factor=top[3]),
+                                             **polishes.record(), candidates=candidates)
     return best
 
 

@@ -24,12 +24,21 @@ def standing(problem: Problem, r: Result) -> tuple:
     return (not r.success, problem.rank(r.cost, r.max_violation))
 
 
+class SearchStopped(Exception):
+    """Raised by Polishes.check once a Ctrl-C has stopped the search (its polishes so far are kept)."""
+
+
 class Polishes:
     """Classical DDP on the true problem (``rs_ocp.solve(problem, "ddp", us_init=...)``) with ``options`` (their
     global steps turned off), counted over one search: the iterations done, those done when a polish's true
     rollout first met the task's criterion (None while none has), the dynamics and Jacobian evaluations, the
     wall seconds, and the contact solves of the polishes run on copies of the problem (below; ContactCounts'
     fields, None where none ran there: ``solve`` adds them to the problem's own).
+
+    A context manager: within it a first Ctrl-C (SIGINT, or SIGTERM within a job) stops the polish in flight
+    (all of a concurrent batch's) at the end of its iteration, and no polish starts after it (``interrupted``
+    names the signal; ``check`` raises SearchStopped), so that the search returns the best of what it has
+    polished; a second raises KeyboardInterrupt.
 
     ``threads``: the threads the search may use (None: as ``solve`` chooses, rs_ocp.workers.default_threads on
     a backend that threads). Where a batch of polishes (``run_all``) has more than one and so has the search,
@@ -52,6 +61,25 @@ class Polishes:
         self.totals = dict(dynamics_evals=0, jacobian_evals=0)
         self.copies: list[Problem] = []   # the independent copies of the problem that concurrent polishes run on
         self.started = time.perf_counter()
+        self._stops = sigint_stops()
+        self.interrupt = None
+
+    def __enter__(self) -> "Polishes":
+        self.interrupt = self._stops.__enter__()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stops.__exit__(*exc)
+
+    @property
+    def interrupted(self) -> str | None:
+        """The signal that stopped the search ("SIGINT", "SIGTERM"), or None."""
+        return (self.interrupt.signal_name or "SIGINT") if self.interrupt.requested else None
+
+    def check(self) -> None:
+        """Raise SearchStopped if a signal has stopped the search."""
+        if self.interrupted:
+            raise SearchStopped(self.interrupted)
 
     def run(self, us_init: np.ndarray, budget: int) -> Result:
         """The polish of the controls us_init (N, nu) for at most ``budget`` iterations, counted."""
@@ -59,20 +87,32 @@ class Polishes:
 
     def run_all(self, starts: list[np.ndarray], budget: int) -> list[Result]:
         """The polishes of the controls starts[k] (N, nu), each for at most ``budget`` iterations, counted in
-        the order given; concurrently where the search has threads (see the class docstring). A first Ctrl-C
-        (SIGINT, or SIGTERM within a job) stops the batch's polishes at the end of their iterations (status
-        "stopped"), as it stops a single solve; a second raises KeyboardInterrupt."""
+        the order given; concurrently where the search has threads (see the class docstring). After a Ctrl-C
+        (``interrupted``), the polishes of the batch that had not started are left out: the list is shorter,
+        never empty."""
         from . import solve
 
+        if self.interrupt is None:
+            raise RuntimeError("Polishes.run_all runs within `with Polishes(...) as polishes:`")
         workers = min(len(starts), self.threads) if self.concurrent else 1
         if workers < 2:
-            results = [solve(self.problem, "ddp", us_init=us, max_iter=budget, options=self.options,
-                             threads=self.threads) for us in starts]
+            results = []
+            for us in starts:
+                results.append(solve(self.problem, "ddp", us_init=us, max_iter=budget, options=self.options,
+                                     threads=self.threads, callback=self._stopping))
+                if results[-1].extra.get("interrupted"):   # the polish's own handler took the signal
+                    self.interrupt.requested, self.interrupt.signal_name = True, results[-1].extra["interrupted"]
+                if self.interrupted:
+                    break
         else:
             results = self._concurrently(starts, budget, workers)
         for r in results:
             self._count(r)
         return results
+
+    def _stopping(self, record) -> bool:
+        """A polish's callback: stop once the search is stopped."""
+        return self.interrupt.requested
 
     def _concurrently(self, starts: list[np.ndarray], budget: int, workers: int) -> list[Result]:
         """run_all's polishes on ``workers`` threads, each polish on a copy of the problem that no other polish
@@ -83,22 +123,24 @@ class Polishes:
         free = queue.SimpleQueue()
         for problem in self.copies[:workers]:
             free.put(problem)
-        with sigint_stops() as interrupt:
-            def polish(us: np.ndarray) -> Result:
-                problem = free.get()
-                try:
-                    return solve(problem, "ddp", us_init=us, max_iter=budget, options=self.options,
-                                 threads=self.threads // workers, callback=lambda record: interrupt.requested)
-                finally:
-                    free.put(problem)
+        def polish(us: np.ndarray) -> Result | None:
+            if self.interrupt.requested:   # stopped before it started
+                return None
+            problem = free.get()
+            try:
+                return solve(problem, "ddp", us_init=us, max_iter=budget, options=self.options,
+                             threads=self.threads // workers, callback=self._stopping)
+            finally:
+                free.put(problem)
 
-            with ThreadPoolExecutor(workers) as pool:
-                futures = [pool.submit(polish, us) for us in starts]
-                try:
-                    return [f.result() for f in futures]
-                except BaseException:   # a second Ctrl-C, or a polish that raised: the others stop too
-                    interrupt.requested = True
-                    raise
+        with ThreadPoolExecutor(workers) as pool:
+            futures = [pool.submit(polish, us) for us in starts]
+            try:
+                results = [f.result() for f in futures]
+            except BaseException:   # a second Ctrl-C, or a polish that raised: the others stop too
+                self.interrupt.requested = True
+                raise
+        return [r for r in results if r is not None]
 
     def _count(self, r: Result) -> None:
         if self.first_success is None and r.extra.get("first_success") is not None:
@@ -113,7 +155,8 @@ class Polishes:
         counts = [c for c in (p.dynamics.backend.contact_counts() for p in self.copies) if c is not None]
         on_copies = {k: int(sum(getattr(c, k) for c in counts)) for k in counts[0]._fields} if counts else None
         return dict(iterations=self.done, first_success=self.first_success, **self.totals,
-                    wall_time=time.perf_counter() - self.started, contact_solve_on_copies=on_copies)
+                    wall_time=time.perf_counter() - self.started, contact_solve_on_copies=on_copies,
+                    interrupted=self.interrupted)
 
 
 def fold_search(problem: Problem, result: Result, polished: Result, name: str, chosen: str) -> Result:
@@ -125,7 +168,8 @@ def fold_search(problem: Problem, result: Result, polished: Result, name: str, c
     the chosen polish's iterations (one level past the last: eps = 0; numbered on from the last record, the other
     candidates' polishes counted in ``iterations`` but not recorded), ``extra["first_success"]`` counts the
     search's iterations where the solve itself never met the criterion, and ``extra[name]`` is the search's
-    record with "improved" (whether its trajectory was taken) and "cost_before"."""
+    record with "improved" (whether its trajectory was taken) and "cost_before". A search that a Ctrl-C
+    stopped makes the status "stopped" and ``extra["interrupted"]`` its signal."""
     search = polished.extra[name]
     improved = standing(problem, polished) < standing(problem, result)
     out = replace(result, extra=dict(result.extra), history=list(result.history))
@@ -149,6 +193,9 @@ def fold_search(problem: Problem, result: Result, polished: Result, name: str, c
         out.message = f"{result.message}; {label} polish: {chosen}, true cost {result.cost:.6g} -> {polished.cost:.6g}"
     else:
         out.message = f"{result.message}; {label} polish: no candidate ranks before the solve's own trajectory"
+    if search["interrupted"]:
+        out.status, out.extra["interrupted"] = "stopped", search["interrupted"]
+        out.message += f" (the search interrupted by {search['interrupted']}: the best of its polishes so far)"
     out.iterations = result.iterations + search["iterations"]
     out.dynamics_evals += search["dynamics_evals"]
     out.jacobian_evals += search["jacobian_evals"]

@@ -23,7 +23,7 @@ import numpy as np
 from ..problem import Problem
 from ..result import Result
 from .ddp import DDPOptions, TimeShift
-from .polish_search import Polishes, fold_search, standing
+from .polish_search import Polishes, SearchStopped, fold_search, standing
 
 GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0   # 0.618...: the fraction of a bracket kept by one golden-section step
 
@@ -79,33 +79,38 @@ def time_shift_polish(problem: Problem, start: Result | np.ndarray, shifts: tupl
     TimeShift(search, None, step, scan_iter, max_iter)   # names a bad search, step or budget
     step = (max(1, n // 25) if search == "grid" else max(2, n // 20)) if step is None else step
     scan_iter = max_iter if scan_iter is None else min(scan_iter, max_iter)
-    polishes = Polishes(problem, options, threads)
     polished: dict[int, Result] = {}
 
     def key(s: int):
         return (*standing(problem, polished[s]), abs(s))
 
-    def polish(candidates) -> None:   # the shifts not polished yet, as one batch (Polishes.run_all)
-        todo = [s for s in dict.fromkeys(candidates) if s not in polished and low <= s <= high]
-        polished.update(zip(todo, polishes.run_all([shift_controls(us, s) for s in todo], scan_iter)))
+    with Polishes(problem, options, threads) as polishes:
+        def polish(candidates) -> None:   # the shifts not polished yet, as one batch (Polishes.run_all)
+            todo = [s for s in dict.fromkeys(candidates) if s not in polished and low <= s <= high]
+            polished.update(zip(todo, polishes.run_all([shift_controls(us, s) for s in todo], scan_iter)))
+            polishes.check()
 
-    if search == "grid":
-        polish([*range(low, high + 1, step), 0])
+        try:
+            if search == "grid":
+                polish([*range(low, high + 1, step), 0])
+                centre = min(polished, key=key)
+                polish(range(centre - step + 1, centre + step))
+            else:
+                _golden_section(low, high, step, polish, key)
+        except SearchStopped:   # a Ctrl-C: the best of the shifts polished so far
+            pass
         best = min(polished, key=key)
-        polish(range(best - step + 1, best + step))
-    else:
-        _golden_section(low, high, step, polish, key)
-    best = min(polished, key=key)
-    result = polished[best]
-    if result.status == "max_iter" and max_iter > result.iterations:
-        on = polishes.run(result.us, max_iter - result.iterations)
-        if standing(problem, on) <= standing(problem, result):
-            result = on
-    result.extra["time_shift"] = dict(
-        search=search, shift=best, **polishes.record(),
-        candidates=[dict(shift=s, cost=float(r.cost), violation=float(r.max_violation), success=bool(r.success),
-                         iterations=int(r.iterations), first_success=r.extra.get("first_success"))
-                    for s, r in polished.items()])
+        result = polished[best]
+        if result.status == "max_iter" and max_iter > result.iterations and not polishes.interrupted:
+            on = polishes.run(result.us, max_iter - result.iterations)
+            if standing(problem, on) <= standing(problem, result):
+                result = on
+        result.extra["time_shift"] = dict(
+            search=search, shift=best, **polishes.record(),
+            candidates=[dict(shift=s, cost=float(r.cost), violation=float(r.max_violation),
+                             success=bool(r.success), iterations=int(r.iterations),
+                             first_success=r.extra.get("first_success"))
+                        for s, r in polished.items()])
     return result
 
 
