@@ -456,8 +456,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--starts", type=int, default=1, help="a multi-start: K solves with independent noise streams "
                                                          "from --seed, the best returned")
     p.add_argument("--first-success", action="store_true", help="end a multi-start once a start succeeds")
-    p.add_argument("--threads", type=int, default=None, help="threads of the compiled sample loop (default: the "
-                                                             "machine's cores; the Result is the same for any count)")
+    p.add_argument("--threads", type=int, default=None, help="threads of the compiled sample loop and of the "
+                                                             "searches' candidates (default: the machine's cores; "
+                                                             "the Result is the same for any count)")
     parallel(p)
 
     p = sub.add_parser("compare", help="classical vs fixed-noise vs adaptive-noise smoothing")
