@@ -281,3 +281,16 @@ def test_a_ctrl_c_during_a_search_stops_it_and_the_solve_returns_the_best_so_far
     assert search["interrupted"] == "SIGINT" and search["iterations"] < whole.extra["time_shift"]["iterations"] / 2
     assert whole.status != "stopped" and whole.extra["time_shift"]["interrupted"] is None
     assert np.isfinite(stopped.cost) and stopped.iterations == 3 + search["iterations"]
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_search_stopped_before_a_batch_still_polishes_its_first_candidate_for_one_iteration(threads):
+    """A signal that came before the batch (a SIGTERM pending in a job): the batch's first polish runs one
+    iteration, the others none, so a search always has a candidate to return."""
+    from rs_ocp.solvers.polish_search import Polishes
+
+    problem = problems.make("cube-lift", horizon=20)
+    with Polishes(problem, None, threads) as polishes:
+        polishes.interrupt.requested = True
+        results = polishes.run_all([problem.initial_controls()] * 3, 5)
+    assert len(results) == 1 and results[0].iterations == 1 and polishes.interrupted == "SIGINT"

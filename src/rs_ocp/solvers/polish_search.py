@@ -123,8 +123,9 @@ class Polishes:
         free = queue.SimpleQueue()
         for problem in self.copies[:workers]:
             free.put(problem)
-        def polish(us: np.ndarray) -> Result | None:
-            if self.interrupt.requested:   # stopped before it started
+
+        def polish(k: int, us: np.ndarray) -> Result | None:
+            if k and self.interrupt.requested:   # stopped before it started (the first always runs: never empty)
                 return None
             problem = free.get()
             try:
@@ -134,7 +135,7 @@ class Polishes:
                 free.put(problem)
 
         with ThreadPoolExecutor(workers) as pool:
-            futures = [pool.submit(polish, us) for us in starts]
+            futures = [pool.submit(polish, k, us) for k, us in enumerate(starts)]
             try:
                 results = [f.result() for f in futures]
             except BaseException:   # a second Ctrl-C, or a polish that raised: the others stop too
