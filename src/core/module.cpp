@@ -27,7 +27,9 @@ struct Core {
       : step(text, B, dt, baumgarte, max_recovery_speed, tol, max_iter, warm_previous, verify_every),
         smoother(step) {}
 
+  // the step at (x, u) into sol, with the GIL released (the state is this Core's own)
   void solve(const VectorXd& x, const VectorXd& u) {
+    nb::gil_scoped_release unlocked;
     step.configure(x, cfg);
     step.solve(cfg, u, sol);
   }
@@ -101,7 +103,10 @@ NB_MODULE(_core, m) {
       })
       .def("linearize", [](Core& c, const VectorXd& x, const VectorXd& u) {
         c.solve(x, u);
-        c.step.derivatives(c.cfg, u, c.sol, c.der);
+        {
+          nb::gil_scoped_release unlocked;
+          c.step.derivatives(c.cfg, u, c.sol, c.der);
+        }
         return nb::make_tuple(c.sol.x_next, c.der.fx, c.der.fu);
       })
       .def("step_batch", [](Core& c, const VectorXd& x, const RowRef& us) {
@@ -119,15 +124,15 @@ NB_MODULE(_core, m) {
         const Index M = us.rows(), ndx = 2 * c.step.nv(), nu = c.step.nu();
         RowMatrixXd xs(M, x.size()), fx(M * ndx, ndx), fu(M * ndx, nu);
         {
-        nb::gil_scoped_release unlocked;
-        for (Index i = 0; i < M; ++i) {
-          const VectorXd u = us.row(i).transpose();
-          c.step.solve(c.cfg, u, c.sol);
-          c.step.derivatives(c.cfg, u, c.sol, c.der);
-          xs.row(i) = c.sol.x_next.transpose();
-          fx.middleRows(i * ndx, ndx) = c.der.fx;
-          fu.middleRows(i * ndx, ndx) = c.der.fu;
-        }
+          nb::gil_scoped_release unlocked;
+          for (Index i = 0; i < M; ++i) {
+            const VectorXd u = us.row(i).transpose();
+            c.step.solve(c.cfg, u, c.sol);
+            c.step.derivatives(c.cfg, u, c.sol, c.der);
+            xs.row(i) = c.sol.x_next.transpose();
+            fx.middleRows(i * ndx, ndx) = c.der.fx;
+            fu.middleRows(i * ndx, ndx) = c.der.fu;
+          }
         }
         return nb::make_tuple(xs, fx, fu);
       })
@@ -141,7 +146,10 @@ NB_MODULE(_core, m) {
       })
       .def("derivatives", [](Core& c, const VectorXd& x, const VectorXd& u) {
         c.solve(x, u);
-        c.step.derivatives(c.cfg, u, c.sol, c.der, true);
+        {
+          nb::gil_scoped_release unlocked;
+          c.step.derivatives(c.cfg, u, c.sol, c.der, true);
+        }
         return nb::make_tuple(c.der.fx, c.der.fu, c.der.dlam, c.der.dc);
       })
       .def("smoothed_node", [](Core& c, const VectorXd& x, const VectorXd& u, const RowRef& Z, double eps,
@@ -176,10 +184,9 @@ NB_MODULE(_core, m) {
         Index stepped = 0;
         double cost;
         {
-        nb::gil_scoped_release unlocked;
-        cost = forward(c.step, c.smoother, running, terminal, x0, xs_ref, us_ref, policy, alpha, Z,
-                                    samples, options(eps, false, false, false), bounds, xs, us, stepped,
-                                    with_true ? &xs_true : nullptr);
+          nb::gil_scoped_release unlocked;
+          cost = forward(c.step, c.smoother, running, terminal, x0, xs_ref, us_ref, policy, alpha, Z, samples,
+                         options(eps, false, false, false), bounds, xs, us, stepped, with_true ? &xs_true : nullptr);
         }
         nb::object true_states = nb::none();
         if (with_true) true_states = nb::cast(xs_true);
@@ -194,10 +201,9 @@ NB_MODULE(_core, m) {
         policy.K = K;
         std::vector<ForwardRollout> rollouts;
         {
-        nb::gil_scoped_release unlocked;
-        rollouts =
-            forward_steps(c.smoother, running, terminal, c.step, x0, xs_ref, us_ref, policy, alphas, Z, samples,
-                          options(eps, false, false, false), Bounds{bounded, lower, upper});
+          nb::gil_scoped_release unlocked;
+          rollouts = forward_steps(c.smoother, running, terminal, c.step, x0, xs_ref, us_ref, policy, alphas, Z,
+                                   samples, options(eps, false, false, false), Bounds{bounded, lower, upper});
         }
         nb::list out;
         for (const ForwardRollout& f : rollouts) out.append(nb::make_tuple(f.xs, f.us, f.cost, f.stepped));
@@ -212,8 +218,8 @@ NB_MODULE(_core, m) {
         Estimates e;
         RowMatrixXd xs;
         {
-        nb::gil_scoped_release unlocked;
-        xs = c.smoother.rollout(x0, us, Z, samples, options(eps, zero_order, derivatives, stderr_), e);
+          nb::gil_scoped_release unlocked;
+          xs = c.smoother.rollout(x0, us, Z, samples, options(eps, zero_order, derivatives, stderr_), e);
         }
         return nb::make_tuple(xs, estimates(e));
       });

@@ -90,16 +90,13 @@ class Polishes:
         the order given; concurrently where the search has threads (see the class docstring). After a Ctrl-C
         (``interrupted``), the polishes of the batch that had not started are left out: the list is shorter,
         never empty."""
-        from . import solve
-
         if self.interrupt is None:
             raise RuntimeError("Polishes.run_all runs within `with Polishes(...) as polishes:`")
         workers = min(len(starts), self.threads) if self.concurrent else 1
         if workers < 2:
             results = []
             for us in starts:
-                results.append(solve(self.problem, "ddp", us_init=us, max_iter=budget, options=self.options,
-                                     threads=self.threads, callback=self._stopping))
+                results.append(self._polish(self.problem, us, budget, self.threads))
                 if results[-1].extra.get("interrupted"):   # the polish's own handler took the signal
                     self.interrupt.requested, self.interrupt.signal_name = True, results[-1].extra["interrupted"]
                 if self.interrupted:
@@ -110,15 +107,17 @@ class Polishes:
             self._count(r)
         return results
 
-    def _stopping(self, record) -> bool:
-        """A polish's callback: stop once the search is stopped."""
-        return self.interrupt.requested
+    def _polish(self, problem: Problem, us: np.ndarray, budget: int, threads: int) -> Result:
+        """One polish of us (N, nu) on ``problem`` (this search's or a copy of it), stopped at the end of an
+        iteration once the search is stopped."""
+        from . import solve
+
+        return solve(problem, "ddp", us_init=us, max_iter=budget, options=self.options, threads=threads,
+                     callback=lambda record: self.interrupt.requested)
 
     def _concurrently(self, starts: list[np.ndarray], budget: int, workers: int) -> list[Result]:
         """run_all's polishes on ``workers`` threads, each polish on a copy of the problem that no other polish
         uses meanwhile, on threads // workers threads of its own."""
-        from . import solve
-
         self.copies += [self.problem.independent_copy() for _ in range(workers - len(self.copies))]
         free = queue.SimpleQueue()
         for problem in self.copies[:workers]:
@@ -129,8 +128,7 @@ class Polishes:
                 return None
             problem = free.get()
             try:
-                return solve(problem, "ddp", us_init=us, max_iter=budget, options=self.options,
-                             threads=self.threads // workers, callback=self._stopping)
+                return self._polish(problem, us, budget, self.threads // workers)
             finally:
                 free.put(problem)
 
