@@ -33,7 +33,9 @@ dt = 2.5 ms because the leg's joints turn at 50+ rad/s in a jump. On both models
 time-shift search (``DDPOptions(time_shift=True)``: the controls shifted in time, each shift polished by
 classical DDP on the true problem), which moves the jump's timing, then the control-scaling search
 (``control_scaling=True``: the hip's or the knee's torques scaled, each candidate polished), which takes back
-the torque the smoothed solutions spend holding the hip on its stop, where it has no gradient. The solver
+the torque the smoothed solutions spend holding the hip on its stop, where it has no gradient, then the
+stop-release polish (``stop_release=True``: the hip's and the knee's stops that the jump reaches, bar the
+knee's stance stop, as path constraints for one polish), which leads the joints off them. The solver
 defaults and what they achieve: docs/problems/solo-leg-jump.md; how they were chosen: docs/problems/history.md.
 
 Needs example-robot-data (``pip install "rs_ocp[robots]"``; Crocoddyl brings it too).
@@ -59,11 +61,13 @@ BASE_HALF_HEIGHT = 0.025   # m, the underside of Solo's body below the base fram
 
 # both models: RDDP ends with the time-shift search (rs_ocp.solvers.time_shift), which moves the jump's timing,
 # then the control-scaling search (rs_ocp.solvers.control_scaling), which takes back the effort a joint spends
-# on its stop (the schedule tuned on the whole robot in earlier rounds, the searches on the test stand)
+# on its stop, then the stop-release polish (rs_ocp.solvers.stop_release), which leads a joint off the stops it
+# reaches (the schedule tuned on the whole robot in earlier rounds, the searches on the test stand)
 DEFAULTS = SolverDefaults(AdaptiveSchedule(eps0=1.0, alpha0=1e-2, eps_min=1e-2, alpha_min=1e-4, warmup_iters=20,
                                            redraws=3, polish=True),
                           ddp=MethodDefaults(samples=16, max_iter=300, max_iter_per_level=20,
-                                             options=DDPOptions(time_shift=True, control_scaling=True)),
+                                             options=DDPOptions(time_shift=True, control_scaling=True,
+                                                                stop_release=True)),
                           ipopt=MethodDefaults(samples=16, max_iter=400, max_iter_per_level=30))
 
 

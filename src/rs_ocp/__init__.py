@@ -8,9 +8,10 @@ from .result import IterationRecord, Result, ResultFileError
 from .schedule import AdaptiveSchedule, FixedSchedule, NoSmoothing, Schedule
 from .smoothing import Estimate, SmoothedDynamics, Smoothing
 from .solvers import METHODS, make_schedule, solve
-from .solvers.ddp import ControlScaling, DDPOptions, TimeShift
+from .solvers.ddp import ControlScaling, DDPOptions, StopRelease, TimeShift
 from .solvers.control_scaling import control_scaling_polish, scale_controls
 from .solvers.multiple_shooting import IpoptOptions
+from .solvers.stop_release import released_problem, stop_release_polish, touched_stops
 from .solvers.time_shift import shift_controls, time_shift_polish
 
 __version__ = "0.1.0"
@@ -29,6 +30,7 @@ __all__ = [
     "Dynamics", "Estimate", "FixedSchedule", "FramePositionCost", "IpoptOptions", "IterationRecord", "LinearDynamics",
     "METHODS", "MethodDefaults", "MultibodyStateSpace", "NCPDynamics", "NoSmoothing", "PinocchioDynamics", "Problem",
     "Result", "ResultFileError", "Schedule", "SmoothedDynamics", "Smoothing", "SolverDefaults", "StateCost",
-    "StateSpace", "SumCost", "TimeShift", "actuation_matrix", "control_scaling_polish", "finite_difference_jacobians",
-    "interpolated_states", "make_schedule", "scale_controls", "shift_controls", "solve", "time_shift_polish",
+    "StateSpace", "StopRelease", "SumCost", "TimeShift", "actuation_matrix", "control_scaling_polish",
+    "finite_difference_jacobians", "interpolated_states", "make_schedule", "released_problem", "scale_controls",
+    "shift_controls", "solve", "stop_release_polish", "time_shift_polish", "touched_stops",
 ]

@@ -416,8 +416,8 @@ class JointFriction(_RowPiece):
 
 
 class JointLimit(_RowPiece):
-    """Position limits (lower, upper) of one-dof joints: one row per lower and per upper limit, lambda >= 0 on
-    each. Modes per row: active, inactive."""
+    """Position limits (lower, upper) of one-dof joints: one row per finite lower and per finite upper limit,
+    lambda >= 0 on each. Modes per row: active, inactive."""
 
     kind = "limit"
     has_gaps = True
@@ -425,7 +425,6 @@ class JointLimit(_RowPiece):
 
     def __init__(self, names: list[str]):
         self.joint_names = list(names)
-        self.row_labels = [f"limit {name} {side}" for side in ("lower", "upper") for name in names]
 
     def bind(self, model, start, dt):
         self.start = start
@@ -434,6 +433,11 @@ class JointLimit(_RowPiece):
             ids.append(model.getJointId(name))
         cm = pin.JointLimitConstraintModel(model, ids)
         self.size = cm.lowerResidualSize() + cm.upperResidualSize()
+        sides = (("lower", model.lowerPositionLimit), ("upper", model.upperPositionLimit))
+        self.row_labels = [f"limit {name} {side}" for side, limit in sides for name in self.joint_names
+                           if np.isfinite(limit[model.joints[model.getJointId(name)].idx_q])]
+        if len(self.row_labels) != self.size:
+            raise RuntimeError(f"{len(self.row_labels)} limit rows labelled, Pinocchio has {self.size}")
         return cm
 
     def add_to_compiled(self, core, model):

@@ -90,7 +90,7 @@ class NCPDynamics(BackendDynamics):
     dt : time step > 0.
     contacts : ContactPoint list.
     joint_friction : {joint name: dry friction torque/force >= 0 (float, or one value per joint dof)}.
-    joint_limits : {joint name: (lower, upper)} for one-dof joints.
+    joint_limits : {joint name: (lower, upper)} for one-dof joints; a side at -inf / +inf has no stop.
     actuated_joints : joint names whose dofs receive the controls (all dofs when None).
     actuation : B (nv, nu), controls to generalised forces; overrides actuated_joints when given.
     baumgarte : gain of the gap law in (0, 1].
@@ -129,6 +129,9 @@ class NCPDynamics(BackendDynamics):
                  verify_every: int = 25, admm_polish: bool = True, backend: str = "auto"):
         from ..backends import bind
 
+        self._arguments = dict(model=pin.Model(model), dt=dt, contacts=tuple(contacts), joint_friction=joint_friction,
+                               actuated_joints=actuated_joints, actuation=actuation, baumgarte=baumgarte,
+                               solver=solver, ground_height=ground_height, max_recovery_speed=max_recovery_speed)
         self.model = pin.Model(model)
         self.dt = real_number("dt", dt, minimum=0.0, strict=True)
         self.baumgarte = real_number("baumgarte", baumgarte, minimum=0.0, strict=True)
@@ -151,6 +154,7 @@ class NCPDynamics(BackendDynamics):
         self.data = self.model.createData()
         if joint_friction:
             self.pieces.append(JointFriction(self.model, joint_friction_levels(self.model, joint_friction)))
+        self.joint_limits: dict[str, tuple[float, float]] = {}   # {joint: (lower, upper)}, as given
         if joint_limits:
             self.pieces.append(JointLimit(self._set_limits(joint_limits)))
         self._cmodels, self._cdatas = pin.StdVec_ConstraintModel(), pin.StdVec_ConstraintData()
@@ -192,26 +196,34 @@ class NCPDynamics(BackendDynamics):
         return [p.frame_id for p in self.pieces if isinstance(p, PointContact)]
 
     def _set_limits(self, joint_limits: dict) -> list[str]:
-        """Write the limits into the model's position limits; returns the joint names in q order."""
-        lower = np.full(self.model.nq, -np.inf)
-        upper = np.full(self.model.nq, np.inf)
+        """Write the limits into the model's position limits (an infinite side: no stop there) and keep them in
+        ``joint_limits``; returns the joint names in q order."""
         names = []
         for name in joint_limits:
             if not self.model.existJointName(name):
                 raise ValueError(f"joint_limits: the model has no joint named {name!r}")
+        lower, upper = self.model.lowerPositionLimit.copy(), self.model.upperPositionLimit.copy()
         for name, bounds in sorted(joint_limits.items(),
                                    key=lambda kv: self.model.joints[self.model.getJointId(kv[0])].idx_q):
             joint = self.model.joints[self.model.getJointId(name)]
             if joint.nq != 1 or joint.nv != 1:
                 raise ValueError(f"joint_limits[{name!r}]: only one-dof joints are supported")
             lo, hi = (float(b) for b in bounds)
-            if not lo < hi:
-                raise ValueError(f"joint_limits[{name!r}] must be (lower, upper) with lower < upper")
+            if not lo < hi or np.isnan(lo) or np.isnan(hi) or (np.isinf(lo) and np.isinf(hi)):
+                raise ValueError(f"joint_limits[{name!r}] must be (lower, upper) with lower < upper and one of "
+                                 f"them finite, got {bounds!r}")
             lower[joint.idx_q], upper[joint.idx_q] = lo, hi
+            self.joint_limits[name] = (lo, hi)
             names.append(name)
-        self.model.lowerPositionLimit = np.where(np.isfinite(lower), lower, self.model.lowerPositionLimit)
-        self.model.upperPositionLimit = np.where(np.isfinite(upper), upper, self.model.upperPositionLimit)
+        self.model.lowerPositionLimit, self.model.upperPositionLimit = lower, upper
         return names
+
+    def with_joint_limits(self, joint_limits: dict) -> "NCPDynamics":
+        """The same dynamics (model, contacts, friction, actuation, solver settings as they are now, backend)
+        with other joint limits, {joint name: (lower, upper)} as the constructor takes them."""
+        return NCPDynamics(**self._arguments, joint_limits=joint_limits, tol=self.tol, max_iter=self.max_iter,
+                           warm_start=self.warm_start, verify_every=self.verify_every, admm_polish=self.admm_polish,
+                           backend=self.backend.name)
 
     def configure_solver(self, tol: float | None = None, max_iter: int | None = None,
                          warm_start: str | None = None, verify_every: int | None = None,

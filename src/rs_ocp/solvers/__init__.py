@@ -16,6 +16,7 @@ from ._continuation import run_continuation
 from .control_scaling import with_control_scaling
 from .ddp import DDPOptions, DDPSolver
 from .multiple_shooting import IpoptOptions, IpoptSolver
+from .stop_release import with_stop_release
 from .time_shift import with_time_shift
 
 METHODS = ("ddp", "ipopt")
@@ -175,12 +176,14 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
                 result = with_time_shift(problem, result, options, threads=backend.threads)
             if options.control_scaling and result.status != "stopped":
                 result = with_control_scaling(problem, result, options, threads=backend.threads)
+            if options.stop_release and result.status != "stopped":
+                result = with_stop_release(problem, result, options, threads=backend.threads)
     result.extra["threads"] = backend.threads
     if counts_before is not None:   # this problem's, and those of the searches' polishes on copies of it
         counts = backend.contact_counts()
         result.extra["contact_solve"] = {k: int(getattr(counts, k) - getattr(counts_before, k))
                                          for k in counts._fields}
-        for search in ("time_shift", "control_scaling"):
+        for search in ("time_shift", "control_scaling", "stop_release"):
             for k, n in ((result.extra.get(search) or {}).get("contact_solve_on_copies") or {}).items():
                 result.extra["contact_solve"][k] += n
     return result

@@ -100,6 +100,21 @@ class ControlScaling:
 
 
 @dataclass(frozen=True)
+class StopRelease:
+    """How ``stop_release_polish`` takes a solution off the joint stops it rests on: the stops the true rollout
+    reaches within ``touch_tol`` (the joint's unit: rad, m) at some node, other than those the start rests on,
+    are replaced by path constraints, the controls polished there by classical DDP (augmented Lagrangian) for
+    at most ``max_iter`` iterations, then on the true problem for at most ``max_iter`` more."""
+
+    max_iter: int = 300
+    touch_tol: float = 1e-3
+
+    def __post_init__(self):
+        positive_int("max_iter", self.max_iter)
+        real_number("touch_tol", self.touch_tol, minimum=0.0, strict=True)
+
+
+@dataclass(frozen=True)
 class DDPOptions:
     """reg_* bound and scale the regularisation of Q_uu; armijo is the fraction of the predicted decrease a
     step must achieve; steps are the line-search step lengths tried in order; resample: "iteration" (new
@@ -121,7 +136,10 @@ class DDPOptions:
     control_scaling: then the control-scaling search (rs_ocp.solvers.control_scaling.with_control_scaling: one
     control's amplitude scaled, each candidate polished on the true problem), for problems whose solutions rest
     a joint on a stop or a contact where its torque has no gradient; True at ControlScaling's defaults, a
-    rs_ocp.ControlScaling with its settings."""
+    rs_ocp.ControlScaling with its settings; stop_release: then the stop-release polish
+    (rs_ocp.solvers.stop_release.with_stop_release: the joint stops the solution rests on replaced by path
+    constraints for one polish, then the true problem's), for the same problems; True at StopRelease's
+    defaults, a rs_ocp.StopRelease with its settings."""
 
     reg_init: float = 1e-9
     reg_min: float = 1e-9
@@ -140,6 +158,7 @@ class DDPOptions:
     multiplier_every: int = 10
     time_shift: bool | TimeShift = False
     control_scaling: bool | ControlScaling = False
+    stop_release: bool | StopRelease = False
 
     def __post_init__(self):
         if self.resample not in RESAMPLING:
@@ -158,6 +177,9 @@ class DDPOptions:
         if not isinstance(self.control_scaling, (bool, ControlScaling)):
             raise TypeError(f"control_scaling must be a bool or a rs_ocp.ControlScaling, got "
                             f"{type(self.control_scaling).__name__}")
+        if not isinstance(self.stop_release, (bool, StopRelease)):
+            raise TypeError(f"stop_release must be a bool or a rs_ocp.StopRelease, got "
+                            f"{type(self.stop_release).__name__}")
 
     @property
     def time_shift_settings(self) -> TimeShift | None:
@@ -168,6 +190,11 @@ class DDPOptions:
     def control_scaling_settings(self) -> ControlScaling | None:
         """The control-scaling search's settings (None: no search)."""
         return ControlScaling() if self.control_scaling is True else self.control_scaling or None
+
+    @property
+    def stop_release_settings(self) -> StopRelease | None:
+        """The stop-release polish's settings (None: none)."""
+        return StopRelease() if self.stop_release is True else self.stop_release or None
 
 
 @dataclass

@@ -32,8 +32,9 @@ class Polishes:
     """Classical DDP on the true problem (``rs_ocp.solve(problem, "ddp", us_init=...)``) with ``options`` (their
     global steps turned off), counted over one search: the iterations done, those done when a polish's true
     rollout first met the task's criterion (None while none has), the dynamics and Jacobian evaluations, the
-    wall seconds, and the contact solves of the polishes run on copies of the problem (below; ContactCounts'
-    fields, None where none ran there: ``solve`` adds them to the problem's own).
+    wall seconds, and the contact solves of the polishes run on copies of the problem (below) or on other
+    problems (``run``'s problem) (ContactCounts' fields, None where none ran there: ``solve`` adds them to the
+    problem's own).
 
     A context manager: within it a first Ctrl-C (SIGINT, or SIGTERM within a job) stops the polish in flight
     (all of a concurrent batch's) at the end of its iteration, and no polish starts after it (``interrupted``
@@ -60,6 +61,7 @@ class Polishes:
         self.done, self.first_success = 0, None
         self.totals = dict(dynamics_evals=0, jacobian_evals=0)
         self.copies: list[Problem] = []   # the independent copies of the problem that concurrent polishes run on
+        self.others: list[Problem] = []   # other problems polished on (``run``'s problem), counted as the copies
         self.started = time.perf_counter()
         self._stops = sigint_stops()
         self.interrupt = None
@@ -81,9 +83,19 @@ class Polishes:
         if self.interrupted:
             raise SearchStopped(self.interrupted)
 
-    def run(self, us_init: np.ndarray, budget: int) -> Result:
-        """The polish of the controls us_init (N, nu) for at most ``budget`` iterations, counted."""
-        return self.run_all([us_init], budget)[0]
+    def run(self, us_init: np.ndarray, budget: int, problem: Problem | None = None) -> Result:
+        """The polish of the controls us_init (N, nu) for at most ``budget`` iterations, counted; on ``problem``
+        where given (another problem of the same dimensions, e.g. rs_ocp.solvers.stop_release's, whose
+        successes first_success leaves out), else on the search's."""
+        if problem is None or problem is self.problem:
+            return self.run_all([us_init], budget)[0]
+        if self.interrupt is None:
+            raise RuntimeError("Polishes.run runs within `with Polishes(...) as polishes:`")
+        if all(p is not problem for p in self.others):
+            self.others.append(problem)
+        result = self._one(problem, us_init, budget)
+        self._count(result, judged=False)
+        return result
 
     def run_all(self, starts: list[np.ndarray], budget: int) -> list[Result]:
         """The polishes of the controls starts[k] (N, nu), each for at most ``budget`` iterations, counted in
@@ -96,9 +108,7 @@ class Polishes:
         if workers < 2:
             results = []
             for us in starts:
-                results.append(self._polish(self.problem, us, budget, self.threads))
-                if results[-1].extra.get("interrupted"):   # the polish's own handler took the signal
-                    self.interrupt.requested, self.interrupt.signal_name = True, results[-1].extra["interrupted"]
+                results.append(self._one(self.problem, us, budget))
                 if self.interrupted:
                     break
         else:
@@ -106,6 +116,13 @@ class Polishes:
         for r in results:
             self._count(r)
         return results
+
+    def _one(self, problem: Problem, us: np.ndarray, budget: int) -> Result:
+        """One polish on this thread, the search stopped where the polish's own handler took a signal."""
+        result = self._polish(problem, us, budget, self.threads)
+        if result.extra.get("interrupted"):
+            self.interrupt.requested, self.interrupt.signal_name = True, result.extra["interrupted"]
+        return result
 
     def _polish(self, problem: Problem, us: np.ndarray, budget: int, threads: int) -> Result:
         """One polish of us (N, nu) on ``problem`` (this search's or a copy of it), stopped at the end of an
@@ -141,8 +158,9 @@ class Polishes:
                 raise
         return [r for r in results if r is not None]
 
-    def _count(self, r: Result) -> None:
-        if self.first_success is None and r.extra.get("first_success") is not None:
+    def _count(self, r: Result, judged: bool = True) -> None:
+        """Add a polish's counts; ``judged``: it ran on the search's problem, whose criterion first_success is."""
+        if judged and self.first_success is None and r.extra.get("first_success") is not None:
             self.first_success = self.done + r.extra["first_success"]
         self.done += r.iterations
         for k in self.totals:
@@ -151,7 +169,8 @@ class Polishes:
     def record(self) -> dict:
         """iterations, first_success, the totals, wall_time (seconds since the search began) and
         contact_solve_on_copies, for a search's record in Result.extra."""
-        counts = [c for c in (p.dynamics.backend.contact_counts() for p in self.copies) if c is not None]
+        counts = [c for c in (p.dynamics.backend.contact_counts() for p in self.copies + self.others)
+                  if c is not None]
         on_copies = {k: int(sum(getattr(c, k) for c in counts)) for k in counts[0]._fields} if counts else None
         return dict(iterations=self.done, first_success=self.first_success, **self.totals,
                     wall_time=time.perf_counter() - self.started, contact_solve_on_copies=on_copies,
