@@ -48,8 +48,8 @@ BEST_KNOWN: dict[str, tuple[float, str]] = {
     "quadrotor-takeoff": (0.312023, "the closed form problems.quadrotor.vertical_optimum"),
     "solo-leg-jump": (0.968734, "start 1 of the 4-start RDDP solve of seed 18 at the defaults (both searches), then "
                                  "classical DDP (2026-12-25)"),
-    "solo-leg-jump-heavy": (3.25813, "start 2 of the 4-start RDDP solve of seed 17 at the defaults (both searches), "
-                                     "then classical DDP (2026-12-25)"),
+    "solo-leg-jump-heavy": (2.90091, "start 2 of the 4-start RDDP solve of seed 17 at the defaults (both searches), "
+                                     "then the stop-release polish and classical DDP (2026-12-25)"),
 }
 
 ENTRY_POINTS = "rs_ocp.problems"
