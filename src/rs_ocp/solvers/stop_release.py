@@ -4,8 +4,8 @@ A joint pressed into its stop has no gradient in its torque on the true dynamics
 as a sticking foot has none, so classical DDP cannot lead the joint back off it, even where the motion would
 be cheaper off the stop: the hopper's smoothed solutions swing the hip onto its stop, and the polishes after
 them keep it there (docs/problems/solo-leg-jump.md). Replacing such a stop by a path constraint on the
-joint's position (the same bound, StateBound) gives the same feasible motions, but a joint that reaches the
-bound is now held there by the augmented Lagrangian's multiplier, whose gradient reaches the torques: the
+joint's position (the same bound, StateBound) keeps the joint within the same range, but a joint that reaches
+the bound is now held there by the augmented Lagrangian's multiplier, whose gradient reaches the torques: the
 polish can move the joint off the bound where the cost says so. ``stop_release_polish`` finds the stops the
 solution's true rollout reaches (``touched_stops``; those the start rests on stay stops, such as a knee the
 stance leans on), polishes the controls on the problem with those stops released (``released_problem``),
