@@ -20,6 +20,10 @@ from .stop_release import with_stop_release
 from .time_shift import with_time_shift
 
 METHODS = ("ddp", "ipopt")
+# the global steps after a smoothed DDP solve, in the order they run: (the DDPOptions field that asks for it and
+# names its record in Result.extra, the function that runs it and folds it into the Result)
+GLOBAL_STEPS = (("time_shift", with_time_shift), ("control_scaling", with_control_scaling),
+                ("stop_release", with_stop_release))
 SCHEDULES = ("none", "fixed", "adaptive")
 
 
@@ -172,18 +176,15 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
                                   max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
                                   verbose=verbose)
         if method == "ddp" and schedule.smoothed:   # the global steps, in order, unless a Ctrl-C stopped the solve
-            if options.time_shift and result.status != "stopped":
-                result = with_time_shift(problem, result, options, threads=backend.threads)
-            if options.control_scaling and result.status != "stopped":
-                result = with_control_scaling(problem, result, options, threads=backend.threads)
-            if options.stop_release and result.status != "stopped":
-                result = with_stop_release(problem, result, options, threads=backend.threads)
+            for name, global_step in GLOBAL_STEPS:
+                if getattr(options, name) and result.status != "stopped":
+                    result = global_step(problem, result, options, threads=backend.threads)
     result.extra["threads"] = backend.threads
     if counts_before is not None:   # this problem's, and those of the searches' polishes on copies of it
         counts = backend.contact_counts()
         result.extra["contact_solve"] = {k: int(getattr(counts, k) - getattr(counts_before, k))
                                          for k in counts._fields}
-        for search in ("time_shift", "control_scaling", "stop_release"):
-            for k, n in ((result.extra.get(search) or {}).get("contact_solve_on_copies") or {}).items():
+        for name, _ in GLOBAL_STEPS:
+            for k, n in ((result.extra.get(name) or {}).get("contact_solve_on_copies") or {}).items():
                 result.extra["contact_solve"][k] += n
     return result
