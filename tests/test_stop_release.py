@@ -124,8 +124,31 @@ class TestPolish:
         assert r.cost < plain.cost and r.iterations == plain.iterations + record["iterations"]
         assert "stop-release polish" in r.message
 
+    @pytest.mark.parametrize("last", ["control_scaling", "stop_release"])
+    def test_a_verbose_solve_reports_each_global_step(self, capsys, last):
+        """A line as each step starts and one as it ends; the time shift leaves the trap (constant controls
+        shifted are the same controls) and the last step leaves it."""
+        p = trap()
+        steps = {"time_shift": True, last: StopRelease(max_iter=100) if last == "stop_release" else True}
+        r = rs_ocp.solve(p, smoothing=rs_ocp.Smoothing(samples=2), seed=0, max_iter=2, max_iter_per_level=1,
+                         options=DDPOptions(**steps), verbose=True)
+        lines = capsys.readouterr().out.splitlines()
+        labels = {"time_shift": "the time-shift search", "control_scaling": "the control-scaling search",
+                  "stop_release": "the stop-release polish"}
+        for name in steps:
+            label, record = labels[name], r.extra[name]
+            started = [k for k, line in enumerate(lines) if line.startswith(f"{label}: classical DDP")]
+            ended = [k for k, line in enumerate(lines)
+                     if line.startswith(f"{label}: {record['iterations']} iterations")]
+            assert len(started) == len(ended) == 1 and started[0] + 1 == ended[0], (label, lines)
+        assert r.extra["time_shift"]["improved"] is False and r.extra[last]["improved"]
+        assert lines[-3].endswith("true cost 4 -> 4, the solve's own trajectory kept")
+        assert lines[-1].endswith(f"true cost 4 -> {r.cost:.6g}, its trajectory taken") and r.cost < 1e-6
+
     def test_a_solve_without_joint_stops_keeps_its_result(self):
         p = problems.make("pendulum", horizon=40)
         r = rs_ocp.solve(p, smoothing=rs_ocp.Smoothing(samples=2), seed=0, max_iter=3,
                          options=DDPOptions(stop_release=True))
         assert r.extra["stop_release"] == {"released": [], "improved": False} and np.isfinite(r.cost)
+        summary = rs_ocp.solvers.global_step_summary("stop_release", "the stop-release polish", r, r)
+        assert summary == "the stop-release polish: not run (the trajectory reaches no joint stop to release)"

@@ -21,10 +21,26 @@ from .time_shift import with_time_shift
 
 METHODS = ("ddp", "ipopt")
 # the global steps after a smoothed DDP solve, in the order they run: (the DDPOptions field that asks for it and
-# names its record in Result.extra, the function that runs it and folds it into the Result)
-GLOBAL_STEPS = (("time_shift", with_time_shift), ("control_scaling", with_control_scaling),
-                ("stop_release", with_stop_release))
+# names its record in Result.extra, what a verbose solve calls it, the function that runs it and folds it into
+# the Result)
+GLOBAL_STEPS = (("time_shift", "the time-shift search", with_time_shift),
+                ("control_scaling", "the control-scaling search", with_control_scaling),
+                ("stop_release", "the stop-release polish", with_stop_release))
 SCHEDULES = ("none", "fixed", "adaptive")
+
+
+def global_step_summary(name: str, label: str, before: Result, after: Result) -> str:
+    """One line on a global step (GLOBAL_STEPS) that turned the Result ``before`` into ``after``: its polish
+    iterations and seconds, the true cost before and after it, and whether its trajectory was taken."""
+    record = after.extra.get(name)
+    if record is None:
+        return f"{label}: not run (the controls are not finite)"
+    if "iterations" not in record:
+        return f"{label}: not run (the trajectory reaches no joint stop to release)"
+    kept = "its trajectory taken" if record["improved"] else "the solve's own trajectory kept"
+    stopped = f", stopped by {record['interrupted']}" if record.get("interrupted") else ""
+    return (f"{label}: {record['iterations']} iterations, {record['wall_time']:.1f} s{stopped}; true cost "
+            f"{before.cost:.6g} -> {after.cost:.6g}, {kept}")
 
 
 def make_schedule(problem: Problem, kind: str, method: str = "ddp") -> Schedule:
@@ -176,15 +192,20 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
                                   max_iter=max_iter, max_iter_per_level=max_iter_per_level, callback=callback,
                                   verbose=verbose)
         if method == "ddp" and schedule.smoothed:   # the global steps, in order, unless a Ctrl-C stopped the solve
-            for name, global_step in GLOBAL_STEPS:
+            for name, label, global_step in GLOBAL_STEPS:
                 if getattr(options, name) and result.status != "stopped":
-                    result = global_step(problem, result, options, threads=backend.threads)
+                    if verbose:
+                        print(f"{label}: classical DDP polishes on the true problem, from true cost "
+                              f"{result.cost:.6g} ...", flush=True)
+                    before, result = result, global_step(problem, result, options, threads=backend.threads)
+                    if verbose:
+                        print(global_step_summary(name, label, before, result), flush=True)
     result.extra["threads"] = backend.threads
     if counts_before is not None:   # this problem's, and those of the searches' polishes on copies of it
         counts = backend.contact_counts()
         result.extra["contact_solve"] = {k: int(getattr(counts, k) - getattr(counts_before, k))
                                          for k in counts._fields}
-        for name, _ in GLOBAL_STEPS:
+        for name, _, _ in GLOBAL_STEPS:
             for k, n in ((result.extra.get(name) or {}).get("contact_solve_on_copies") or {}).items():
                 result.extra["contact_solve"][k] += n
     return result
