@@ -126,8 +126,8 @@ class TestPolish:
 
     @pytest.mark.parametrize("last", ["control_scaling", "stop_release"])
     def test_a_verbose_solve_reports_each_global_step(self, capsys, last):
-        """A line as each step starts and one as it ends; the time shift leaves the trap (constant controls
-        shifted are the same controls) and the last step leaves it."""
+        """A line as each step starts and one as it ends; the time shift cannot leave the trap (constant
+        controls shifted are the same controls), the last step does."""
         p = trap()
         steps = {"time_shift": True, last: StopRelease(max_iter=100) if last == "stop_release" else True}
         r = rs_ocp.solve(p, smoothing=rs_ocp.Smoothing(samples=2), seed=0, max_iter=2, max_iter_per_level=1,
