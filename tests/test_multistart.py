@@ -68,6 +68,27 @@ def test_the_same_seed_gives_the_same_result_in_this_process_and_on_two_workers(
     assert untimed == [dataclasses.replace(r, time=0.0) for r in four_starts.history]
 
 
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_verbose_multi_start_prints_a_line_per_start_as_it_ends(pendulum, four_starts, capsys, workers):
+    res = rs_ocp.solve(pendulum, seed=3, starts=4, workers=workers, verbose=True, **SMOOTHED)
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 4 and not any("iter" in line.split()[:1] for line in lines)   # no iteration table
+    for n, line in enumerate(lines, 1):
+        k = int(line.split()[1])
+        start = res.extra["starts"][k]
+        assert line.startswith(f"start {k} (seed {start['seed']}): success={start['success']} "
+                               f"true cost={start['cost']:.6g} iterations={start['iterations']} ")
+        assert f"; {n} of 4 starts done" in line
+    ended = sorted(int(line.split()[1]) for line in lines)
+    assert ended == [0, 1, 2, 3]
+    if workers == 1:   # one after another, in their order
+        assert [int(line.split()[1]) for line in lines] == [0, 1, 2, 3]
+    def untimed(outcomes):
+        return [{key: value for key, value in o.items() if key != "wall_time"} for o in outcomes]
+
+    assert untimed(res.extra["starts"]) == untimed(four_starts.extra["starts"])   # verbose changes nothing else
+
+
 def test_first_success_in_this_process_runs_no_start_after_the_first_that_succeeds(pendulum):
     res = rs_ocp.solve(pendulum, seed=3, starts=4, first_success=True, **SMOOTHED)
     starts = res.extra["starts"]

@@ -168,7 +168,7 @@ def _cmd_solve(args) -> int:
     with contextlib.ExitStack() as stack:
         workers, executor = stack.enter_context(_executor(args)) if starts > 1 else (1, None)
         result = solve(problem, method=args.method, smoothing=smoothing, schedule=args.smoothing, seed=args.seed,
-                       max_iter=args.max_iter, verbose=not args.quiet and starts == 1, starts=starts,
+                       max_iter=args.max_iter, verbose=not args.quiet, starts=starts,
                        workers=workers, executor=executor, first_success=args.first_success, init=init,
                        threads=None if args.threads is None else positive_int("--threads", args.threads))
     if starts > 1:
@@ -448,7 +448,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a variance-driven M: from --samples up to this many while the noise is above alpha (ddp)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--max-iter", type=int, default=None)
-    p.add_argument("--quiet", action="store_true", help="no per-iteration table")
+    p.add_argument("--quiet", action="store_true",
+                   help="no per-iteration table, no line per global step or per start")
     p.add_argument("--animate", action="store_true", help="also write filmstrip.png and motion.gif")
     p.add_argument("--overwrite", action="store_true", help="replace a result already in the output folder")
     p.add_argument("--init", default=None, metavar="DIR", help="start from the Result saved in DIR (controls, "

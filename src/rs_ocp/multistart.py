@@ -29,6 +29,7 @@ import functools
 import importlib
 import time
 from concurrent.futures import Executor
+from typing import Callable
 
 import numpy as np
 
@@ -116,26 +117,42 @@ class _Enough(Exception):
     """A start met the criterion and first_success was asked: the others are stopped."""
 
 
+def start_line(k: int, seed: int | None, result: Result, done: int, starts: int, elapsed: float) -> str:
+    """The line a verbose multi-start prints as start k ends (``done`` of ``starts`` ended, ``elapsed`` s)."""
+    return (f"start {k} (seed {seed}): success={result.success} true cost={result.cost:.6g} "
+            f"iterations={result.iterations} status={result.status} ({result.wall_time:.1f} s); {done} of {starts} "
+            f"starts done, {elapsed:.0f} s elapsed")
+
+
 def solve_starts(problem: Problem, starts: int, seed: int | None, kwargs: dict, *, workers: int = 1,
-                 executor: Executor | None = None, first_success: bool = False) -> Result:
+                 executor: Executor | None = None, first_success: bool = False,
+                 progress: Callable[[str], None] | None = None) -> Result:
     """Run ``starts`` solves of ``problem`` (already with its defaults and backend) with the seeds
-    start_seed(seed, k) and the solve keywords ``kwargs``; the best start's Result (see the module docstring)."""
+    start_seed(seed, k) and the solve keywords ``kwargs``; the best start's Result (see the module docstring).
+    ``progress``: called with a line (``start_line``) as each start ends, in the order they end."""
     starts = positive_int("starts", starts)
     workers = positive_int("workers", workers)
     seeds = [start_seed(seed, k) for k in range(starts)]
     results: list[Result | None] = [None] * starts
     begin = time.perf_counter()
+
+    def ended(k: int, result: Result) -> None:
+        results[k] = result
+        if progress is not None:
+            done = sum(r is not None for r in results)
+            progress(start_line(k, seeds[k], result, done, starts, time.perf_counter() - begin))
+
     interrupted = None
     if workers == 1 and executor is None:
         from .solvers import solve
 
         for k in range(starts):
-            results[k] = solve(problem, seed=seeds[k], **kwargs)
+            ended(k, solve(problem, seed=seeds[k], **kwargs))
             interrupted = results[k].extra.get("interrupted")
             if interrupted or (first_success and results[k].success):
                 break
     else:
-        interrupted = _on_workers(problem, seeds, kwargs, results, workers, executor, first_success)
+        interrupted = _on_workers(problem, seeds, kwargs, results, ended, workers, executor, first_success)
     done = [k for k in range(starts) if results[k] is not None]
     if not done:
         raise RuntimeError("multi-start: no start came back")
@@ -151,10 +168,10 @@ def solve_starts(problem: Problem, starts: int, seed: int | None, kwargs: dict, 
     return result
 
 
-def _on_workers(problem: Problem, seeds: list, kwargs: dict, results: list, workers: int, executor,
-                first_success: bool) -> str | None:
-    """The starts on a local pool of ``workers`` processes or on ``executor``; fills ``results`` in place.
-    The signal's name if a Ctrl-C or a SIGTERM ended it, else None."""
+def _on_workers(problem: Problem, seeds: list, kwargs: dict, results: list, ended: Callable[[int, Result], None],
+                workers: int, executor, first_success: bool) -> str | None:
+    """The starts on a local pool of ``workers`` processes or on ``executor``; ``ended(k, result)`` fills
+    ``results`` (read here) as each comes back. The signal's name if a Ctrl-C or a SIGTERM ended it, else None."""
     if problem.origin is None:
         raise ValueError("starts on workers: the problem must be made by problems.make(name, ...) (a registered "
                          "problem or a factory file.py:function), so that a worker can build it again; solve this "
@@ -165,7 +182,7 @@ def _on_workers(problem: Problem, seeds: list, kwargs: dict, results: list, work
 
     def keep(index: int, result: Result) -> None:
         already = any(r is not None and r.success for r in results)
-        results[index] = result
+        ended(index, result)
         if first_success and result.success and not already:
             raise _Enough
 

@@ -79,6 +79,8 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
     max_iter, max_iter_per_level : the iteration budgets of the whole solve and of one sub-problem (problem
         defaults, Ipopt's own for method "ipopt"; a schedule of a single sub-problem gets all of max_iter).
     callback : called with each IterationRecord; returning True stops the solve (status "stopped").
+    verbose : print the per-iteration table and a line as each global step after RDDP starts and ends; with
+        starts > 1, a line for each start as it ends instead.
     options : the method's options (DDPOptions for "ddp", IpoptOptions for "ipopt"); by default the problem's
         (``problem.defaults.ddp.options`` / ``.ipopt.options``), else the method's defaults.
     backend : "auto" (the backend the problem's dynamics were built on), "reference", "compiled" or "casadi"
@@ -173,12 +175,12 @@ def solve(problem: Problem, method: str = "ddp", smoothing: Smoothing | None = N
         from ..multistart import solve_starts
 
         kwargs = dict(method=method, smoothing=smoothing, schedule=schedule, us_init=us, max_iter=max_iter,
-                      max_iter_per_level=max_iter_per_level, verbose=verbose, options=options)
+                      max_iter_per_level=max_iter_per_level, verbose=False, options=options)
         for key, value in (("callback", callback), ("xs_init", xs_init), ("init", init), ("threads", threads)):
             if value is not None:
                 kwargs[key] = value
         return solve_starts(problem, starts, seed, kwargs, workers=workers, executor=executor,
-                            first_success=first_success)
+                            first_success=first_success, progress=print if verbose else None)
     backend = problem.dynamics.backend
     counts_before = backend.contact_counts()
     with naming_user_code(f"in a solve of problem {problem.name!r}"):
