@@ -100,6 +100,14 @@ class TestPolish:
     def test_nothing_to_release(self):
         p = trap()
         assert stop_release_polish(p, np.zeros((HORIZON, 1))) is None
+        r = rs_ocp.solve(p, us_init=np.zeros((HORIZON, 1)), max_iter=1)
+        assert np.abs(r.xs[:, 0]).max() < STOP - 0.1   # classical DDP reaches TARGET, off both stops
+        out = rs_ocp.solvers.with_stop_release(p, r)
+        why = "the trajectory reaches no joint stop to release"
+        assert out.extra["stop_release"] == {"released": [], "improved": False, "skipped": why}
+        assert np.array_equal(out.us, r.us)
+        summary = rs_ocp.solvers.global_step_summary("stop_release", "the stop-release polish", r, out)
+        assert summary == f"the stop-release polish: not run ({why})"
 
     def test_bad_input(self):
         with pytest.raises(ValueError, match="max_iter"):
@@ -149,6 +157,8 @@ class TestPolish:
         p = problems.make("pendulum", horizon=40)
         r = rs_ocp.solve(p, smoothing=rs_ocp.Smoothing(samples=2), seed=0, max_iter=3,
                          options=DDPOptions(stop_release=True))
-        assert r.extra["stop_release"] == {"released": [], "improved": False} and np.isfinite(r.cost)
+        why = "the dynamics have no joint stops"
+        assert r.extra["stop_release"] == {"released": [], "improved": False, "skipped": why}
+        assert np.isfinite(r.cost)
         summary = rs_ocp.solvers.global_step_summary("stop_release", "the stop-release polish", r, r)
-        assert summary == "the stop-release polish: not run (the trajectory reaches no joint stop to release)"
+        assert summary == f"the stop-release polish: not run ({why})"

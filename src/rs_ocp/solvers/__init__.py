@@ -31,12 +31,14 @@ SCHEDULES = ("none", "fixed", "adaptive")
 
 def global_step_summary(name: str, label: str, before: Result, after: Result) -> str:
     """One line on a global step (GLOBAL_STEPS) that turned the Result ``before`` into ``after``: its polish
-    iterations and seconds, the true cost before and after it, and whether its trajectory was taken."""
+    iterations and seconds, the true cost before and after it, and whether its trajectory was taken; or why it
+    did not run (a step records no search where the controls are not finite, and its ``"skipped"`` reason
+    where it had nothing to do)."""
     record = after.extra.get(name)
     if record is None:
         return f"{label}: not run (the controls are not finite)"
-    if "iterations" not in record:
-        return f"{label}: not run (the trajectory reaches no joint stop to release)"
+    if "skipped" in record:
+        return f"{label}: not run ({record['skipped']})"
     kept = "its trajectory taken" if record["improved"] else "the solve's own trajectory kept"
     stopped = f", stopped by {record['interrupted']}" if record.get("interrupted") else ""
     return (f"{label}: {record['iterations']} iterations, {record['wall_time']:.1f} s{stopped}; true cost "

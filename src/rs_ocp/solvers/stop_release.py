@@ -114,17 +114,18 @@ def with_stop_release(problem: Problem, result: Result, options: DDPOptions | No
     controls with the solve's ``options`` and their DDPOptions.stop_release settings, folded in by
     polish_search.fold_search (the polished trajectory where it ranks before the solve's own; the polishes
     counted either way); ``extra["stop_release"]`` is its record with "improved" and "cost_before", or
-    {"released": [], "improved": False} where the trajectory reaches no stop to release (or the dynamics have
-    no joint stops)."""
+    {"released": [], "improved": False, "skipped": why} where there is nothing to release (why: the dynamics
+    have no joint stops, or the trajectory reaches none)."""
     if not np.all(np.isfinite(result.us)):
         return result
     settings = (options or DDPOptions()).stop_release_settings or StopRelease()
-    polished = None
+    polished, skipped = None, "the dynamics have no joint stops"
     if hasattr(problem.dynamics, "with_joint_limits"):
         polished = stop_release_polish(problem, result, settings.max_iter, settings.touch_tol, options, threads)
+        skipped = "the trajectory reaches no joint stop to release"
     if polished is None:
         out = replace(result, extra=dict(result.extra))
-        out.extra["stop_release"] = dict(released=[], improved=False)
+        out.extra["stop_release"] = dict(released=[], improved=False, skipped=skipped)
         return out
     record = polished.extra["stop_release"]
     released = ", ".join(record["candidates"][record["chosen"]]["released"])
