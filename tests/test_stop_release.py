@@ -96,6 +96,27 @@ class TestPolish:
         assert record["candidates"][record["chosen"]]["released"] == ["pivot upper"]
         assert record["candidates"][0]["released_violation"] <= p.constraint_tol
         assert record["iterations"] > polished.iterations   # the released polish's iterations counted too
+        # the first success is the true problem's: after the released polish's iterations, whose own successes
+        # (on the released problem) do not count
+        released = rs_ocp.solve(released_problem(p, [("pivot", "upper")]), "ddp", us_init=start, max_iter=100)
+        true = rs_ocp.solve(p, "ddp", us_init=released.us, max_iter=100)
+        assert released.extra["first_success"] is not None and true.extra["first_success"] is not None
+        assert record["first_success"] == released.iterations + true.extra["first_success"]
+
+    def test_only_the_search_problems_successes_count_as_its_first(self):
+        from dataclasses import replace
+
+        from rs_ocp.solvers.polish_search import Polishes
+
+        p = trap()
+        anything = replace(p, success_fn=lambda xs, us: True)   # another problem, whose criterion always holds
+        start = np.full((HORIZON, 1), 15.0)
+        with Polishes(p, None, 1) as polishes:
+            other = polishes.run(start, 5, problem=anything)
+            assert other.extra["first_success"] == 0 and polishes.first_success is None
+            stuck = polishes.run(start, 5)   # on the stop: the trap's own criterion is never met
+            assert not stuck.success and polishes.first_success is None
+            assert polishes.done == other.iterations + stuck.iterations
 
     def test_nothing_to_release(self):
         p = trap()
@@ -131,6 +152,9 @@ class TestPolish:
         assert record["improved"] and record["cost_before"] == plain.cost
         assert r.cost < plain.cost and r.iterations == plain.iterations + record["iterations"]
         assert "stop-release polish" in r.message
+        # the smoothed solve never met the criterion: its first success is the polish's, counted after it
+        assert plain.extra["first_success"] is None and record["first_success"] is not None
+        assert r.extra["first_success"] == plain.iterations + record["first_success"]
 
     @pytest.mark.parametrize("last", ["control_scaling", "stop_release"])
     def test_a_verbose_solve_reports_each_global_step(self, capsys, last):
