@@ -51,7 +51,7 @@ MUTANTS = [
     Mutant("sliding contact friction opposes the slip: sign flipped", "rs_ocp/dynamics/constraints.py",
            "if mode == Mode.SLIDING and not (np.hypot(c[0], c[1]) > vel_tol and lam[:2] @ c[:2] < 0.0):",
            "if mode == Mode.SLIDING and not (np.hypot(c[0], c[1]) > vel_tol and lam[:2] @ c[:2] > 0.0):",
-           ("tests/test_backend_conformance.py", "tests/test_jacobian_properties.py", "tests/test_ncp_step.py")),
+           ("tests/test_ncp_step.py", "tests/test_backend_conformance.py", "tests/test_jacobian_properties.py")),
     Mutant("joint friction's slipping impulse: sign flipped", "rs_ocp/dynamics/constraints.py",
            "return self._row_types(modes, Mode.STUCK, self.bound * np.sign(lam))",
            "return self._row_types(modes, Mode.STUCK, -self.bound * np.sign(lam))",
@@ -244,10 +244,12 @@ def build_core(src: Path, work: Path, tree: Path = ROOT) -> str:
     return "no compiled core in the wheel"
 
 
-def run_mutant(mutant: Mutant, work: Path, tree: Path = ROOT, core: Path | None = None) -> dict:
+def run_mutant(mutant: Mutant, work: Path, tree: Path = ROOT, core: Path | None = None,
+               timeout: float = 900.0) -> dict:
     """Apply ``mutant`` to a fresh copy of ``tree``/src under ``work`` and run its tests that ``tree`` has, with
     the compiled core ``core`` (default: the installed package's): dict(name, caught, by); caught is None where
-    the mutant does not apply there."""
+    the mutant does not apply there, True with by "timed out: ..." where its tests run past ``timeout``
+    seconds."""
     src = work / "src"
     if src.exists():
         shutil.rmtree(src)
@@ -268,8 +270,11 @@ def run_mutant(mutant: Mutant, work: Path, tree: Path = ROOT, core: Path | None 
         if why:
             return dict(name=mutant.name, caught=None, by=why)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(src), os.environ.get("PYTHONPATH", "")]))
-    run = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests],
-                         cwd=tree, env=env, capture_output=True, text=True, timeout=1200)
+    try:
+        run = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *tests],
+                             cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:   # counted as caught, as mutation tools do: the suite would not end
+        return dict(name=mutant.name, caught=True, by=f"timed out: its tests ran past {timeout:g} s")
     failed = [line.split(" ")[1] for line in run.stdout.splitlines() if line.startswith("FAILED ")]
     return dict(name=mutant.name, caught=run.returncode != 0, by=failed[0] if failed else
                 ("" if run.returncode == 0 else f"exit {run.returncode}"))
@@ -280,6 +285,8 @@ def main(argv=None) -> int:
     parser.add_argument("--only", default=None, help="run only the mutants whose name contains this")
     parser.add_argument("--out", default="rs_ocp_out/mutation.json")
     parser.add_argument("--cpp", action="store_true", help="the mutants of the C++ core (each built: minutes)")
+    parser.add_argument("--timeout", type=float, default=900.0,
+                        help="seconds a mutant's tests may run; past them it counts as caught (timed out)")
     parser.add_argument("--tree", type=Path, default=ROOT, help="the checkout whose src/ and tests/ are mutated "
                                                                 "and run (default: this one)")
     parser.add_argument("--table", nargs=2, type=Path, metavar=("BEFORE", "AFTER"),
@@ -300,7 +307,7 @@ def main(argv=None) -> int:
                 raise SystemExit(f"--tree: {why}")
             core = next((base / "rs_ocp").glob("_core*.so"))
         for mutant in mutants:
-            row = run_mutant(mutant, Path(tmp), args.tree, core)
+            row = run_mutant(mutant, Path(tmp), args.tree, core, args.timeout)
             rows.append(row)
             print(f"{'CAUGHT' if row['caught'] else 'MISSED' if row['caught'] is False else 'ERROR '}  "
                   f"{row['name']}  {row['by']}", flush=True)

@@ -78,6 +78,20 @@ class TestCubePhysics:
         assert x[7] == pytest.approx(acc * k * DT, rel=1e-6)
         assert abs(x[2] - HALF) < 1e-8
 
+    @pytest.mark.parametrize("backend", ["reference", "compiled"])
+    def test_a_sliding_step_is_exact_with_friction_against_the_slip(self, backend):
+        """Each backend's own mode checks (the Python reference's too): a cube sliding under a push past
+        friction, one step solved to its exact sliding modes within a short PGS cap. A check that refused every
+        sliding solution would fall back to PGS's impulses, after a polish at each restart up to the cap."""
+        dyn = NCPDynamics(build_cube(MASS, HALF), DT, contacts=corner_contacts(HALF, MU, bottom_only=True),
+                          max_iter=200, actuation=np.vstack([np.eye(3), np.zeros((3, 3))]), backend=backend)
+        x = resting(dyn)
+        x[7] = 0.2   # sliding along x
+        sol = dyn.backend.solution(x, np.array([1.5 * MU * MASS * G, 0.0, 0.0]))
+        assert sol.polished and not sol.fallback
+        assert [m.value for modes in sol.modes for m in modes] == ["sliding"] * 4
+        check_cone_and_complementarity(dyn, sol, tol=1e-9)
+
     def test_dropped_spinning_cube_settles_with_bounded_penetration(self):
         dyn = cube(all_corners=True, tol=1e-10)
         q = pin.integrate(dyn.model, pin.neutral(dyn.model), np.array([0, 0, 0, 0.4, -0.3, 0.2]))
