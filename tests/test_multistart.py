@@ -79,10 +79,11 @@ def test_a_verbose_multi_start_prints_a_line_per_start_as_it_ends(pendulum, four
         assert line.startswith(f"start {k} (seed {start['seed']}): success={start['success']} "
                                f"true cost={start['cost']:.6g} iterations={start['iterations']} ")
         assert f"; {n} of 4 starts done" in line
-    ended = sorted(int(line.split()[1]) for line in lines)
-    assert ended == [0, 1, 2, 3]
+    order = [int(line.split()[1]) for line in lines]   # the starts, in the order they ended
+    assert sorted(order) == [0, 1, 2, 3]
     if workers == 1:   # one after another, in their order
-        assert [int(line.split()[1]) for line in lines] == [0, 1, 2, 3]
+        assert order == [0, 1, 2, 3]
+
     def untimed(outcomes):
         return [{key: value for key, value in o.items() if key != "wall_time"} for o in outcomes]
 

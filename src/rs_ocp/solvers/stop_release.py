@@ -119,13 +119,13 @@ def with_stop_release(problem: Problem, result: Result, options: DDPOptions | No
     if not np.all(np.isfinite(result.us)):
         return result
     settings = (options or DDPOptions()).stop_release_settings or StopRelease()
-    polished, skipped = None, "the dynamics have no joint stops"
-    if hasattr(problem.dynamics, "with_joint_limits"):
-        polished = stop_release_polish(problem, result, settings.max_iter, settings.touch_tol, options, threads)
-        skipped = "the trajectory reaches no joint stop to release"
+    has_stops = hasattr(problem.dynamics, "with_joint_limits")
+    polished = stop_release_polish(problem, result, settings.max_iter, settings.touch_tol, options, threads) \
+        if has_stops else None
     if polished is None:
         out = replace(result, extra=dict(result.extra))
-        out.extra["stop_release"] = dict(released=[], improved=False, skipped=skipped)
+        why = "the trajectory reaches no joint stop to release" if has_stops else "the dynamics have no joint stops"
+        out.extra["stop_release"] = dict(released=[], improved=False, skipped=why)
         return out
     record = polished.extra["stop_release"]
     released = ", ".join(record["candidates"][record["chosen"]]["released"])
